@@ -1,0 +1,43 @@
+# The two commands of the README: `make run` and `make test`. Both set up what is missing and nothing else.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+DEBS := xvfb xauth libxcb-icccm4 libxcb-keysyms1 libgl1 libegl1 libgl1-mesa-dri libegl-mesa0 libglx-mesa0 \
+        libxkbcommon-x11-0 libxcb-cursor0 libfontconfig1 libdbus-1-3
+SAMPLE := resources/samples/human_9.off
+export XDG_CACHE_HOME ?= $(CURDIR)/.cache
+export VTK_DEFAULT_OPENGL_WINDOW ?= vtkEGLRenderWindow
+
+.PHONY: run test setup debs screenshots bench
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+setup: $(STAMP)
+
+debs:
+	@missing=""; for p in $(DEBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then echo "installing Debian packages:$$missing"; \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	  else echo "missing Debian packages (run as root or install them):$$missing"; fi; \
+	fi
+
+run: setup
+	@if [ -z "$$DISPLAY" ] && [ -z "$$WAYLAND_DISPLAY" ]; then \
+	  echo "no display available: running the headless job (out/sample_labelled.ply, out/sample.png)"; \
+	  $(PY) -m sfcn_core.cli demo $(SAMPLE) --out out; \
+	else $(VENV)/bin/sfcn-viewer $(SAMPLE); fi
+
+test: debs setup
+	$(PY) -m pytest -q
+
+screenshots: debs setup
+	xvfb-run -a -s "-screen 0 1600x1000x24" $(PY) -m app.screenshots out/screenshots
+
+bench: setup
+	@for f in bench/bench_*.py; do echo "== $$f"; $(PY) $$f || exit 1; done

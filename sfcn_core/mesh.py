@@ -1,0 +1,342 @@
+"""Triangle meshes: any common file format loaded into one value with its derived geometry.
+
+A `Mesh` holds the triangles the rest of the library works on. Derived quantities (normals, areas,
+adjacency, dihedral angles, components) are computed lazily, once, and cached on the value, as trimesh does.
+
+Correspondence with the user's file is kept in `source_face`: triangle ``t`` comes from face
+``source_face[t]`` of the file (polygons are fan-triangulated, so several triangles can share a source
+face). Labels are written back per source face with `Mesh.to_source_faces`.
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
+
+MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")
+
+
+class MeshError(ValueError):
+    """The one error for a mesh that cannot be read or used; the message names the file and the problem."""
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A triangle mesh.
+
+    Attributes:
+        vertices: (V, 3) float64 positions.
+        faces: (F, 3) int64 vertex indices, one row per triangle.
+        source_face: (F,) int64, the face of the file each triangle comes from.
+        n_source_faces: number of faces in the file.
+        path: the file it was read from, or None.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    source_face: np.ndarray
+    n_source_faces: int
+    path: str | None = None
+
+    # -- sizes ---------------------------------------------------------------------------------
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def name(self) -> str:
+        return Path(self.path).name if self.path else "<array mesh>"
+
+    # -- per-face geometry -------------------------------------------------------------------
+    @cached_property
+    def triangles(self) -> np.ndarray:
+        """(F, 3, 3) corner positions."""
+        return self.vertices[self.faces]
+
+    @cached_property
+    def _face_cross(self) -> np.ndarray:
+        tri = self.triangles
+        return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+
+    @cached_property
+    def face_areas(self) -> np.ndarray:
+        """(F,) triangle areas; zero for degenerate triangles."""
+        return 0.5 * np.linalg.norm(self._face_cross, axis=1)
+
+    @cached_property
+    def face_normals(self) -> np.ndarray:
+        """(F, 3) unit normals. A degenerate triangle borrows the normal of an adjacent triangle that has
+        one (so features and dihedral angles stay finite), or +z where none does."""
+        cross = self._face_cross
+        norm = np.linalg.norm(cross, axis=1)
+        scale = np.abs(self.vertices).max() if self.n_vertices else 1.0
+        good = norm > 1e-12 * max(scale, 1e-300) ** 2
+        normals = np.zeros_like(cross)
+        normals[good] = cross[good] / norm[good, None]
+        if not good.all():
+            normals[~good] = (0.0, 0.0, 1.0)
+            pairs = self._edge_face_pairs[0]
+            for _ in range(8):  # spread good normals into degenerate regions, a few rings deep
+                bad = ~good
+                take = bad[pairs[:, 0]] & good[pairs[:, 1]]
+                take_r = bad[pairs[:, 1]] & good[pairs[:, 0]]
+                dst = np.concatenate([pairs[take, 0], pairs[take_r, 1]])
+                src = np.concatenate([pairs[take, 1], pairs[take_r, 0]])
+                if dst.size == 0:
+                    break
+                normals[dst] = normals[src]
+                good = good.copy()
+                good[dst] = True
+        return normals
+
+    @cached_property
+    def face_centroids(self) -> np.ndarray:
+        """(F, 3) triangle centroids."""
+        return self.triangles.mean(axis=1)
+
+    @property
+    def total_area(self) -> float:
+        return float(self.face_areas.sum())
+
+    # -- edges -------------------------------------------------------------------------------
+    @cached_property
+    def _face_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Unique undirected edges (E, 2) and, for each of the 3F face sides, its edge id (3F,)."""
+        sides = self.faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
+        sides = np.sort(sides, axis=1)
+        edges, side_edge = np.unique(sides, axis=0, return_inverse=True)
+        return edges.astype(np.int64), side_edge.reshape(-1).astype(np.int64)
+
+    @property
+    def edges(self) -> np.ndarray:
+        """(E, 2) int64 unique undirected vertex pairs."""
+        return self._face_edges[0]
+
+    @cached_property
+    def edge_lengths(self) -> np.ndarray:
+        """(E,) float64 lengths of `edges`."""
+        e = self.edges
+        return np.linalg.norm(self.vertices[e[:, 0]] - self.vertices[e[:, 1]], axis=1)
+
+    @cached_property
+    def vertex_graph(self) -> scipy.sparse.csr_matrix:
+        """(V, V) symmetric sparse matrix of edge lengths, for geodesic distances."""
+        e, w = self.edges, self.edge_lengths
+        keep = e[:, 0] != e[:, 1]
+        e, w = e[keep], np.maximum(w[keep], 1e-12)  # zero-length edges still connect
+        n = self.n_vertices
+        g = scipy.sparse.coo_matrix((np.r_[w, w], (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(n, n))
+        return g.tocsr()
+
+    # -- face adjacency ----------------------------------------------------------------------
+    @cached_property
+    def _edge_face_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs of faces that share an edge (A, 2) with a < b, and the shared edge's id (A,).
+
+        An edge on k faces gives all k(k-1)/2 pairs, so non-manifold edges connect every face on them."""
+        _, side_edge = self._face_edges
+        side_face = np.repeat(np.arange(self.n_faces, dtype=np.int64), 3)
+        order = np.argsort(side_edge, kind="stable")
+        sorted_edge = side_edge[order]
+        starts = np.flatnonzero(np.r_[True, sorted_edge[1:] != sorted_edge[:-1]])
+        counts = np.diff(np.r_[starts, sorted_edge.size])
+        pair_list, edge_list = [], []
+        for c in np.unique(counts[counts >= 2]):  # a few distinct sizes: 2, rarely 3 or more
+            group_starts = starts[counts == c]
+            i, j = np.triu_indices(int(c), 1)
+            a = side_face[order[group_starts[:, None] + i[None, :]]].reshape(-1)
+            b = side_face[order[group_starts[:, None] + j[None, :]]].reshape(-1)
+            pair_list.append(np.stack([a, b], axis=1))
+            edge_list.append(np.repeat(sorted_edge[group_starts], i.size))
+        if not pair_list:
+            return np.zeros((0, 2), np.int64), np.zeros(0, np.int64)
+        pairs = np.concatenate(pair_list)
+        pair_edge = np.concatenate(edge_list)
+        pairs = np.sort(pairs, axis=1)
+        keep = pairs[:, 0] != pairs[:, 1]  # a triangle with a repeated edge does not neighbour itself
+        pairs, pair_edge = pairs[keep], pair_edge[keep]
+        # duplicate triangles share several edges: keep one pair, with its longest shared edge
+        lengths = self.edge_lengths[pair_edge]
+        order = np.lexsort((-lengths, pairs[:, 1], pairs[:, 0]))
+        pairs, pair_edge = pairs[order], pair_edge[order]
+        first = np.r_[True, np.any(pairs[1:] != pairs[:-1], axis=1)]
+        return pairs[first], pair_edge[first]
+
+    @property
+    def face_adjacency(self) -> np.ndarray:
+        """(A, 2) int64 pairs of faces (a < b) that share an edge."""
+        return self._edge_face_pairs[0]
+
+    @property
+    def face_adjacency_edges(self) -> np.ndarray:
+        """(A, 2) int64 the vertex pair of the shared edge."""
+        return self.edges[self._edge_face_pairs[1]]
+
+    @cached_property
+    def face_adjacency_edge_length(self) -> np.ndarray:
+        """(A,) float64 length of the shared edge."""
+        return self.edge_lengths[self._edge_face_pairs[1]]
+
+    @cached_property
+    def face_adjacency_angle(self) -> np.ndarray:
+        """(A,) float64 angle theta in [0, pi] between the two face normals: 0 on a flat surface, so the
+        dihedral angle is pi - theta."""
+        n = self.face_normals
+        a, b = self.face_adjacency.T
+        cos = np.einsum("ij,ij->i", n[a], n[b])
+        return np.arccos(np.clip(cos, -1.0, 1.0))
+
+    @cached_property
+    def face_adjacency_convex(self) -> np.ndarray:
+        """(A,) bool, True where the crease between the two faces is convex (a ridge), False where concave
+        (a valley, where parts usually meet) or flat."""
+        a, b = self.face_adjacency.T
+        edge = self.face_adjacency_edges
+        opposite = self.faces[b].sum(axis=1) - edge.sum(axis=1)
+        opposite = np.clip(opposite, 0, self.n_vertices - 1)
+        offset = self.vertices[opposite] - self.vertices[edge[:, 0]]
+        return np.einsum("ij,ij->i", self.face_normals[a], offset) < 0
+
+    @cached_property
+    def face_adjacency_matrix(self) -> scipy.sparse.csr_matrix:
+        """(F, F) symmetric 0/1 sparse matrix of face adjacency."""
+        a, b = self.face_adjacency.T
+        n = self.n_faces
+        ones = np.ones(2 * a.size, dtype=np.float64)
+        return scipy.sparse.coo_matrix((ones, (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
+
+    @cached_property
+    def _components(self) -> tuple[int, np.ndarray]:
+        n, labels = scipy.sparse.csgraph.connected_components(self.face_adjacency_matrix, directed=False)
+        return int(n), labels.astype(np.int64)
+
+    @property
+    def n_components(self) -> int:
+        """Number of edge-connected components of faces."""
+        return self._components[0]
+
+    @property
+    def face_components(self) -> np.ndarray:
+        """(F,) int64 component id of each face."""
+        return self._components[1]
+
+    # -- identity and correspondence ----------------------------------------------------------
+    @cached_property
+    def content_hash(self) -> str:
+        """Hex digest of the geometry, for caches: equal meshes give equal hashes whatever their path."""
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(self.vertices, dtype="<f8").tobytes())
+        h.update(np.ascontiguousarray(self.faces, dtype="<i8").tobytes())
+        return h.hexdigest()[:32]
+
+    def to_source_faces(self, per_triangle: np.ndarray) -> np.ndarray:
+        """Per-triangle values (F, ...) to one value per file face (n_source_faces, ...): the value of the
+        first triangle of each polygon (a polygon's triangles share labels in practice)."""
+        per_triangle = np.asarray(per_triangle)
+        if per_triangle.shape[0] != self.n_faces:
+            raise ValueError(f"expected {self.n_faces} per-triangle values, got {per_triangle.shape[0]}")
+        first = np.full(self.n_source_faces, -1, dtype=np.int64)
+        tri = np.arange(self.n_faces - 1, -1, -1)
+        first[self.source_face[tri]] = tri  # written in reverse so the first triangle wins
+        return per_triangle[np.maximum(first, 0)]
+
+    def from_source_faces(self, per_source_face: np.ndarray) -> np.ndarray:
+        """One value per file face (n_source_faces, ...) to per-triangle values (F, ...)."""
+        per_source_face = np.asarray(per_source_face)
+        if per_source_face.shape[0] != self.n_source_faces:
+            raise ValueError(f"expected {self.n_source_faces} per-face values, got {per_source_face.shape[0]}")
+        return per_source_face[self.source_face]
+
+
+def from_arrays(vertices, faces, path: str | None = None, source_face=None, n_source_faces=None) -> Mesh:
+    """Build a validated `Mesh` from arrays: vertices (V, 3), faces (F, 3).
+
+    Raises `MeshError` naming ``path`` (or "<arrays>") for no faces, NaN/inf coordinates, indices out of
+    range or wrong shapes."""
+    where = path or "<arrays>"
+    try:
+        vertices = np.asarray(vertices, dtype=np.float64)
+        faces = np.asarray(faces)
+    except (TypeError, ValueError) as exc:
+        raise MeshError(f"{where}: mesh data is not numeric ({exc})") from None
+    if faces.size == 0 or faces.ndim != 2:
+        raise MeshError(f"{where}: the file has no faces")
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or vertices.shape[0] == 0:
+        raise MeshError(f"{where}: vertices must be an (V, 3) array, got shape {vertices.shape}")
+    if faces.shape[1] != 3:
+        raise MeshError(f"{where}: faces must be triangles (F, 3), got shape {faces.shape}")
+    if not np.issubdtype(faces.dtype, np.integer):
+        if not np.all(np.isfinite(faces)) or np.any(faces != np.round(faces)):
+            raise MeshError(f"{where}: face indices are not integers")
+    faces = faces.astype(np.int64)
+    if not np.all(np.isfinite(vertices)):
+        bad = int(np.flatnonzero(~np.isfinite(vertices).all(axis=1))[0])
+        raise MeshError(f"{where}: vertex {bad} has a NaN or infinite coordinate")
+    lo, hi = int(faces.min()), int(faces.max())
+    if lo < 0 or hi >= vertices.shape[0]:
+        bad = int(np.flatnonzero((faces < 0).any(axis=1) | (faces >= vertices.shape[0]).any(axis=1))[0])
+        raise MeshError(
+            f"{where}: face {bad} refers to vertex {faces[bad].tolist()}, out of range for {vertices.shape[0]} vertices"
+        )
+    if source_face is None:
+        source_face = np.arange(faces.shape[0], dtype=np.int64)
+        n_source_faces = faces.shape[0]
+    return Mesh(
+        vertices=np.ascontiguousarray(vertices),
+        faces=np.ascontiguousarray(faces),
+        source_face=np.asarray(source_face, dtype=np.int64),
+        n_source_faces=int(n_source_faces),
+        path=str(path) if path is not None else None,
+    )
+
+
+def _merge_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices with identical coordinates (STL and glTF store each triangle's corners apart);
+    faces keep their order."""
+    unique, inverse = np.unique(vertices, axis=0, return_inverse=True)
+    if unique.shape[0] == vertices.shape[0]:
+        return vertices, faces
+    return unique, inverse.reshape(-1)[faces]
+
+
+def load_mesh(path) -> Mesh:
+    """Read OFF, OBJ, PLY, STL, GLB or glTF into a `Mesh`.
+
+    Raises `MeshError` naming the file for anything unreadable: missing, empty, not a mesh, no faces,
+    NaN/inf coordinates, indices out of range."""
+    import trimesh  # imported here: it is slow to import and only loading needs it
+
+    path = Path(path)
+    where = str(path)
+    if not path.exists():
+        raise MeshError(f"{where}: no such file")
+    if path.is_dir():
+        raise MeshError(f"{where}: is a folder, not a mesh file")
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise MeshError(f"{where}: unsupported format '{suffix}' (supported: {', '.join(MESH_SUFFIXES)})")
+    if path.stat().st_size == 0:
+        raise MeshError(f"{where}: the file is empty")
+    try:
+        loaded = trimesh.load(str(path), process=False, force="mesh")
+        vertices = np.asarray(loaded.vertices, dtype=np.float64)
+        faces = np.asarray(loaded.faces)
+    except MeshError:
+        raise
+    except Exception as exc:  # trimesh raises many kinds; all mean the same to the user
+        raise MeshError(f"{where}: cannot read the file as {suffix[1:].upper()} ({type(exc).__name__}: {exc})") from None
+    if faces.size == 0:
+        raise MeshError(f"{where}: the file has no faces")
+    if faces.ndim == 2 and faces.shape[1] == 3 and np.all(np.isfinite(vertices)) and vertices.size:
+        if faces.min() >= 0 and faces.max() < vertices.shape[0]:
+            vertices, faces = _merge_vertices(vertices, faces.astype(np.int64))
+    return from_arrays(vertices, faces, path=where)
