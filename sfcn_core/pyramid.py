@@ -1,0 +1,428 @@
+"""The graph pyramid (thesis 3.1-3.3.1): the mesh as a face graph, coarsened Graclus-style 10 times, laid out
+as a balanced binary tree so that pooling by 4 is a plain 1D max-pool, with breadth-first neighbourhoods for
+the convolutions of each stage.
+
+Face graph (3.1.3): nodes are triangles, edges join triangles that share an edge (every pair on a
+non-manifold edge), weight ``w = -log(theta / pi + EPS)`` with theta the angle between the two normals
+(0 = flat). ``EPS = float32 eps`` (1.2e-7), so a flat pair weighs -log(EPS) = 15.9, large but finite.
+Weights are floored at ``EPS``: a folded-back pair (theta = pi) would otherwise weigh -log(1 + EPS) < 0,
+and a non-positive weight would break the degree normalisation while the two faces still touch.
+
+Coarsening (3.1.1): at each level nodes are matched in pairs by the normalised weight
+``e(u,v)/d(u) + e(u,v)/d(v)``, d the weighted degree; unmatched nodes are singletons; the coarse graph sums
+the weights between clusters and drops self loops.
+Deviation from the thesis, for speed: the thesis visits unmarked nodes one by one in a random order (a
+Python loop over 55k nodes takes seconds). Here the matching is built in vectorised rounds of handshakes:
+every unmarked node proposes to its unmarked neighbour of largest normalised weight (ties broken by a
+seeded random order of the edges), mutual proposals are matched, repeat until no unmarked node has an
+unmarked neighbour. This is the locally-dominant matching (the same as visiting edges in decreasing
+normalised weight); it is maximal, like the thesis's, so a singleton only ever remains where all its
+neighbours were taken. `sequential_matching` is the thesis's loop, kept as the reference that tests and
+bench/bench_pyramid.py compare cluster counts against.
+
+Balanced tree and permutation (3.1.2): from the coarsest level down, each node owns two slots one level
+finer: its two children, or a singleton child and a fake node; a fake node has two fake children. Reading
+the slots of level 0 gives ``perm (h,)``, ``h = n_coarsest * 2**levels``: the real face at each position or
+-1 for a fake. Positions ``2p, 2p+1`` of level l-1 are the children of position p of level l, so positions
+``4j..4j+3`` of stage s-1 (graph level 2s-2) pool into position j of stage s (graph level 2s).
+
+Neighbourhoods (3.2.1, 3.3.1): on graph levels 0, 2, ..., levels-2 (stages s = 0..levels/2-1), the first
+``n_neighbours`` nodes reached by a breadth-first search from each node, the source excluded, in the order
+of a queue-based BFS whose adjacency lists are sorted by decreasing edge weight, then node index. Entries
+are positions in that stage's permuted order. Padding rule: a row is padded with -1 where fewer nodes are
+reachable (a small component) and is all -1 for a fake node; the network gathers a zero row for -1 and
+sorts padding last, so padding adds nothing to the convolution, like the zero features of fake nodes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse
+
+from . import cache
+
+EPS = float(np.finfo(np.float32).eps)
+DEFAULT_LEVELS = 10
+DEFAULT_N_NEIGHBOURS = 8
+PYRAMID_VERSION = 1  # bump when the output of build_pyramid changes: old cache entries are then ignored
+
+
+class PyramidError(ValueError):
+    """The one error of this module: bad settings, or stored pyramid arrays that do not fit together."""
+
+
+# -- face graph ------------------------------------------------------------------------------------
+def edge_weights(theta: np.ndarray) -> np.ndarray:
+    """Graph weights (A,) from normal angles theta (A,) in [0, pi]: -log(theta/pi + EPS), floored at EPS."""
+    theta = np.asarray(theta, dtype=np.float64)
+    return np.maximum(-np.log(theta / np.pi + EPS), EPS)
+
+
+def face_graph(mesh) -> scipy.sparse.csr_matrix:
+    """(F, F) symmetric csr of dihedral weights between faces that share an edge; no diagonal."""
+    a, b = mesh.face_adjacency.T
+    w = edge_weights(mesh.face_adjacency_angle)
+    n = mesh.n_faces
+    return _symmetric_csr(a, b, w, n)
+
+
+def _symmetric_csr(a, b, w, n) -> scipy.sparse.csr_matrix:
+    g = scipy.sparse.coo_matrix((np.r_[w, w], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
+    g.sum_duplicates()
+    return g
+
+
+# -- matching and coarsening -----------------------------------------------------------------------
+def _undirected_edges(graph: scipy.sparse.csr_matrix):
+    """Upper-triangle edges (u < v) of a symmetric csr: u (M,), v (M,), w (M,)."""
+    coo = scipy.sparse.triu(graph, k=1, format="coo")
+    return coo.row.astype(np.int64), coo.col.astype(np.int64), coo.data.astype(np.float64)
+
+
+def _normalised_weights(graph, u, v, w) -> np.ndarray:
+    degree = np.asarray(graph.sum(axis=1)).reshape(-1)
+    return w / degree[u] + w / degree[v]
+
+
+def handshake_matching(graph: scipy.sparse.csr_matrix, rng: np.random.Generator) -> np.ndarray:
+    """Vectorised Graclus-style matching of a symmetric weighted graph (n, n).
+
+    Returns mate (n,) int64: the matched partner of each node, or the node itself for a singleton.
+    Every edge gets a strict rank (normalised weight, then a seeded random order for ties), so the best
+    remaining edge is always a mutual proposal and each round matches at least one pair."""
+    n = graph.shape[0]
+    mate = np.arange(n, dtype=np.int64)
+    u, v, w = _undirected_edges(graph)
+    if u.size == 0:
+        return mate
+    score = _normalised_weights(graph, u, v, w)
+    rank = np.empty(u.size, dtype=np.int64)
+    rank[np.lexsort((rng.random(u.size), score))] = np.arange(u.size)
+    # directed edges sorted by (source, rank): a node's best edge is the last of its run
+    src, dst, rnk = np.r_[u, v], np.r_[v, u], np.r_[rank, rank]
+    order = np.lexsort((rnk, src))
+    src, dst = src[order], dst[order]
+    free = np.ones(n, dtype=bool)
+    proposal = np.full(n, -1, dtype=np.int64)
+    while src.size:
+        last = np.r_[src[1:] != src[:-1], True]
+        proposers, targets = src[last], dst[last]
+        proposal[proposers] = targets
+        mutual = proposal[targets] == proposers
+        a, b = proposers[mutual], targets[mutual]
+        mate[a], mate[b] = b, a
+        free[a] = free[b] = False
+        proposal[proposers] = -1
+        alive = free[src] & free[dst]
+        src, dst = src[alive], dst[alive]
+    return mate
+
+
+def sequential_matching(graph: scipy.sparse.csr_matrix, rng: np.random.Generator) -> np.ndarray:
+    """The thesis's matching, one node at a time (slow; the reference for tests and the benchmark).
+
+    Visits nodes in a random order; an unmarked node takes its unmarked neighbour of largest normalised
+    weight (ties: smaller index), or stays a singleton. Returns mate (n,) as `handshake_matching`."""
+    n = graph.shape[0]
+    graph = graph.tocsr()
+    degree = np.asarray(graph.sum(axis=1)).reshape(-1)
+    mate = np.arange(n, dtype=np.int64)
+    marked = np.zeros(n, dtype=bool)
+    for node in rng.permutation(n):
+        if marked[node]:
+            continue
+        marked[node] = True
+        lo, hi = graph.indptr[node], graph.indptr[node + 1]
+        nbrs, w = graph.indices[lo:hi], graph.data[lo:hi]
+        best, best_score = -1, -np.inf
+        for nb, e in zip(nbrs, w):
+            if marked[nb]:
+                continue
+            s = e / degree[node] + e / degree[nb]
+            if s > best_score or (s == best_score and nb < best):
+                best, best_score = int(nb), s
+        if best >= 0:
+            marked[best] = True
+            mate[node], mate[best] = best, node
+    return mate
+
+
+def contract(graph: scipy.sparse.csr_matrix, mate: np.ndarray):
+    """One coarsening step: clusters numbered by their smallest member.
+
+    Returns parent (n,) int64 (the cluster of each node) and the coarse graph (m, m) csr whose weights are
+    the sums of the weights between clusters, self loops dropped."""
+    representative = np.minimum(np.arange(mate.size), mate)
+    _, parent = np.unique(representative, return_inverse=True)
+    parent = parent.reshape(-1).astype(np.int64)
+    m = int(parent.max()) + 1 if parent.size else 0
+    coo = graph.tocoo()
+    keep = parent[coo.row] != parent[coo.col]
+    coarse = scipy.sparse.coo_matrix(
+        (coo.data[keep], (parent[coo.row[keep]], parent[coo.col[keep]])), shape=(m, m)
+    ).tocsr()
+    coarse.sum_duplicates()
+    return parent, coarse
+
+
+def coarsen(graph: scipy.sparse.csr_matrix, levels: int, seed: int = 0, matching=handshake_matching):
+    """Coarsen a symmetric graph ``levels`` times.
+
+    Returns graphs (levels + 1 csr, graphs[0] is the input) and parents (levels arrays; parents[l] (n_l,)
+    maps each node of level l to its cluster in level l + 1)."""
+    rng = np.random.default_rng(seed)
+    graphs, parents = [graph.tocsr()], []
+    for _ in range(levels):
+        mate = matching(graphs[-1], rng)
+        parent, coarse = contract(graphs[-1], mate)
+        parents.append(parent)
+        graphs.append(coarse)
+    return graphs, parents
+
+
+# -- balanced binary tree --------------------------------------------------------------------------
+def balanced_orders(parents: list[np.ndarray], n_coarsest: int) -> list[np.ndarray]:
+    """The permuted node order of every level, fakes included.
+
+    Returns orders (levels + 1 arrays): orders[l] (n_coarsest * 2**(levels - l),) holds the level-l node at
+    each position, -1 for a fake; positions 2p and 2p+1 of level l-1 are the children of position p of
+    level l (a singleton's second slot and both slots of a fake are fakes)."""
+    orders = [np.arange(n_coarsest, dtype=np.int64)]
+    for parent in reversed(parents):
+        n_coarse = int(parent.max()) + 1 if parent.size else 0
+        children = np.full((n_coarse + 1, 2), -1, dtype=np.int64)  # last row: a fake's children
+        by_parent = np.argsort(parent, kind="stable")
+        sorted_parent = parent[by_parent]
+        second = np.r_[False, sorted_parent[1:] == sorted_parent[:-1]]
+        children[sorted_parent[~second], 0] = by_parent[~second]
+        children[sorted_parent[second], 1] = by_parent[second]
+        orders.insert(0, children[orders[0]].reshape(-1))  # -1 picks the fake row
+    return orders
+
+
+# -- neighbourhoods --------------------------------------------------------------------------------
+def bfs_neighbourhoods(graph: scipy.sparse.csr_matrix, n_neighbours: int) -> np.ndarray:
+    """The first n_neighbours nodes of a breadth-first search from every node at once, the source excluded.
+
+    graph (m, m) symmetric csr. Returns (m, n_neighbours) int64 node indices, -1 padding where fewer nodes
+    are reachable. The order is that of a queue BFS whose adjacency lists are sorted by decreasing edge
+    weight, then index: a node found at hop k+1 ranks by the rank of the first hop-k node that reaches it,
+    then by the weight of that edge, then by its index."""
+    graph = graph.tocsr()
+    m = graph.shape[0]
+    out = np.full((m, n_neighbours), -1, dtype=np.int64)
+    if m == 0 or n_neighbours == 0:
+        return out
+    indptr = graph.indptr.astype(np.int64)
+    row_of_entry = np.repeat(np.arange(m, dtype=np.int64), np.diff(indptr))
+    # adjacency lists in visiting order: decreasing weight, then index; an entry's offset is its order
+    indices = graph.indices.astype(np.int64)[np.lexsort((graph.indices, -graph.data, row_of_entry))]
+    max_degree = int(np.diff(indptr).max()) if indices.size else 1
+    slots = (n_neighbours + 1) * max_degree  # distinct (parent rank, offset) orders within one source
+    count = np.zeros(m, dtype=np.int64)
+    # the frontier: (source, node, rank of node in the source's BFS order); the source itself has rank 0
+    f_src = np.arange(m, dtype=np.int64)
+    f_node = f_src.copy()
+    f_rank = np.zeros(m, dtype=np.int64)
+    while f_src.size:
+        degree = indptr[f_node + 1] - indptr[f_node]
+        rows = np.repeat(np.arange(f_src.size), degree)
+        offsets = np.arange(rows.size) - np.repeat(np.cumsum(degree) - degree, degree)
+        src, nbr = f_src[rows], indices[indptr[f_node][rows] + offsets]
+        visit = f_rank[rows] * max_degree + offsets  # BFS visiting order within the source
+        # a source still expanding has all it has reached in its row of out (fewer than n_neighbours)
+        new = (nbr != src) & (out[src] != nbr[:, None]).all(axis=1)
+        src, nbr, visit = src[new], nbr[new], visit[new]
+        if src.size == 0:
+            break
+        # first discovery of each (source, node) wins
+        by_pair = np.argsort((src * m + nbr) * slots + visit)
+        pair = (src * m + nbr)[by_pair]
+        first = by_pair[np.r_[True, pair[1:] != pair[:-1]]]
+        src, nbr, visit = src[first], nbr[first], visit[first]
+        order = np.argsort(src * slots + visit)  # unique: (parent rank, offset) names one node
+        src, nbr = src[order], nbr[order]
+        start = np.r_[0, np.flatnonzero(src[1:] != src[:-1]) + 1]
+        run = np.arange(src.size) - np.repeat(start, np.diff(np.r_[start, src.size]))
+        rank = count[src] + run  # 0-based slot among the source's neighbours
+        take = rank < n_neighbours
+        out[src[take], rank[take]] = nbr[take]
+        np.add.at(count, src[take], 1)
+        full = count[src] >= n_neighbours
+        f_src, f_node, f_rank = src[~full], nbr[~full], rank[~full] + 1
+    return out
+
+
+# -- the pyramid -----------------------------------------------------------------------------------
+@dataclass(eq=False)
+class Pyramid:
+    """Everything the network needs about one mesh's graph.
+
+    Attributes:
+        n_faces: F, the number of real faces.
+        levels: number of coarsening levels (even; stages = levels // 2).
+        perm: (h,) int64, the real face at each permuted position, -1 for a fake node.
+        inverse: (F,) int64, the permuted position of each real face.
+        neighbours: levels // 2 arrays, stage s: (h / 4**s, n) int64 positions in stage s's order, -1 padding.
+        graphs: the coarsened graphs (levels + 1 csr) and parents (levels arrays), or None when loaded
+            from arrays.
+    """
+
+    n_faces: int
+    levels: int
+    perm: np.ndarray
+    inverse: np.ndarray
+    neighbours: list[np.ndarray]
+    graphs: list | None = field(default=None, repr=False)
+    parents: list | None = field(default=None, repr=False)
+
+    @property
+    def h(self) -> int:
+        return int(self.perm.size)
+
+    @property
+    def n_stages(self) -> int:
+        return len(self.neighbours)
+
+    @property
+    def n_neighbours(self) -> int:
+        return int(self.neighbours[0].shape[1]) if self.neighbours else 0
+
+    @property
+    def fake_share(self) -> float:
+        """Fraction of the h nodes that are fake (wasted work for the network)."""
+        return 1.0 - self.n_faces / self.h
+
+    def permute(self, values):
+        """Per-face values (F, C) (or (F,)) to permuted order (h, C), zeros at fake nodes.
+
+        Accepts numpy arrays and torch tensors."""
+        if values.shape[0] != self.n_faces:
+            raise ValueError(f"expected per-face values of shape ({self.n_faces}, C), got {tuple(values.shape)}")
+        if hasattr(values, "new_zeros"):  # torch: no import here, the network's tensors bring it
+            import torch
+
+            padded = torch.cat([values, values.new_zeros((1,) + tuple(values.shape[1:]))])
+            return padded[torch.from_numpy(self.perm)]
+        values = np.asarray(values)
+        padded = np.concatenate([values, np.zeros((1,) + values.shape[1:], dtype=values.dtype)])
+        return padded[self.perm]  # -1 takes the zero row
+
+    def unpermute(self, values):
+        """Permuted values (h, C) (or (h,)) back to per-face order (F, C); fake rows are dropped."""
+        if values.shape[0] != self.h:
+            raise ValueError(f"expected permuted values of shape ({self.h}, C), got {tuple(values.shape)}")
+        if hasattr(values, "new_zeros"):
+            import torch
+
+            return values[torch.from_numpy(self.inverse)]
+        return np.asarray(values)[self.inverse]
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        arrays = {
+            "header": np.array([PYRAMID_VERSION, self.n_faces, self.levels], dtype=np.int64),
+            "perm": self.perm,
+            "inverse": self.inverse,
+        }
+        for s, nb in enumerate(self.neighbours):
+            arrays[f"neighbours_{s}"] = nb
+        return arrays
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> "Pyramid":
+        """Rebuild from `to_arrays` output, checking that everything fits; raises PyramidError otherwise."""
+        try:
+            header = np.asarray(arrays["header"], dtype=np.int64)
+            version, n_faces, levels = (int(x) for x in header)
+            perm = np.asarray(arrays["perm"])
+            inverse = np.asarray(arrays["inverse"])
+            neighbours = [np.asarray(arrays[f"neighbours_{s}"]) for s in range(levels // 2)]
+        except (KeyError, ValueError, TypeError) as exc:
+            raise PyramidError(f"stored pyramid arrays are incomplete ({exc})") from None
+        if version != PYRAMID_VERSION:
+            raise PyramidError(f"stored pyramid has version {version}, expected {PYRAMID_VERSION}")
+        pyramid = cls(n_faces=n_faces, levels=levels, perm=perm, inverse=inverse, neighbours=neighbours)
+        validate(pyramid)
+        return pyramid
+
+
+def validate(pyramid: Pyramid) -> None:
+    """Raise PyramidError unless perm, inverse and neighbours are consistent."""
+    f, levels, perm, inverse = pyramid.n_faces, pyramid.levels, pyramid.perm, pyramid.inverse
+    if levels < 2 or levels % 2:
+        raise PyramidError(f"levels must be even and >= 2, got {levels}")
+    for name, arr in (("perm", perm), ("inverse", inverse)):
+        if arr.ndim != 1 or not np.issubdtype(arr.dtype, np.integer):
+            raise PyramidError(f"{name} must be a 1D integer array, got {arr.dtype} {arr.shape}")
+    h = perm.size
+    if h == 0 or h % (2**levels) or inverse.shape != (f,):
+        raise PyramidError(f"perm (h,) with h a multiple of 2**{levels} and inverse ({f},) expected, "
+                           f"got {perm.shape} and {inverse.shape}")
+    if perm.min() < -1 or perm.max() >= f or np.count_nonzero(perm >= 0) != f:
+        raise PyramidError(f"perm must hold each of the {f} faces once and -1 for fakes")
+    if inverse.min() < 0 or inverse.max() >= h or not np.array_equal(perm[inverse], np.arange(f)):
+        raise PyramidError("inverse does not invert perm")
+    if len(pyramid.neighbours) != levels // 2:
+        raise PyramidError(f"expected {levels // 2} neighbour arrays, got {len(pyramid.neighbours)}")
+    n = pyramid.neighbours[0].shape[1] if pyramid.neighbours[0].ndim == 2 else -1
+    for s, nb in enumerate(pyramid.neighbours):
+        h_s = h // 4**s
+        if nb.shape != (h_s, n) or not np.issubdtype(nb.dtype, np.integer):
+            raise PyramidError(f"neighbours[{s}] must be an integer array of shape ({h_s}, {n}), got {nb.shape}")
+        if nb.size and (nb.min() < -1 or nb.max() >= h_s):
+            raise PyramidError(f"neighbours[{s}] indexes outside [-1, {h_s})")
+
+
+def build_pyramid(mesh, levels: int = DEFAULT_LEVELS, n_neighbours: int = DEFAULT_N_NEIGHBOURS,
+                  seed: int = 0) -> Pyramid:
+    """The pyramid of a mesh: face graph, coarsening, permutation, neighbourhoods (see the module doc).
+
+    levels: even, >= 2 (the network pools levels // 2 times by 4). Works for any face count (h is then
+    n_coarsest * 2**levels, mostly fakes for tiny meshes), several components (the coarsest level keeps
+    one node or more per component), non-manifold edges and isolated faces."""
+    if int(levels) != levels or levels < 2 or levels % 2:
+        raise PyramidError(f"levels must be an even integer >= 2, got {levels}")
+    if int(n_neighbours) != n_neighbours or n_neighbours < 1:
+        raise PyramidError(f"n_neighbours must be a positive integer, got {n_neighbours}")
+    levels, n_neighbours = int(levels), int(n_neighbours)
+    graphs, parents = coarsen(face_graph(mesh), levels, seed)
+    orders = balanced_orders(parents, graphs[-1].shape[0])
+    perm = orders[0]
+    inverse = np.empty(mesh.n_faces, dtype=np.int64)
+    real = np.flatnonzero(perm >= 0)
+    inverse[perm[real]] = real
+    neighbours = []
+    for s in range(levels // 2):
+        order = orders[2 * s]
+        position = np.empty(graphs[2 * s].shape[0] + 1, dtype=np.int64)
+        position[-1] = -1  # padding and fakes map to -1
+        real = np.flatnonzero(order >= 0)
+        position[order[real]] = real
+        nodes = bfs_neighbourhoods(graphs[2 * s], n_neighbours)  # (n_2s, n) level node ids
+        stage = np.full((order.size, n_neighbours), -1, dtype=np.int64)
+        stage[real] = position[nodes[order[real]]]
+        neighbours.append(stage)
+    return Pyramid(n_faces=mesh.n_faces, levels=levels, perm=perm, inverse=inverse, neighbours=neighbours,
+                   graphs=graphs, parents=parents)
+
+
+def mesh_pyramid(mesh, levels: int = DEFAULT_LEVELS, n_neighbours: int = DEFAULT_N_NEIGHBOURS, seed: int = 0,
+                 use_cache: bool = True) -> Pyramid:
+    """`build_pyramid` through the disk cache (kind "pyramid"); what the cache returns is validated and
+    recomputed when it does not fit. Pyramids from the cache have graphs = parents = None."""
+    key = cache.make_key(mesh.content_hash, int(levels), int(n_neighbours), int(seed), PYRAMID_VERSION)
+    if use_cache:
+        stored = cache.load("pyramid", key)
+        if stored is not None:
+            try:
+                pyramid = Pyramid.from_arrays(stored)
+                if (pyramid.n_faces == mesh.n_faces and pyramid.levels == levels
+                        and pyramid.n_neighbours == n_neighbours):
+                    return pyramid
+            except PyramidError:
+                pass
+    pyramid = build_pyramid(mesh, levels=levels, n_neighbours=n_neighbours, seed=seed)
+    if use_cache:
+        cache.save("pyramid", key, pyramid.to_arrays())
+    return pyramid
