@@ -1,0 +1,390 @@
+"""Multi-label graph-cut refinement of per-face label probabilities (thesis section 5).
+
+The refined labelling ``l (F,)`` minimises a Potts energy over the face-adjacency graph::
+
+    E(l) = sum_p U[p, l_p]  +  smoothness * sum_(p,q) c_pq [l_p != l_q]
+
+Data term (per face p, label k)::
+
+    U[p, k] = -log(max(prob[p, k], PROBABILITY_FLOOR)) * area_p / unit_area
+
+``PROBABILITY_FLOOR = 1e-6`` bounds the cost of a label the network rules out at 13.8 nats, so a face can
+still be overruled by a strong boundary argument and a zero probability never gives an infinite capacity.
+The data term is weighted by face area (degenerate faces get a floor of 1e-3 of the mean area, so that the
+arg-max stays the unique minimum at smoothness 0): with a plain per-face sum a region's data term would
+grow with its face count, i.e. 4x under one subdivision, while its boundary length stays the same, and one
+smoothness value would mean different things on a 3k and a 50k-face mesh.
+
+Smoothness term (per adjacency pair, `smoothness_costs`)::
+
+    c_pq = -log((theta'_pq / pi + ANGLE_EPS) / (1 + ANGLE_EPS)) * e_pq / unit_length
+    theta'_pq = theta_pq * (CONVEX_SCALE if the crease is convex else 1)
+
+with ``theta_pq = Mesh.face_adjacency_angle`` the angle between the two normals (0 on a flat surface, pi on
+a knife edge) and ``e_pq`` the shared edge's length. Cutting a flat region costs ``-log(eps / (1 + eps))``
+(4.6 nats per unit length for eps = 0.01), cutting a sharp concave crease almost nothing; convex creases are
+made dearer than concave ones of the same angle (parts meet in valleys: the minima rule used by Shapira et
+al. and Kalogerakis et al. 2010). ``c_pq >= 0`` and the Potts form ``c_pq [l_p != l_q]`` is a metric on the
+labels, so both alpha-beta swap and alpha-expansion moves are exact binary min-cuts.
+
+Why not the thesis's formula: section 5 writes ``-log(theta_uv / pi) e_uv`` with ``theta_uv`` "the
+dihedral angle in degrees". The dihedral angle is pi on a flat surface, so that cost is lowest (``-log(180
+/ pi) < 0``, negative, not a valid cut weight) where the surface is flat and highest at creases: the wrong
+way round, and in degrees it is negative almost everywhere. The reference code also scaled the whole
+smoothness term by 0.001 against the data term, which makes the refinement a near no-op, consistent with
+the thesis's "< 0.1 point" result. Here theta is the normal angle (0 = flat), in radians, and the weight is
+chosen by cross-validation (bench/bench_graphcut.py, BENCHMARKS.md).
+
+Units, so that ``smoothness`` means the same at any resolution: lengths are measured in
+``unit_length = sqrt(total_area / REFERENCE_FACES)`` and areas in ``unit_area = total_area /
+REFERENCE_FACES`` (REFERENCE_FACES = 10,000). Both terms are then independent of the triangulation (a
+region's data term is its area, a boundary's cost its length) and of the mesh's scale; on a 10,000-face
+mesh of even triangles one face weighs about 1 and one edge about 1.5. Cleaning a round blob of radius r
+(in unit lengths) whose data terms are worse by dD nats per unit area pays off when smoothness * c * 2 pi
+r < pi r^2 dD, i.e. smoothness sets the size of the smallest island that survives, the same on every mesh.
+
+Labels considered: a label is left out of the moves when its probability is below ``SKIP_PROBABILITY``
+(1e-3) on every face. Such a label is never the arg-max (that is >= 1/L), starts on no face, and would cost
+at least -log(1e-3) = 6.9 nats per unit area wherever it went, against at most log(L) for the arg-max, with
+no neighbour of that label to save boundary against: a move to it cannot lower the energy in practice,
+and skipping it removes L-1 swap moves per sweep.
+
+Entry points: `smoothness_costs`, `unary_costs`, `energy`, `alpha_beta_swap` (figure 26),
+`alpha_expansion`, `Refiner` (precomputes once; ``.refine(smoothness)`` for the viewer's slider), `refine`,
+`choose_smoothness` (cross-validation over labelled shapes).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+PROBABILITY_FLOOR = 1e-6
+ANGLE_EPS = 0.01
+CONVEX_SCALE = 0.5
+REFERENCE_FACES = 10_000
+SKIP_PROBABILITY = 1e-3
+DEFAULT_SMOOTHNESS = 1.0
+DEFAULT_METHOD = "swap"
+METHODS = ("swap", "expansion")
+MAX_SWEEPS = 100
+_RELATIVE_TOLERANCE = 1e-12  # a move must lower the energy by more than rounding
+
+
+class GraphCutError(ValueError):
+    """The one error of this module: inputs of the wrong shape or with invalid values."""
+
+
+# -- energy terms ------------------------------------------------------------------------------
+def _units(mesh) -> tuple[float, float]:
+    total = float(mesh.total_area)
+    if not np.isfinite(total) or total <= 0:
+        raise GraphCutError(f"{mesh.path or '<array mesh>'}: the mesh has zero area; cannot weigh a graph cut")
+    unit_area = total / REFERENCE_FACES
+    return unit_area, float(np.sqrt(unit_area))
+
+
+def smoothness_costs(mesh, angle_eps: float = ANGLE_EPS, convex_scale: float = CONVEX_SCALE) -> np.ndarray:
+    """Cost of cutting each face-adjacency pair: (A,) float64, >= 0, aligned with ``mesh.face_adjacency``.
+
+    ``c = -log((theta' / pi + angle_eps) / (1 + angle_eps)) * edge_length / unit_length`` with theta' the
+    normal angle, scaled by ``convex_scale`` on convex creases (so convex creases cost more to cut than
+    concave ones); see the module docstring for the units."""
+    if not angle_eps > 0:
+        raise GraphCutError(f"angle_eps must be > 0, got {angle_eps}")
+    if not 0 <= convex_scale <= 1:
+        raise GraphCutError(f"convex_scale must be in [0, 1], got {convex_scale}")
+    _, unit_length = _units(mesh)
+    theta = np.asarray(mesh.face_adjacency_angle, dtype=np.float64)
+    theta = np.where(mesh.face_adjacency_convex, theta * convex_scale, theta)
+    angle_cost = -np.log((theta / np.pi + angle_eps) / (1.0 + angle_eps))
+    return np.maximum(angle_cost, 0.0) * (mesh.face_adjacency_edge_length / unit_length)
+
+
+def unary_costs(mesh, probabilities) -> np.ndarray:
+    """Data term U (F, L) float64 from probabilities (F, L): ``-log(max(p, 1e-6)) * area / unit_area``."""
+    probabilities = _check_probabilities(probabilities, mesh.n_faces)
+    unit_area, _ = _units(mesh)
+    areas = mesh.face_areas
+    weight = np.maximum(areas, 1e-3 * areas.mean()) / unit_area
+    return -np.log(np.maximum(probabilities, PROBABILITY_FLOOR)) * weight[:, None]
+
+
+def energy(unary, pairs, costs, smoothness: float, labels) -> float:
+    """E(labels) for unary (F, L), pairs (A, 2), costs (A,), labels (F,)."""
+    unary, pairs, costs = _check_problem(unary, pairs, costs)
+    labels = _check_labels(labels, unary.shape)
+    return _energy(unary, pairs, costs * float(smoothness), labels)
+
+
+def _energy(unary, pairs, weights, labels) -> float:
+    data = unary[np.arange(unary.shape[0]), labels].sum()
+    cut = labels[pairs[:, 0]] != labels[pairs[:, 1]]
+    return float(data + weights[cut].sum())
+
+
+# -- validation --------------------------------------------------------------------------------
+def _check_probabilities(probabilities, n_faces: int) -> np.ndarray:
+    probabilities = np.asarray(probabilities, dtype=np.float64)
+    if probabilities.ndim != 2 or probabilities.shape[0] != n_faces or probabilities.shape[1] < 1:
+        raise GraphCutError(f"probabilities must be (F, L) with F = {n_faces}, got shape {probabilities.shape}")
+    if not np.all(np.isfinite(probabilities)) or probabilities.min() < 0:
+        raise GraphCutError("probabilities must be finite and non-negative")
+    return probabilities
+
+
+def _check_problem(unary, pairs, costs):
+    unary = np.asarray(unary, dtype=np.float64)
+    if unary.ndim != 2 or unary.shape[1] < 1:
+        raise GraphCutError(f"unary must be (F, L), got shape {unary.shape}")
+    if not np.all(np.isfinite(unary)):
+        raise GraphCutError("unary costs must be finite")
+    pairs = np.asarray(pairs)
+    if pairs.size == 0:
+        pairs = pairs.reshape(0, 2).astype(np.int64)
+    if pairs.ndim != 2 or pairs.shape[1] != 2 or not np.issubdtype(pairs.dtype, np.integer):
+        raise GraphCutError(f"pairs must be (A, 2) integers, got shape {pairs.shape}")
+    pairs = pairs.astype(np.int64)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= unary.shape[0]):
+        raise GraphCutError(f"pairs must index faces 0..{unary.shape[0] - 1}")
+    costs = np.asarray(costs, dtype=np.float64)
+    if costs.shape != (pairs.shape[0],):
+        raise GraphCutError(f"costs must be (A,) with A = {pairs.shape[0]}, got shape {costs.shape}")
+    if not np.all(np.isfinite(costs)) or (costs.size and costs.min() < 0):
+        raise GraphCutError("costs must be finite and non-negative")
+    return unary, pairs, costs
+
+
+def _check_labels(labels, unary_shape) -> np.ndarray:
+    labels = np.asarray(labels)
+    if labels.shape != (unary_shape[0],) or not np.issubdtype(labels.dtype, np.integer):
+        raise GraphCutError(f"labels must be (F,) integers with F = {unary_shape[0]}, got shape {labels.shape}")
+    if labels.size and (labels.min() < 0 or labels.max() >= unary_shape[1]):
+        raise GraphCutError(f"labels must be in 0..{unary_shape[1] - 1}")
+    return labels.astype(np.int64)
+
+
+def _start(unary, pairs, costs, smoothness, init, labels):
+    unary, pairs, costs = _check_problem(unary, pairs, costs)
+    smoothness = float(smoothness)
+    if not np.isfinite(smoothness) or smoothness < 0:
+        raise GraphCutError(f"smoothness must be finite and >= 0, got {smoothness}")
+    current = unary.argmin(axis=1) if init is None else _check_labels(init, unary.shape).copy()
+    if labels is None:
+        candidates = np.arange(unary.shape[1])
+    else:
+        candidates = np.unique(np.asarray(labels, dtype=np.int64))
+        if candidates.size and (candidates.min() < 0 or candidates.max() >= unary.shape[1]):
+            raise GraphCutError(f"labels to consider must be in 0..{unary.shape[1] - 1}")
+        candidates = np.union1d(candidates, np.unique(current))  # the labels in use are always movable
+    return unary, pairs, costs * smoothness, current, candidates
+
+
+# -- moves -------------------------------------------------------------------------------------
+def _min_cut(n_nodes, sink_cost_minus_source_cost, edge_i, edge_j, edge_w):
+    """Binary labelling x (n,) bool minimising sum_i d_i x_i + sum_e w_e [x_i != x_j] (w >= 0)."""
+    import maxflow  # imported here: only the cut needs it
+
+    graph = maxflow.Graph[float](n_nodes, edge_i.size)
+    ids = np.asarray(graph.add_nodes(n_nodes))
+    d = sink_cost_minus_source_cost
+    # a node on the sink side cuts its source edge: the source capacity is the cost of x = 1
+    graph.add_grid_tedges(ids, np.maximum(d, 0.0), np.maximum(-d, 0.0))
+    if edge_i.size:
+        graph.add_edges(edge_i, edge_j, edge_w, edge_w)
+    graph.maxflow()
+    return graph.get_grid_segments(ids)
+
+
+def alpha_beta_swap(unary, pairs, costs, smoothness: float, init=None, labels=None, max_sweeps: int = MAX_SWEEPS):
+    """Alpha-beta swap (Boykov, Veksler & Zabih 2001; thesis figure 26) for the Potts energy.
+
+    Args:
+        unary: (F, L) data costs.  pairs: (A, 2) face pairs.  costs: (A,) cut costs, >= 0.
+        smoothness: lambda >= 0, multiplies ``costs``.
+        init: (F,) starting labelling; the arg-min of ``unary`` when None.
+        labels: label ids the moves may use (the labels of ``init`` are always included); all when None.
+    Returns:
+        labels (F,) int64, a swap-local minimum (no single alpha-beta swap lowers E) unless max_sweeps ran
+        out; energies: list of E after each sweep, the first entry being E(init), non-increasing.
+
+    Each move (alpha, beta) cuts only the faces labelled alpha or beta: for the Potts model the edges to
+    faces outside the pair cost the same whichever of the two labels a face takes, so they drop out.
+    """
+    unary, pairs, weights, current, candidates = _start(unary, pairs, costs, smoothness, init, labels)
+    energies = [_energy(unary, pairs, weights, current)]
+    a, b = pairs[:, 0], pairs[:, 1]
+    local = np.empty(unary.shape[0], dtype=np.int64)
+    for _ in range(max_sweeps):
+        improved = False
+        present = np.zeros(unary.shape[1], dtype=bool)
+        present[np.unique(current)] = True
+        for i, alpha in enumerate(candidates):
+            for beta in candidates[i + 1:]:
+                if not (present[alpha] or present[beta]):
+                    continue
+                in_pair = (current == alpha) | (current == beta)
+                nodes = np.flatnonzero(in_pair)
+                inside = in_pair[a] & in_pair[b]
+                ea, eb, ew = a[inside], b[inside], weights[inside]
+                local[nodes] = np.arange(nodes.size)
+                d = unary[nodes, beta] - unary[nodes, alpha]
+                is_beta = _min_cut(nodes.size, d, local[ea], local[eb], ew)
+                old = current[nodes] == beta
+                if np.array_equal(is_beta, old):
+                    continue
+                old_e = d[old].sum() + ew[old[local[ea]] != old[local[eb]]].sum()
+                new_e = d[is_beta].sum() + ew[is_beta[local[ea]] != is_beta[local[eb]]].sum()
+                if new_e < old_e - _RELATIVE_TOLERANCE * (abs(energies[-1]) + 1.0):
+                    current[nodes] = np.where(is_beta, beta, alpha)
+                    present[alpha] = present[beta] = False
+                    present[np.unique(current[nodes])] = True
+                    improved = True
+        energies.append(_energy(unary, pairs, weights, current))
+        if not improved:
+            energies.pop()  # a sweep with no move repeats the last energy
+            break
+    return current, energies
+
+
+def alpha_expansion(unary, pairs, costs, smoothness: float, init=None, labels=None, max_sweeps: int = MAX_SWEEPS):
+    """Alpha-expansion (Boykov, Veksler & Zabih 2001) for the Potts energy; same arguments and returns as
+    `alpha_beta_swap`. The result is an expansion-local minimum (within a factor 2 of the optimum for
+    Potts). Each move lets every face not labelled alpha keep its label or take alpha; for a metric the
+    binary problem is submodular: for two such faces p, q with w = smoothness * c_pq,
+    E(keep, keep) = w [l_p != l_q], E(keep, alpha) = E(alpha, keep) = w, E(alpha, alpha) = 0, which is
+    -E(keep, keep)/2 on each face plus w - E(keep, keep)/2 >= 0 on the edge."""
+    unary, pairs, weights, current, candidates = _start(unary, pairs, costs, smoothness, init, labels)
+    energies = [_energy(unary, pairs, weights, current)]
+    a, b = pairs[:, 0], pairs[:, 1]
+    n = unary.shape[0]
+    local = np.empty(n, dtype=np.int64)
+    stale = set()  # labels whose expansion found nothing since the last change
+    for _ in range(max_sweeps):
+        improved = False
+        for alpha in candidates:
+            if alpha in stale:
+                continue
+            movable = current != alpha
+            nodes = np.flatnonzero(movable)
+            if nodes.size == 0:
+                stale.add(alpha)
+                continue
+            local[nodes] = np.arange(nodes.size)
+            d = unary[nodes, alpha] - unary[nodes, current[nodes]]
+            both = movable[a] & movable[b]
+            ea, eb, ew = a[both], b[both], weights[both]
+            keep_cost = ew * (current[ea] != current[eb])
+            np.add.at(d, local[ea], -0.5 * keep_cost)
+            np.add.at(d, local[eb], -0.5 * keep_cost)
+            one = movable[a] != movable[b]  # the other face is alpha already
+            lone = np.where(movable[a[one]], a[one], b[one])
+            np.add.at(d, local[lone], -weights[one])
+            to_alpha = _min_cut(nodes.size, d, local[ea], local[eb], ew - 0.5 * keep_cost)
+            if not to_alpha.any():
+                stale.add(alpha)
+                continue
+            proposal = current.copy()
+            proposal[nodes[to_alpha]] = alpha
+            new_e = _energy(unary, pairs, weights, proposal)
+            old_e = _energy(unary, pairs, weights, current)
+            if new_e < old_e - _RELATIVE_TOLERANCE * (abs(old_e) + 1.0):
+                current = proposal
+                stale = {alpha}
+                improved = True
+            else:
+                stale.add(alpha)
+        energies.append(_energy(unary, pairs, weights, current))
+        if not improved:
+            energies.pop()
+            break
+    return current, energies
+
+
+_SOLVERS = {"swap": alpha_beta_swap, "expansion": alpha_expansion}
+
+
+# -- the refinement used by the pipeline and the viewer ----------------------------------------
+class Refiner:
+    """Precomputed graph cut for one mesh and one prediction; ``refine(smoothness)`` re-runs only the cut.
+
+    Args:
+        mesh: the `Mesh`.  probabilities: (F, L) per-face label probabilities (rows need not sum to 1).
+        method: "swap" or "expansion".  angle_eps, convex_scale: see `smoothness_costs`.
+    Attributes:
+        predicted: (F,) int64 arg-max labelling.  considered: label ids the moves use (see SKIP_PROBABILITY).
+        energies: the energy history of the last `refine`.  seconds: its wall time.
+    """
+
+    def __init__(self, mesh, probabilities, method: str = DEFAULT_METHOD, angle_eps: float = ANGLE_EPS,
+                 convex_scale: float = CONVEX_SCALE):
+        if method not in METHODS:
+            raise GraphCutError(f"method must be one of {METHODS}, got {method!r}")
+        probabilities = _check_probabilities(probabilities, mesh.n_faces)
+        self.method = method
+        self.n_labels = probabilities.shape[1]
+        self.predicted = probabilities.argmax(axis=1).astype(np.int64)
+        keep = probabilities.max(axis=0) >= SKIP_PROBABILITY
+        keep[self.predicted] = True
+        self.considered = np.flatnonzero(keep)
+        self._unary = unary_costs(mesh, probabilities[:, self.considered])
+        self._pairs = np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
+        self._costs = smoothness_costs(mesh, angle_eps, convex_scale)
+        to_column = np.full(self.n_labels, -1, dtype=np.int64)
+        to_column[self.considered] = np.arange(self.considered.size)
+        self._start = to_column[self.predicted]
+        self._last = self._start
+        self.energies: list[float] = []
+        self.seconds = 0.0
+
+    @property
+    def n_faces(self) -> int:
+        return int(self._start.size)
+
+    def refine(self, smoothness: float, warm_start: bool = False) -> np.ndarray:
+        """Refined labels (F,) int64 in the probabilities' label ids. Starts from the arg-max, so one
+        smoothness always gives one answer; ``warm_start=True`` starts from the previous result instead
+        (a slider's next value is usually close), which may settle in a different local minimum."""
+        started = time.perf_counter()
+        if float(smoothness) == 0.0:
+            self._last, self.energies = self._start, []
+        else:
+            init = self._last if warm_start else self._start
+            self._last, self.energies = _SOLVERS[self.method](self._unary, self._pairs, self._costs, smoothness, init)
+        self.seconds = time.perf_counter() - started
+        return self.considered[self._last]
+
+
+def refine(mesh, probabilities, smoothness: float = DEFAULT_SMOOTHNESS, method: str = DEFAULT_METHOD) -> np.ndarray:
+    """Refined labels (F,) int64 for probabilities (F, L) on ``mesh``; smoothness 0 gives the arg-max."""
+    return Refiner(mesh, probabilities, method=method).refine(smoothness)
+
+
+def area_accuracy(mesh, predicted, truth) -> float:
+    """Fraction of the surface area (faces with truth >= 0) whose predicted label equals ``truth`` (F,)."""
+    predicted, truth = np.asarray(predicted), np.asarray(truth)
+    if predicted.shape != (mesh.n_faces,) or truth.shape != (mesh.n_faces,):
+        raise GraphCutError(f"predicted and truth must be (F,) with F = {mesh.n_faces}")
+    area = mesh.face_areas * (truth >= 0)
+    return float(area[predicted == truth].sum() / max(area.sum(), 1e-300))
+
+
+def choose_smoothness(meshes, probabilities, labels, grid, method: str = DEFAULT_METHOD):
+    """Pick the smoothness in ``grid`` with the best mean area-weighted accuracy over labelled shapes.
+
+    Args:
+        meshes: list of `Mesh`.  probabilities: list of (F_i, L) arrays.  labels: list of (F_i,) truth.
+        grid: smoothness values to try (0 = the arg-max, included for reference when listed).
+    Returns:
+        (best smoothness, accuracy (S, G) per shape and grid value). Ties go to the first in ``grid``.
+    """
+    if not (len(meshes) == len(probabilities) == len(labels)) or not meshes:
+        raise GraphCutError("meshes, probabilities and labels must be non-empty lists of the same length")
+    grid = np.asarray(grid, dtype=np.float64)
+    accuracy = np.zeros((len(meshes), grid.size))
+    for i, (mesh, prob, truth) in enumerate(zip(meshes, probabilities, labels)):
+        refiner = Refiner(mesh, prob, method=method)
+        for j, value in enumerate(grid):
+            accuracy[i, j] = area_accuracy(mesh, refiner.refine(value), truth)
+    mean = accuracy.mean(axis=0)
+    return float(grid[int(np.flatnonzero(mean >= mean.max() - 1e-12)[0])]), accuracy
