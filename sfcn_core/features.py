@@ -1,0 +1,335 @@
+"""Per-face geometric features (thesis section 4): AGD, shape context and spin image, 95 channels.
+
+Channel order (`CHANNEL_NAMES`): ``agd`` (1), ``shape_context[0..29]`` (5 x 6, row-major: log-distance bin
+r, then angle bin a, channel ``r * 6 + a``), ``spin_image[0..63]`` (8 x 8, row-major: beta row i, alpha column
+j, channel ``i * 8 + j``). Every histogram sums to 1.
+
+Definitions, tied to the thesis and what this implementation chose:
+
+* Geodesic distance (4.1): shortest paths on the vertex graph with edge lengths (`Mesh.vertex_graph`), by
+  `scipy.sparse.csgraph.dijkstra`. The graph is symmetric, so Dijkstra from T *target* vertices gives a
+  (T, V) matrix of every vertex's distance to each target. A face's distance to a target is the mean of its 3
+  vertices' distances, as the thesis approximates the face AGD from its 3 vertices.
+* Targets. Exact mode (``n_targets=None``): every vertex that belongs to a triangle. Scalable mode (the
+  default, ``n_targets=DEFAULT_N_TARGETS``): T targets by geodesic farthest-point sampling, starting from a
+  seeded vertex index; the Dijkstra run from each pick is the distance row it needs, so sampling costs
+  nothing extra and the total is O(T (V log V) + F T) instead of O(V^2 log V + F V). The picks depend only on
+  distances, so they are invariant to rotation, translation and uniform scale.
+* Weights. Each target stands for part of the surface: in exact mode a vertex weighs its vertex area (a third
+  of its triangles' area); a farthest-point target weighs the vertex area of its geodesic Voronoi cell (the
+  vertices nearer to it than to any other target). So "the distribution of all other vertices" is an
+  area-weighted distribution: sampled mode estimates the same quantity as exact mode, and a remeshed or
+  subdivided copy gives nearly the same features (the thesis asks for invariance to subdivision and
+  simplification), where a vertex count would follow the triangulation's density. A component whose area is
+  zero falls back to equal weights.
+* AGD (4.1): per vertex, the weighted mean distance to the targets; per face the mean of its 3 vertices;
+  then mapped to [0, 1] per mesh by (a - min) / (max - min) (0 everywhere when constant).
+* Shape context (4.2): 5 logarithmic bins of r = geodesic distance / the mesh's mean geodesic distance (the
+  area-weighted mean of the vertex AGD; Belongie et al.'s normalisation by the mean distance), edges
+  logspace(1/8, 2) as in their paper, r below 1/8 in the first bin and above 2 in the last; x 6 uniform bins
+  of the angle in [0, pi] between the face normal and the Euclidean direction from the face centroid to the
+  target (a target at the centroid counts as pi/2).
+* Spin image (4.3): oriented point = face centroid p and face normal n; beta = n . (x - p), alpha =
+  sqrt(|x - p|^2 - beta^2). The thesis replaces the fixed bin size by 8 uniform bins per axis; the axes
+  span their full possible range on the mesh: with R the largest distance of a vertex from the area-weighted
+  surface centroid, |x - p| <= 2R, so alpha in [0, 2R] and beta in [-2R, 2R], 8 bins each (nothing is ever
+  clipped, and R is invariant to rotation, translation, scale and subdivision). Row i = 0 is the highest
+  beta, as in the thesis's i = (W/2 - beta) / b; column j = 0 the smallest alpha.
+* Several components, boundaries, unreachable vertices: distances only count within a face's own
+  (vertex-connected) component; targets that Dijkstra cannot reach (inf) are left out of the face's
+  histograms and AGD. Farthest-point sampling picks unreached vertices first, so every component gets at least
+  one target (T is raised to the number of components where needed) and every output is finite. Boundaries
+  need no rule: paths simply go around holes. Vertices in no triangle are ignored.
+
+Histograms are accumulated with `np.bincount` over (face, bin) flat indices, over chunks of faces and of
+targets, so memory stays bounded (about `_CHUNK_ELEMENTS` face-target pairs at a time); exact mode keeps the
+whole (V, V) distance matrix only while it fits in `_EXACT_KEEP_BYTES`, else computes it twice in chunks.
+
+`mesh_features` is the cached entry point every caller uses (`sfcn_core.cache`, kind "features").
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse.csgraph
+
+from . import cache
+from .mesh import Mesh
+
+FEATURE_VERSION = 1  # bump when any definition below changes: it is part of the cache key
+N_SC_DIST, N_SC_ANGLE = 5, 6
+N_SPIN = 8
+N_CHANNELS = 1 + N_SC_DIST * N_SC_ANGLE + N_SPIN * N_SPIN  # 95
+CHANNEL_NAMES = (
+    ("agd",)
+    + tuple(f"shape_context[{k}]" for k in range(N_SC_DIST * N_SC_ANGLE))
+    + tuple(f"spin_image[{k}]" for k in range(N_SPIN * N_SPIN))
+)
+SC_SLICE = slice(1, 1 + N_SC_DIST * N_SC_ANGLE)
+SPIN_SLICE = slice(SC_SLICE.stop, N_CHANNELS)
+SC_R_MIN, SC_R_MAX = 1.0 / 8.0, 2.0  # shape-context log bins, in units of the mean geodesic distance
+
+DEFAULT_N_TARGETS = 256
+_CHUNK_ELEMENTS = 1 << 21  # face-target pairs per vectorised step (about 16 MB per float64 temporary)
+_EXACT_KEEP_BYTES = 512 << 20  # exact mode keeps the full distance matrix below this size
+_SOURCE_CHUNK_BYTES = 64 << 20  # exact mode: Dijkstra rows per call
+
+
+@dataclass(frozen=True)
+class FeatureSettings:
+    """How features are computed. ``n_targets=None`` is exact mode (every vertex is a target)."""
+
+    n_targets: int | None = DEFAULT_N_TARGETS
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.n_targets is not None and int(self.n_targets) < 1:
+            raise ValueError(f"n_targets must be None (exact) or >= 1, got {self.n_targets}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "FeatureSettings":
+        return cls(**{f.name: data[f.name] for f in dataclasses.fields(cls) if f.name in data})
+
+
+# -- targets ------------------------------------------------------------------------------------
+def vertex_areas(mesh: Mesh) -> np.ndarray:
+    """(V,) a third of the area of each vertex's triangles (0 for vertices in no triangle)."""
+    return np.bincount(mesh.faces.reshape(-1), np.repeat(mesh.face_areas / 3.0, 3), minlength=mesh.n_vertices)
+
+
+def _vertex_weights(mesh: Mesh, used: np.ndarray) -> np.ndarray:
+    """(V,) vertex areas, with equal weights inside any component of zero area; 0 where unused."""
+    area = vertex_areas(mesh)
+    n_comp, comp = scipy.sparse.csgraph.connected_components(mesh.vertex_graph, directed=False)
+    comp_area = np.bincount(comp, area, minlength=n_comp)
+    flat = used & (comp_area[comp] <= 0)
+    weights = np.where(used, area, 0.0)
+    weights[flat] = 1.0 if not (weights > 0).any() else weights[weights > 0].min()
+    return weights
+
+
+def farthest_point_targets(mesh: Mesh, n_targets: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Geodesic farthest-point sampling of target vertices.
+
+    Returns ``targets  # (T,) int64`` and ``distances  # (T, V) float32`` (Dijkstra from each target; inf
+    where unreachable). The first target is a seeded random used vertex; then each pick is the vertex
+    farthest from all picks so far, an unreached component first. T = min(max(n_targets, components), used
+    vertices)."""
+    graph = mesh.vertex_graph
+    used = np.zeros(mesh.n_vertices, bool)
+    used[mesh.faces.reshape(-1)] = True
+    n_used = int(used.sum())
+    n_comp = scipy.sparse.csgraph.connected_components(graph, directed=False)[0] - (mesh.n_vertices - n_used)
+    n = min(max(int(n_targets), n_comp), n_used)
+    nearest = np.full(mesh.n_vertices, np.inf)
+    nearest[~used] = -1.0  # never picked
+    start = np.random.default_rng(seed).choice(np.flatnonzero(used))
+    targets = np.empty(n, np.int64)
+    rows = np.empty((n, mesh.n_vertices), np.float32)
+    pick = int(start)
+    for k in range(n):
+        targets[k] = pick
+        d = scipy.sparse.csgraph.dijkstra(graph, directed=True, indices=pick)  # graph is symmetric
+        rows[k] = d
+        np.minimum(nearest, d, out=nearest, where=used)
+        pick = int(np.argmax(nearest))
+    return targets, rows
+
+
+def _voronoi_weights(distances: np.ndarray, vertex_weight: np.ndarray) -> np.ndarray:
+    """(T,) the weight of the vertices nearest to each target; distances (T, V)."""
+    reached = np.isfinite(distances).any(axis=0) & (vertex_weight > 0)
+    nearest = np.argmin(distances[:, reached], axis=0)
+    return np.bincount(nearest, vertex_weight[reached], minlength=distances.shape[0])
+
+
+# -- distance providers -----------------------------------------------------------------------
+class _Distances:
+    """Rows of target-to-vertex distances in chunks: ``chunks()`` yields (target slice, (Tc, V) float32)."""
+
+    def __init__(self, mesh: Mesh, settings: FeatureSettings, used: np.ndarray, vertex_weight: np.ndarray):
+        self.mesh = mesh
+        if settings.n_targets is None:
+            self.targets = np.flatnonzero(used)
+            self.weights = vertex_weight[self.targets]
+            self._rows = None
+            nbytes = self.targets.size * mesh.n_vertices * 4
+            if nbytes <= _EXACT_KEEP_BYTES:
+                self._rows = np.concatenate([rows for _, rows in self._dijkstra_chunks()]) if self.targets.size else None
+        else:
+            self.targets, self._rows = farthest_point_targets(mesh, settings.n_targets, settings.seed)
+            self.weights = _voronoi_weights(self._rows, vertex_weight)
+
+    def _dijkstra_chunks(self):
+        step = max(1, _SOURCE_CHUNK_BYTES // (4 * max(self.mesh.n_vertices, 1)))
+        for start in range(0, self.targets.size, step):
+            sl = slice(start, min(start + step, self.targets.size))
+            d = scipy.sparse.csgraph.dijkstra(self.mesh.vertex_graph, directed=True, indices=self.targets[sl])
+            yield sl, d.astype(np.float32)
+
+    def chunks(self):
+        if self._rows is None:
+            yield from self._dijkstra_chunks()
+        else:
+            step = max(1, _SOURCE_CHUNK_BYTES // (4 * max(self.mesh.n_vertices, 1)))
+            for start in range(0, self.targets.size, step):
+                sl = slice(start, min(start + step, self.targets.size))
+                yield sl, self._rows[sl]
+
+
+# -- features -----------------------------------------------------------------------------------
+def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) -> np.ndarray:
+    """The 95 feature channels of every triangle: ``features  # (F, 95) float32`` (see module docstring)."""
+    n_faces, n_vertices = mesh.n_faces, mesh.n_vertices
+    faces = mesh.faces
+    used = np.zeros(n_vertices, bool)
+    used[faces.reshape(-1)] = True
+    vertex_weight = _vertex_weights(mesh, used)
+    dist = _Distances(mesh, settings, used, vertex_weight)
+    w = dist.weights.astype(np.float64)
+
+    # pass 1: vertex AGD (weighted mean distance to the reachable targets) and the mesh's geodesic scale
+    agd_sum = np.zeros(n_vertices)
+    reach_w = np.zeros(n_vertices)
+    for sl, rows in dist.chunks():
+        finite = np.isfinite(rows)
+        agd_sum += w[sl] @ np.where(finite, rows, 0.0)
+        reach_w += w[sl] @ finite
+    vertex_agd = np.divide(agd_sum, reach_w, out=np.zeros(n_vertices), where=reach_w > 0)
+    scale = float(np.sum(vertex_agd * vertex_weight) / max(np.sum(vertex_weight), 1e-300))
+    if not np.isfinite(scale) or scale <= 0:
+        scale = 1.0
+    face_agd = vertex_agd[faces].mean(axis=1)
+    lo, hi = face_agd.min(), face_agd.max()
+    agd = (face_agd - lo) / (hi - lo) if hi > lo else np.zeros(n_faces)
+
+    # Euclidean frame for the spin image: centred on the surface centroid, in units of its radius R
+    if mesh.total_area > 0:
+        centre = (mesh.face_centroids * mesh.face_areas[:, None]).sum(axis=0) / mesh.total_area
+    else:
+        centre = mesh.vertices[used].mean(axis=0)
+    radius = float(np.linalg.norm(mesh.vertices[used] - centre, axis=1).max())
+    radius = radius if radius > 0 else 1.0
+    points = (mesh.vertices - centre) / radius  # (V, 3)
+    centroids = (mesh.face_centroids - centre) / radius  # (F, 3)
+    normals = mesh.face_normals  # (F, 3)
+
+    # pass 2: histograms. Bins are found by comparing with the bin edges (no arccos or log per pair).
+    sc = np.zeros((n_faces, N_SC_DIST * N_SC_ANGLE))
+    spin = np.zeros((n_faces, N_SPIN * N_SPIN))
+    total = np.zeros(n_faces)
+    dist_edges = scale * np.geomspace(SC_R_MIN, SC_R_MAX, N_SC_DIST + 1)[1:-1]  # 4 inner edges
+    cos_edges = np.cos(np.pi * np.arange(1, N_SC_ANGLE) / N_SC_ANGLE)  # 5 inner edges, decreasing
+    for sl, rows in dist.chunks():
+        rows_t = np.ascontiguousarray(rows.T)  # (V, Tc): face gathers read contiguous rows
+        tw = w[sl]
+        tx = points[dist.targets[sl]]  # (Tc, 3)
+        tx_sq = np.einsum("ij,ij->i", tx, tx)
+        n_t = tw.size
+        step = max(1, _CHUNK_ELEMENTS // max(n_t, 1))
+        for f0 in range(0, n_faces, step):
+            f1 = min(f0 + step, n_faces)
+            fc = f1 - f0
+            fv = faces[f0:f1]
+            d = rows_t[fv[:, 0]] + rows_t[fv[:, 1]]
+            d += rows_t[fv[:, 2]]  # 3x the face-to-target geodesic distance, (fc, Tc) float32
+            ok = np.isfinite(d)
+            weight = np.where(ok, tw[None, :], 0.0) if not ok.all() else np.broadcast_to(tw, d.shape)
+            dist_bin = np.zeros(d.shape, np.int64)
+            for edge in dist_edges:
+                dist_bin += d > np.float32(3.0 * edge)
+            p, nrm = centroids[f0:f1], normals[f0:f1]
+            beta = nrm @ tx.T  # (fc, Tc)
+            beta -= np.einsum("ij,ij->i", nrm, p)[:, None]
+            dist_sq = p @ tx.T
+            dist_sq *= -2.0
+            dist_sq += tx_sq[None, :]
+            dist_sq += np.einsum("ij,ij->i", p, p)[:, None]
+            beta_sq = beta * beta
+            np.maximum(dist_sq, beta_sq, out=dist_sq)
+            alpha = np.sqrt(dist_sq - beta_sq)
+            # cos(angle to the normal) = beta / |x - p| against the edges' cosines, without the division
+            euclid = np.sqrt(dist_sq)
+            angle_bin = np.zeros(d.shape, np.int64)
+            for c in cos_edges:
+                angle_bin += beta < c * euclid
+            beta_row = np.minimum(((2.0 - beta) * (N_SPIN / 4.0)).astype(np.int64), N_SPIN - 1)
+            alpha_col = np.minimum((alpha * (N_SPIN / 2.0)).astype(np.int64), N_SPIN - 1)
+            local = np.arange(fc, dtype=np.int64)[:, None]
+            sc_index = dist_bin * N_SC_ANGLE
+            sc_index += angle_bin
+            sc_index += local * (N_SC_DIST * N_SC_ANGLE)
+            spin_index = beta_row * N_SPIN
+            spin_index += alpha_col
+            spin_index += local * (N_SPIN * N_SPIN)
+            wf = weight.reshape(-1)
+            sc[f0:f1] += np.bincount(sc_index.reshape(-1), wf, minlength=fc * N_SC_DIST * N_SC_ANGLE).reshape(fc, -1)
+            spin[f0:f1] += np.bincount(spin_index.reshape(-1), wf, minlength=fc * N_SPIN * N_SPIN).reshape(fc, -1)
+            total[f0:f1] += weight.sum(axis=1)
+
+    total = np.where(total > 0, total, 1.0)  # cannot happen: every component has a target
+    out = np.empty((n_faces, N_CHANNELS), np.float32)
+    out[:, 0] = agd
+    out[:, SC_SLICE] = sc / total[:, None]
+    out[:, SPIN_SLICE] = spin / total[:, None]
+    return out
+
+
+def _cache_key(mesh: Mesh, settings: FeatureSettings) -> str:
+    return cache.make_key("features", FEATURE_VERSION, mesh.content_hash, settings.to_dict())
+
+
+def mesh_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), use_cache: bool = True) -> np.ndarray:
+    """`compute_features` through the disk cache: ``features  # (F, 95) float32``. An entry of the wrong
+    shape, type or with non-finite values is recomputed and replaced."""
+    key = _cache_key(mesh, settings)
+    if use_cache:
+        entry = cache.load("features", key)
+        if entry is not None:
+            got = entry.get("features")
+            if (
+                got is not None
+                and got.shape == (mesh.n_faces, N_CHANNELS)
+                and got.dtype == np.float32
+                and np.all(np.isfinite(got))
+            ):
+                return got
+    features = compute_features(mesh, settings)
+    if use_cache:
+        cache.save("features", key, {"features": features})
+    return features
+
+
+# -- field API for the viewer -------------------------------------------------------------------
+def _check_features(features: np.ndarray) -> np.ndarray:
+    features = np.asarray(features)
+    if features.ndim != 2 or features.shape[1] != N_CHANNELS:
+        raise ValueError(f"features must have shape (F, {N_CHANNELS}), got {features.shape}")
+    return features
+
+
+
+
+def face_field(features: np.ndarray, name: str) -> np.ndarray:
+    """One channel by name: ``agd``, ``shape_context[k]`` (k < 30) or ``spin_image[k]`` (k < 64) -> (F,)."""
+    features = _check_features(features)
+    if name not in CHANNEL_NAMES:
+        raise ValueError(f"unknown feature field {name!r}: expected 'agd', 'shape_context[0..29]' or 'spin_image[0..63]'")
+    return features[:, CHANNEL_NAMES.index(name)]
+
+
+def face_histograms(features: np.ndarray, face: int) -> tuple[np.ndarray, np.ndarray]:
+    """The histograms of one face as images: shape context (5, 6) (rows: log-distance bins, near first;
+    columns: angle to the normal, 0 first) and spin image (8, 8) (rows: beta, highest first; columns: alpha,
+    0 first)."""
+    features = _check_features(features)
+    face = int(face)
+    if not 0 <= face < features.shape[0]:
+        raise ValueError(f"face {face} is out of range for {features.shape[0]} faces")
+    row = features[face]
+    return row[SC_SLICE].reshape(N_SC_DIST, N_SC_ANGLE).copy(), row[SPIN_SLICE].reshape(N_SPIN, N_SPIN).copy()
