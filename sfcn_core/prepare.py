@@ -1,0 +1,305 @@
+"""One preparation of a mesh for the network, shared by training and inference.
+
+The network works at a fixed working resolution: a mesh with more than ``work_faces`` triangles is
+simplified by quadric decimation (`fast_simplification`, compiled) before features and pyramid, and results
+are carried back to every triangle of the user's mesh through ``to_work``. This keeps the pyramid's receptive
+fields comparable across meshes of 2k..200k faces (the thesis's "same triangulation granularity"
+limitation, section 6) and bounds training and inference cost. Meshes at or below ``work_faces`` are used as
+they are (``to_work`` is then the identity).
+
+Correspondence: ``to_work[t]`` is the work triangle whose centroid is nearest the centroid of input triangle
+``t`` (a k-d tree over work centroids). Labels go the other way by an area-weighted vote of the input
+triangles mapped to each work triangle (`work_labels`).
+
+Measured over all 304 PSB meshes (bench/bench_prepare.py, work_faces=4000): the label round trip
+(ground truth -> work mesh -> back to the input triangles) keeps 0.9943 of the area correctly labelled on
+average (worst mesh 0.9784); what is lost lies along part boundaries, where one coarse triangle straddles two
+parts. Exact point-to-triangle distance (best of the 8 or 16 nearest centroids) instead of the nearest
+centroid gave 0.9935 / 0.9934 on a 38-mesh sample against 0.9939 for centroids, at 6-12x the cost, so the
+centroid map is kept.
+
+Robustness: decimation is checked (finite output, total area within 5% of the input's, no input triangle
+farther than 8% of the bounding-box diagonal from its work triangle, which catches collapsed parts). An
+output that fails is retried with less aggressive settings; when all fail, or decimation raises, the
+original mesh is used and a `PreparationWarning` says why. On PSB, 2 of 297 meshes above 4000 faces
+(Bearing/348, 349) lost a part at the default aggressiveness and pass on the retry.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import cache
+from .features import N_CHANNELS, FeatureSettings, mesh_features
+from .mesh import Mesh, from_arrays
+from .pyramid import Pyramid, mesh_pyramid
+
+DEFAULT_WORK_FACES = 4000
+PREPARE_VERSION = 1  # bump when the simplification or the correspondence changes: it keys the cache
+AREA_TOLERANCE = 0.05  # the work mesh's total area may differ from the input's by this fraction
+MAX_GAP = 0.08  # no input centroid farther than this fraction of the bbox diagonal from its work triangle
+_AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in order until one passes
+
+
+class Cancelled(Exception):
+    """Raised when the caller's ``cancel()`` returned True at a check between or inside stages."""
+
+
+class PreparationWarning(UserWarning):
+    """Simplification was skipped for a mesh that needed it (the message names the mesh and why)."""
+
+
+@dataclass(frozen=True)
+class PrepSettings:
+    """Everything that decides a prepared mesh; stored in model metadata so inference matches training.
+
+    work_faces: simplify meshes with more triangles than this; None never simplifies.
+    features: the feature settings; levels, n_neighbours, seed: the pyramid's settings."""
+
+    work_faces: int | None = DEFAULT_WORK_FACES
+    features: FeatureSettings = field(default_factory=FeatureSettings)
+    levels: int = 10
+    n_neighbours: int = 8
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.work_faces is not None and (int(self.work_faces) != self.work_faces or self.work_faces < 4):
+            raise ValueError(f"work_faces must be None or an integer >= 4, got {self.work_faces!r}")
+        if not isinstance(self.features, FeatureSettings):
+            raise ValueError(f"features must be a FeatureSettings, got {type(self.features).__name__}")
+
+    def to_dict(self) -> dict:
+        return {
+            "work_faces": None if self.work_faces is None else int(self.work_faces),
+            "features": self.features.to_dict(),
+            "levels": int(self.levels),
+            "n_neighbours": int(self.n_neighbours),
+            "seed": int(self.seed),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PrepSettings":
+        """The inverse of `to_dict`; missing keys take their defaults, unknown keys raise ValueError."""
+        if not isinstance(data, dict):
+            raise ValueError(f"preparation settings must be a JSON object, got {type(data).__name__}")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown preparation settings: {', '.join(unknown)}")
+        values = dict(data)
+        if "features" in values:
+            if not isinstance(values["features"], dict):
+                raise ValueError("preparation settings: 'features' must be a JSON object")
+            values["features"] = FeatureSettings.from_dict(values["features"])
+        return cls(**values)
+
+
+@dataclass(frozen=True, eq=False)
+class PreparedMesh:
+    """A mesh ready for the network.
+
+    mesh: the input mesh (F triangles); work_mesh: what features and pyramid were computed on (F_work);
+    to_work: (F,) int64 work triangle standing for each input triangle; features: (F_work, 95) float32;
+    pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh; warning: why a mesh
+    that needed simplifying was used as it is (else None); seconds: {"simplify", "features", "pyramid"}."""
+
+    mesh: Mesh
+    work_mesh: Mesh
+    to_work: np.ndarray
+    features: np.ndarray
+    pyramid: Pyramid
+    settings: PrepSettings
+    simplified: bool
+    warning: str | None = None
+    seconds: dict = field(default_factory=dict)
+
+
+# -- simplification --------------------------------------------------------------------------------
+def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop triangles with a repeated corner and vertices no triangle uses (the feature code's geodesics
+    need every vertex on the surface)."""
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    used, new_faces = np.unique(faces.reshape(-1), return_inverse=True)
+    return vertices[used], new_faces.reshape(-1, 3).astype(np.int64)
+
+
+def nearest_work_faces(mesh: Mesh, work_mesh: Mesh) -> np.ndarray:
+    """to_work  # (F,) int64: for each triangle of ``mesh``, the ``work_mesh`` triangle with the nearest
+    centroid."""
+    _, index = cKDTree(work_mesh.face_centroids).query(mesh.face_centroids)
+    return np.asarray(index, dtype=np.int64)
+
+
+def _check_simplified(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray) -> str | None:
+    """Why a decimated mesh is unusable, or None when it is fine."""
+    if work_mesh.n_faces < 4:
+        return f"decimation left {work_mesh.n_faces} triangles"
+    area_ratio = work_mesh.total_area / max(mesh.total_area, 1e-300)
+    if abs(area_ratio - 1.0) > AREA_TOLERANCE:
+        return f"decimation changed the surface area by {100 * (area_ratio - 1):+.0f}%"
+    diag = float(np.linalg.norm(np.ptp(mesh.vertices[np.unique(mesh.faces)], axis=0)))
+    gap = np.linalg.norm(mesh.face_centroids - work_mesh.face_centroids[to_work], axis=1).max()
+    if diag > 0 and gap > MAX_GAP * diag:
+        return f"decimation lost a part (a triangle {gap / diag:.0%} of the diagonal from the simplified surface)"
+    return None
+
+
+def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]:
+    """Decimate ``mesh`` to about ``work_faces`` triangles.
+
+    Returns (work_mesh, to_work (F,) int64, problem): ``problem`` is None on success; otherwise it says why
+    decimation failed and work_mesh is ``mesh`` itself with the identity map."""
+    import fast_simplification
+
+    identity = np.arange(mesh.n_faces, dtype=np.int64)
+    if mesh.n_faces <= work_faces:
+        return mesh, identity, None
+    problem = None
+    for agg in _AGGRESSIVENESS:
+        try:
+            points, faces = fast_simplification.simplify(
+                mesh.vertices, mesh.faces, target_reduction=1.0 - work_faces / mesh.n_faces, agg=agg
+            )
+            points = np.asarray(points, dtype=np.float64)
+            faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+            if not np.all(np.isfinite(points)):
+                problem = "decimation produced non-finite coordinates"
+                continue
+            points, faces = _compact(points, faces)
+            work_mesh = from_arrays(points, faces, path=mesh.path)
+        except Exception as exc:  # the compiled decimator and from_arrays each raise their own kinds
+            problem = f"decimation failed ({type(exc).__name__}: {exc})"
+            continue
+        to_work = nearest_work_faces(mesh, work_mesh)
+        problem = _check_simplified(mesh, work_mesh, to_work)
+        if problem is None:
+            return work_mesh, to_work, None
+    return mesh, identity, problem
+
+
+def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) -> tuple[Mesh, np.ndarray, str | None]:
+    """`simplify` through the disk cache (kind "work_mesh", keyed by the content hash and work_faces).
+    A failed simplification is not cached (it is fast to find again and warns each time)."""
+    identity = np.arange(mesh.n_faces, dtype=np.int64)
+    if work_faces is None or mesh.n_faces <= work_faces:
+        return mesh, identity, None
+    key = cache.make_key("work_mesh", PREPARE_VERSION, mesh.content_hash, int(work_faces))
+    if use_cache:
+        entry = cache.load("work_mesh", key)
+        if entry is not None:
+            try:
+                work_mesh = from_arrays(entry["vertices"], entry["faces"], path=mesh.path)
+                to_work = np.asarray(entry["to_work"], dtype=np.int64)
+                if to_work.shape == (mesh.n_faces,) and to_work.min() >= 0 and to_work.max() < work_mesh.n_faces:
+                    return work_mesh, to_work, None
+            except (KeyError, ValueError):
+                pass
+    work_mesh, to_work, problem = simplify(mesh, int(work_faces))
+    if problem is None and use_cache:
+        cache.save("work_mesh", key, {"vertices": work_mesh.vertices, "faces": work_mesh.faces, "to_work": to_work})
+    return work_mesh, to_work, problem
+
+
+# -- the preparation -------------------------------------------------------------------------------
+def _check_cancel(cancel) -> None:
+    if cancel is not None and cancel():
+        raise Cancelled("cancelled")
+
+
+def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=None, cancel=None,
+                 use_cache: bool = True) -> PreparedMesh:
+    """Simplify (when needed), then features and pyramid of the work mesh, all through the cache.
+
+    progress(stage, fraction) is called with stage "features" (simplification counts as part of it) and
+    "pyramid"; cancel() is checked before and after each step and raises `Cancelled` when True."""
+    if not isinstance(mesh, Mesh):
+        raise ValueError(f"prepare_mesh expects a Mesh, got {type(mesh).__name__}")
+
+    def report(stage, fraction):
+        if progress is not None:
+            progress(stage, fraction)
+
+    seconds = {}
+    _check_cancel(cancel)
+    report("features", 0.0)
+    t0 = time.perf_counter()
+    work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
+    seconds["simplify"] = time.perf_counter() - t0
+    warning = None
+    if problem is not None:
+        warning = f"{mesh.path or '<array mesh>'}: using all {mesh.n_faces} triangles unsimplified: {problem}"
+        warnings.warn(warning, PreparationWarning, stacklevel=2)
+    _check_cancel(cancel)
+    report("features", 0.1)
+    t0 = time.perf_counter()
+    features = mesh_features(work_mesh, settings.features, use_cache=use_cache)
+    seconds["features"] = time.perf_counter() - t0
+    if features.shape != (work_mesh.n_faces, N_CHANNELS):
+        raise ValueError(f"features must be ({work_mesh.n_faces}, {N_CHANNELS}), got {features.shape}")
+    report("features", 1.0)
+    _check_cancel(cancel)
+    report("pyramid", 0.0)
+    t0 = time.perf_counter()
+    pyramid = mesh_pyramid(work_mesh, levels=settings.levels, n_neighbours=settings.n_neighbours,
+                           seed=settings.seed, use_cache=use_cache)
+    seconds["pyramid"] = time.perf_counter() - t0
+    report("pyramid", 1.0)
+    _check_cancel(cancel)
+    return PreparedMesh(mesh=mesh, work_mesh=work_mesh, to_work=to_work, features=features, pyramid=pyramid,
+                        settings=settings, simplified=work_mesh is not mesh, warning=warning, seconds=seconds)
+
+
+# -- carrying values between the input and the work mesh --------------------------------------------
+def work_labels(prepared: PreparedMesh, labels: np.ndarray) -> np.ndarray:
+    """labels  # (F,) int64 per input triangle (-1 = unlabelled)  ->  (F_work,) int64 on the work mesh.
+
+    Each work triangle takes the label with the most input-triangle area mapped to it; a work triangle
+    that no input triangle maps to takes the label of the nearest input triangle; one mapped only by
+    unlabelled triangles stays -1."""
+    mesh, work_mesh, to_work = prepared.mesh, prepared.work_mesh, prepared.to_work
+    labels = np.asarray(labels)
+    if labels.shape != (mesh.n_faces,) or not np.issubdtype(labels.dtype, np.integer):
+        raise ValueError(f"labels must be an integer array of shape ({mesh.n_faces},), got {labels.shape} {labels.dtype}")
+    labels = labels.astype(np.int64)
+    if not prepared.simplified:
+        return labels.copy()
+    n_work = work_mesh.n_faces
+    n_labels = int(labels.max()) + 1 if labels.size else 0
+    out = np.full(n_work, -1, dtype=np.int64)
+    known = labels >= 0
+    if n_labels > 0 and known.any():
+        # tiny weight floor: degenerate (zero-area) triangles still vote when they are all there is
+        weight = mesh.face_areas[known] + 1e-12 * max(mesh.total_area / mesh.n_faces, 1e-300)
+        votes = np.bincount(to_work[known] * n_labels + labels[known], weights=weight,
+                            minlength=n_work * n_labels).reshape(n_work, n_labels)
+        voted = votes.max(axis=1) > 0
+        out[voted] = votes[voted].argmax(axis=1)
+    orphan = np.ones(n_work, dtype=bool)
+    orphan[to_work] = False
+    if orphan.any():
+        _, nearest = cKDTree(mesh.face_centroids).query(work_mesh.face_centroids[orphan])
+        out[orphan] = labels[nearest]
+    return out
+
+
+def to_input_faces(prepared: PreparedMesh, work_values: np.ndarray) -> np.ndarray:
+    """Per-work-triangle values (F_work, ...) carried to every input triangle (F, ...)."""
+    work_values = np.asarray(work_values)
+    if work_values.shape[0] != prepared.work_mesh.n_faces:
+        raise ValueError(f"expected ({prepared.work_mesh.n_faces}, ...) work-mesh values, got {work_values.shape}")
+    return work_values[prepared.to_work]
+
+
+def transfer_accuracy(prepared: PreparedMesh, labels: np.ndarray) -> float:
+    """Area-weighted fraction of the input's labelled area that keeps its label through the round trip
+    labels -> work mesh -> input triangles (1.0 when the mesh was not simplified)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    back = to_input_faces(prepared, work_labels(prepared, labels))
+    area = prepared.mesh.face_areas * (labels >= 0)
+    total = area.sum()
+    return float((area * (back == labels)).sum() / total) if total > 0 else 1.0
