@@ -308,24 +308,405 @@ def _merge_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     return unique, inverse.reshape(-1)[faces]
 
 
-def load_mesh(path) -> Mesh:
-    """Read OFF, OBJ, PLY, STL, GLB or glTF into a `Mesh`.
+# -- text tokens ------------------------------------------------------------------------------
+# The text formats (OFF, ASCII PLY, OBJ) are parsed with numpy over the file's bytes: token boundaries and
+# line numbers come from array operations and numbers from one np.fromstring call, so loading never loops
+# over faces in Python.
+_WHITESPACE = np.zeros(256, dtype=bool)
+_WHITESPACE[[9, 10, 11, 12, 13, 32, 0]] = True
 
-    Raises `MeshError` naming the file for anything unreadable: missing, empty, not a mesh, no faces,
-    NaN/inf coordinates, indices out of range."""
-    import trimesh  # imported here: it is slow to import and only loading needs it
 
+class _Tokens:
+    """Whitespace-separated tokens of a byte buffer: start (T,), end (T,) and line (T,) of each token."""
+
+    def __init__(self, data: bytes, comment: int | None = None):
+        chars = np.frombuffer(data, dtype=np.uint8)
+        newline = chars == 10
+        line_of_char = np.cumsum(newline, dtype=np.int64) - newline
+        blank = _WHITESPACE[chars]
+        if comment is not None:
+            # everything from the comment character to the end of its line is blank
+            hashes = np.cumsum(chars == comment, dtype=np.int64)
+            line_start = np.flatnonzero(np.r_[True, newline[:-1]]) if chars.size else np.zeros(0, np.int64)
+            before_line = hashes[line_start] - (chars[line_start] == comment)
+            blank |= (hashes - before_line[line_of_char]) > 0
+        self.chars = np.where(blank, np.uint8(32), chars)
+        solid = ~blank
+        edge = np.diff(np.r_[False, solid, False].astype(np.int8))
+        self.start = np.flatnonzero(edge == 1)
+        self.end = np.flatnonzero(edge == -1)
+        self.line = line_of_char[self.start] if self.start.size else np.zeros(0, np.int64)
+
+    def __len__(self) -> int:
+        return int(self.start.size)
+
+    def text(self, i: int) -> str:
+        return self.chars[self.start[i] : self.end[i]].tobytes().decode("latin-1")
+
+    def numbers(self, first: int, stop: int, where: str, what: str) -> np.ndarray:
+        """(stop - first,) float64 values of tokens first..stop-1; MeshError if one is not a number."""
+        if stop <= first:
+            return np.zeros(0, np.float64)
+        text = self.chars[self.start[first] : self.end[stop - 1]].tobytes().decode("latin-1")
+        return _parse_numbers(text, stop - first, where, what)
+
+    def lines(self, first_token: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """For the non-empty lines from token ``first_token`` on: index of each line's first token (N,) and
+        its token count (N,)."""
+        line = self.line[first_token:]
+        first = np.flatnonzero(np.r_[True, line[1:] != line[:-1]]) if line.size else np.zeros(0, np.int64)
+        counts = np.diff(np.r_[first, line.size])
+        return first + first_token, counts
+
+
+def _parse_numbers(text: str, expected: int, where: str, what: str) -> np.ndarray:
+    try:
+        values = np.fromstring(text, dtype=np.float64, sep=" ")
+    except ValueError:
+        values = None
+    if values is None or values.size != expected:
+        raise MeshError(f"{where}: {what} contain a value that is not a number")
+    return values
+
+
+def _as_indices(values: np.ndarray, where: str, what: str) -> np.ndarray:
+    if values.size and (not np.all(np.isfinite(values)) or np.any(values != np.round(values))):
+        raise MeshError(f"{where}: {what} contain a value that is not an integer")
+    if values.size and np.abs(values).max() > 2**62:
+        raise MeshError(f"{where}: {what} contain an integer out of range")
+    return values.astype(np.int64)
+
+
+def _fan_triangulate(corners: np.ndarray, first: np.ndarray, sizes: np.ndarray, where: str):
+    """Polygons stored flat: polygon p has corners corners[first[p] : first[p] + sizes[p]].
+
+    Returns triangles (F, 3) and source_face (F,): each polygon of k corners becomes the fan of k - 2
+    triangles around its first corner, in file order."""
+    if sizes.size and sizes.min() < 3:
+        bad = int(np.flatnonzero(sizes < 3)[0])
+        raise MeshError(f"{where}: face {bad} has {int(sizes[bad])} corners (a face needs at least 3)")
+    n_tri = sizes - 2
+    source_face = np.repeat(np.arange(sizes.size, dtype=np.int64), n_tri)
+    fan_start = np.cumsum(n_tri) - n_tri
+    j = np.arange(source_face.size, dtype=np.int64) - fan_start[source_face]
+    base = first[source_face]
+    triangles = np.stack([corners[base], corners[base + j + 1], corners[base + j + 2]], axis=1)
+    return triangles, source_face
+
+
+# -- OFF ------------------------------------------------------------------------------------------
+def _read_off(data: bytes, where: str):
+    """OFF (also COFF/NOFF/...): header, counts, one vertex per line, one polygon per line ("k i1 .. ik",
+    optionally followed by a colour). Text after the last face line (MeshLab scripts) is ignored."""
+    tok = _Tokens(data, comment=ord("#"))
+    if len(tok) == 0:
+        raise MeshError(f"{where}: the file has no data (only blanks or comments)")
+    head = tok.text(0)
+    if not head.upper().endswith("OFF") or len(head) > 6:
+        raise MeshError(f"{where}: not an OFF file (it starts with '{head[:40]}', expected 'OFF')")
+    if len(tok) > 1 and tok.text(1).upper() == "BINARY":
+        raise MeshError(f"{where}: binary OFF is not supported (save it as ASCII OFF, PLY or OBJ)")
+    if len(tok) < 3:
+        raise MeshError(f"{where}: the OFF header has no vertex and face counts")
+    counts = _as_indices(tok.numbers(1, 3, where, "the OFF counts"), where, "the OFF counts")
+    n_vertices, n_faces = int(counts[0]), int(counts[1])
+    if n_vertices < 0 or n_faces < 0:
+        raise MeshError(f"{where}: negative vertex or face count in the OFF header")
+    if n_faces == 0:
+        raise MeshError(f"{where}: the file has no faces")
+    # the data starts on the line after the counts
+    line_first, line_size = tok.lines(2)
+    line_first, line_size = line_first[1:], line_size[1:]
+    if line_first.size < n_vertices + n_faces:
+        raise MeshError(
+            f"{where}: the file ends early: the header announces {n_vertices} vertices and {n_faces} faces, "
+            f"but only {line_first.size} data lines follow"
+        )
+    v_first, v_size = line_first[:n_vertices], line_size[:n_vertices]
+    f_first, f_size = line_first[n_vertices : n_vertices + n_faces], line_size[n_vertices : n_vertices + n_faces]
+    if v_size.size and v_size.min() < 3:
+        bad = int(np.flatnonzero(v_size < 3)[0])
+        raise MeshError(f"{where}: vertex {bad} has {int(v_size[bad])} coordinates, expected 3")
+    start = int(line_first[0])
+    stop = int(f_first[-1] + f_size[-1])
+    values = tok.numbers(start, stop, where, "the vertex and face lines")
+    vertices = values[(v_first - start)[:, None] + np.arange(3)] if n_vertices else np.zeros((0, 3))
+    sizes = _as_indices(values[f_first - start], where, "the face sizes")
+    if np.any(sizes < 0) or np.any(sizes + 1 > f_size):
+        bad = int(np.flatnonzero(sizes + 1 > f_size)[0])
+        raise MeshError(f"{where}: face {bad} announces {int(sizes[bad])} corners but its line has fewer")
+    corners = values[np.repeat(f_first - start + 1, sizes) + _ranks(sizes)]  # drops optional colours
+    return vertices, corners, np.cumsum(sizes) - sizes, sizes
+
+
+# -- PLY ------------------------------------------------------------------------------------------
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+
+
+def _ply_header(data: bytes, where: str):
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise MeshError(f"{where}: not a PLY file (no 'ply' magic line or no 'end_header')")
+    body_start = data.find(b"\n", end)
+    body_start = len(data) if body_start < 0 else body_start + 1
+    fmt, elements, comments = None, [], []
+    for raw in data[:end].decode("latin-1").splitlines()[1:]:
+        words = raw.split()
+        if not words:
+            continue
+        if words[0] == "format" and len(words) >= 2:
+            fmt = words[1]
+        elif words[0] == "comment":
+            comments.append(raw.strip()[len("comment") :].strip())
+        elif words[0] == "element" and len(words) == 3:
+            try:
+                elements.append((words[1], int(words[2]), []))
+            except ValueError:
+                raise MeshError(f"{where}: PLY header line '{raw.strip()}' has a bad count") from None
+        elif words[0] == "property" and elements:
+            if len(words) == 5 and words[1] == "list" and words[2] in _PLY_TYPES and words[3] in _PLY_TYPES:
+                elements[-1][2].append((words[4], _PLY_TYPES[words[2]], _PLY_TYPES[words[3]]))
+            elif len(words) == 3 and words[1] in _PLY_TYPES:
+                elements[-1][2].append((words[2], None, _PLY_TYPES[words[1]]))
+            else:
+                raise MeshError(f"{where}: PLY header line '{raw.strip()}' is not a property this reader knows")
+        elif words[0] in ("obj_info",):
+            continue
+        elif words[0] not in ("element", "property"):
+            raise MeshError(f"{where}: PLY header line '{raw.strip()}' is not understood")
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise MeshError(f"{where}: PLY format '{fmt}' is not ascii, binary_little_endian or binary_big_endian")
+    if any(count < 0 for _, count, _ in elements):
+        raise MeshError(f"{where}: PLY header has a negative element count")
+    return fmt, elements, comments, body_start
+
+
+def read_ply_elements(path) -> tuple[dict[str, dict[str, np.ndarray]], list[str]]:
+    """Every element and property of a PLY file, in file order, and its header comments.
+
+    Returns ({element: {property: values}}, comments). A scalar property gives (N,) values; a list
+    property gives a tuple (flat values (sum of sizes,), sizes (N,)). Raises MeshError naming the file."""
     path = Path(path)
     where = str(path)
-    if not path.exists():
-        raise MeshError(f"{where}: no such file")
-    if path.is_dir():
-        raise MeshError(f"{where}: is a folder, not a mesh file")
-    suffix = path.suffix.lower()
-    if suffix not in MESH_SUFFIXES:
-        raise MeshError(f"{where}: unsupported format '{suffix}' (supported: {', '.join(MESH_SUFFIXES)})")
-    if path.stat().st_size == 0:
-        raise MeshError(f"{where}: the file is empty")
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise MeshError(f"{where}: cannot read the file ({exc.strerror or exc})") from None
+    return _read_ply_data(data, where)
+
+
+def _read_ply_data(data: bytes, where: str):
+    fmt, elements, comments, body_start = _ply_header(data, where)
+    if fmt == "ascii":
+        return _ply_ascii(data[body_start:], elements, where), comments
+    order = "<" if fmt == "binary_little_endian" else ">"
+    return _ply_binary(memoryview(data)[body_start:], elements, order, where), comments
+
+
+def _ply_ascii(body: bytes, elements, where: str):
+    tok = _Tokens(body)
+    line_first, line_size = tok.lines()
+    values = tok.numbers(0, len(tok), where, "the PLY data")
+    out, row = {}, 0
+    for name, count, props in elements:
+        if row + count > line_first.size:
+            raise MeshError(f"{where}: the file ends early: element '{name}' announces {count} rows")
+        col = line_first[row : row + count].copy()
+        end = col + line_size[row : row + count]
+        row += count
+        out[name] = {}
+        for prop, size_type, item_type in props:
+            if np.any(col >= end):
+                raise MeshError(f"{where}: a '{name}' row has fewer values than its properties")
+            if size_type is None:
+                out[name][prop] = values[col].astype(item_type)
+                col = col + 1
+            else:
+                sizes = _as_indices(values[col], where, f"the '{prop}' sizes")
+                if np.any(sizes < 0) or np.any(col + 1 + sizes > end):
+                    raise MeshError(f"{where}: a '{name}' row has a '{prop}' list longer than its line")
+                flat_at = np.repeat(col + 1, sizes) + _ranks(sizes)
+                out[name][prop] = (values[flat_at].astype(item_type), sizes)
+                col = col + 1 + sizes
+    return out
+
+
+def _ranks(sizes: np.ndarray) -> np.ndarray:
+    """0..sizes[i]-1 for every i, concatenated."""
+    total = int(sizes.sum())
+    return np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+
+
+def _ply_binary(body: memoryview, elements, order: str, where: str):
+    buf = np.frombuffer(body, dtype=np.uint8)
+    out, pos = {}, 0
+    for name, count, props in elements:
+        if all(size_type is None for _, size_type, _ in props):
+            dtype = np.dtype([(p, order + t) for p, _, t in props])
+            nbytes = dtype.itemsize * count
+            if pos + nbytes > buf.size:
+                raise MeshError(f"{where}: the file ends early: element '{name}' needs {nbytes} bytes")
+            rows = buf[pos : pos + nbytes].view(dtype) if count else np.zeros(0, dtype)
+            out[name] = {p: rows[p].astype(t) for p, _, t in props}
+            pos += nbytes
+            continue
+        row_start = _ply_row_starts(buf, pos, count, props, order, name, where)
+        out[name] = {}
+        col = row_start[:-1].copy()
+        for prop, size_type, item_type in props:
+            if size_type is None:
+                out[name][prop] = _gather(buf, col, order + item_type)
+                col = col + np.dtype(item_type).itemsize
+            else:
+                sizes = _gather(buf, col, order + size_type).astype(np.int64)
+                col = col + np.dtype(size_type).itemsize
+                item = np.dtype(item_type).itemsize
+                at = np.repeat(col, sizes) + _ranks(sizes) * item
+                out[name][prop] = (_gather(buf, at, order + item_type), sizes)
+                col = col + sizes * item
+        pos = int(row_start[-1])
+    return out
+
+
+def _gather(buf: np.ndarray, offsets: np.ndarray, dtype: str) -> np.ndarray:
+    """Values of ``dtype`` at byte offsets (N,) of buf (offsets are already checked to be in range)."""
+    dt = np.dtype(dtype)
+    if offsets.size == 0:
+        return np.zeros(0, dt.newbyteorder("="))
+    raw = buf[offsets[:, None] + np.arange(dt.itemsize)]
+    return raw.reshape(-1).view(dt).astype(dt.newbyteorder("="))
+
+
+def _ply_row_starts(buf, pos, count, props, order, name, where) -> np.ndarray:
+    """(count + 1,) byte offsets of each row of an element with list properties, and its end.
+
+    Usually every row has lists of one size (all triangles, all quads): that is checked with arrays. Rows
+    of mixed sizes (triangles and quads in one binary file) need one pass over the rows."""
+    fixed = []  # bytes before each list's size field, per property
+    for _, size_type, item_type in props:
+        fixed.append(np.dtype(size_type or item_type).itemsize)
+
+    def row_size_at(p: int) -> int | None:
+        size = 0
+        for (prop, size_type, item_type), head in zip(props, fixed):
+            if size_type is None:
+                size += head
+                continue
+            if p + size + head > buf.size:
+                return None
+            n = int(buf[p + size : p + size + head].view(order + size_type)[0])
+            if n < 0:
+                return None
+            size += head + n * np.dtype(item_type).itemsize
+        return size
+
+    if count == 0:
+        return np.array([pos], dtype=np.int64)
+    first = row_size_at(pos)
+    if first is None:
+        raise MeshError(f"{where}: the file ends early or is corrupt in element '{name}'")
+    starts = pos + first * np.arange(count + 1, dtype=np.int64)
+    if starts[-1] <= buf.size and _uniform_rows(buf, starts, props, fixed, order, first):
+        return starts
+    starts = np.empty(count + 1, dtype=np.int64)
+    starts[0] = p = pos
+    for i in range(count):  # mixed polygon sizes: each row's size depends on the one before
+        size = row_size_at(p)
+        if size is None or p + size > buf.size:
+            raise MeshError(f"{where}: the file ends early or is corrupt in element '{name}' (row {i})")
+        p += size
+        starts[i + 1] = p
+    return starts
+
+
+def _uniform_rows(buf, starts, props, fixed, order, row_size) -> bool:
+    """True when every row, read as if all lists had the first row's sizes, has exactly those sizes."""
+    offset, col = 0, starts[:-1]
+    for (prop, size_type, item_type), head in zip(props, fixed):
+        if size_type is not None:
+            n0 = int(buf[col[0] + offset : col[0] + offset + head].view(order + size_type)[0])
+            if not np.all(_gather(buf, col + offset, order + size_type) == n0):
+                return False
+            offset += head + n0 * np.dtype(item_type).itemsize
+        else:
+            offset += head
+    return offset == row_size
+
+
+def _read_ply(data: bytes, where: str):
+    elements, _ = _read_ply_data(data, where)
+    vertex = elements.get("vertex")
+    if vertex is None or not all(k in vertex for k in "xyz"):
+        raise MeshError(f"{where}: the PLY file has no vertex element with x, y, z")
+    vertices = np.stack([vertex[k] for k in "xyz"], axis=1).astype(np.float64)
+    face = elements.get("face", {})
+    lists = [face[k] for k in ("vertex_indices", "vertex_index") if isinstance(face.get(k), tuple)]
+    if not lists or lists[0][1].size == 0:
+        raise MeshError(f"{where}: the file has no faces")
+    corners, sizes = lists[0]
+    first = np.cumsum(sizes) - sizes
+    return vertices, corners.astype(np.float64), first, sizes
+
+
+# -- OBJ ------------------------------------------------------------------------------------------
+def _read_obj(data: bytes, where: str):
+    """OBJ: 'v x y z' and 'f a b c ...' lines (corners 'i', 'i/t', 'i//n', 'i/t/n'; negative indices count
+    back from the last vertex defined). Other lines (vt, vn, g, usemtl, ...) are ignored; faces keep file order."""
+    tok = _Tokens(data, comment=ord("#"))
+    if len(tok) == 0:
+        raise MeshError(f"{where}: the file has no data (only blanks or comments)")
+    line_first, line_size = tok.lines()
+    head_len = tok.end[line_first] - tok.start[line_first]
+    head_char = tok.chars[tok.start[line_first]]
+    is_v = (head_len == 1) & (head_char == ord("v"))
+    is_f = (head_len == 1) & (head_char == ord("f"))
+    if not is_f.any():
+        raise MeshError(f"{where}: the file has no faces")
+    v_first, v_size = line_first[is_v] + 1, line_size[is_v] - 1
+    f_first, f_size = line_first[is_f] + 1, line_size[is_f] - 1
+    if v_size.size and v_size.min() < 3:
+        bad = int(np.flatnonzero(v_size < 3)[0])
+        raise MeshError(f"{where}: vertex {bad} has {int(v_size[bad])} coordinates, expected 3")
+    # keep only the numbers wanted: x y z of v lines, and the vertex index (before any '/') of f corners
+    v_tok = (v_first[:, None] + np.arange(3)).reshape(-1)
+    f_tok = np.repeat(f_first, f_size) + _ranks(f_size)
+    wanted = np.sort(np.r_[v_tok, f_tok])
+    chars = tok.chars.copy()
+    delta = np.zeros(chars.size + 1, dtype=np.int64)
+    np.add.at(delta, tok.start[wanted], 1)
+    np.add.at(delta, tok.end[wanted], -1)
+    keep = np.cumsum(delta[:-1]) > 0
+    # drop '/t/n' after a corner's vertex index: from a token's first slash to its end
+    slash = chars == ord("/")
+    if slash.any():
+        starts = np.zeros(chars.size, dtype=np.int64)
+        starts[tok.start] = 1
+        token_of_char = np.cumsum(starts) - 1
+        slashes = np.cumsum(slash)
+        before = slashes[tok.start] - slash[tok.start]
+        inside = token_of_char >= 0
+        keep &= ~(inside & ((slashes - before[np.maximum(token_of_char, 0)]) > 0))
+    chars[~keep] = 32
+    values = _parse_numbers(chars.tobytes().decode("latin-1"), wanted.size, where, "the v and f lines")
+    value_of = np.empty(len(tok), dtype=np.float64)
+    value_of[wanted] = values
+    vertices = value_of[v_tok].reshape(-1, 3)
+    written = _as_indices(value_of[f_tok], where, "the face lines")
+    # OBJ counts from 1 (so 0 is out of range); negative indices count back from the vertices defined so far
+    v_before = np.searchsorted(line_first[is_v], np.repeat(line_first[is_f], f_size))
+    corners = np.where(written < 0, written + v_before, written - 1)
+    first = np.cumsum(f_size) - f_size
+    return vertices, corners.astype(np.float64), first, f_size.astype(np.int64)
+
+
+# -- any format -----------------------------------------------------------------------------------
+def _read_with_trimesh(path: Path, where: str, suffix: str):
+    import trimesh  # imported here: it is slow to import and only these formats need it
+
     try:
         loaded = trimesh.load(str(path), process=False, force="mesh")
         vertices = np.asarray(loaded.vertices, dtype=np.float64)
@@ -339,4 +720,52 @@ def load_mesh(path) -> Mesh:
     if faces.ndim == 2 and faces.shape[1] == 3 and np.all(np.isfinite(vertices)) and vertices.size:
         if faces.min() >= 0 and faces.max() < vertices.shape[0]:
             vertices, faces = _merge_vertices(vertices, faces.astype(np.int64))
-    return from_arrays(vertices, faces, path=where)
+    return vertices, faces
+
+
+_POLYGON_READERS = {".off": _read_off, ".ply": _read_ply, ".obj": _read_obj}
+
+
+def load_mesh(path) -> Mesh:
+    """Read OFF, OBJ, PLY, STL, GLB or glTF into a `Mesh`.
+
+    OFF, PLY and OBJ polygons are fan-triangulated around their first corner and `source_face` maps each
+    triangle to its face in the file; every face of the file is kept, degenerate or duplicated ones too.
+    STL, GLB and glTF are read by trimesh and their coincident vertices merged (STL stores each
+    triangle's corners apart), so triangles that touch share edges.
+
+    Raises `MeshError` naming the file for anything unreadable: missing, empty, unsupported suffix, not a
+    mesh, no faces, NaN/inf coordinates, indices out of range."""
+    path = Path(path)
+    where = str(path)
+    if not path.exists():
+        raise MeshError(f"{where}: no such file")
+    if path.is_dir():
+        raise MeshError(f"{where}: is a folder, not a mesh file")
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise MeshError(f"{where}: unsupported format '{suffix}' (supported: {', '.join(MESH_SUFFIXES)})")
+    try:
+        data = path.read_bytes() if suffix in _POLYGON_READERS else None
+        empty = path.stat().st_size == 0
+    except OSError as exc:
+        raise MeshError(f"{where}: cannot read the file ({exc.strerror or exc})") from None
+    if empty:
+        raise MeshError(f"{where}: the file is empty")
+    if suffix not in _POLYGON_READERS:
+        vertices, faces = _read_with_trimesh(path, where, suffix)
+        return from_arrays(vertices, faces, path=where)
+    vertices, corners, first, sizes = _POLYGON_READERS[suffix](data, where)
+    corners = _as_indices(np.asarray(corners), where, "the face corners")
+    if not np.all(np.isfinite(vertices)):
+        bad = int(np.flatnonzero(~np.isfinite(vertices).all(axis=1))[0])
+        raise MeshError(f"{where}: vertex {bad} has a NaN or infinite coordinate")
+    out = (corners < 0) | (corners >= vertices.shape[0])
+    if out.any():
+        bad_corner = int(np.flatnonzero(out)[0])
+        bad = int(np.searchsorted(first, bad_corner, side="right") - 1)
+        raise MeshError(
+            f"{where}: face {bad} refers to a vertex out of range (the file has {vertices.shape[0]} vertices)"
+        )
+    triangles, source_face = _fan_triangulate(corners, first, sizes, where)
+    return from_arrays(vertices, triangles, path=where, source_face=source_face, n_source_faces=sizes.size)

@@ -1,0 +1,158 @@
+"""Folders of labelled meshes: discovery, and deterministic seeded splits and folds stratified by category.
+
+Layouts found by `discover` (anywhere below the root, mixed freely):
+- PSB: `<Category>/<id>.off` + `<id>_labels.txt` beside it; category = the folder's name.
+- COSEG: `<Category>/shapes/<id>.off` + `<Category>/gt/<id>.seg`; category = the folder holding `shapes/`.
+- A mesh with `<id>.seg` beside it; category = the folder's name.
+- Labelled PLYs: `<folder>/<id>.ply` with a per-face `label` property; category = the folder's name.
+"""
+from __future__ import annotations
+
+import re
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .labels import find_labels_beside
+from .mesh import MESH_SUFFIXES
+
+
+class DatasetError(ValueError):
+    """A folder that holds no usable labelled meshes, or bad split settings; the message names the folder."""
+
+
+@dataclass(frozen=True)
+class Shape:
+    """One labelled mesh of a dataset.
+
+    Attributes:
+        mesh_path: the mesh file.
+        label_path: its label file (may be mesh_path itself for a labelled PLY).
+        category: e.g. "Human"; splits and folds are stratified by it.
+        shape_id: the file's stem, e.g. "9".
+    """
+
+    mesh_path: Path
+    label_path: Path
+    category: str
+    shape_id: str
+
+    @property
+    def label_names(self) -> list[str]:
+        """Label names as the label file gives them (read from the file; "segment_<k>" for .seg)."""
+        return read_label_names(self.label_path)
+
+
+def read_label_names(label_path) -> list[str]:
+    """Label names of a label file without reading its mesh: names in order of first appearance (PSB),
+    "segment_<k>" for the ids of a .seg, `comment label` names (or "label_<k>") of a PLY."""
+    from .labels import _numbers, _read_ply_labels
+
+    path = Path(label_path)
+    where = str(path)
+    if path.suffix.lower() == ".ply":
+        from .mesh import read_ply_elements
+
+        faces = read_ply_elements(path)[0].get("face", {}).get("label")
+        n = 0 if faces is None or isinstance(faces, tuple) else len(faces)
+        return _read_ply_labels(path, where, n)[1]
+    text = path.read_text(errors="replace")
+    if path.suffix.lower() == ".seg":
+        ids = _numbers(text, where, "the segment ids")
+        one_based = ids.size and not np.any(ids == 0) and ids[ids >= 0].size and ids[ids >= 0].min() == 1
+        n = int(ids.max()) + (0 if one_based else 1) if ids.size else 0
+        return [f"segment_{k}" for k in range(max(n, 0))]
+    names: list[str] = []
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    for name in lines[0::2]:
+        if name not in names:
+            names.append(name)
+    return names
+
+
+def _natural_key(text: str):
+    return [(0, int(part), "") if part.isdigit() else (1, 0, part) for part in re.split(r"(\d+)", text) if part]
+
+
+def _category_of(mesh_path: Path, label_path: Path) -> str:
+    if mesh_path.parent.name == "shapes" and label_path.parent.name == "gt":
+        return mesh_path.parent.parent.name
+    return mesh_path.parent.name
+
+
+def discover(root) -> list[Shape]:
+    """Every labelled mesh below ``root`` (PSB, COSEG and labelled-PLY layouts), sorted by category then
+    shape id (numbers in natural order). Raises `DatasetError` for a missing folder or one with none."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: no such folder")
+    shapes = []
+    for mesh_path in sorted(root.rglob("*")):
+        if mesh_path.suffix.lower() not in MESH_SUFFIXES or mesh_path.name.startswith("."):
+            continue
+        if not mesh_path.is_file() or mesh_path.name.endswith(".part"):
+            continue
+        label_path = find_labels_beside(mesh_path)
+        if label_path is None:
+            continue
+        category = _category_of(mesh_path, label_path)
+        shapes.append(Shape(mesh_path, label_path, category, mesh_path.stem))
+    if not shapes:
+        raise DatasetError(
+            f"{root}: no labelled meshes found (expected <Category>/<id>.off + <id>_labels.txt, "
+            "<Category>/shapes/<id>.off + <Category>/gt/<id>.seg, or PLYs with a per-face 'label' property)"
+        )
+    shapes.sort(key=lambda s: (s.category, _natural_key(s.shape_id), str(s.mesh_path)))
+    return shapes
+
+
+def _by_category(shapes, seed: int) -> dict[str, list[Shape]]:
+    """Shapes grouped by category, each group shuffled by its own generator (seed and category name) so a
+    category's order does not depend on which other categories are present."""
+    groups: dict[str, list[Shape]] = {}
+    for shape in shapes:
+        groups.setdefault(shape.category, []).append(shape)
+    for category, group in groups.items():
+        group.sort(key=lambda s: (_natural_key(s.shape_id), str(s.mesh_path)))
+        rng = np.random.default_rng([int(seed), zlib.crc32(category.encode())])
+        groups[category] = [group[i] for i in rng.permutation(len(group))]
+    return dict(sorted(groups.items()))
+
+
+def split(shapes, fractions=(0.8, 0.2), seed: int = 0) -> list[list[Shape]]:
+    """Split into len(fractions) parts, stratified by category, deterministic for a seed.
+
+    Each category is divided by the fractions (largest remainders get the leftover shapes, earlier parts
+    first on ties). Fractions must be positive and sum to 1."""
+    fractions = np.asarray(fractions, dtype=np.float64)
+    if fractions.ndim != 1 or fractions.size == 0 or np.any(fractions <= 0) or abs(fractions.sum() - 1) > 1e-6:
+        raise DatasetError(f"fractions must be positive and sum to 1, got {fractions.tolist()}")
+    parts: list[list[Shape]] = [[] for _ in fractions]
+    for group in _by_category(shapes, seed).values():
+        exact = fractions * len(group)
+        counts = np.floor(exact).astype(int)
+        leftover = len(group) - counts.sum()
+        order = np.lexsort((np.arange(fractions.size), -(exact - counts)))
+        counts[order[:leftover]] += 1
+        start = 0
+        for part, count in zip(parts, counts):
+            part.extend(group[start : start + count])
+            start += count
+    return parts
+
+
+def kfold(shapes, k: int = 5, seed: int = 0) -> list[tuple[list[Shape], list[Shape]]]:
+    """k (train, test) pairs; every shape is in exactly one test part; each category is spread evenly
+    over the folds. Deterministic for a seed."""
+    shapes = list(shapes)
+    if k < 2 or k > len(shapes):
+        raise DatasetError(f"k must be between 2 and the number of shapes ({len(shapes)}), got {k}")
+    folds: list[list[Shape]] = [[] for _ in range(k)]
+    offset = 0
+    for group in _by_category(shapes, seed).values():
+        for i, shape in enumerate(group):
+            folds[(offset + i) % k].append(shape)
+        offset += len(group)  # the next category starts where this one stopped, so folds stay balanced
+    return [([s for j, fold in enumerate(folds) if j != i for s in fold], folds[i]) for i in range(k)]

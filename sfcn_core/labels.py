@@ -1,0 +1,324 @@
+"""Per-face labels: read PSB `_labels.txt`, `.seg` and labelled PLY; write labelled PLY and `.seg`.
+
+Label files describe the faces of the user's file (`Mesh.n_source_faces` of them); `Labels.labels` holds one
+label per triangle of `Mesh.faces` (polygons spread their label over their triangles). Writers go back to
+one value per file face, in the file's order, so a labelled PLY of a quad mesh has the same quads.
+
+Formats
+- PSB `<id>_labels.txt`: lines alternate between a label name and a line of 1-based face indices; every face
+  appears exactly once. Label ids follow the order in which names first appear.
+- `.seg` (PSB human segmentations, COSEG ground truth): one integer per line, one line per face. Ids are
+  0-based when a 0 appears in the file, and 1-based (COSEG) when the smallest id is 1 and there is no 0; a
+  negative id means unlabelled. Names are "segment_<k>".
+- PLY: a per-face `label` property; names from `comment label <id> <name>` header lines (the layout
+  `write_labelled_ply` writes), else "label_<k>".
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write
+from .mesh import Mesh, MeshError, read_ply_elements
+
+LABEL_SUFFIXES = ("_labels.txt", ".seg", ".ply")
+
+
+class LabelError(ValueError):
+    """The one error for label files that cannot be read or do not match their mesh; the message names the
+    file and what does not match."""
+
+
+@dataclass(frozen=True, eq=False)
+class Labels:
+    """Labels of a mesh.
+
+    Attributes:
+        labels: (F,) int64 label id per triangle of the mesh, -1 = unlabelled.
+        names: label names, index = label id.
+        path: the file they were read from, or None.
+    """
+
+    labels: np.ndarray
+    names: list[str]
+    path: str | None = None
+
+    @property
+    def n_labels(self) -> int:
+        return len(self.names)
+
+
+# -- palette ----------------------------------------------------------------------------------------
+# 20 colours chosen to be told apart on a grey-lit surface; label k gets colour k % 20.
+_PALETTE = np.array(
+    [
+        (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+        (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (255, 187, 120),
+        (152, 223, 138), (255, 152, 150), (197, 176, 213), (196, 156, 148), (247, 182, 210),
+        (219, 219, 141), (158, 218, 229), (57, 59, 121), (99, 121, 57), (140, 109, 49),
+    ],
+    dtype=np.uint8,
+)
+UNLABELLED_COLOUR = np.array((160, 160, 160), dtype=np.uint8)
+
+
+def palette(n: int) -> np.ndarray:
+    """(n, 3) uint8 colours of labels 0..n-1: a fixed categorical palette of 20 colours, cycling."""
+    if n < 0:
+        raise ValueError(f"palette size must be >= 0, got {n}")
+    return _PALETTE[np.arange(n) % len(_PALETTE)].copy()
+
+
+def label_colours(labels: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8 palette colour of each label id (N,); unlabelled (-1) is grey."""
+    labels = np.asarray(labels, dtype=np.int64)
+    colours = _PALETTE[np.maximum(labels, 0) % len(_PALETTE)]
+    colours[labels < 0] = UNLABELLED_COLOUR
+    return colours
+
+
+# -- reading ---------------------------------------------------------------------------------------
+def read_labels(path, mesh: Mesh) -> Labels:
+    """Read `_labels.txt`, `.seg` or a labelled `.ply` for ``mesh``.
+
+    Returns `Labels` with labels (F,) per triangle of ``mesh``. Raises `LabelError` naming the file when it
+    cannot be read or its face count differs from the mesh's (found vs expected)."""
+    path = Path(path)
+    where = str(path)
+    if not path.is_file():
+        raise LabelError(f"{where}: no such label file")
+    name = path.name.lower()
+    if name.endswith(".ply"):
+        per_face, names = _read_ply_labels(path, where, mesh.n_source_faces)
+    else:
+        try:
+            text = path.read_bytes().decode("utf-8", errors="replace")
+        except OSError as exc:
+            raise LabelError(f"{where}: cannot read the file ({exc.strerror or exc})") from None
+        if name.endswith(".seg"):
+            per_face, names = _parse_seg(text, where, mesh.n_source_faces)
+        elif name.endswith(".txt"):
+            per_face, names = _parse_psb(text, where, mesh.n_source_faces)
+        else:
+            raise LabelError(f"{where}: unsupported label file (supported: {', '.join(LABEL_SUFFIXES)})")
+    return Labels(labels=mesh.from_source_faces(per_face), names=names, path=where)
+
+
+def _numbers(text: str, where: str, what: str) -> np.ndarray:
+    try:
+        values = np.fromstring(text, dtype=np.float64, sep=" ")
+    except ValueError:
+        raise LabelError(f"{where}: {what} contain a value that is not a number") from None
+    if values.size and (not np.all(np.isfinite(values)) or np.any(values != np.round(values))):
+        raise LabelError(f"{where}: {what} contain a value that is not an integer")
+    if values.size and np.abs(values).max() > 2**62:
+        raise LabelError(f"{where}: {what} contain an integer out of range")
+    return values.astype(np.int64)
+
+
+def _parse_psb(text: str, where: str, n_faces: int) -> tuple[np.ndarray, list[str]]:
+    lines = [line.strip() for line in text.splitlines() if line.strip()]  # a few dozen lines: names + index lists
+    if not lines:
+        raise LabelError(f"{where}: the label file is empty")
+    if len(lines) % 2:
+        raise LabelError(f"{where}: expected alternating name and face-index lines, got {len(lines)} lines (odd)")
+    names: list[str] = []
+    index_parts, label_parts = [], []
+    for k in range(0, len(lines), 2):
+        name, indices = lines[k], _numbers(lines[k + 1], where, f"the face indices of '{lines[k]}'")
+        if name not in names:
+            names.append(name)
+        index_parts.append(indices)
+        label_parts.append(np.full(indices.size, names.index(name), dtype=np.int64))
+    faces = np.concatenate(index_parts) - 1  # the file counts faces from 1
+    labels = np.concatenate(label_parts)
+    if faces.size and (faces.min() < 0 or faces.max() >= n_faces):
+        found = int(faces.max()) + 1 if faces.max() >= n_faces else int(faces.min()) + 1
+        raise LabelError(
+            f"{where}: refers to face {found}, but the mesh has {n_faces} faces (face indices count from 1)"
+        )
+    per_face = np.full(n_faces, -1, dtype=np.int64)
+    per_face[faces] = labels
+    n_listed = int(np.unique(faces).size)
+    if n_listed != faces.size:
+        raise LabelError(f"{where}: {faces.size - n_listed} faces are listed more than once")
+    if n_listed != n_faces:
+        raise LabelError(f"{where}: labels {n_listed} faces, but the mesh has {n_faces} faces")
+    return per_face, names
+
+
+def _parse_seg(text: str, where: str, n_faces: int) -> tuple[np.ndarray, list[str]]:
+    values = _numbers(text, where, "the segment ids")
+    if values.size != n_faces:
+        raise LabelError(f"{where}: has {values.size} face labels, but the mesh has {n_faces} faces")
+    labelled = values >= 0
+    if labelled.any() and not np.any(values == 0) and values[labelled].min() == 1:
+        values = np.where(labelled, values - 1, -1)  # 1-based (COSEG)
+    values = np.where(labelled, values, -1)
+    n = int(values.max()) + 1 if labelled.any() else 0
+    return values, [f"segment_{k}" for k in range(n)]
+
+
+def _read_ply_labels(path: Path, where: str, n_faces: int) -> tuple[np.ndarray, list[str]]:
+    try:
+        elements, comments = read_ply_elements(path)
+    except MeshError as exc:
+        raise LabelError(str(exc)) from None
+    face = elements.get("face", {})
+    label = face.get("label")
+    if label is None or isinstance(label, tuple):
+        raise LabelError(f"{where}: the PLY file has no per-face 'label' property")
+    values = np.asarray(label)
+    if np.issubdtype(values.dtype, np.floating):
+        if not np.all(np.isfinite(values)) or np.any(values != np.round(values)):
+            raise LabelError(f"{where}: the 'label' property holds values that are not integers")
+    values = values.astype(np.int64)
+    if values.size != n_faces:
+        raise LabelError(f"{where}: has {values.size} face labels, but the mesh has {n_faces} faces")
+    values = np.where(values >= 0, values, -1)
+    named: dict[int, str] = {}
+    for comment in comments:
+        words = comment.split(None, 2)
+        if len(words) >= 2 and words[0] == "label" and words[1].lstrip("-").isdigit():
+            named[int(words[1])] = words[2].strip() if len(words) == 3 else f"label_{words[1]}"
+    n = max(int(values.max()) + 1 if values.size else 0, max(named) + 1 if named else 0)
+    return values, [named.get(k, f"label_{k}") for k in range(n)]
+
+
+def find_labels_beside(mesh_path) -> Path | None:
+    """The label file that goes with a mesh file, or None: `<stem>_labels.txt`, `<stem>.seg`, the COSEG
+    layout's `../gt/<stem>.seg`, or the mesh itself when it is a PLY with a per-face `label` property."""
+    mesh_path = Path(mesh_path)
+    stem = mesh_path.stem
+    for candidate in (
+        mesh_path.with_name(f"{stem}_labels.txt"),
+        mesh_path.with_name(f"{stem}.seg"),
+        mesh_path.parent.parent / "gt" / f"{stem}.seg",
+    ):
+        if candidate.is_file():
+            return candidate
+    if mesh_path.suffix.lower() == ".ply" and _ply_has_face_labels(mesh_path):
+        return mesh_path
+    return None
+
+
+def _ply_has_face_labels(path: Path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(65536)
+    except OSError:
+        return False
+    end = head.find(b"end_header")
+    if end < 0:
+        return False
+    in_face = False
+    for line in head[:end].decode("latin-1").splitlines():
+        words = line.split()
+        if words[:1] == ["element"]:
+            in_face = len(words) > 1 and words[1] == "face"
+        elif in_face and words[:1] == ["property"] and words[-1] == "label" and "list" not in words:
+            return True
+    return False
+
+
+# -- writing ---------------------------------------------------------------------------------------
+def _check_labels(mesh: Mesh, labels) -> np.ndarray:
+    labels = np.asarray(labels)
+    if labels.shape != (mesh.n_faces,):
+        raise ValueError(f"labels must have shape ({mesh.n_faces},) (one per triangle), got {labels.shape}")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise ValueError(f"labels must be integers, got dtype {labels.dtype}")
+    return labels.astype(np.int64)
+
+
+def _source_polygons(mesh: Mesh) -> tuple[np.ndarray, np.ndarray] | None:
+    """The file's polygons rebuilt from their fans: corners (sum of sizes,) and sizes (n_source_faces,), or
+    None when the triangles are not fans in source order (then triangles are written)."""
+    if mesh.n_faces == mesh.n_source_faces and np.array_equal(mesh.source_face, np.arange(mesh.n_faces)):
+        return mesh.faces.reshape(-1), np.full(mesh.n_faces, 3, dtype=np.int64)
+    src = mesh.source_face
+    if src.size == 0 or np.any(np.diff(src) < 0) or src[0] != 0 or src[-1] != mesh.n_source_faces - 1:
+        return None
+    n_tri = np.bincount(src, minlength=mesh.n_source_faces)
+    if np.any(n_tri == 0) or n_tri.max() > 253:
+        return None
+    first = np.cumsum(n_tri) - n_tri
+    faces = mesh.faces
+    continues = np.ones(mesh.n_faces, dtype=bool)
+    continues[first] = False
+    later = np.flatnonzero(continues)
+    if np.any(faces[later, 0] != faces[first[src[later]], 0]) or np.any(faces[later, 1] != faces[later - 1, 2]):
+        return None
+    keep = np.zeros((mesh.n_faces, 3), dtype=bool)
+    keep[:, 2] = True
+    keep[first, :2] = True  # a fan's first triangle gives three corners, each later one its third corner
+    return faces[keep], n_tri + 2
+
+
+def write_labelled_ply(path, mesh: Mesh, labels, names) -> None:
+    """Write ``mesh`` with labels (F,) per triangle as a binary little-endian PLY, atomically.
+
+    Layout: vertices float32 x y z; faces `list uchar int vertex_indices`, `int label` and
+    `uchar red green blue` (the `palette` colour, grey for -1); one `comment label <id> <name>` per name.
+    Faces are the file's faces in the file's order (polygons stay polygons), each with the label of its
+    first triangle."""
+    labels = _check_labels(mesh, labels)
+    names = [str(n).replace("\n", " ").replace("\r", " ").strip() or f"label_{k}" for k, n in enumerate(names)]
+    polygons = _source_polygons(mesh)
+    if polygons is None:
+        corners, sizes, per_face = mesh.faces.reshape(-1), np.full(mesh.n_faces, 3, np.int64), labels
+    else:
+        corners, sizes = polygons
+        per_face = mesh.to_source_faces(labels)
+    header = ["ply", "format binary_little_endian 1.0", "comment written by sfcn (SFCN Viewer)"]
+    header += [f"comment label {k} {n}" for k, n in enumerate(names)]
+    header += [
+        f"element vertex {mesh.n_vertices}",
+        "property float x", "property float y", "property float z",
+        f"element face {sizes.size}",
+        "property list uchar int vertex_indices", "property int label",
+        "property uchar red", "property uchar green", "property uchar blue",
+        "end_header",
+    ]
+    vertex_bytes = np.ascontiguousarray(mesh.vertices, dtype="<f4").tobytes()
+    face_bytes = _face_rows(corners, sizes, per_face)
+    with atomic_write(path, "wb") as f:
+        f.write(("\n".join(header) + "\n").encode("utf-8"))
+        f.write(vertex_bytes)
+        f.write(face_bytes)
+
+
+def _face_rows(corners: np.ndarray, sizes: np.ndarray, per_face: np.ndarray) -> bytes:
+    """Binary face rows (count uchar, corners int32, label int32, rgb uchar), built with arrays."""
+    if sizes.size and np.all(sizes == sizes[0]):
+        k = int(sizes[0])
+        row = np.dtype([("n", "u1"), ("v", "<i4", (k,)), ("label", "<i4"), ("rgb", "u1", (3,))])
+        rows = np.empty(sizes.size, dtype=row)
+        rows["n"] = k
+        rows["v"] = corners.reshape(-1, k)
+        rows["label"] = per_face
+        rows["rgb"] = label_colours(per_face)
+        return rows.tobytes()
+    row_len = 1 + 4 * sizes + 4 + 3
+    start = np.cumsum(row_len) - row_len
+    buf = np.zeros(int(row_len.sum()), dtype=np.uint8)
+    buf[start] = sizes
+    rank = np.arange(corners.size) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    at = np.repeat(start + 1, sizes) + 4 * rank
+    buf[at[:, None] + np.arange(4)] = corners.astype("<i4").view(np.uint8).reshape(-1, 4)
+    label_at = start + 1 + 4 * sizes
+    buf[label_at[:, None] + np.arange(4)] = per_face.astype("<i4").view(np.uint8).reshape(-1, 4)
+    buf[(label_at + 4)[:, None] + np.arange(3)] = label_colours(per_face)
+    return buf.tobytes()
+
+
+def write_seg(path, mesh: Mesh, labels) -> None:
+    """Write labels (F,) per triangle as a `.seg`: one 0-based id per file face and line (-1 = unlabelled),
+    atomically."""
+    labels = _check_labels(mesh, labels)
+    per_face = mesh.to_source_faces(labels)
+    text = "\n".join(map(str, per_face.tolist())) + "\n"
+    with atomic_write(path, "wb") as f:
+        f.write(text.encode("ascii"))
