@@ -119,6 +119,59 @@ def handshake_matching(graph: scipy.sparse.csr_matrix, rng: np.random.Generator)
     return mate
 
 
+def augment_matching(graph: scipy.sparse.csr_matrix, mate: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Fewer singletons: rematch along augmenting paths of length 3, in vectorised rounds.
+
+    For singletons u and x and a matched pair (v, w) with u-v and w-x edges, the pair (v, w) becomes the
+    two pairs (u, v) and (w, x): one singleton fewer on each side, clusters still pairs. Candidates are
+    ranked by the change of normalised weight s(u,v) + s(w,x) - s(v,w) (seeded random ties); a candidate
+    is applied when it ranks first at all four of its nodes, so every round applies the best one at least.
+    mate (n,) as `handshake_matching`; returns the improved mate (a new array)."""
+    graph = graph.tocsr()
+    mate = mate.copy()
+    n = graph.shape[0]
+    if graph.nnz == 0:
+        return mate
+    indptr, indices = graph.indptr.astype(np.int64), graph.indices.astype(np.int64)
+    degree = np.asarray(graph.sum(axis=1)).reshape(-1)
+    row = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
+    score = graph.data / degree[row] + graph.data / degree[indices]
+    score_csr = scipy.sparse.csr_matrix((score, indices, indptr), shape=(n, n))
+    while True:
+        single = mate == np.arange(n)
+        first = single[row] & ~single[indices]
+        u, v, s_uv = row[first], indices[first], score[first]
+        if u.size == 0:
+            break
+        w = mate[v]
+        deg_w = indptr[w + 1] - indptr[w]
+        rows = np.repeat(np.arange(u.size), deg_w)
+        offsets = np.arange(rows.size) - np.repeat(np.cumsum(deg_w) - deg_w, deg_w)
+        entry = indptr[w][rows] + offsets
+        x = indices[entry]
+        ok = single[x] & (x != u[rows])
+        rows, entry, x = rows[ok], entry[ok], x[ok]
+        if rows.size == 0:
+            break
+        cu, cv, cw = u[rows], v[rows], w[rows]
+        s_vw = np.asarray(score_csr[cv, cw]).reshape(-1)
+        gain = s_uv[rows] + score[entry] - s_vw
+        rank = np.empty(rows.size, dtype=np.int64)
+        rank[np.lexsort((rng.random(rows.size), gain))] = np.arange(rows.size)
+        best = np.full(n, -1, dtype=np.int64)
+        for nodes in (cu, cv, cw, x):
+            np.maximum.at(best, nodes, rank)
+        win = (best[cu] == rank) & (best[cv] == rank) & (best[cw] == rank) & (best[x] == rank)
+        cu, cv, cw, x = cu[win], cv[win], cw[win], x[win]
+        mate[cu], mate[cv], mate[cw], mate[x] = cv, cu, x, cw
+    return mate
+
+
+def graclus_matching(graph: scipy.sparse.csr_matrix, rng: np.random.Generator) -> np.ndarray:
+    """The matching `coarsen` uses: `handshake_matching`, then `augment_matching`. Returns mate (n,)."""
+    return augment_matching(graph, handshake_matching(graph, rng), rng)
+
+
 def sequential_matching(graph: scipy.sparse.csr_matrix, rng: np.random.Generator) -> np.ndarray:
     """The thesis's matching, one node at a time (slow; the reference for tests and the benchmark).
 
@@ -166,11 +219,12 @@ def contract(graph: scipy.sparse.csr_matrix, mate: np.ndarray):
     return parent, coarse
 
 
-def coarsen(graph: scipy.sparse.csr_matrix, levels: int, seed: int = 0, matching=handshake_matching):
+def coarsen(graph: scipy.sparse.csr_matrix, levels: int, seed: int = 0, matching=None):
     """Coarsen a symmetric graph ``levels`` times.
 
     Returns graphs (levels + 1 csr, graphs[0] is the input) and parents (levels arrays; parents[l] (n_l,)
     maps each node of level l to its cluster in level l + 1)."""
+    matching = graclus_matching if matching is None else matching
     rng = np.random.default_rng(seed)
     graphs, parents = [graph.tocsr()], []
     for _ in range(levels):
@@ -359,7 +413,8 @@ def validate(pyramid: Pyramid) -> None:
     if h == 0 or h % (2**levels) or inverse.shape != (f,):
         raise PyramidError(f"perm (h,) with h a multiple of 2**{levels} and inverse ({f},) expected, "
                            f"got {perm.shape} and {inverse.shape}")
-    if perm.min() < -1 or perm.max() >= f or np.count_nonzero(perm >= 0) != f:
+    if (perm.min() < -1 or perm.max() >= f or np.count_nonzero(perm >= 0) != f
+            or np.any(np.bincount(perm[perm >= 0], minlength=f) != 1)):
         raise PyramidError(f"perm must hold each of the {f} faces once and -1 for fakes")
     if inverse.min() < 0 or inverse.max() >= h or not np.array_equal(perm[inverse], np.arange(f)):
         raise PyramidError("inverse does not invert perm")
