@@ -1,0 +1,260 @@
+"""The Shape Fully Convolutional Network (thesis section 3.3, figure 14) as a torch module.
+
+Data layout: channel-last, ``x (B, h, C)`` in the pyramid's permuted node order, where ``h`` is divisible by
+``4**5`` so five max-poolings of 4 consecutive nodes are exact. Stage ``s`` (0..4) works on ``h / 4**s`` nodes
+whose neighbour lists ``neighbours[s] (h / 4**s, n)`` come from `sfcn_core.pyramid` (-1 = padding).
+
+Down path, per stage (section 3.3.2-3.3.4):
+  generating layer: gather the n neighbours of every node (padding gathers a zero row), order them by the
+  summed squared feature difference to the source node on this layer's input (one argsort of an (h_s, n)
+  key; padding sorts last; ties keep the pyramid's order), concatenate [source, sorted neighbours] into
+  (B, h_s, n+1, C);
+  convolution with kernel (1, n+1): the same as one Linear over the (n+1)*C values of each row;
+  ReLU, then max-pool 4 consecutive nodes.
+Bottom: two 1x1 layers of 1024*width with 40% dropout between.
+Up path: five transposed convolutions (4, 1) stride 4 (a Linear from C_in to 4*C_out, each coarse node
+writing its 4 children), each followed by ReLU and, for the first four, concatenated with the output of the
+matching pooling stage ([up, pool], figure 14's table); a 1x1 output layer gives the logits.
+
+Fake nodes (the pyramid's padding, ``perm == -1``) never reach a real node: after every down-path
+convolution their activations are set to zero, and a neighbour index that points at a fake node is treated as
+padding (gathers zero, sorts last). Since activations are non-negative after ReLU, a zero never wins a
+max-pool over real nodes, and the up path never mixes nodes; so real outputs do not depend on fake inputs.
+
+Input standardisation (per-channel mean and std of the training set) is part of the module, as buffers
+``input_mean`` / ``input_std``, so callers feed the raw features.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+N_STAGES = 5
+POOL = 4
+BASE_CHANNELS = (64, 128, 256, 512, 1024)
+BASE_FULL = 1024
+BASE_LAST_UP = 32
+
+
+def stage_channels(width: float) -> dict[str, object]:
+    """Channel widths for a width multiplier: {"down": [5], "full": int, "up": [5]}."""
+    if not (width > 0):
+        raise ValueError(f"width must be positive, got {width}")
+
+    def w(c):
+        return max(1, int(round(c * width)))
+
+    down = [w(c) for c in BASE_CHANNELS]
+    # up_k halves the channel count of the stage it lands on, as figure 14 ([up1,pool4] = 512 + 512)
+    up = [down[3], down[2], down[1], down[0], w(BASE_LAST_UP)]
+    return {"down": down, "full": w(BASE_FULL), "up": up}
+
+
+class GeneratingConv(nn.Module):
+    """Generating layer + convolution with kernel (1, n+1) + ReLU of one down-path stage.
+
+    forward(x (B, h_s, C_in), neighbours (h_s, n) long, real (h_s,) bool) -> (B, h_s, C_out)."""
+
+    def __init__(self, in_channels: int, out_channels: int, n_neighbours: int, sort_neighbours: bool = True):
+        super().__init__()
+        self.in_channels = in_channels
+        self.n_neighbours = n_neighbours
+        self.sort_neighbours = sort_neighbours
+        self.conv = nn.Linear((n_neighbours + 1) * in_channels, out_channels)
+
+    def _neighbour_index(self, x: torch.Tensor, neighbours: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
+        """Rows of the zero-padded, batch-flattened input to gather: (B, h_s, n), in convolution order."""
+        b, h, c = x.shape
+        # a neighbour that is padding or a fake node points at the appended zero row (index h)
+        valid = neighbours >= 0
+        valid &= real[neighbours.clamp(min=0)]
+        index = torch.where(valid, neighbours, torch.full_like(neighbours, h))  # (h, n)
+        offsets = (torch.arange(b, device=x.device) * (h + 1)).view(b, 1, 1)
+        flat_index = index.unsqueeze(0) + offsets  # (B, h, n)
+        if not self.sort_neighbours:
+            return flat_index
+        with torch.no_grad():
+            # |x_j - x_i|^2 = |x_j|^2 - 2 x_i.x_j + |x_i|^2; the last term is the same along a row, so the
+            # order only needs the first two: one gather and one batched dot product, no (h, n, C) difference
+            xd = x.detach()
+            sq = torch.cat([xd.square().sum(dim=2), xd.new_zeros(b, 1)], dim=1).reshape(-1)  # (B (h+1),)
+            padded = torch.cat([xd, xd.new_zeros(b, 1, c)], dim=1).reshape(b * (h + 1), c)
+            gathered = padded.index_select(0, flat_index.reshape(-1)).view(b * h, self.n_neighbours, c)
+            dots = torch.bmm(gathered, xd.reshape(b * h, c, 1)).view(b, h, self.n_neighbours)
+            key = sq[flat_index] - 2.0 * dots
+            key.masked_fill_(~valid.unsqueeze(0), float("inf"))
+            order = key.argsort(dim=2, stable=True)
+            return flat_index.gather(2, order)
+
+    def generate(self, x: torch.Tensor, neighbours: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
+        """The generating layer alone: (B, h_s, C) -> (B, h_s, n+1, C), [source, neighbours in convolution
+        order]."""
+        b, h, c = x.shape
+        flat_index = self._neighbour_index(x, neighbours, real)
+        padded = torch.cat([x, x.new_zeros(b, 1, c)], dim=1).reshape(b * (h + 1), c)
+        neighbours_x = padded.index_select(0, flat_index.reshape(-1)).view(b, h, self.n_neighbours, c)
+        return torch.cat([x.unsqueeze(2), neighbours_x], dim=2)
+
+    def forward(self, x: torch.Tensor, neighbours: torch.Tensor, real: torch.Tensor) -> torch.Tensor:
+        b, h, c = x.shape
+        flat_index = self._neighbour_index(x, neighbours, real)
+        padded = torch.cat([x, x.new_zeros(b, 1, c)], dim=1).reshape(b * (h + 1), c)
+        neighbours_x = padded.index_select(0, flat_index.reshape(-1)).view(b, h, self.n_neighbours * c)
+        # the (1, n+1) convolution of [source, neighbours] without materialising the concatenation
+        weight = self.conv.weight
+        y = torch.addmm(self.conv.bias, x.reshape(b * h, c), weight[:, :c].t())
+        y = y.addmm_(neighbours_x.reshape(b * h, -1), weight[:, c:].t()).view(b, h, -1)
+        y = torch.relu(y)
+        # fake nodes carry exactly zero, so they never win a max-pool nor feed a neighbour
+        return y * real.view(1, h, 1).to(y.dtype)
+
+
+class UpConv(nn.Module):
+    """Transposed convolution (4, 1) stride 4 + ReLU: (B, h_s, C_in) -> (B, 4 h_s, C_out)."""
+
+    def __init__(self, in_channels: int, out_channels: int):
+        super().__init__()
+        self.out_channels = out_channels
+        self.deconv = nn.Linear(in_channels, POOL * out_channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, h, _ = x.shape
+        return torch.relu(self.deconv(x)).reshape(b, h * POOL, self.out_channels)
+
+
+class SFCN(nn.Module):
+    """SFCN(in_channels, n_labels, n_neighbours, width=1.0, sort_neighbours=True, dropout=0.4).
+
+    forward(x (B, h, in_channels), neighbours [5 x (h / 4**s, n) long], real (h,) bool | None)
+        -> logits (B, h, n_labels). ``real`` marks the real nodes (``pyramid.perm >= 0``); None = all real."""
+
+    def __init__(
+        self,
+        in_channels: int,
+        n_labels: int,
+        n_neighbours: int,
+        width: float = 1.0,
+        sort_neighbours: bool = True,
+        dropout: float = 0.4,
+    ):
+        super().__init__()
+        if in_channels < 1 or n_labels < 1 or n_neighbours < 1:
+            raise ValueError(
+                f"in_channels, n_labels and n_neighbours must be >= 1, got {in_channels}, {n_labels}, {n_neighbours}"
+            )
+        ch = stage_channels(width)
+        self.in_channels = int(in_channels)
+        self.n_labels = int(n_labels)
+        self.n_neighbours = int(n_neighbours)
+        self.width = float(width)
+        self.dropout_p = float(dropout)
+        self.channels = ch
+        down = ch["down"]
+        self.down = nn.ModuleList(
+            GeneratingConv(c_in, c_out, n_neighbours, sort_neighbours)
+            for c_in, c_out in zip([in_channels] + down[:-1], down)
+        )
+        self.full1 = nn.Linear(down[4], ch["full"])
+        self.dropout = nn.Dropout(dropout)
+        self.full2 = nn.Linear(ch["full"], ch["full"])
+        up = ch["up"]
+        # input of up_k: full2, then [up_{k-1}, pool_{5-k+1}]
+        up_in = [ch["full"], up[0] + down[3], up[1] + down[2], up[2] + down[1], up[3] + down[0]]
+        self.up = nn.ModuleList(UpConv(c_in, c_out) for c_in, c_out in zip(up_in, up))
+        self.out = nn.Linear(up[4], n_labels)
+        self.register_buffer("input_mean", torch.zeros(in_channels))
+        self.register_buffer("input_std", torch.ones(in_channels))
+
+    @property
+    def sort_neighbours(self) -> bool:
+        return self.down[0].sort_neighbours
+
+    @sort_neighbours.setter
+    def sort_neighbours(self, value: bool) -> None:
+        for layer in self.down:
+            layer.sort_neighbours = bool(value)
+
+    def architecture(self) -> dict:
+        """The constructor arguments, for model metadata: SFCN(**net.architecture()) rebuilds it."""
+        return {
+            "in_channels": self.in_channels,
+            "n_labels": self.n_labels,
+            "n_neighbours": self.n_neighbours,
+            "width": self.width,
+            "sort_neighbours": self.sort_neighbours,
+            "dropout": self.dropout_p,
+        }
+
+    def set_standardisation(self, mean, std) -> None:
+        """Per-channel input mean (C,) and std (C,); a std of 0 becomes 1 (a constant channel)."""
+        mean = torch.as_tensor(np.asarray(mean, dtype=np.float32))
+        std = torch.as_tensor(np.asarray(std, dtype=np.float32))
+        if mean.shape != (self.in_channels,) or std.shape != (self.in_channels,):
+            raise ValueError(f"mean and std must be ({self.in_channels},), got {tuple(mean.shape)} and {tuple(std.shape)}")
+        std = torch.where(std > 1e-8, std, torch.ones_like(std))
+        self.input_mean.copy_(mean)
+        self.input_std.copy_(std)
+
+    def check_inputs(self, x: torch.Tensor, neighbours, real) -> torch.Tensor:
+        if x.dim() != 3 or x.shape[2] != self.in_channels:
+            raise ValueError(f"x must be (B, h, {self.in_channels}), got {tuple(x.shape)}")
+        h = x.shape[1]
+        if h == 0 or h % POOL**N_STAGES:
+            raise ValueError(f"h must be a positive multiple of {POOL**N_STAGES}, got {h}")
+        if len(neighbours) != N_STAGES:
+            raise ValueError(f"neighbours must be a list of {N_STAGES} arrays, got {len(neighbours)}")
+        for s, nb in enumerate(neighbours):
+            expected = (h // POOL**s, self.n_neighbours)
+            if tuple(nb.shape) != expected or nb.dtype != torch.long:
+                raise ValueError(f"neighbours[{s}] must be a {expected} LongTensor, got {tuple(nb.shape)} {nb.dtype}")
+        if real is None:
+            return torch.ones(h, dtype=torch.bool, device=x.device)
+        if tuple(real.shape) != (h,):
+            raise ValueError(f"real must be ({h},) bool, got {tuple(real.shape)}")
+        return real.to(torch.bool)
+
+    def forward(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None) -> torch.Tensor:
+        real = self.check_inputs(x, neighbours, real)
+        x = (x - self.input_mean) / self.input_std
+        x = x * real.view(1, -1, 1).to(x.dtype)  # fake nodes enter as zero
+        pools = []
+        for s, layer in enumerate(self.down):
+            y = layer(x, neighbours[s], real)
+            b, h, c = y.shape
+            x = y.view(b, h // POOL, POOL, c).amax(dim=2)
+            real = real.view(-1, POOL).any(dim=1)
+            pools.append(x)
+        y = torch.relu(self.full1(x))
+        y = self.dropout(y)
+        y = torch.relu(self.full2(y))
+        for k, layer in enumerate(self.up):
+            y = layer(y)
+            if k < N_STAGES - 1:
+                y = torch.cat([y, pools[N_STAGES - 2 - k]], dim=2)
+        return self.out(y)
+
+
+def pyramid_tensors(pyramid, device=None) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """A `sfcn_core.pyramid.Pyramid`'s neighbour lists as LongTensors and its real-node mask (h,) bool."""
+    neighbours = [torch.as_tensor(np.asarray(nb, dtype=np.int64), device=device) for nb in pyramid.neighbours]
+    real = torch.as_tensor(np.asarray(pyramid.perm) >= 0, device=device)
+    return neighbours, real
+
+
+def mesh_logits(net: SFCN, features: np.ndarray, pyramid, device=None) -> np.ndarray:
+    """Network logits for one prepared mesh: features (F, C) of the mesh the pyramid was built on ->
+    (F, L) float32, in the mesh's face order (eval mode, no gradient)."""
+    features = np.asarray(features, dtype=np.float32)
+    if features.ndim != 2 or features.shape[0] != pyramid.n_faces:
+        raise ValueError(f"features must be ({pyramid.n_faces}, C), got {features.shape}")
+    neighbours, real = pyramid_tensors(pyramid, device)
+    x = torch.as_tensor(pyramid.permute(features), device=device).unsqueeze(0)
+    was_training = net.training
+    net.eval()
+    try:
+        with torch.no_grad():
+            logits = net(x, neighbours, real)[0].cpu().numpy()
+    finally:
+        net.train(was_training)
+    return pyramid.unpermute(logits).astype(np.float32)
