@@ -1,0 +1,178 @@
+"""The shared preparation stage on real meshes: simplification, correspondence, label transfer, fallback."""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sfcn_core import cache, prepare
+from sfcn_core.features import N_CHANNELS, FeatureSettings
+from sfcn_core.labels import find_labels_beside, read_labels
+from sfcn_core.mesh import from_arrays, load_mesh
+from sfcn_core.prepare import Cancelled, PreparationWarning, PrepSettings, prepare_mesh, work_labels
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+FAST = FeatureSettings(n_targets=64)
+
+
+def _labelled(path):
+    mesh = load_mesh(path)
+    return mesh, read_labels(find_labels_beside(path), mesh).labels
+
+
+def _area_accuracy(mesh, predicted, truth):
+    area = mesh.face_areas * (truth >= 0)
+    return float(area[predicted == truth].sum() / area.sum())
+
+
+def test_settings_round_trip_and_validation():
+    settings = PrepSettings(work_faces=3000, features=FeatureSettings(n_targets=128, seed=3), levels=8, seed=2)
+    data = settings.to_dict()
+    assert data["work_faces"] == 3000 and data["features"]["n_targets"] == 128 and data["levels"] == 8
+    assert PrepSettings.from_dict(data) == settings
+    assert PrepSettings.from_dict({"work_faces": None}).work_faces is None
+    with pytest.raises(ValueError, match="unknown"):
+        PrepSettings.from_dict({**data, "colour": 1})
+    with pytest.raises(ValueError, match="work_faces"):
+        PrepSettings(work_faces=0)
+
+
+def test_prepare_simplifies_and_maps_every_triangle():
+    mesh = load_mesh(SAMPLES / "chair_114.off")  # 11,588 faces
+    stages = []
+    prepared = prepare_mesh(mesh, PrepSettings(work_faces=3000, features=FAST),
+                            progress=lambda stage, fraction: stages.append((stage, fraction)))
+    work = prepared.work_mesh
+    assert prepared.simplified and prepared.warning is None
+    assert 2700 <= work.n_faces <= 3300
+    assert prepared.to_work.shape == (mesh.n_faces,) and prepared.to_work.dtype == np.int64
+    assert prepared.to_work.min() >= 0 and prepared.to_work.max() < work.n_faces
+    assert prepared.features.shape == (work.n_faces, N_CHANNELS) and prepared.features.dtype == np.float32
+    assert prepared.pyramid.n_faces == work.n_faces and prepared.pyramid.h % 4**5 == 0
+    assert abs(work.total_area / mesh.total_area - 1) < prepare.AREA_TOLERANCE
+    # every input triangle lies near the triangle standing for it: within a few work-triangle sizes
+    gap = np.linalg.norm(mesh.face_centroids - work.face_centroids[prepared.to_work], axis=1)
+    assert gap.max() < 4 * np.sqrt(work.face_areas.max() * 2)
+    # almost every work triangle stands for some input triangle
+    assert np.unique(prepared.to_work).size > 0.9 * work.n_faces
+    assert [s for s, _ in stages] == ["features", "features", "features", "pyramid", "pyramid"]
+    assert stages[-1] == ("pyramid", 1.0)
+
+
+def test_small_mesh_is_used_as_it_is():
+    mesh = load_mesh(SAMPLES / "octopus_125.off")  # 2,682 faces
+    prepared = prepare_mesh(mesh, PrepSettings(work_faces=4000, features=FAST))
+    assert not prepared.simplified and prepared.work_mesh is mesh
+    np.testing.assert_array_equal(prepared.to_work, np.arange(mesh.n_faces))
+    labels = np.arange(mesh.n_faces) % 5
+    np.testing.assert_array_equal(work_labels(prepared, labels), labels)
+
+
+@pytest.mark.parametrize("name", ["airplane_74", "chair_114", "human_9", "plier_214"])
+def test_label_round_trip_keeps_most_area(name):
+    mesh, truth = _labelled(SAMPLES / f"{name}.off")
+    prepared = prepare_mesh(mesh, PrepSettings(work_faces=2000, features=FAST))
+    assert prepared.simplified
+    on_work = work_labels(prepared, truth)
+    assert on_work.shape == (prepared.work_mesh.n_faces,)
+    assert set(np.unique(on_work)) <= set(np.unique(truth))
+    back = on_work[prepared.to_work]
+    accuracy = _area_accuracy(mesh, back, truth)
+    assert accuracy > 0.97, accuracy
+    assert prepare.transfer_accuracy(prepared, truth) == pytest.approx(accuracy)
+    # each label keeps most of its own area too (no small part swallowed)
+    for label in np.unique(truth):
+        area = mesh.face_areas[truth == label].sum()
+        kept = mesh.face_areas[(truth == label) & (back == label)].sum()
+        assert kept > 0.8 * area, (name, label, kept / area)
+
+
+def test_work_labels_vote_is_area_weighted_and_keeps_unlabelled():
+    mesh, truth = _labelled(SAMPLES / "human_9.off")
+    prepared = prepare_mesh(mesh, PrepSettings(work_faces=1500, features=FAST))
+    labels = truth.copy()
+    labels[mesh.face_components == 0] = -1  # one component: the whole mesh unlabelled
+    out = work_labels(prepared, labels)
+    # every work triangle was mapped only by unlabelled triangles or is an orphan next to them
+    assert np.all(out == -1)
+    # an independent loop-free check of the vote on one work triangle with several mapped triangles
+    counts = np.bincount(prepared.to_work, minlength=prepared.work_mesh.n_faces)
+    w = int(np.argmax(counts))
+    members = np.flatnonzero(prepared.to_work == w)
+    area_per_label = {int(k): mesh.face_areas[members][truth[members] == k].sum() for k in np.unique(truth[members])}
+    assert work_labels(prepared, truth)[w] == max(area_per_label, key=area_per_label.get)
+    with pytest.raises(ValueError, match=f"\\({mesh.n_faces},\\)"):
+        work_labels(prepared, truth[:-1])
+
+
+def test_multi_component_mesh():
+    a, la = _labelled(SAMPLES / "human_9.off")
+    b, lb = _labelled(SAMPLES / "plier_214.off")
+    # plier beside the human, scaled to a comparable size
+    scale = np.ptp(a.vertices, axis=0).max() / np.ptp(b.vertices, axis=0).max()
+    vb = (b.vertices - b.vertices.min(axis=0)) * scale + a.vertices.max(axis=0) + 0.2 * np.ptp(a.vertices, axis=0).max()
+    mesh = from_arrays(np.vstack([a.vertices, vb]), np.vstack([a.faces, b.faces + a.n_vertices]), path="two.off")
+    assert mesh.n_components == 2
+    part = np.r_[np.zeros(a.n_faces, np.int64), np.ones(b.n_faces, np.int64)]
+    prepared = prepare_mesh(mesh, PrepSettings(work_faces=3000, features=FAST))
+    assert prepared.simplified and prepared.work_mesh.n_components >= 2
+    on_work = work_labels(prepared, part)
+    # both objects survive and no triangle is mapped onto the other object
+    assert np.all(on_work[prepared.to_work] == part)
+    assert 0.2 < (on_work == 1).mean() < 0.8
+    truth = np.r_[la, lb + la.max() + 1]
+    assert prepare.transfer_accuracy(prepared, truth) > 0.97
+
+
+def test_lost_part_is_caught_and_falls_back(psb_root, monkeypatch):
+    """Bearing/348 loses a part at the decimator's default aggressiveness (area -16%): the check catches
+    it; with the retry disabled the original mesh is used and a warning says why."""
+    mesh = load_mesh(psb_root / "Bearing" / "348.off")
+    monkeypatch.setattr(prepare, "_AGGRESSIVENESS", (7.0,))
+    settings = PrepSettings(work_faces=4000, features=FAST)
+    with pytest.warns(PreparationWarning, match="348.off.*surface area"):
+        prepared = prepare_mesh(mesh, settings)
+    assert not prepared.simplified and prepared.work_mesh is mesh
+    assert "surface area" in prepared.warning
+    np.testing.assert_array_equal(prepared.to_work, np.arange(mesh.n_faces))
+    # the default retries a gentler setting and keeps the part
+    monkeypatch.undo()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PreparationWarning)
+        prepared = prepare_mesh(mesh, settings)
+    assert prepared.simplified and prepared.work_mesh.n_faces < mesh.n_faces
+    assert abs(prepared.work_mesh.total_area / mesh.total_area - 1) < prepare.AREA_TOLERANCE
+
+
+def test_work_mesh_is_cached():
+    mesh = load_mesh(SAMPLES / "plier_214.off")
+    first = prepare.work_mesh_for(mesh, 2500)
+    key = cache.make_key("work_mesh", prepare.PREPARE_VERSION, mesh.content_hash, 2500)
+    entry = cache.load("work_mesh", key)
+    assert entry is not None
+    np.testing.assert_array_equal(entry["faces"], first[0].faces)
+    second = prepare.work_mesh_for(mesh, 2500)
+    assert second[0].content_hash == first[0].content_hash
+    np.testing.assert_array_equal(second[1], first[1])
+
+
+def test_cancel_between_stages():
+    mesh = load_mesh(SAMPLES / "glasses_52.off")
+    calls = []
+
+    def cancel_after(n):
+        def cancel():
+            calls.append(1)
+            return len(calls) > n
+        return cancel
+
+    with pytest.raises(Cancelled):
+        prepare_mesh(mesh, PrepSettings(features=FAST), cancel=cancel_after(0))
+    seen = []
+    calls.clear()
+    with pytest.raises(Cancelled):
+        prepare_mesh(mesh, PrepSettings(features=FAST), cancel=cancel_after(2),
+                     progress=lambda stage, fraction: seen.append(stage))
+    assert "features" in seen and "pyramid" not in seen
