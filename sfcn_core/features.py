@@ -28,13 +28,15 @@ Definitions, tied to the thesis and what this implementation chose:
   area-weighted mean of the vertex AGD; Belongie et al.'s normalisation by the mean distance), edges
   logspace(1/8, 2) as in their paper, r below 1/8 in the first bin and above 2 in the last; x 6 uniform bins
   of the angle in [0, pi] between the face normal and the Euclidean direction from the face centroid to the
-  target (a target at the centroid counts as pi/2).
+  target (a target at the centroid counts as pi/2). Bins are half-open, [k pi/6, (k+1) pi/6): a target
+  in the face's plane (|beta| <= 1e-9 R, such as the face's own corners) has angle pi/2 and falls in bin 3.
 * Spin image (4.3): oriented point = face centroid p and face normal n; beta = n . (x - p), alpha =
   sqrt(|x - p|^2 - beta^2). The thesis replaces the fixed bin size by 8 uniform bins per axis; the axes
   span their full possible range on the mesh: with R the largest distance of a vertex from the area-weighted
   surface centroid, |x - p| <= 2R, so alpha in [0, 2R] and beta in [-2R, 2R], 8 bins each (nothing is ever
   clipped, and R is invariant to rotation, translation, scale and subdivision). Row i = 0 is the highest
-  beta, as in the thesis's i = (W/2 - beta) / b; column j = 0 the smallest alpha.
+  beta, as in the thesis's i = floor((W/2 - beta) / b) with W = 4R, b = R/2 (so an in-plane target, beta
+  snapped to 0, is in row 4); column j = floor(alpha / (R/4)), 0 the smallest alpha.
 * Several components, boundaries, unreachable vertices: distances only count within a face's own
   (vertex-connected) component; targets that Dijkstra cannot reach (inf) are left out of the face's
   histograms and AGD. Farthest-point sampling picks unreached vertices first, so every component gets at least
@@ -75,6 +77,7 @@ DEFAULT_N_TARGETS = 256
 _CHUNK_ELEMENTS = 1 << 21  # face-target pairs per vectorised step (about 16 MB per float64 temporary)
 _EXACT_KEEP_BYTES = 512 << 20  # exact mode keeps the full distance matrix below this size
 _SOURCE_CHUNK_BYTES = 64 << 20  # exact mode: Dijkstra rows per call
+_IN_PLANE = 1e-9  # |beta| below this (in units of the radius R) is on the face's plane
 
 
 @dataclass(frozen=True)
@@ -225,6 +228,7 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) 
     total = np.zeros(n_faces)
     dist_edges = scale * np.geomspace(SC_R_MIN, SC_R_MAX, N_SC_DIST + 1)[1:-1]  # 4 inner edges
     cos_edges = np.cos(np.pi * np.arange(1, N_SC_ANGLE) / N_SC_ANGLE)  # 5 inner edges, decreasing
+    cos_edges[np.isclose(cos_edges, 0.0, atol=1e-12)] = 0.0  # the pi/2 edge exactly: in-plane targets
     for sl, rows in dist.chunks():
         rows_t = np.ascontiguousarray(rows.T)  # (V, Tc): face gathers read contiguous rows
         tw = w[sl]
@@ -246,6 +250,9 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) 
             p, nrm = centroids[f0:f1], normals[f0:f1]
             beta = nrm @ tx.T  # (fc, Tc)
             beta -= np.einsum("ij,ij->i", nrm, p)[:, None]
+            # a face's own corners and coplanar neighbours have beta = 0 up to rounding, exactly on a bin
+            # edge of both histograms: snap them to 0 so rounding (a rotation, a shift) cannot move them
+            beta[np.abs(beta) <= _IN_PLANE] = 0.0
             dist_sq = p @ tx.T
             dist_sq *= -2.0
             dist_sq += tx_sq[None, :]
@@ -257,7 +264,8 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) 
             euclid = np.sqrt(dist_sq)
             angle_bin = np.zeros(d.shape, np.int64)
             for c in cos_edges:
-                angle_bin += beta < c * euclid
+                angle_bin += beta <= c * euclid
+            angle_bin[euclid == 0.0] = N_SC_ANGLE // 2  # a target at the centroid: angle pi/2
             beta_row = np.minimum(((2.0 - beta) * (N_SPIN / 4.0)).astype(np.int64), N_SPIN - 1)
             alpha_col = np.minimum((alpha * (N_SPIN / 2.0)).astype(np.int64), N_SPIN - 1)
             local = np.arange(fc, dtype=np.int64)[:, None]
@@ -333,3 +341,43 @@ def face_histograms(features: np.ndarray, face: int) -> tuple[np.ndarray, np.nda
         raise ValueError(f"face {face} is out of range for {features.shape[0]} faces")
     row = features[face]
     return row[SC_SLICE].reshape(N_SC_DIST, N_SC_ANGLE).copy(), row[SPIN_SLICE].reshape(N_SPIN, N_SPIN).copy()
+
+
+# -- files --------------------------------------------------------------------------------------
+def save_features_npz(path, mesh: Mesh, features: np.ndarray) -> None:
+    """Write ``features`` (F, 95) of ``mesh`` as .npz, atomically: ``features`` (n_source_faces, 95) float32
+    in the file's face order (`Mesh.to_source_faces`) and ``channels`` (95,) fixed-width unicode names; no
+    object arrays, so it loads with ``allow_pickle=False``."""
+    import io
+
+    from .atomic import atomic_write_bytes
+
+    features = _check_features(features)
+    buf = io.BytesIO()
+    np.savez(
+        buf,
+        features=np.ascontiguousarray(mesh.to_source_faces(features), dtype=np.float32),
+        channels=np.array(CHANNEL_NAMES, dtype=f"<U{max(map(len, CHANNEL_NAMES))}"),
+    )
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def features_file_job(mesh_path: str, settings: dict, out_path: str | None, use_cache: bool = True):
+    """One mesh file for `sfcn features` (a top-level function so worker processes can run it): load,
+    `mesh_features`, write ``out_path`` if given. Returns (mesh_path, n_faces, seconds, error message or
+    None); a `MeshError` is returned, not raised, so one bad file does not stop a folder."""
+    import time
+
+    from .mesh import MeshError, load_mesh
+
+    start = time.perf_counter()
+    try:
+        mesh = load_mesh(mesh_path)
+        feats = mesh_features(mesh, FeatureSettings.from_dict(settings), use_cache=use_cache)
+        if out_path is not None:
+            save_features_npz(out_path, mesh, feats)
+    except MeshError as exc:
+        return mesh_path, 0, time.perf_counter() - start, str(exc)
+    except OSError as exc:
+        return mesh_path, 0, time.perf_counter() - start, f"{out_path}: cannot write ({exc})"
+    return mesh_path, mesh.n_faces, time.perf_counter() - start, None
