@@ -606,6 +606,8 @@ def _ply_row_starts(buf, pos, count, props, order, name, where) -> np.ndarray:
 
     if count == 0:
         return np.array([pos], dtype=np.int64)
+    if pos + count * sum(fixed) > buf.size:  # every row needs at least its scalars and list sizes
+        raise MeshError(f"{where}: the file ends early: element '{name}' announces {count} rows")
     first = row_size_at(pos)
     if first is None:
         raise MeshError(f"{where}: the file ends early or is corrupt in element '{name}'")
@@ -640,7 +642,7 @@ def _uniform_rows(buf, starts, props, fixed, order, row_size) -> bool:
 def _read_ply(data: bytes, where: str):
     elements, _ = _read_ply_data(data, where)
     vertex = elements.get("vertex")
-    if vertex is None or not all(k in vertex for k in "xyz"):
+    if vertex is None or not all(k in vertex and not isinstance(vertex[k], tuple) for k in "xyz"):
         raise MeshError(f"{where}: the PLY file has no vertex element with x, y, z")
     vertices = np.stack([vertex[k] for k in "xyz"], axis=1).astype(np.float64)
     face = elements.get("face", {})

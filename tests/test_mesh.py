@@ -1,0 +1,439 @@
+"""sfcn_core.mesh on real PSB meshes and on messy meshes made from them (quads, holes, duplicates,
+non-manifold edges, several components), in every file format, and on broken files."""
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from sfcn_core.mesh import MeshError, from_arrays, load_mesh
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+SAMPLE_NAMES = ["human_9", "octopus_125", "glasses_52", "chair_114", "airplane_74", "plier_214"]
+
+
+# -- writers for test files (independent of the code under test) ------------------------------
+def write_off(path, vertices, polygons, trailing=""):
+    lines = ["OFF", f"{len(vertices)} {len(polygons)} 0"]
+    lines += [" ".join(repr(float(c)) for c in v) for v in vertices]
+    lines += [" ".join(map(str, [len(p), *p])) for p in polygons]
+    Path(path).write_text("\n".join(lines) + "\n" + trailing)
+    return Path(path)
+
+
+def write_ply_ascii(path, vertices, polygons, labels=None):
+    head = ["ply", "format ascii 1.0", f"element vertex {len(vertices)}", "property double x",
+            "property double y", "property double z", f"element face {len(polygons)}",
+            "property list uchar int vertex_indices"]
+    if labels is not None:
+        head.append("property int label")
+    rows = [" ".join(repr(float(c)) for c in v) for v in vertices]
+    for k, p in enumerate(polygons):
+        rows.append(" ".join(map(str, [len(p), *p] + ([int(labels[k])] if labels is not None else []))))
+    Path(path).write_text("\n".join(head + ["end_header"] + rows) + "\n")
+    return Path(path)
+
+
+def write_ply_binary(path, vertices, polygons, big_endian=False):
+    e = ">" if big_endian else "<"
+    head = ["ply", f"format binary_{'big' if big_endian else 'little'}_endian 1.0", "comment test file",
+            f"element vertex {len(vertices)}", "property float x", "property float y", "property float z",
+            "property uchar quality", f"element face {len(polygons)}", "property uchar flags",
+            "property list uchar int vertex_indices", "property float weight"]
+    body = [struct.pack(f"{e}fffB", *map(float, v), 7) for v in vertices]
+    body += [struct.pack(f"{e}BB{len(p)}if", 1, len(p), *p, 0.5) for p in polygons]
+    Path(path).write_bytes(("\n".join(head + ["end_header"]) + "\n").encode() + b"".join(body))
+    return Path(path)
+
+
+def write_obj(path, vertices, polygons, style="plain"):
+    lines = ["# test OBJ", "mtllib none.mtl", "o part"]
+    lines += ["v " + " ".join(repr(float(c)) for c in v) for v in vertices]
+    lines += ["vt 0.5 0.5", "vn 0 0 1", "usemtl skin", "s off"]
+    n = len(vertices)
+    for p in polygons:
+        if style == "slashes":
+            lines.append("f " + " ".join(f"{i + 1}/1/1" for i in p))
+        elif style == "negative":
+            lines.append("f " + " ".join(f"{i - n}//1" for i in p))
+        else:
+            lines.append("f " + " ".join(str(i + 1) for i in p))
+    Path(path).write_text("\n".join(lines) + "\n")
+    return Path(path)
+
+
+def canonical(triangles):
+    """Rotate each triangle so its smallest index comes first (keeps orientation), rows sorted."""
+    t = np.asarray(triangles)
+    r = np.argmin(t, axis=1)
+    rolled = np.stack([t[np.arange(len(t)), (r + k) % 3] for k in range(3)], axis=1)
+    return rolled
+
+
+def merge_into_quads(mesh, same_label=None):
+    """Merge pairs of edge-adjacent triangles into quads, in the order the first triangle appears.
+
+    Returns polygons (list of index lists, tris and quads) and, per polygon, the original triangle ids;
+    each quad starts at an end of the shared edge, so its fan gives back the two original triangles."""
+    faces = mesh.faces
+    used = np.zeros(mesh.n_faces, dtype=bool)
+    partner = np.full(mesh.n_faces, -1)
+    for a, b in mesh.face_adjacency:
+        if used[a] or used[b] or (same_label is not None and same_label[a] != same_label[b]):
+            continue
+        used[a] = used[b] = True
+        partner[a], partner[b] = b, -2
+    polygons, members = [], []
+    for t in range(mesh.n_faces):
+        if partner[t] == -2:
+            continue
+        if partner[t] == -1:
+            polygons.append(faces[t].tolist())
+            members.append([t])
+            continue
+        a, b = faces[t], faces[partner[t]]
+        for k in range(3):  # rotate a to (p, u, v) with u->v the shared edge
+            p, u, v = a[k], a[(k + 1) % 3], a[(k + 2) % 3]
+            if u in b and v in b:
+                break
+        q = [x for x in b if x != u and x != v][0]
+        polygons.append([int(u), int(q), int(v), int(p)])
+        members.append([int(partner[t]), t])  # the fan gives (u, q, v) from b first, then (u, v, p) from a
+    return polygons, members
+
+
+@pytest.fixture(scope="module")
+def octopus():
+    return load_mesh(SAMPLES / "octopus_125.off")
+
+
+@pytest.fixture(scope="module")
+def quad_case(octopus):
+    polygons, members = merge_into_quads(octopus)
+    return octopus, polygons, members
+
+
+# -- real files ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", SAMPLE_NAMES)
+def test_samples_match_trimesh_reader(name):
+    path = SAMPLES / f"{name}.off"
+    mesh = load_mesh(path)
+    reference = trimesh.load(str(path), process=False)
+    np.testing.assert_array_equal(mesh.faces, reference.faces)
+    np.testing.assert_allclose(mesh.vertices, reference.vertices)
+    np.testing.assert_array_equal(mesh.source_face, np.arange(mesh.n_faces))
+    assert mesh.n_source_faces == mesh.n_faces
+    assert mesh.faces.dtype == np.int64 and mesh.vertices.dtype == np.float64
+    np.testing.assert_allclose(mesh.face_areas, reference.area_faces, rtol=1e-9, atol=1e-15)
+    assert mesh.n_components == 1
+    # closed manifold: every edge on exactly two faces, so A = E = 3F/2
+    assert mesh.face_adjacency.shape == (mesh.n_faces * 3 // 2, 2)
+
+
+def test_trailing_meshlab_text_is_ignored(tmp_path, octopus):
+    script = "\n<!DOCTYPE FilterScript>\n<FilterScript>\n <filter name=\"Remove Duplicate Faces\"/>\n</FilterScript>\n"
+    path = write_off(tmp_path / "tail.off", octopus.vertices, octopus.faces.tolist(), trailing=script)
+    mesh = load_mesh(path)
+    np.testing.assert_array_equal(mesh.faces, octopus.faces)
+
+
+def test_psb_files_with_trailing_text_load(psb_root):
+    with_tail = []
+    for path in sorted(psb_root.glob("*/*.off")):
+        text = path.read_text(errors="replace")
+        if "FilterScript" in text or "<" in text[-2000:]:
+            with_tail.append(path)
+        if len(with_tail) == 3:
+            break
+    assert with_tail, "expected PSB files with a MeshLab script after the mesh"
+    for path in with_tail:
+        mesh = load_mesh(path)
+        n_vertices, n_faces = map(int, path.read_text(errors="replace").split()[1:3])
+        assert (mesh.n_vertices, mesh.n_faces) == (n_vertices, n_faces)
+
+
+# -- polygons -------------------------------------------------------------------------------------
+@pytest.mark.parametrize("fmt", ["off", "ply_ascii", "ply_binary", "ply_big_endian", "obj", "obj_slashes", "obj_negative"])
+def test_quads_are_fanned_back_into_the_original_triangles(tmp_path, quad_case, fmt):
+    mesh, polygons, members = quad_case
+    n_quads = sum(len(p) == 4 for p in polygons)
+    assert n_quads > 0.4 * mesh.n_faces / 2
+    path = {
+        "off": lambda: write_off(tmp_path / "q.off", mesh.vertices, polygons),
+        "ply_ascii": lambda: write_ply_ascii(tmp_path / "q.ply", mesh.vertices, polygons),
+        "ply_binary": lambda: write_ply_binary(tmp_path / "q.ply", mesh.vertices, polygons),
+        "ply_big_endian": lambda: write_ply_binary(tmp_path / "q.ply", mesh.vertices, polygons, big_endian=True),
+        "obj": lambda: write_obj(tmp_path / "q.obj", mesh.vertices, polygons),
+        "obj_slashes": lambda: write_obj(tmp_path / "q.obj", mesh.vertices, polygons, "slashes"),
+        "obj_negative": lambda: write_obj(tmp_path / "q.obj", mesh.vertices, polygons, "negative"),
+    }[fmt]()
+    loaded = load_mesh(path)
+    assert loaded.n_source_faces == len(polygons)
+    assert loaded.n_faces == mesh.n_faces
+    tol = 1e-6 if "binary" in fmt or "endian" in fmt else 0
+    np.testing.assert_allclose(loaded.vertices, mesh.vertices, rtol=tol, atol=tol)
+    # triangles of polygon s are, in order, the original triangles merged into it
+    expected_tris = np.concatenate([mesh.faces[m] for m in members])
+    np.testing.assert_array_equal(canonical(loaded.faces), canonical(expected_tris))
+    np.testing.assert_array_equal(loaded.source_face, np.repeat(np.arange(len(polygons)), [len(m) for m in members]))
+    # same surface as an independent reader's: VTK for PLY (trimesh cannot read binary PLY with mixed
+    # polygon sizes), trimesh for OFF and OBJ
+    if fmt.startswith("ply"):
+        import pyvista
+
+        reference = pyvista.read(str(path))
+        assert [list(p) for p in reference.irregular_faces] == polygons
+        np.testing.assert_allclose(reference.points, loaded.vertices, rtol=1e-6, atol=1e-6)
+        # our triangles of each polygon are a fan over exactly that polygon's corners
+        corners = np.concatenate([np.sort(p) for p in polygons])
+        ours = [np.unique(t) for t in np.split(loaded.faces, np.flatnonzero(np.diff(loaded.source_face)) + 1)]
+        np.testing.assert_array_equal(np.concatenate(ours), corners)
+    else:
+        reference = trimesh.load(str(path), process=False, force="mesh")
+        assert len(reference.faces) == loaded.n_faces
+        assert np.isclose(reference.area, loaded.total_area, rtol=1e-5)
+
+
+def test_source_face_round_trip_of_values(quad_case, tmp_path):
+    mesh, polygons, members = quad_case
+    loaded = load_mesh(write_off(tmp_path / "q.off", mesh.vertices, polygons))
+    per_polygon = np.arange(len(polygons)) * 3 + 1
+    per_triangle = loaded.from_source_faces(per_polygon)
+    assert per_triangle.shape == (loaded.n_faces,)
+    np.testing.assert_array_equal(loaded.to_source_faces(per_triangle), per_polygon)
+    with pytest.raises(ValueError, match=str(loaded.n_source_faces)):
+        loaded.from_source_faces(per_polygon[:-1])
+
+
+def test_polygons_of_many_sizes(tmp_path):
+    ring = 7
+    angles = np.linspace(0, 2 * np.pi, ring, endpoint=False)
+    vertices = np.c_[np.cos(angles), np.sin(angles), np.zeros(ring)]
+    vertices = np.r_[vertices, vertices + (3, 0, 0), [[6, 0, 0], [7, 0, 0], [6, 1, 0]]]
+    polygons = [list(range(ring)), [ring + i for i in range(5)], [14, 15, 16]]
+    for path in (write_off(tmp_path / "p.off", vertices, polygons), write_ply_binary(tmp_path / "p.ply", vertices, polygons),
+                 write_obj(tmp_path / "p.obj", vertices, polygons)):
+        mesh = load_mesh(path)
+        np.testing.assert_array_equal(mesh.source_face, [0] * 5 + [1] * 3 + [2])
+        np.testing.assert_array_equal(mesh.faces[:5, 0], 0)  # a fan around the first corner
+        np.testing.assert_array_equal(mesh.faces[:5, 1:], [[1, 2], [2, 3], [3, 4], [4, 5], [5, 6]])
+        heptagon_area = 0.5 * ring * np.sin(2 * np.pi / ring)
+        assert np.isclose(mesh.face_areas[:5].sum(), heptagon_area, rtol=1e-6)
+
+
+# -- messy topology -------------------------------------------------------------------------------
+def test_duplicate_and_degenerate_faces_keep_correspondence(tmp_path, octopus):
+    f = octopus.faces
+    extra = [f[0].tolist(), f[10].tolist(), [f[5][0], f[5][0], f[5][1]], [f[7][0], f[7][1], f[7][0]]]
+    mid = octopus.vertices[f[3][:2]].mean(axis=0)  # a zero-area sliver: a vertex on an edge's midpoint
+    vertices = np.r_[octopus.vertices, [mid]]
+    extra.append([int(f[3][0]), int(f[3][1]), octopus.n_vertices])
+    mesh = load_mesh(write_off(tmp_path / "dup.off", vertices, f.tolist() + extra))
+    assert mesh.n_faces == octopus.n_faces + 5 == mesh.n_source_faces
+    np.testing.assert_array_equal(mesh.source_face, np.arange(mesh.n_faces))
+    np.testing.assert_array_equal(mesh.faces[-5:-3], [f[0], f[10]])
+    assert np.all(mesh.face_areas[-3:] < 1e-12)
+    assert np.all(np.isfinite(mesh.face_normals))
+    np.testing.assert_allclose(np.linalg.norm(mesh.face_normals, axis=1), 1.0)
+    np.testing.assert_allclose(mesh.face_normals[-5], mesh.face_normals[0])
+    pairs = {tuple(p) for p in mesh.face_adjacency.tolist()}
+    assert (0, octopus.n_faces) in pairs  # a duplicate neighbours its original
+    assert not any(a == b for a, b in pairs)
+    assert np.all(np.isfinite(mesh.face_adjacency_angle))
+    assert mesh.n_components == 1
+
+
+def test_non_manifold_edge_connects_every_face_on_it(tmp_path, octopus):
+    f = octopus.faces
+    u, v = int(f[0][0]), int(f[0][1])
+    tip = octopus.vertices[[u, v]].mean(axis=0) + (0, 0, 0.3)
+    vertices = np.r_[octopus.vertices, [tip]]
+    mesh = load_mesh(write_off(tmp_path / "fin.off", vertices, f.tolist() + [[u, v, octopus.n_vertices]]))
+    fin = octopus.n_faces
+    on_edge = [i for i in range(octopus.n_faces) if {u, v} <= set(f[i].tolist())] + [fin]
+    assert len(on_edge) == 3
+    pairs = {tuple(p) for p in mesh.face_adjacency.tolist()}
+    for i in range(3):
+        for j in range(i + 1, 3):
+            assert (min(on_edge[i], on_edge[j]), max(on_edge[i], on_edge[j])) in pairs
+    assert len(pairs) == octopus.n_faces * 3 // 2 + 2
+    assert mesh.n_components == 1
+    assert mesh.face_adjacency_matrix.shape == (fin + 1, fin + 1)
+    assert mesh.face_adjacency_matrix[fin].nnz == 2
+
+
+def test_holes_and_several_components(tmp_path, octopus):
+    keep = np.ones(octopus.n_faces, dtype=bool)
+    keep[np.arange(0, octopus.n_faces, 97)] = False  # holes
+    holed = octopus.faces[keep]
+    second = load_mesh(SAMPLES / "glasses_52.off")
+    vertices = np.r_[octopus.vertices, second.vertices + (10, 0, 0)]
+    faces = np.r_[holed, second.faces + octopus.n_vertices]
+    mesh = load_mesh(write_ply_ascii(tmp_path / "two.ply", vertices, faces.tolist()))
+    assert mesh.n_faces == len(faces)
+    comps = mesh.face_components
+    n_first = int(keep.sum())
+    assert len(set(comps[:n_first])) >= 1 and not set(comps[:n_first]) & set(comps[n_first:])
+    assert mesh.n_components == len(set(comps[:n_first])) + second.n_components
+    sides = np.sort(mesh.faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    _, per_edge = np.unique(sides, axis=0, return_counts=True)
+    assert (per_edge == 1).sum() == 3 * (~keep).sum()  # each hole's three sides are boundary edges
+    assert mesh.face_adjacency.shape[0] == (per_edge == 2).sum()
+
+
+def test_face_adjacency_geometry(octopus):
+    a, b = octopus.face_adjacency.T
+    assert np.all(a < b)
+    edge = octopus.face_adjacency_edges
+    for side in (a, b):
+        has = (octopus.faces[side] == edge[:, :1]).any(1) & (octopus.faces[side] == edge[:, 1:]).any(1)
+        assert has.all()
+    length = np.linalg.norm(octopus.vertices[edge[:, 0]] - octopus.vertices[edge[:, 1]], axis=1)
+    np.testing.assert_allclose(octopus.face_adjacency_edge_length, length)
+    reference = trimesh.Trimesh(octopus.vertices, octopus.faces, process=False)
+    ref_angle = dict(zip(map(tuple, np.sort(reference.face_adjacency, axis=1).tolist()), reference.face_adjacency_angles))
+    ours = np.array([ref_angle[tuple(p)] for p in octopus.face_adjacency.tolist()])
+    np.testing.assert_allclose(octopus.face_adjacency_angle, ours, atol=1e-7)
+    ref_convex = dict(zip(map(tuple, np.sort(reference.face_adjacency, axis=1).tolist()), reference.face_adjacency_convex))
+    flat = octopus.face_adjacency_angle < 1e-6
+    agree = np.array([ref_convex[tuple(p)] for p in octopus.face_adjacency.tolist()]) == octopus.face_adjacency_convex
+    assert agree[~flat].all()
+
+
+# -- other formats through trimesh -----------------------------------------------------------------
+@pytest.mark.parametrize("suffix", [".stl", ".glb", ".gltf"])
+def test_stl_and_gltf_vertices_are_merged(tmp_path, octopus, suffix):
+    ref = trimesh.Trimesh(octopus.vertices, octopus.faces, process=False)
+    path = tmp_path / f"o{suffix}"
+    if suffix == ".gltf":
+        ref.export(str(path))  # writes the .gltf with its buffer embedded
+    else:
+        path.write_bytes(ref.export(file_type=suffix[1:]))
+    mesh = load_mesh(path)
+    assert mesh.n_faces == octopus.n_faces
+    assert mesh.n_vertices == len(np.unique(octopus.faces))
+    assert mesh.n_components == 1
+    assert mesh.face_adjacency.shape[0] == octopus.face_adjacency.shape[0]
+    np.testing.assert_allclose(mesh.face_centroids, octopus.face_centroids, atol=1e-5)
+
+
+# -- bad input ------------------------------------------------------------------------------------
+def _bad(tmp_path, name, content):
+    path = tmp_path / name
+    path.write_bytes(content if isinstance(content, bytes) else content.encode())
+    return path
+
+
+BAD_FILES = [
+    ("empty.off", b"", "empty"),
+    ("blank.off", "# only a comment\n\n", "no data"),
+    ("text.off", "hello world\n", "not an OFF"),
+    ("nofaces.off", "OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n", "no faces"),
+    ("short.off", "OFF\n3 2 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", "ends early"),
+    ("nan.off", "OFF\n3 1 0\n0 0 0\nnan 0 0\n0 1 0\n3 0 1 2\n", "NaN"),
+    ("inf.obj", "v 0 0 0\nv inf 0 0\nv 0 1 0\nf 1 2 3\n", "NaN or infinite"),
+    ("range.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 3\n", "out of range"),
+    ("negative.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 -1 2\n", "out of range"),
+    ("zero.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n", "out of range"),
+    ("word.off", "OFF\n3 1 0\n0 0 0\n1 zero 0\n0 1 0\n3 0 1 2\n", "not a number"),
+    ("fraction.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1.5 2\n", "not an integer"),
+    ("twocorner.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n", "at least 3"),
+    ("binary.off", "OFF BINARY\n", "binary OFF"),
+    ("points.obj", "v 0 0 0\nv 1 0 0\n", "no faces"),
+    ("noheader.ply", "element vertex 3\n", "not a PLY"),
+    ("points.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n", "no faces"),
+    ("format.ply", "ply\nformat wavelet 1.0\nend_header\n", "format"),
+    ("shortbin.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 100\nproperty float x\nproperty float y\nproperty float z\nend_header\n\x00\x00", "ends early"),
+    ("range.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 9\n", "out of range"),
+    ("garbage.stl", b"\x00\x01garbage" * 5, "no faces"),
+    ("garbage.glb", b"glTF\x02\x00\x00\x00" + b"\xff" * 30, "cannot read"),
+    ("mesh.xyz", "1 2 3\n", "unsupported format"),
+]
+
+
+@pytest.mark.parametrize("name,content,problem", BAD_FILES, ids=[b[0] for b in BAD_FILES])
+def test_bad_files_raise_mesh_error_naming_file_and_problem(tmp_path, name, content, problem):
+    path = _bad(tmp_path, name, content)
+    with pytest.raises(MeshError) as err:
+        load_mesh(path)
+    assert str(err.value).startswith(str(path))
+    assert problem.lower() in str(err.value).lower()
+
+
+def test_missing_file_and_folder(tmp_path):
+    with pytest.raises(MeshError, match="no such file"):
+        load_mesh(tmp_path / "absent.off")
+    with pytest.raises(MeshError, match="folder"):
+        load_mesh(tmp_path)
+
+
+def test_from_arrays_validates(tmp_path):
+    with pytest.raises(MeshError, match="no faces"):
+        from_arrays(np.zeros((3, 3)), np.zeros((0, 3), int))
+    with pytest.raises(MeshError, match=r"\(V, 3\)"):
+        from_arrays(np.zeros((3, 2)), [[0, 1, 2]])
+    with pytest.raises(MeshError, match="out of range"):
+        from_arrays(np.zeros((3, 3)), [[0, 1, 3]])
+    mesh = from_arrays(np.eye(3), [[0, 1, 2]])
+    assert mesh.n_faces == 1 and np.isclose(mesh.face_areas[0], np.sqrt(3) / 2)
+
+
+# -- fuzzing: any bytes give a mesh or a MeshError -------------------------------------------------
+def _small_files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fuzz_sources")
+    mesh = load_mesh(SAMPLES / "octopus_125.off")
+    faces = mesh.faces[:300]
+    used, inverse = np.unique(faces, return_inverse=True)
+    vertices, faces = mesh.vertices[used], inverse.reshape(-1, 3)
+    polygons, _ = merge_into_quads(from_arrays(vertices, faces))
+    files = {
+        ".off": write_off(folder / "a.off", vertices, polygons).read_bytes(),
+        ".ply": write_ply_binary(folder / "a.ply", vertices, polygons).read_bytes(),
+        ".obj": write_obj(folder / "a.obj", vertices, polygons, "slashes").read_bytes(),
+        ".stl": trimesh.Trimesh(vertices, faces, process=False).export(file_type="stl"),
+    }
+    files[".ply.ascii"] = write_ply_ascii(folder / "b.ply", vertices, polygons).read_bytes()
+    return files
+
+
+@pytest.fixture(scope="module")
+def fuzz_sources(tmp_path_factory):
+    return _small_files(tmp_path_factory)
+
+
+def _load_or_mesh_error(path):
+    try:
+        mesh = load_mesh(path)
+    except MeshError as exc:
+        assert str(exc).startswith(str(path))
+        return None
+    assert mesh.n_faces > 0 and mesh.faces.min() >= 0 and mesh.faces.max() < mesh.n_vertices
+    assert np.all(np.isfinite(mesh.vertices))
+    assert mesh.source_face.shape == (mesh.n_faces,) and mesh.source_face.max() < mesh.n_source_faces
+    return mesh
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.binary(max_size=600), suffix=st.sampled_from([".off", ".ply", ".obj", ".stl", ".glb"]))
+def test_random_bytes_give_mesh_or_mesh_error(tmp_path, data, suffix):
+    path = tmp_path / f"random{suffix}"
+    path.write_bytes(data)
+    _load_or_mesh_error(path)
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from([".off", ".ply", ".obj", ".stl", ".ply.ascii"]), cut=st.floats(0, 1),
+       flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=4))
+def test_truncated_and_corrupted_real_files_give_mesh_or_mesh_error(tmp_path, fuzz_sources, kind, cut, flips):
+    data = bytearray(fuzz_sources[kind])
+    for where, value in flips:
+        data[int(where * (len(data) - 1))] = value
+    data = bytes(data[: int(cut * len(data))])
+    path = tmp_path / f"broken{kind.split('.ascii')[0]}"
+    path.write_bytes(data)
+    _load_or_mesh_error(path)
