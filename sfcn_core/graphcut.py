@@ -42,6 +42,8 @@ region's data term is its area, a boundary's cost its length) and of the mesh's 
 mesh of even triangles one face weighs about 1 and one edge about 1.5. Cleaning a round blob of radius r
 (in unit lengths) whose data terms are worse by dD nats per unit area pays off when smoothness * c * 2 pi
 r < pi r^2 dD, i.e. smoothness sets the size of the smallest island that survives, the same on every mesh.
+The total area is that of the whole mesh, all components together: an object made of several pieces (a
+chair whose legs are separate shells) is smoothed as one object, not each piece at its own scale.
 
 Labels considered: a label is left out of the moves when its probability is below ``SKIP_PROBABILITY``
 (1e-3) on every face. Such a label is never the arg-max (that is >= 1/L), starts on no face, and would cost
@@ -369,12 +371,14 @@ def area_accuracy(mesh, predicted, truth) -> float:
     return float(area[predicted == truth].sum() / max(area.sum(), 1e-300))
 
 
-def choose_smoothness(meshes, probabilities, labels, grid, method: str = DEFAULT_METHOD):
+def choose_smoothness(meshes, probabilities, labels, grid, method: str = DEFAULT_METHOD,
+                      convex_scale: float = CONVEX_SCALE):
     """Pick the smoothness in ``grid`` with the best mean area-weighted accuracy over labelled shapes.
 
     Args:
         meshes: list of `Mesh`.  probabilities: list of (F_i, L) arrays.  labels: list of (F_i,) truth.
         grid: smoothness values to try (0 = the arg-max, included for reference when listed).
+        method, convex_scale: as for `Refiner`.
     Returns:
         (best smoothness, accuracy (S, G) per shape and grid value). Ties go to the first in ``grid``.
     """
@@ -383,7 +387,7 @@ def choose_smoothness(meshes, probabilities, labels, grid, method: str = DEFAULT
     grid = np.asarray(grid, dtype=np.float64)
     accuracy = np.zeros((len(meshes), grid.size))
     for i, (mesh, prob, truth) in enumerate(zip(meshes, probabilities, labels)):
-        refiner = Refiner(mesh, prob, method=method)
+        refiner = Refiner(mesh, prob, method=method, convex_scale=convex_scale)
         for j, value in enumerate(grid):
             accuracy[i, j] = area_accuracy(mesh, refiner.refine(value), truth)
     mean = accuracy.mean(axis=0)
