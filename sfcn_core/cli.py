@@ -106,12 +106,90 @@ def _run_features(args) -> int:
 
 # -- segment -----------------------------------------------------------------------------------
 def _add_segment(sub) -> None:
-    p = sub.add_parser("segment", help="segment a mesh and write a labelled PLY")
+    p = sub.add_parser(
+        "segment",
+        help="segment a mesh and write a labelled PLY",
+        description="Segment a mesh with SFCN models and write a labelled PLY: per-face 'label' and colour, "
+        "one 'comment label <id> <name>' header line per label. Without --model the bundled models are "
+        "used; without --category the category is chosen automatically and reported.",
+    )
+    p.add_argument("mesh", help="mesh file (OFF, OBJ, PLY, STL, GLB, glTF)")
+    p.add_argument("--model", action="append", metavar="M",
+                   help="model file (.safetensors); repeat for several (default: the bundled models)")
+    p.add_argument("--category", metavar="C", help="the mesh's category (default: chosen automatically)")
+    p.add_argument("--no-graphcut", action="store_true", help="skip the graph-cut refinement")
+    p.add_argument("--smoothness", type=float, metavar="S", help="graph-cut smoothness (default: the model's)")
+    p.add_argument("-o", "--out", required=True, metavar="OUT.ply", help="the labelled PLY to write")
+    p.add_argument("--json", action="store_true",
+                   help='print one JSON object: {"faces", "category", "label_names", "labels", "seconds"}')
     p.set_defaults(run=_run_segment)
 
 
+def _segment_with_warnings(mesh, models, **options):
+    """pipeline.segment with its warnings printed as one line each on stderr."""
+    import warnings
+
+    from .pipeline import segment
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        seg = segment(mesh, models, **options)
+    for w in caught:
+        print(f"sfcn: warning: {w.message}", file=sys.stderr)
+    return seg
+
+
 def _run_segment(args) -> int:
-    raise UserError("sfcn segment: not implemented yet")
+    import json
+    import time
+    from pathlib import Path
+
+    started = time.perf_counter()
+    out = Path(args.out)
+    if out.suffix.lower() != ".ply":
+        raise UserError(f"{out}: the output must be a .ply file")
+    if out.is_dir():
+        raise UserError(f"{out}: is a folder, not a file")
+    if args.smoothness is not None and not args.smoothness >= 0:
+        raise UserError(f"--smoothness must be >= 0, got {args.smoothness}")
+    from .labels import write_labelled_ply
+    from .mesh import load_mesh
+    from .pipeline import STAGES, load_models
+
+    mesh = load_mesh(args.mesh)
+    models = load_models(args.model)
+    load_seconds = time.perf_counter() - started
+    seg = _segment_with_warnings(mesh, models, category=args.category, graphcut=not args.no_graphcut,
+                                 smoothness=args.smoothness)
+    try:
+        write_labelled_ply(out, mesh, seg.labels, seg.label_names)
+    except OSError as exc:
+        raise UserError(f"{out}: cannot write the file ({exc.strerror or exc})") from None
+    seconds = {"load": load_seconds, **{stage: seg.seconds[stage] for stage in STAGES}}
+    seconds["total"] = time.perf_counter() - started
+    counts = seg.label_counts()
+    if args.json:
+        print(json.dumps({
+            "faces": int(mesh.n_source_faces),
+            "category": seg.category,
+            "label_names": list(seg.label_names),
+            "labels": counts,
+            "seconds": {k: round(v, 4) for k, v in seconds.items()},
+        }))
+        return 0
+    print(f"{mesh.path}: {mesh.n_source_faces} faces")
+    if args.category is None and len(seg.category_scores) > 1:
+        ranked = sorted(seg.category_scores.items(), key=lambda kv: -kv[1])
+        scores = ", ".join(f"{c} {s:.2f}" for c, s in ranked[:5])
+        print(f"category: {seg.category} (chosen automatically; scores {scores})")
+    else:
+        print(f"category: {seg.category}")
+    print("labels: " + ", ".join(f"{name} {n}" for name, n in counts.items()))
+    cut = "off" if args.no_graphcut else f"smoothness {seg.smoothness:g}"
+    print(f"graph cut: {cut}; model: {seg.model.path}")
+    print("seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in seconds.items()))
+    print(f"wrote {out}")
+    return 0
 
 
 # -- train -------------------------------------------------------------------------------------
@@ -175,24 +253,161 @@ def _run_train(args) -> int:
 
 # -- eval --------------------------------------------------------------------------------------
 def _add_eval(sub) -> None:
-    p = sub.add_parser("eval", help="evaluate models on a labelled dataset folder")
+    p = sub.add_parser(
+        "eval",
+        help="evaluate models on a labelled dataset folder",
+        description="Area-weighted face accuracy (area of correctly labelled faces over the labelled area) per "
+        "shape, without and with the graph cut, per-category means and the mean over categories. The "
+        "category of each shape is its folder's; labels are matched to the model by name.",
+    )
+    p.add_argument("dataset", help="dataset folder (PSB, COSEG or labelled PLYs)")
+    p.add_argument("--model", action="append", metavar="M",
+                   help="model file (.safetensors); repeat for several (default: the bundled models)")
+    p.add_argument("--json", metavar="OUT", help="write the report as JSON to OUT")
+    p.add_argument("--categories", nargs="+", metavar="C", help="evaluate these categories only")
+    p.add_argument("--folds", type=int, metavar="K", help="with --fold: evaluate fold I's held-out shapes")
+    p.add_argument("--fold", type=int, metavar="I", help="the held-out fold (0..K-1), as in sfcn train")
+    p.add_argument("--seed", type=int, default=0, help="the folds' seed (as in sfcn train; default 0)")
+    p.add_argument("--smoothness", type=float, metavar="S", help="graph-cut smoothness (default: the model's)")
     p.set_defaults(run=_run_eval)
 
 
 def _run_eval(args) -> int:
-    raise UserError("sfcn eval: not implemented yet")
+    import json
+    import warnings
+
+    from .atomic import atomic_write
+    from .datasets import DatasetError
+    from .evaluate import evaluate, select_shapes
+    from .pipeline import load_models
+
+    if args.smoothness is not None and not args.smoothness >= 0:
+        raise UserError(f"--smoothness must be >= 0, got {args.smoothness}")
+    try:
+        shapes = select_shapes(args.dataset, args.categories, args.folds, args.fold, args.seed)
+    except DatasetError as exc:
+        raise UserError(str(exc)) from None
+    models = load_models(args.model)
+
+    def progress(i, n, row):
+        print(f"[{i}/{n}] {row['category']} {row['mesh']}: accuracy {row['accuracy']:.4f}, with graph cut "
+              f"{row['accuracy_graphcut']:.4f} ({row['seconds']:.2f} s)", flush=True)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report, skipped = evaluate(shapes, models, smoothness=args.smoothness, progress=progress)
+    for message in sorted({str(w.message) for w in caught}):
+        print(f"sfcn: warning: {message}", file=sys.stderr)
+    if skipped:
+        cats = sorted({s.category for s in skipped})
+        print(f"sfcn: warning: skipped {len(skipped)} shapes of categories the models lack: {', '.join(cats)}",
+              file=sys.stderr)
+    if not report["shapes"]:
+        raise UserError(f"{args.dataset}: no shape of a category the models know")
+    for cat, row in report["categories"].items():
+        print(f"{cat:12s} {row['shapes']:4d} shapes  accuracy {row['accuracy']:.4f}  with graph cut "
+              f"{row['accuracy_graphcut']:.4f}")
+    mean = report["mean"]
+    print(f"{'mean':12s} {len(report['categories']):4d} categories  accuracy {mean['accuracy']:.4f}  "
+          f"with graph cut {mean['accuracy_graphcut']:.4f}")
+    if args.json:
+        try:
+            with atomic_write(args.json, "w") as f:
+                json.dump(report, f, indent=1)
+        except OSError as exc:
+            raise UserError(f"{args.json}: cannot write the file ({exc.strerror or exc})") from None
+        print(f"wrote {args.json}")
+    return 0
 
 
 # -- demo (the headless job of `make run`) -----------------------------------------------------
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="segment a mesh headlessly: labelled PLY and an off-screen render")
+    p = sub.add_parser(
+        "demo",
+        help="segment a mesh headlessly: labelled PLY and an off-screen render",
+        description="Segment MESH with the bundled models, write DIR/sample_labelled.ply and an off-screen "
+        "render DIR/sample.png with a legend (the job of `make run` where there is no display). Without a "
+        "bundled model it computes features and pyramid and renders the AGD field instead.",
+    )
     p.add_argument("mesh")
-    p.add_argument("--out", default="out")
+    p.add_argument("--out", default="out", metavar="DIR")
     p.set_defaults(run=_run_demo)
 
 
+def _render_png(path, mesh, cell_rgb=None, scalars=None, legend=None, title="") -> None:
+    """An off-screen render of ``mesh`` to ``path``: per-face colours (F, 3) uint8 or a scalar field (F,)."""
+    import os
+
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import numpy as np
+    import pyvista as pv
+
+    from .atomic import atomic_write
+
+    faces = np.hstack([np.full((mesh.n_faces, 1), 3, np.int64), mesh.faces]).reshape(-1)
+    poly = pv.PolyData(np.asarray(mesh.vertices, np.float64), faces)
+    plotter = pv.Plotter(off_screen=True, window_size=(1200, 900))
+    try:
+        plotter.set_background("white")
+        if cell_rgb is not None:
+            poly.cell_data["colour"] = np.asarray(cell_rgb, np.uint8)
+            plotter.add_mesh(poly, scalars="colour", rgb=True, preference="cell", smooth_shading=False)
+        else:
+            poly.cell_data["field"] = np.asarray(scalars, np.float64)
+            plotter.add_mesh(poly, scalars="field", preference="cell", cmap="viridis",
+                             scalar_bar_args={"title": title, "color": "black"})
+        if legend:
+            plotter.add_legend(labels=[[name, [c / 255 for c in rgb]] for name, rgb in legend], bcolor="white",
+                               face="rectangle", size=(0.28, 0.04 * len(legend) + 0.02))
+        if title and cell_rgb is not None:
+            plotter.add_text(title, font_size=12, color="black")
+        plotter.view_isometric()
+        image = plotter.screenshot(return_img=True)
+    finally:
+        plotter.close()
+    from PIL import Image  # pyvista depends on pillow
+
+    with atomic_write(path, "wb") as f:
+        Image.fromarray(image).save(f, format="PNG")
+
+
 def _run_demo(args) -> int:
-    raise UserError("sfcn demo: not implemented yet")
+    from pathlib import Path
+
+    from .labels import label_colours, palette, write_labelled_ply
+    from .mesh import load_mesh
+    from .models import bundled_model_paths
+    from .pipeline import load_models
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a folder")
+    mesh = load_mesh(args.mesh)
+    png = out / "sample.png"
+    if not bundled_model_paths():
+        from .features import face_field
+        from .prepare import PrepSettings, prepare_mesh
+
+        print("no bundled model in resources/models yet: computing features and pyramid and rendering the "
+              "AGD field instead of a segmentation")
+        prepared = prepare_mesh(mesh, PrepSettings())
+        agd = face_field(prepared.features, "agd")[prepared.to_work]
+        _render_png(png, mesh, scalars=agd, title=f"AGD of {mesh.name}")
+        print(f"{mesh.path}: {mesh.n_faces} faces, work mesh {prepared.work_mesh.n_faces}, pyramid "
+              f"h = {prepared.pyramid.h}; wrote {png}")
+        return 0
+    seg = _segment_with_warnings(mesh, load_models(None))
+    ply = out / "sample_labelled.ply"
+    try:
+        write_labelled_ply(ply, mesh, seg.labels, seg.label_names)
+        colours = palette(len(seg.label_names))
+        _render_png(png, mesh, cell_rgb=label_colours(seg.labels), title=f"{mesh.name}: {seg.category}",
+                    legend=[(name, colours[k].tolist()) for k, name in enumerate(seg.label_names)])
+    except OSError as exc:
+        raise UserError(f"{out}: cannot write ({exc.strerror or exc})") from None
+    print(f"{mesh.path}: {mesh.n_faces} faces, category {seg.category}, "
+          f"{seg.seconds['total']:.2f} s; wrote {ply} and {png}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -205,11 +420,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    from .labels import LabelError
     from .mesh import MeshError
 
     try:
         return int(args.run(args) or 0)
-    except (UserError, MeshError) as exc:
+    except Exception as exc:
+        models = sys.modules.get(f"{__package__}.models")  # ModelError without importing torch up front
+        user_errors = (UserError, MeshError, LabelError) + ((models.ModelError,) if models else ())
+        if not isinstance(exc, user_errors):
+            raise
         print(f"sfcn: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,129 @@
+"""Evaluation of models on a labelled dataset (`sfcn eval`): area-weighted face accuracy per shape, category
+and overall, without and with the graph cut.
+
+Metric (the SFCN authors'): the area of correctly labelled triangles over the total area of the labelled
+triangles of the user's mesh (the input mesh, not the work mesh). Labels are matched by name: the dataset's
+label "head" of a Human shape is the model's label "Human/head" (or "head" in a model without category
+prefixes). A triangle whose ground-truth name the model does not know counts as wrong; unlabelled triangles
+(-1) count for nothing.
+
+The category of each shape comes from the dataset (its folder). Shapes of categories no model has are
+skipped and listed in ``skipped``. The category mean is the mean over categories of the per-category mean
+accuracy (each category counts once, however many shapes it has).
+
+`evaluate` returns the JSON object of `sfcn eval --json` (fractions in [0, 1], seconds per shape =
+mesh and label loading + segmentation)::
+
+    {"mean": {"accuracy": a, "accuracy_graphcut": b},
+     "categories": {"Human": {"shapes": n, "accuracy": a, "accuracy_graphcut": b}, ...},
+     "shapes": [{"mesh": path, "category": c, "faces": f, "accuracy": a, "accuracy_graphcut": b,
+                 "seconds": s}, ...]}
+"""
+from __future__ import annotations
+
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import datasets
+from .labels import read_labels
+from .mesh import Mesh, load_mesh
+from .models import LoadedModel
+from .pipeline import Cancelled, _find_category, segment, strip_category
+
+
+def select_shapes(root, categories: Sequence[str] | None = None, folds: int | None = None, fold: int | None = None,
+                  seed: int = 0) -> list[datasets.Shape]:
+    """The shapes of a dataset folder to evaluate: all, those of ``categories``, and with ``folds``/``fold``
+    the held-out part of `datasets.kfold` (the same split `sfcn train --folds K --fold I --seed S` holds out
+    when it was given the same categories). Raises `datasets.DatasetError`."""
+    shapes = datasets.discover(root)
+    if categories:
+        known = sorted({s.category for s in shapes})
+        unknown = [c for c in categories if c not in known]
+        if unknown:
+            raise datasets.DatasetError(f"{root}: no category {', '.join(unknown)} (it has {', '.join(known)})")
+        shapes = [s for s in shapes if s.category in categories]
+    if (folds is None) != (fold is None):
+        raise datasets.DatasetError("--folds and --fold go together")
+    if folds is not None:
+        if not 0 <= fold < folds:
+            raise datasets.DatasetError(f"fold must be in 0..{folds - 1}, got {fold}")
+        shapes = datasets.kfold(shapes, folds, seed)[fold][1]
+    return shapes
+
+
+def truth_columns(label_names: Sequence[str], truth_names: Sequence[str], category: str) -> np.ndarray:
+    """(len(truth_names),) int64: for each dataset label id, the segmentation's label id of the same name
+    ("Category/name" or "name"), -1 where the model has no such label."""
+    by_name = {}
+    for k, name in enumerate(label_names):
+        by_name.setdefault(strip_category(name, category), k)
+        by_name.setdefault(name, k)
+    return np.array([by_name.get(n, by_name.get(f"{category}/{n}", -1)) for n in truth_names], dtype=np.int64)
+
+
+def evaluate_shape(shape: datasets.Shape, models: Sequence[LoadedModel], smoothness: float | None = None) -> dict:
+    """One shape's row of the report (see the module doc)."""
+    started = time.perf_counter()
+    mesh = load_mesh(shape.mesh_path)
+    truth = read_labels(shape.label_path, mesh)
+    seg = segment(mesh, models, category=shape.category, graphcut=True, smoothness=smoothness)
+    columns = truth_columns(seg.label_names, truth.names, seg.category)
+    truth_ids = np.where(truth.labels >= 0, columns[np.maximum(truth.labels, 0)], -1)
+    # a ground-truth label unknown to the model is a miss: -2 never equals a prediction, and stays counted
+    truth_ids = np.where((truth.labels >= 0) & (truth_ids < 0), -2, truth_ids)
+    area = mesh.face_areas * (truth.labels >= 0)
+    total = float(area.sum())
+
+    def accuracy(predicted):
+        return float(area[predicted == truth_ids].sum() / total) if total > 0 else 0.0
+
+    return {
+        "mesh": str(shape.mesh_path),
+        "category": shape.category,
+        "faces": int(mesh.n_source_faces),
+        "accuracy": accuracy(seg.predicted),
+        "accuracy_graphcut": accuracy(seg.refined),
+        "seconds": round(time.perf_counter() - started, 4),
+    }
+
+
+def summarise(rows: list[dict]) -> dict:
+    """{"mean", "categories", "shapes"} from per-shape rows."""
+    categories: dict[str, dict] = {}
+    for row in rows:
+        categories.setdefault(row["category"], []).append(row)
+    per_category = {
+        cat: {
+            "shapes": len(group),
+            "accuracy": float(np.mean([r["accuracy"] for r in group])),
+            "accuracy_graphcut": float(np.mean([r["accuracy_graphcut"] for r in group])),
+        }
+        for cat, group in sorted(categories.items())
+    }
+    mean = {
+        "accuracy": float(np.mean([c["accuracy"] for c in per_category.values()])) if per_category else 0.0,
+        "accuracy_graphcut": float(np.mean([c["accuracy_graphcut"] for c in per_category.values()]))
+        if per_category else 0.0,
+    }
+    return {"mean": mean, "categories": per_category, "shapes": rows}
+
+
+def evaluate(shapes: Sequence[datasets.Shape], models: Sequence[LoadedModel], smoothness: float | None = None,
+             progress: Callable[[int, int, dict], None] | None = None,
+             cancel: Callable[[], bool] | None = None) -> tuple[dict, list[datasets.Shape]]:
+    """Evaluate ``models`` on ``shapes``: (report, skipped shapes). ``progress(i, n, row)`` after each shape;
+    ``cancel()`` is checked between shapes (raises `Cancelled`)."""
+    usable = [s for s in shapes if any(_find_category(m, s.category) is not None for m in models)]
+    skipped = [s for s in shapes if s not in usable]
+    rows = []
+    for i, shape in enumerate(usable):
+        if cancel is not None and cancel():
+            raise Cancelled("cancelled")
+        row = evaluate_shape(shape, models, smoothness)
+        rows.append(row)
+        if progress is not None:
+            progress(i + 1, len(usable), row)
+    return summarise(rows), skipped

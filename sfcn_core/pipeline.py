@@ -1,0 +1,317 @@
+"""Inference: mesh -> features -> pyramid -> probabilities (F, L) -> graph cut -> labels.
+
+`segment` is the one function the command line, the evaluation and the viewer call. Stages, each timed and
+reported through ``progress(stage, fraction)``, with ``cancel()`` checked between and inside them:
+
+  features  simplification to the model's working resolution (`sfcn_core.prepare`) and the 95 channels,
+  pyramid   the work mesh's graph pyramid,
+  network   one forward pass (eval mode, no gradient) on the permuted features (the model standardises
+            them itself), logits restricted to the chosen category's labels, softmax, unpermuted, then
+            carried to every triangle of the input mesh through ``to_work``,
+  graphcut  `graphcut.Refiner` on the input mesh, smoothness from the argument, else the model's
+            metadata ``graphcut.smoothness``, else `graphcut.DEFAULT_SMOOTHNESS`.
+
+Labels of a `Segmentation` are ids into its own ``label_names``: the chosen category's labels of the model,
+in the model's order, with the model's full names ("Human/head" for a joint model).
+
+Automatic category (no ``category`` given, or several models): for a model with several categories, the
+score of a category is the area-weighted share of probability mass its label group gets from the
+unrestricted softmax; for a model of one category, the area-weighted mean of its top probability (its
+confidence). The category with the highest score wins and is reported with all scores. Given a category and
+several models, the model trained on that category alone is preferred over a joint one.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from . import graphcut
+from .features import CHANNEL_NAMES
+from .mesh import Mesh
+from .models import LoadedModel, ModelError, bundled_model_paths, load_model
+from .prepare import Cancelled, PreparedMesh, PrepSettings, prepare_mesh
+
+__all__ = ["Cancelled", "Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for",
+           "model_for_category", "strip_category"]
+
+STAGES = ("features", "pyramid", "network", "graphcut")
+
+
+@dataclass(eq=False)
+class Segmentation:
+    """The result of `segment` for a mesh of F triangles and the L labels of the chosen category.
+
+    probabilities: (F, L) float32 softmax over the category's labels; predicted: (F,) int64 arg-max;
+    refined: (F,) int64 after the graph cut, or None when it was not run; label_names: [L] str;
+    label_ids: [L] the model's label ids of those columns; category: the category used;
+    category_scores: {category: score} of the automatic choice ({category: 1.0} when it was given);
+    features: (F, 95) float32 work-mesh features carried to the input triangles; seconds: {features,
+    pyramid, network, graphcut, total}; smoothness: the graph cut's weight; model: the model used;
+    prepared: the `PreparedMesh`; warning: the preparation's warning or None."""
+
+    mesh: Mesh
+    probabilities: np.ndarray
+    predicted: np.ndarray
+    refined: np.ndarray | None
+    label_names: list[str]
+    label_ids: list[int]
+    category: str
+    category_scores: dict[str, float]
+    features: np.ndarray
+    seconds: dict[str, float]
+    smoothness: float
+    model: LoadedModel
+    prepared: PreparedMesh
+    warning: str | None = None
+    _refiner: graphcut.Refiner | None = field(default=None, repr=False)
+
+    @property
+    def labels(self) -> np.ndarray:
+        """(F,) int64 the final labels: refined where the graph cut ran, else the arg-max."""
+        return self.refined if self.refined is not None else self.predicted
+
+    @property
+    def refiner(self) -> graphcut.Refiner:
+        """The graph cut precomputed for these probabilities (built on first use when graphcut was off)."""
+        if self._refiner is None:
+            self._refiner = graphcut.Refiner(self.mesh, self.probabilities)
+        return self._refiner
+
+    def label_counts(self, per_source_face: bool = True) -> dict[str, int]:
+        """{label name: number of faces} of the final labels, for every label (zeros included); counted per
+        face of the file by default, as the labelled PLY stores them."""
+        labels = self.mesh.to_source_faces(self.labels) if per_source_face else self.labels
+        counts = np.bincount(labels[labels >= 0], minlength=len(self.label_names))
+        return {name: int(c) for name, c in zip(self.label_names, counts)}
+
+
+# -- models ----------------------------------------------------------------------------------------
+_LOADED: dict[tuple, LoadedModel] = {}
+
+
+def load_models(paths: Sequence | None = None) -> list[LoadedModel]:
+    """Load model files (the bundled ones when ``paths`` is None), each once per process while the file
+    is unchanged. Raises `ModelError` naming the file, or saying that no bundled model exists."""
+    if paths is None:
+        paths = bundled_model_paths()
+        if not paths:
+            raise ModelError(f"{Path(__file__).resolve().parents[1] / 'resources' / 'models'}: no bundled model "
+                             "(train one with `sfcn train` or pass --model)")
+    models = []
+    for path in paths:
+        path = Path(path)
+        try:
+            stat = path.stat()
+            key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+        except OSError:
+            key = None
+        if key is not None and key in _LOADED:
+            models.append(_LOADED[key])
+            continue
+        model = load_model(path)
+        if key is not None:
+            _LOADED[key] = model
+        models.append(model)
+    return models
+
+
+def load_default_models() -> list[LoadedModel]:
+    """The bundled models of resources/models (see `load_models`)."""
+    return load_models(None)
+
+
+def _where(model: LoadedModel) -> str:
+    return model.path or "<model>"
+
+
+def prep_settings_for(model: LoadedModel) -> PrepSettings:
+    """The preparation the model was trained with (metadata ``prep_settings``)."""
+    meta = model.metadata
+    try:
+        if "prep_settings" in meta:
+            return PrepSettings.from_dict(meta["prep_settings"])
+        data = {}
+        if "work_faces" in meta:
+            data["work_faces"] = meta["work_faces"]
+        if "feature_settings" in meta:
+            data["features"] = meta["feature_settings"]
+        for key in ("levels", "n_neighbours", "seed"):
+            if key in meta.get("pyramid_settings", {}):
+                data[key] = meta["pyramid_settings"][key]
+        return PrepSettings.from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{_where(model)}: bad preparation settings in the metadata ({exc})") from None
+
+
+def strip_category(name: str, category: str | None = None) -> str:
+    """"Human/head" -> "head" (only the given category's prefix when ``category`` is given)."""
+    if category is not None:
+        prefix = f"{category}/"
+        return name[len(prefix):] if name.startswith(prefix) else name
+    return name.split("/", 1)[1] if "/" in name else name
+
+
+def _find_category(model: LoadedModel, category: str) -> str | None:
+    if category in model.categories:
+        return category
+    folded = {c.casefold(): c for c in model.categories}
+    return folded.get(category.casefold())
+
+
+def model_for_category(models: Sequence[LoadedModel], category: str) -> tuple[LoadedModel, str]:
+    """The model to use for ``category`` (case-insensitive) and the category's exact spelling: a model of
+    that category alone first, else the first model that has it. Raises `ModelError` listing what exists."""
+    found = [(m, c) for m in models if (c := _find_category(m, category)) is not None]
+    if not found:
+        have = sorted({c for m in models for c in m.categories})
+        where = _where(models[0]) if len(models) == 1 else f"{len(models)} models"
+        raise ModelError(f"{where}: no category {category!r} (categories: {', '.join(have)})")
+    found.sort(key=lambda mc: len(mc[0].categories) > 1)  # stable: specialists first
+    return found[0]
+
+
+def _network_input(prepared: PreparedMesh, model: LoadedModel) -> np.ndarray:
+    """The (F_work, C) array the model was trained on: the 95 features, or the subset its metadata names."""
+    channels = model.metadata.get("input_channels")
+    n_in = model.net.in_channels
+    if channels is None or list(channels) == list(CHANNEL_NAMES):
+        if n_in != prepared.features.shape[1]:
+            raise ModelError(f"{_where(model)}: the network takes {n_in} channels, the features have "
+                             f"{prepared.features.shape[1]}")
+        return prepared.features
+    index = {name: k for k, name in enumerate(CHANNEL_NAMES)}
+    unknown = [c for c in channels if c not in index]
+    if unknown:
+        raise ModelError(f"{_where(model)}: input channels {unknown[:3]} are not computed by this version")
+    return np.ascontiguousarray(prepared.features[:, [index[c] for c in channels]])
+
+
+def _softmax(logits: np.ndarray) -> np.ndarray:
+    z = logits - logits.max(axis=1, keepdims=True)
+    np.exp(z, out=z)
+    z /= z.sum(axis=1, keepdims=True)
+    return z
+
+
+def _category_scores(model: LoadedModel, logits: np.ndarray, weight: np.ndarray) -> dict[str, float]:
+    """{category: score} for one model's work-mesh logits (F_work, L_model), weights (F_work,) = input area
+    each work triangle stands for."""
+    total = max(float(weight.sum()), 1e-300)
+    if len(model.categories) == 1:
+        (category, ids), = model.categories.items()
+        top = _softmax(logits[:, ids].astype(np.float64)).max(axis=1)
+        return {category: float((top * weight).sum() / total)}
+    p = _softmax(logits.astype(np.float64))
+    return {c: float((p[:, ids].sum(axis=1) * weight).sum() / total) for c, ids in model.categories.items()}
+
+
+# -- segmentation ----------------------------------------------------------------------------------
+def segment(
+    mesh: Mesh,
+    model: LoadedModel | Sequence[LoadedModel],
+    category: str | None = None,
+    graphcut: bool = True,
+    smoothness: float | None = None,
+    progress: Callable[[str, float], None] | None = None,
+    cancel: Callable[[], bool] | None = None,
+) -> Segmentation:
+    """Segment ``mesh`` with ``model`` (one `LoadedModel` or several; see the module doc for the choice).
+
+    Returns a `Segmentation`; raises `Cancelled` when ``cancel()`` is true at a check, `ModelError` for a
+    model that does not fit (unknown category, wrong channels)."""
+    from . import graphcut as gc  # the argument ``graphcut`` shadows the module name
+
+    if not isinstance(mesh, Mesh):
+        raise ValueError(f"segment expects a Mesh, got {type(mesh).__name__}")
+    models = [model] if isinstance(model, LoadedModel) else list(model)
+    if not models:
+        raise ModelError("no model given")
+    if smoothness is not None and not (float(smoothness) >= 0):
+        raise ValueError(f"smoothness must be >= 0, got {smoothness}")
+    started = time.perf_counter()
+
+    def report(stage: str, fraction: float) -> None:
+        if progress is not None:
+            progress(stage, float(fraction))
+
+    def check() -> None:
+        if cancel is not None and cancel():
+            raise Cancelled("cancelled")
+
+    if category is not None:
+        chosen, category = model_for_category(models, category)
+        candidates = [chosen]
+    else:
+        candidates = models
+
+    seconds = {"features": 0.0, "pyramid": 0.0, "network": 0.0, "graphcut": 0.0}
+    prepared_by_settings: dict[str, PreparedMesh] = {}
+    results = []  # (model, prepared, logits (F_work, L_model))
+    for k, candidate in enumerate(candidates):
+        settings = prep_settings_for(candidate)
+        key = json.dumps(settings.to_dict(), sort_keys=True)
+        if key not in prepared_by_settings:
+            prepared = prepare_mesh(mesh, settings, progress=progress, cancel=cancel)
+            seconds["features"] += prepared.seconds["simplify"] + prepared.seconds["features"]
+            seconds["pyramid"] += prepared.seconds["pyramid"]
+            prepared_by_settings[key] = prepared
+        prepared = prepared_by_settings[key]
+        check()
+        report("network", k / len(candidates))
+        t0 = time.perf_counter()
+        from .model import mesh_logits
+
+        logits = mesh_logits(candidate.net, _network_input(prepared, candidate), prepared.pyramid)
+        seconds["network"] += time.perf_counter() - t0
+        if logits.shape != (prepared.work_mesh.n_faces, len(candidate.label_names)):
+            raise ModelError(f"{_where(candidate)}: the network gave logits of shape {logits.shape}, expected "
+                             f"({prepared.work_mesh.n_faces}, {len(candidate.label_names)})")
+        results.append((candidate, prepared, logits))
+
+    t0 = time.perf_counter()
+    if category is not None:
+        chosen, prepared, logits = results[0]
+        scores = {category: 1.0}
+    else:
+        scores, best = {}, None
+        for candidate, prepared, logits in results:
+            weight = np.bincount(prepared.to_work, weights=mesh.face_areas, minlength=prepared.work_mesh.n_faces)
+            for cat, score in _category_scores(candidate, logits, weight).items():
+                if cat not in scores or score > scores[cat]:
+                    scores[cat] = score
+                if best is None or score > best[0]:
+                    best = (score, cat, candidate, prepared, logits)
+        _, category, chosen, prepared, logits = best
+    label_ids = list(chosen.categories[category])
+    work_probabilities = _softmax(logits[:, label_ids].astype(np.float64)).astype(np.float32)
+    probabilities = np.ascontiguousarray(work_probabilities[prepared.to_work])
+    predicted = probabilities.argmax(axis=1).astype(np.int64)
+    features = prepared.features[prepared.to_work] if prepared.simplified else prepared.features
+    seconds["network"] += time.perf_counter() - t0
+    report("network", 1.0)
+    check()
+
+    if smoothness is None:
+        smoothness = chosen.metadata.get("graphcut", {}).get("smoothness", gc.DEFAULT_SMOOTHNESS)
+    refined, refiner = None, None
+    if graphcut:
+        report("graphcut", 0.0)
+        t0 = time.perf_counter()
+        refiner = gc.Refiner(mesh, probabilities)
+        check()
+        refined = refiner.refine(float(smoothness))
+        seconds["graphcut"] = time.perf_counter() - t0
+        report("graphcut", 1.0)
+        check()
+    seconds["total"] = time.perf_counter() - started
+    return Segmentation(
+        mesh=mesh, probabilities=probabilities, predicted=predicted, refined=refined,
+        label_names=[chosen.label_names[i] for i in label_ids], label_ids=label_ids, category=category,
+        category_scores=scores, features=features, seconds=seconds, smoothness=float(smoothness), model=chosen,
+        prepared=prepared, warning=prepared.warning, _refiner=refiner,
+    )
