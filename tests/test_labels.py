@@ -1,0 +1,311 @@
+"""sfcn_core.labels: PSB, .seg and labelled PLY on real files; PLY written here read back by trimesh and
+VTK (pyvista); mismatches and broken files give LabelError; interrupted exports leave old files intact."""
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import pyvista
+import trimesh
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from sfcn_core import labels as labels_module
+from sfcn_core.labels import (
+    LabelError,
+    find_labels_beside,
+    label_colours,
+    palette,
+    read_labels,
+    write_labelled_ply,
+    write_seg,
+)
+from sfcn_core.mesh import load_mesh
+from test_mesh import merge_into_quads, write_off  # the test-file writers of test_mesh.py
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+
+
+@pytest.fixture(scope="module")
+def human():
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    return mesh, read_labels(SAMPLES / "human_9_labels.txt", mesh)
+
+
+@pytest.fixture(scope="module")
+def quad_human(human, tmp_path_factory):
+    """human_9 with same-label triangle pairs merged into quads, as an OFF file, and its per-quad labels."""
+    mesh, lab = human
+    polygons, members = merge_into_quads(mesh, same_label=lab.labels)
+    path = write_off(tmp_path_factory.mktemp("quads") / "human_quads.off", mesh.vertices, polygons)
+    per_polygon = np.array([lab.labels[m[0]] for m in members])
+    return load_mesh(path), polygons, members, per_polygon
+
+
+# -- the development set ---------------------------------------------------------------------------
+def test_every_psb_mesh_and_its_labels_load(psb_root):
+    paths = sorted(psb_root.glob("*/*.off"))
+    assert len(paths) == 304
+    names_by_category: dict[str, set] = {}
+    human_seg = psb_root.parent / "psb_human_seg"
+    for path in paths:
+        mesh = load_mesh(path)
+        head = path.read_text(errors="replace").split(None, 3)
+        assert mesh.n_faces == mesh.n_source_faces == int(head[2]), path
+        lab = read_labels(path.with_name(f"{path.stem}_labels.txt"), mesh)
+        assert lab.labels.shape == (mesh.n_faces,)
+        assert lab.labels.min() >= 0, f"{path}: a face has no label"
+        assert set(np.unique(lab.labels)) == set(range(len(lab.names)))
+        names_by_category.setdefault(path.parent.name, set()).update(lab.names)
+        seg = read_labels(human_seg / f"{path.stem}.seg", mesh)
+        assert seg.labels.min() >= 0 and len(seg.names) == seg.labels.max() + 1
+    assert len(names_by_category) == 19
+    assert all(2 <= len(names) <= 11 for names in names_by_category.values())
+    assert names_by_category["Human"] == {"head", "torso", "upperarm", "lowerarm", "hand", "upperleg", "lowerleg", "foot"}
+
+
+def test_psb_labels_match_the_file(human):
+    mesh, lab = human
+    lines = [line.split() for line in (SAMPLES / "human_9_labels.txt").read_text().splitlines() if line.strip()]
+    for name, indices in zip(lines[0::2], lines[1::2]):
+        faces = np.array(indices, dtype=int) - 1
+        assert np.all(lab.labels[faces] == lab.names.index(name[0]))
+
+
+# -- labelled PLY ------------------------------------------------------------------------------------
+def test_labelled_ply_reads_back_in_trimesh_and_pyvista(human, tmp_path):
+    mesh, lab = human
+    path = tmp_path / "human.ply"
+    write_labelled_ply(path, mesh, lab.labels, lab.names)
+    assert path.read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
+    header = path.read_bytes().split(b"end_header")[0].decode()
+    for k, name in enumerate(lab.names):
+        assert f"comment label {k} {name}\n" in header
+
+    tm = trimesh.load(str(path), process=False)
+    np.testing.assert_array_equal(tm.faces, mesh.faces)
+    np.testing.assert_allclose(tm.vertices, mesh.vertices, rtol=1e-6, atol=1e-6)
+    raw = tm.metadata["_ply_raw"]["face"]["data"]
+    np.testing.assert_array_equal(raw["label"], lab.labels)
+    assert raw["label"].dtype == np.int32
+
+    grid = pyvista.read(str(path))
+    assert grid.n_cells == mesh.n_faces
+    colours = np.asarray(grid.cell_data["RGB"])
+    assert colours.dtype == np.uint8
+    np.testing.assert_array_equal(colours, palette(len(lab.names))[lab.labels])
+
+    again = read_labels(path, load_mesh(path))
+    np.testing.assert_array_equal(again.labels, lab.labels)
+    assert again.names == lab.names
+
+
+def test_quad_mesh_labels_and_ply_keep_the_files_faces(quad_human, human, tmp_path):
+    quads, polygons, members, per_polygon = quad_human
+    mesh, lab = human
+    assert quads.n_source_faces == len(polygons) < mesh.n_faces == quads.n_faces
+    seg = tmp_path / "human_quads.seg"
+    seg.write_text("\n".join(map(str, per_polygon)) + "\n")
+    read = read_labels(seg, quads)
+    assert read.labels.shape == (quads.n_faces,)
+    np.testing.assert_array_equal(read.labels, lab.labels[np.concatenate(members)])
+
+    path = tmp_path / "quads.ply"
+    write_labelled_ply(path, quads, read.labels, lab.names)
+    grid = pyvista.read(str(path))
+    assert [list(p) for p in grid.irregular_faces] == polygons  # the file's quads, in the file's order
+    np.testing.assert_array_equal(np.asarray(grid.cell_data["RGB"]), label_colours(per_polygon))
+    back = load_mesh(path)
+    assert back.n_source_faces == len(polygons)
+    np.testing.assert_array_equal(back.faces, quads.faces)
+    np.testing.assert_array_equal(read_labels(path, back).labels, read.labels)
+    np.testing.assert_array_equal(read_labels(path, quads).labels, read.labels)
+
+
+def test_unlabelled_faces_are_grey_and_minus_one(human, tmp_path):
+    mesh, lab = human
+    partial = lab.labels.copy()
+    partial[::3] = -1
+    path = tmp_path / "partial.ply"
+    write_labelled_ply(path, mesh, partial, lab.names)
+    np.testing.assert_array_equal(read_labels(path, mesh).labels, partial)
+    rgb = np.asarray(pyvista.read(str(path)).cell_data["RGB"])
+    np.testing.assert_array_equal(rgb[::3], np.tile(labels_module.UNLABELLED_COLOUR, (len(rgb[::3]), 1)))
+
+
+def test_write_rejects_wrong_shapes(human, tmp_path):
+    mesh, lab = human
+    with pytest.raises(ValueError, match=rf"\({mesh.n_faces},\)"):
+        write_labelled_ply(tmp_path / "x.ply", mesh, lab.labels[:-1], lab.names)
+    with pytest.raises(ValueError, match="integers"):
+        write_seg(tmp_path / "x.seg", mesh, lab.labels.astype(float))
+    assert not list(tmp_path.iterdir())
+
+
+# -- .seg ----------------------------------------------------------------------------------------------
+def test_seg_round_trip_and_base_rule(human, tmp_path):
+    mesh, lab = human
+    path = tmp_path / "h.seg"
+    write_seg(path, mesh, lab.labels)
+    assert path.read_text().split() == [str(v) for v in lab.labels]
+    np.testing.assert_array_equal(read_labels(path, mesh).labels, lab.labels)
+    one_based = tmp_path / "coseg.seg"
+    one_based.write_text("\n".join(str(v + 1) for v in lab.labels))
+    read = read_labels(one_based, mesh)
+    np.testing.assert_array_equal(read.labels, lab.labels)
+    assert read.names == [f"segment_{k}" for k in range(len(lab.names))]
+
+
+# -- mismatches and broken files ---------------------------------------------------------------------
+def test_count_mismatch_names_file_found_and_expected(human, tmp_path):
+    mesh, lab = human
+    other = load_mesh(SAMPLES / "octopus_125.off")
+    psb = SAMPLES / "human_9_labels.txt"
+    with pytest.raises(LabelError) as err:
+        read_labels(psb, other)
+    assert str(err.value).startswith(str(psb)) and str(other.n_faces) in str(err.value)
+    bigger = load_mesh(SAMPLES / "plier_214.off")
+    with pytest.raises(LabelError) as err:
+        read_labels(psb, bigger)
+    assert str(mesh.n_faces) in str(err.value) and str(bigger.n_faces) in str(err.value)
+
+    seg = tmp_path / "short.seg"
+    seg.write_text("\n".join(["0"] * (mesh.n_faces - 2)))
+    with pytest.raises(LabelError, match=rf"{mesh.n_faces - 2} face labels.*{mesh.n_faces} faces"):
+        read_labels(seg, mesh)
+    ply = tmp_path / "h.ply"
+    write_labelled_ply(ply, mesh, lab.labels, lab.names)
+    with pytest.raises(LabelError, match=rf"{mesh.n_faces} face labels.*{other.n_faces} faces"):
+        read_labels(ply, other)
+
+
+BAD_LABELS = [
+    ("odd_labels.txt", "head\n1 2 3\ntorso\n", "alternating"),
+    ("empty_labels.txt", "", "empty"),
+    ("word_labels.txt", "head\n1 two 3\n", "not a number"),
+    ("zero_labels.txt", "head\n0 1 2\n", "count from 1"),
+    ("twice_labels.txt", None, "more than once"),
+    ("float.seg", "0.5\n" * 5, "not an integer"),
+    ("nolabel.ply", "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+     "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", "no per-face 'label'"),
+    ("broken.ply", "ply\nformat ascii 1.0\nelement face 5\nproperty int label\nend_header\n1 2\n", "ends early"),
+    ("labels.csv", "1,2", "unsupported"),
+]
+
+
+@pytest.mark.parametrize("name,content,problem", BAD_LABELS, ids=[b[0] for b in BAD_LABELS])
+def test_bad_label_files(human, tmp_path, name, content, problem):
+    mesh, _ = human
+    path = tmp_path / name
+    if content is None:  # every face listed, face 1 twice
+        content = "a\n" + " ".join(map(str, range(1, mesh.n_faces + 1))) + "\nb\n1\n"
+    path.write_text(content)
+    with pytest.raises(LabelError) as err:
+        read_labels(path, mesh)
+    assert str(err.value).startswith(str(path))
+    assert problem.lower() in str(err.value).lower()
+
+
+def test_missing_label_file(human, tmp_path):
+    with pytest.raises(LabelError, match="no such"):
+        read_labels(tmp_path / "absent.seg", human[0])
+
+
+@pytest.fixture(scope="module")
+def fuzz_label_files(human, tmp_path_factory):
+    mesh, lab = human
+    folder = tmp_path_factory.mktemp("label_sources")
+    write_labelled_ply(folder / "h.ply", mesh, lab.labels, lab.names)
+    write_seg(folder / "h.seg", mesh, lab.labels)
+    return {
+        "_labels.txt": (SAMPLES / "human_9_labels.txt").read_bytes(),
+        ".seg": (folder / "h.seg").read_bytes(),
+        ".ply": (folder / "h.ply").read_bytes(),
+    }
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from(["_labels.txt", ".seg", ".ply"]), random=st.booleans(), noise=st.binary(max_size=300),
+       cut=st.floats(0, 1), flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=4))
+def test_broken_label_files_give_labels_or_label_error(human, fuzz_label_files, tmp_path, kind, random, noise, cut, flips):
+    mesh, _ = human
+    if random:
+        data = noise
+    else:
+        data = bytearray(fuzz_label_files[kind])
+        for where, value in flips:
+            data[int(where * (len(data) - 1))] = value
+        data = bytes(data[: int(cut * len(data))] if cut < 0.95 else data)
+    path = tmp_path / f"fuzz{kind}"
+    path.write_bytes(data)
+    try:
+        read = read_labels(path, mesh)
+    except LabelError as exc:
+        assert str(exc).startswith(str(path))
+        return
+    assert read.labels.shape == (mesh.n_faces,)
+    assert read.labels.min() >= -1 and read.labels.max() < max(len(read.names), 1)
+
+
+# -- atomic exports --------------------------------------------------------------------------------------
+@pytest.mark.parametrize("writer", ["ply", "seg"])
+def test_interrupted_export_leaves_the_old_file_intact(human, tmp_path, monkeypatch, writer):
+    mesh, lab = human
+    path = tmp_path / f"out.{writer}"
+    write = (lambda: write_labelled_ply(path, mesh, lab.labels, lab.names)) if writer == "ply" else (
+        lambda: write_seg(path, mesh, lab.labels))
+    write()
+    before = path.read_bytes()
+    real_atomic_write = labels_module.atomic_write
+
+    class Boom(Exception):
+        pass
+
+    @contextlib.contextmanager
+    def failing_atomic_write(target, mode="wb"):
+        with real_atomic_write(target, mode) as f:
+            class HalfWriter:
+                def write(self, data):
+                    f.write(data[: len(data) // 2])
+                    raise Boom("disk pulled out mid-write")
+            yield HalfWriter()
+
+    monkeypatch.setattr(labels_module, "atomic_write", failing_atomic_write)
+    lab_changed = (lab.labels + 1) % len(lab.names)
+    with pytest.raises(Boom):
+        if writer == "ply":
+            write_labelled_ply(path, mesh, lab_changed, lab.names)
+        else:
+            write_seg(path, mesh, lab_changed)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # no temporary file left behind
+
+
+# -- palette and lookup ------------------------------------------------------------------------------
+def test_palette_is_fixed_distinct_and_cycles():
+    colours = palette(45)
+    assert colours.shape == (45, 3) and colours.dtype == np.uint8
+    assert len({tuple(c) for c in colours[:20]}) == 20
+    np.testing.assert_array_equal(colours[20:40], colours[:20])
+    np.testing.assert_array_equal(palette(3), colours[:3])
+    assert palette(0).shape == (0, 3)
+    with pytest.raises(ValueError):
+        palette(-1)
+
+
+def test_find_labels_beside(tmp_path, human):
+    mesh, lab = human
+    assert find_labels_beside(SAMPLES / "human_9.off") == SAMPLES / "human_9_labels.txt"
+    (tmp_path / "Cups" / "shapes").mkdir(parents=True)
+    (tmp_path / "Cups" / "gt").mkdir()
+    off = write_off(tmp_path / "Cups" / "shapes" / "7.off", mesh.vertices, mesh.faces.tolist())
+    assert find_labels_beside(off) is None
+    write_seg(tmp_path / "Cups" / "gt" / "7.seg", mesh, lab.labels)
+    assert find_labels_beside(off) == tmp_path / "Cups" / "gt" / "7.seg"
+    ply = tmp_path / "h.ply"
+    write_labelled_ply(ply, mesh, lab.labels, lab.names)
+    assert find_labels_beside(ply) == ply
+    trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(str(tmp_path / "plain.ply"))
+    assert find_labels_beside(tmp_path / "plain.ply") is None
