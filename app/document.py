@@ -1,0 +1,342 @@
+"""The open mesh and its named per-face quantities (the Polyscope model), with Qt signals the widgets follow.
+
+The document holds no widgets. A quantity is a name, one value per triangle of `Mesh.faces` and how to show
+it; adding one is one call and switching between them recomputes nothing. Everything the segmentation,
+graph cut and ground truth produce arrives here and is turned into quantities.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from PySide6 import QtCore
+
+CATEGORICAL = "categorical"
+SCALAR = "scalar"
+
+PREDICTED = "predicted labels"
+REFINED = "refined labels"
+GROUND_TRUTH = "ground truth"
+ERRORS_PREDICTED = "errors (predicted)"
+ERRORS_REFINED = "errors (refined)"
+CONFIDENCE = "confidence (max probability)"
+ENTROPY = "entropy"
+AGD = "agd"
+
+ERROR_NAMES = ("correct", "wrong")
+ERROR_COLOURS = np.array([[90, 170, 90], [220, 50, 50]], dtype=np.uint8)
+
+
+@dataclass(frozen=True, eq=False)
+class Quantity:
+    """One per-face quantity.
+
+    values: (F,) int64 label ids for categorical quantities (-1 = none), float for scalar ones.
+    label_names: names of the label ids (categorical). colours: (L, 3) uint8, else `labels.palette`.
+    clim: (low, high) colour range for scalars, else the finite min/max. group: "labels" or "features".
+    """
+
+    name: str
+    values: np.ndarray
+    kind: str
+    label_names: tuple[str, ...] = ()
+    colours: np.ndarray | None = None
+    cmap: str = "viridis"
+    clim: tuple[float, float] | None = None
+    group: str = "labels"
+
+    def colour_range(self) -> tuple[float, float]:
+        if self.clim is not None:
+            return self.clim
+        finite = self.values[np.isfinite(self.values)]
+        if finite.size == 0:
+            return (0.0, 1.0)
+        lo, hi = float(finite.min()), float(finite.max())
+        return (lo, hi if hi > lo else lo + 1e-9)
+
+
+@dataclass
+class Comparison:
+    """Predicted or refined labels against ground truth, in the model's label ids."""
+
+    accuracy: float  # area of correctly labelled faces over the labelled area
+    precision: np.ndarray  # (L,) area-weighted, nan where the label was never predicted
+    recall: np.ndarray  # (L,) area-weighted, nan where the label is absent from the ground truth
+    truth_area: np.ndarray  # (L,) fraction of the labelled area per ground-truth label
+
+
+def area_accuracy(predicted: np.ndarray, truth: np.ndarray, areas: np.ndarray) -> float:
+    """Area of correctly labelled faces over the area of faces that have a ground-truth label.
+
+    predicted, truth: (F,) int label ids in one id space (-1 in truth = unlabelled); areas: (F,)."""
+    if predicted.shape != truth.shape or truth.shape != areas.shape:
+        raise ValueError(f"expected three (F,) arrays, got {predicted.shape}, {truth.shape}, {areas.shape}")
+    labelled = truth >= 0
+    total = float(areas[labelled].sum())
+    if total <= 0:
+        return float("nan")
+    return float(areas[labelled & (predicted == truth)].sum() / total)
+
+
+def compare(predicted: np.ndarray, truth: np.ndarray, areas: np.ndarray, n_labels: int) -> Comparison:
+    """Area-weighted accuracy and per-label precision and recall; predicted, truth, areas: (F,)."""
+    labelled = truth >= 0
+    p, t, a = predicted[labelled], truth[labelled], areas[labelled]
+    valid_p = (p >= 0) & (p < n_labels)
+    hit = np.bincount(t[p == t], weights=a[p == t], minlength=n_labels)[:n_labels]
+    pred_area = np.bincount(p[valid_p], weights=a[valid_p], minlength=n_labels)[:n_labels]
+    truth_area = np.bincount(t[t < n_labels], weights=a[t < n_labels], minlength=n_labels)[:n_labels]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        precision = np.where(pred_area > 0, hit / pred_area, np.nan)
+        recall = np.where(truth_area > 0, hit / truth_area, np.nan)
+    total = a.sum()
+    return Comparison(
+        accuracy=area_accuracy(predicted, truth, areas),
+        precision=precision,
+        recall=recall,
+        truth_area=truth_area / total if total > 0 else truth_area,
+    )
+
+
+def match_label_ids(truth: np.ndarray, truth_names, model_names) -> np.ndarray:
+    """Ground-truth ids (F,) re-expressed in the model's label ids, matched by name (case-insensitive).
+
+    Ground-truth labels the model does not know become ``len(model_names)`` (never equal to a prediction,
+    so they count as wrong). Where no name matches at all (a `.seg` file's "segment_<k>"), ids are kept."""
+    model_index = {n.lower(): i for i, n in enumerate(model_names)}
+    if not any(n.lower() in model_index for n in truth_names):
+        return truth.copy()
+    lookup = np.array([model_index.get(n.lower(), len(model_names)) for n in truth_names] + [-1], dtype=np.int64)
+    return lookup[np.where(truth >= 0, truth, len(truth_names))]
+
+
+@dataclass
+class GroundTruth:
+    path: str
+    labels: np.ndarray  # (F,) int64 in the file's ids, -1 = unlabelled
+    names: list[str] = field(default_factory=list)
+
+
+class Document(QtCore.QObject):
+    """The open mesh, its quantities, the segmentation, the ground truth and the picked face."""
+
+    meshChanged = QtCore.Signal()
+    quantitiesChanged = QtCore.Signal()  # a quantity was added, removed or replaced
+    currentChanged = QtCore.Signal(str)  # the shown quantity ("" = plain surface)
+    pickedChanged = QtCore.Signal(int)  # -1 = nothing picked
+    segmentationChanged = QtCore.Signal()
+    groundTruthChanged = QtCore.Signal()
+    comparisonChanged = QtCore.Signal()
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.mesh = None
+        self.quantities: dict[str, Quantity] = {}
+        self.current = ""
+        self.picked = -1
+        self.features: np.ndarray | None = None  # (F, 95) float32
+        self.segmentation = None  # sfcn_core.pipeline.Segmentation
+        self.probabilities: np.ndarray | None = None  # (F, L)
+        self.label_names: list[str] = []
+        self.predicted: np.ndarray | None = None  # (F,)
+        self.refined: np.ndarray | None = None  # (F,)
+        self.smoothness: float | None = None
+        self.ground_truth: GroundTruth | None = None
+        self.comparison: dict[str, Comparison] = {}
+
+    # -- mesh ------------------------------------------------------------------------------
+    def set_mesh(self, mesh) -> None:
+        """A new mesh replaces everything that belonged to the old one."""
+        self.mesh = mesh
+        self.quantities = {}
+        self.current = ""
+        self.picked = -1
+        self.features = None
+        self.segmentation = None
+        self.probabilities = None
+        self.label_names = []
+        self.predicted = None
+        self.refined = None
+        self.ground_truth = None
+        self.comparison = {}
+        self.meshChanged.emit()
+        self.quantitiesChanged.emit()
+        self.currentChanged.emit("")
+        self.pickedChanged.emit(-1)
+
+    def _check_per_face(self, values: np.ndarray, what: str) -> np.ndarray:
+        values = np.asarray(values)
+        if self.mesh is None:
+            raise ValueError("no mesh is open")
+        if values.ndim != 1 or values.shape[0] != self.mesh.n_faces:
+            raise ValueError(f"{what}: expected shape ({self.mesh.n_faces},), got {values.shape}")
+        return values
+
+    # -- quantities ------------------------------------------------------------------------
+    def add_quantity(self, name: str, values, kind: str, *, label_names=(), colours=None, clim=None,
+                     group: str = "labels", emit: bool = True) -> Quantity:
+        """Add or replace the quantity ``name``; values: (F,)."""
+        if kind not in (CATEGORICAL, SCALAR):
+            raise ValueError(f"kind must be '{CATEGORICAL}' or '{SCALAR}', got {kind!r}")
+        values = self._check_per_face(values, name)
+        values = values.astype(np.int64) if kind == CATEGORICAL else values.astype(np.float32)
+        q = Quantity(name, values, kind, tuple(label_names), colours, clim=clim, group=group)
+        self.quantities[name] = q
+        if emit:
+            self.quantitiesChanged.emit()
+            if name == self.current:
+                self.currentChanged.emit(name)
+        return q
+
+    def remove_quantity(self, name: str) -> None:
+        if self.quantities.pop(name, None) is not None:
+            self.quantitiesChanged.emit()
+            if name == self.current:
+                self.set_current("")
+
+    def set_current(self, name: str) -> None:
+        if name and name not in self.quantities:
+            raise KeyError(f"no quantity named {name!r}")
+        self.current = name
+        self.currentChanged.emit(name)
+
+    def names(self, group: str | None = None) -> list[str]:
+        return [n for n, q in self.quantities.items() if group is None or q.group == group]
+
+    # -- features --------------------------------------------------------------------------
+    def set_features(self, features: np.ndarray) -> None:
+        """features: (F, 95) float32 in `sfcn_core.features.CHANNEL_NAMES` order; each channel becomes a
+        scalar quantity (a column view: no copy until it is shown)."""
+        from sfcn_core.features import CHANNEL_NAMES
+
+        if self.mesh is None or features.shape != (self.mesh.n_faces, len(CHANNEL_NAMES)):
+            raise ValueError(f"features: expected shape ({self.mesh and self.mesh.n_faces}, {len(CHANNEL_NAMES)}), "
+                             f"got {features.shape}")
+        self.features = features
+        for k, name in enumerate(CHANNEL_NAMES):
+            column = features[:, k]
+            # histogram bins share one range per descriptor so neighbouring bins compare by colour
+            if name.startswith("shape_context"):
+                clim = (0.0, float(max(features[:, 1:31].max(), 1e-9)))
+            elif name.startswith("spin_image"):
+                clim = (0.0, float(max(features[:, 31:95].max(), 1e-9)))
+            else:
+                clim = None
+            self.add_quantity(name, column, SCALAR, clim=clim, group="features", emit=False)
+        self.quantitiesChanged.emit()
+
+    # -- segmentation ----------------------------------------------------------------------
+    def set_segmentation(self, seg) -> None:
+        """seg: a `sfcn_core.pipeline.Segmentation` (probabilities (F, L), predicted, refined, label_names,
+        features, ...)."""
+        probs = np.asarray(seg.probabilities, dtype=np.float32)
+        if self.mesh is None or probs.ndim != 2 or probs.shape[0] != self.mesh.n_faces:
+            raise ValueError(f"probabilities: expected shape ({self.mesh and self.mesh.n_faces}, L), got {probs.shape}")
+        self.segmentation = seg
+        self.probabilities = probs
+        self.label_names = list(seg.label_names)
+        self.predicted = self._check_per_face(seg.predicted, PREDICTED).astype(np.int64)
+        if getattr(seg, "features", None) is not None:
+            self.set_features(np.asarray(seg.features))
+        names = tuple(self.label_names)
+        self.add_quantity(PREDICTED, self.predicted, CATEGORICAL, label_names=names, emit=False)
+        self.add_quantity(CONFIDENCE, probs.max(axis=1), SCALAR, clim=(0.0, 1.0), emit=False)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            entropy = -np.sum(np.where(probs > 0, probs * np.log(probs), 0.0), axis=1)
+        self.add_quantity(ENTROPY, entropy, SCALAR, clim=(0.0, float(np.log(max(probs.shape[1], 2)))), emit=False)
+        if seg.refined is not None:
+            self.refined = self._check_per_face(seg.refined, REFINED).astype(np.int64)
+            self.add_quantity(REFINED, self.refined, CATEGORICAL, label_names=names, emit=False)
+        else:
+            self.refined = None
+            self.quantities.pop(REFINED, None)
+            self.quantities.pop(ERRORS_REFINED, None)
+        self._update_comparison(emit=False)
+        self.quantitiesChanged.emit()
+        self.segmentationChanged.emit()
+        self.comparisonChanged.emit()
+        if self.current in self.quantities:
+            self.currentChanged.emit(self.current)
+
+    def set_refined(self, refined, smoothness: float | None = None) -> None:
+        """Graph-cut labels (F,) from the slider; None removes them (graph cut off)."""
+        self.smoothness = smoothness
+        if refined is None:
+            self.refined = None
+            for name in (REFINED, ERRORS_REFINED):
+                self.quantities.pop(name, None)
+            if self.current in (REFINED, ERRORS_REFINED):
+                self.current = PREDICTED if PREDICTED in self.quantities else ""
+        else:
+            self.refined = self._check_per_face(refined, REFINED).astype(np.int64)
+            self.add_quantity(REFINED, self.refined, CATEGORICAL, label_names=tuple(self.label_names), emit=False)
+        self._update_comparison(emit=False)
+        self.quantitiesChanged.emit()
+        self.comparisonChanged.emit()
+        self.currentChanged.emit(self.current)
+        self.segmentationChanged.emit()
+
+    def shown_labels(self) -> tuple[np.ndarray, list[str]] | None:
+        """The labels an export writes: the shown label quantity if it is one, else refined, else predicted,
+        else the ground truth. (F,) ids and their names."""
+        q = self.quantities.get(self.current)
+        if q is not None and q.kind == CATEGORICAL and q.name in (PREDICTED, REFINED, GROUND_TRUTH):
+            return q.values, list(q.label_names)
+        for name in (REFINED, PREDICTED, GROUND_TRUTH):
+            if name in self.quantities:
+                q = self.quantities[name]
+                return q.values, list(q.label_names)
+        return None
+
+    # -- ground truth ----------------------------------------------------------------------
+    def set_ground_truth(self, path: str, labels: np.ndarray, names) -> None:
+        labels = self._check_per_face(labels, GROUND_TRUTH).astype(np.int64)
+        self.ground_truth = GroundTruth(str(path), labels, list(names))
+        self._update_comparison(emit=False)
+        self.quantitiesChanged.emit()
+        self.groundTruthChanged.emit()
+        self.comparisonChanged.emit()
+        if self.current in self.quantities:
+            self.currentChanged.emit(self.current)
+
+    def truth_in_model_ids(self) -> np.ndarray | None:
+        """(F,) ground truth in the model's label ids (or the file's where there is no model yet)."""
+        if self.ground_truth is None:
+            return None
+        if not self.label_names:
+            return self.ground_truth.labels
+        return match_label_ids(self.ground_truth.labels, self.ground_truth.names, self.label_names)
+
+    def _update_comparison(self, emit: bool = True) -> None:
+        self.comparison = {}
+        gt = self.ground_truth
+        if gt is None:
+            return
+        truth = self.truth_in_model_ids()
+        if self.label_names and truth is not gt.labels and bool((truth == len(self.label_names)).any()):
+            names = tuple(self.label_names) + ("(unknown to the model)",)
+        elif self.label_names:
+            names = tuple(self.label_names)
+        else:
+            names = tuple(gt.names)
+        self.add_quantity(GROUND_TRUTH, truth, CATEGORICAL, label_names=names, emit=False)
+        areas = self.mesh.face_areas
+        n_labels = max(len(self.label_names), 1)
+        for source, errors_name in ((PREDICTED, ERRORS_PREDICTED), (REFINED, ERRORS_REFINED)):
+            labels = self.predicted if source == PREDICTED else self.refined
+            if labels is None:
+                self.quantities.pop(errors_name, None)
+                continue
+            wrong = np.where(truth >= 0, (labels != truth).astype(np.int64), -1)
+            self.add_quantity(errors_name, wrong, CATEGORICAL, label_names=ERROR_NAMES, colours=ERROR_COLOURS, emit=False)
+            self.comparison[source] = compare(labels, truth, areas, n_labels)
+        if emit:
+            self.quantitiesChanged.emit()
+            self.comparisonChanged.emit()
+
+    # -- picking ---------------------------------------------------------------------------
+    def set_picked(self, face: int) -> None:
+        if self.mesh is None or not (-1 <= face < self.mesh.n_faces):
+            face = -1
+        self.picked = int(face)
+        self.pickedChanged.emit(self.picked)

@@ -1,0 +1,37 @@
+"""`sfcn-viewer [MESH] [--labels FILE] [--model M]`: the desktop viewer. With no mesh the bundled sample opens."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sfcn-viewer", description=__doc__.splitlines()[0])
+    p.add_argument("mesh", nargs="?", help="mesh file (OFF, OBJ, PLY, STL, GLB); default: the bundled sample")
+    p.add_argument("--labels", help="ground-truth label file (PSB _labels.txt, .seg, labelled PLY)")
+    p.add_argument("--model", help="model file (.safetensors) to add to the picker and choose")
+    p.add_argument("--segment", action="store_true", help="run Segment as soon as the mesh is open")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from PySide6 import QtWidgets
+
+    from .window import SAMPLE, MainWindow
+
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
+    app.setOrganizationName("sfcn")
+    app.setApplicationName("sfcn-viewer")
+    window = MainWindow()
+    if args.model:
+        window.add_model(args.model)
+    window.show()
+    job = window.open_mesh(args.mesh or SAMPLE, labels_path=args.labels)
+    if args.segment and job is not None:
+        job.succeeded.connect(lambda _mesh: window.segment())
+    return app.exec()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

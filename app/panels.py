@@ -1,0 +1,420 @@
+"""The side panels: model and Segment, display, picked face, ground truth. Small painted widgets for the
+probability bars, the descriptor heat maps and the training curves (no plotting library needed)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from . import document as doc
+
+
+def viridis_table() -> np.ndarray:
+    """(256, 3) uint8 viridis, from VTK's copy (the same map as the 3D view's scalar bar)."""
+    import pyvista as pv
+
+    lut = pv.LookupTable("viridis")
+    return (np.array([lut.GetTableValue(i)[:3] for i in range(256)]) * 255).round().astype(np.uint8)
+
+
+_VIRIDIS = None
+
+
+def viridis(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    global _VIRIDIS
+    if _VIRIDIS is None:
+        _VIRIDIS = viridis_table()
+    t = np.clip((np.asarray(values, dtype=np.float64) - lo) / max(hi - lo, 1e-12), 0, 1)
+    return _VIRIDIS[np.round(t * 255).astype(int)]
+
+
+class HeatMap(QtWidgets.QWidget):
+    """A small (rows, cols) histogram drawn as coloured cells, like the thesis's figures 17c and 24c."""
+
+    def __init__(self, title: str, row_axis: str, col_axis: str, parent=None):
+        super().__init__(parent)
+        self.title, self.row_axis, self.col_axis = title, row_axis, col_axis
+        self.values: np.ndarray | None = None
+        self.setMinimumSize(150, 150)
+        self.setSizePolicy(QtWidgets.QSizePolicy.Expanding, QtWidgets.QSizePolicy.Preferred)
+
+    def set_values(self, values: np.ndarray | None) -> None:
+        self.values = None if values is None else np.array(values, dtype=np.float64)
+        self.update()
+
+    def sizeHint(self):
+        return QtCore.QSize(170, 170)
+
+    def paintEvent(self, _event):
+        p = QtGui.QPainter(self)
+        p.setRenderHint(QtGui.QPainter.Antialiasing, False)
+        fm = p.fontMetrics()
+        top = fm.height() + 4
+        left = fm.height() + 4
+        bottom = fm.height() + 4
+        p.drawText(QtCore.QRect(0, 0, self.width(), top), QtCore.Qt.AlignCenter, self.title)
+        area = QtCore.QRect(left, top, self.width() - left - 4, self.height() - top - bottom)
+        p.drawText(QtCore.QRect(left, self.height() - bottom, area.width(), bottom), QtCore.Qt.AlignCenter,
+                   self.col_axis)
+        p.save()
+        p.translate(0, top + area.height() / 2)
+        p.rotate(-90)
+        p.drawText(QtCore.QRect(-area.height() // 2, 0, area.height(), left), QtCore.Qt.AlignCenter, self.row_axis)
+        p.restore()
+        if self.values is None:
+            p.drawText(area, QtCore.Qt.AlignCenter, "no face picked")
+            return
+        rows, cols = self.values.shape
+        cell = min(area.width() / cols, area.height() / rows)
+        x0 = area.left() + (area.width() - cell * cols) / 2
+        y0 = area.top() + (area.height() - cell * rows) / 2
+        colours = viridis(self.values, 0.0, max(float(self.values.max()), 1e-12))
+        for r in range(rows):  # at most 8x8 cells: a loop is clearer than anything else here
+            for c in range(cols):
+                p.fillRect(QtCore.QRectF(x0 + c * cell, y0 + r * cell, cell + 0.5, cell + 0.5),
+                           QtGui.QColor(*colours[r, c].tolist()))
+        p.setPen(QtGui.QColor(40, 40, 40))
+        p.drawRect(QtCore.QRectF(x0, y0, cell * cols, cell * rows))
+
+
+class ProbabilityBars(QtWidgets.QWidget):
+    """Class probabilities as horizontal bars in the labels' colours; the most likely label in bold."""
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.names: list[str] = []
+        self.values = np.zeros(0)
+        self.colours = np.zeros((0, 3), np.uint8)
+        self.setSizePolicy(QtWidgets.QSizePolicy.Expanding, QtWidgets.QSizePolicy.Fixed)
+
+    def set_values(self, names, values, colours) -> None:
+        self.names = list(names)
+        self.values = np.asarray(values, dtype=np.float64)
+        self.colours = np.asarray(colours, dtype=np.uint8)
+        self.setFixedHeight(max(1, len(self.names)) * 18 + 6)
+        self.update()
+
+    def paintEvent(self, _event):
+        p = QtGui.QPainter(self)
+        fm = p.fontMetrics()
+        if not self.names:
+            p.drawText(self.rect(), QtCore.Qt.AlignCenter, "no probabilities (run Segment)")
+            return
+        name_w = max(fm.horizontalAdvance(n) for n in self.names) + 8
+        value_w = fm.horizontalAdvance("100.0%") + 6
+        bar_w = max(10, self.width() - name_w - value_w - 4)
+        best = int(np.argmax(self.values))
+        for i, (name, v) in enumerate(zip(self.names, self.values)):
+            y = 3 + i * 18
+            font = p.font()
+            font.setBold(i == best)
+            p.setFont(font)
+            p.setPen(self.palette().color(QtGui.QPalette.WindowText))
+            p.drawText(QtCore.QRect(0, y, name_w - 4, 16), QtCore.Qt.AlignRight | QtCore.Qt.AlignVCenter, name)
+            p.fillRect(QtCore.QRect(name_w, y + 2, bar_w, 12), QtGui.QColor(60, 60, 60, 60))
+            p.fillRect(QtCore.QRect(name_w, y + 2, int(round(bar_w * float(v))), 12),
+                       QtGui.QColor(*self.colours[i % len(self.colours)].tolist()))
+            p.drawText(QtCore.QRect(name_w + bar_w + 4, y, value_w, 16), QtCore.Qt.AlignLeft | QtCore.Qt.AlignVCenter,
+                       f"{100 * v:.1f}%")
+
+
+class LinePlot(QtWidgets.QWidget):
+    """Live curves (training loss and accuracy): named series of (x, y) points, each on its own y range."""
+
+    COLOURS = ("#e4572e", "#29335c", "#17bebb", "#f3a712", "#669bbc")
+
+    def __init__(self, title: str = "", parent=None):
+        super().__init__(parent)
+        self.title = title
+        self.series: dict[str, list[tuple[float, float]]] = {}
+        self.fixed_range: dict[str, tuple[float, float]] = {}
+        self.setMinimumSize(320, 200)
+
+    def clear(self) -> None:
+        self.series = {}
+        self.update()
+
+    def add_point(self, name: str, x: float, y: float) -> None:
+        if y is None or not math.isfinite(float(y)):
+            return
+        self.series.setdefault(name, []).append((float(x), float(y)))
+        self.update()
+
+    def paintEvent(self, _event):
+        p = QtGui.QPainter(self)
+        p.setRenderHint(QtGui.QPainter.Antialiasing)
+        p.fillRect(self.rect(), QtGui.QColor("#fbfbfb"))
+        fm = p.fontMetrics()
+        margin_l, margin_r, margin_t, margin_b = 44, 12, fm.height() * 2 + 6, fm.height() + 10
+        area = QtCore.QRectF(margin_l, margin_t, self.width() - margin_l - margin_r, self.height() - margin_t - margin_b)
+        p.setPen(QtGui.QColor("#222"))
+        p.drawText(QtCore.QRectF(0, 2, self.width(), fm.height()), QtCore.Qt.AlignCenter, self.title)
+        p.setPen(QtGui.QColor("#999"))
+        p.drawRect(area)
+        if not any(self.series.values()):
+            p.drawText(area, QtCore.Qt.AlignCenter, "waiting for the first step")
+            return
+        xs = [x for pts in self.series.values() for x, _ in pts]
+        x_lo, x_hi = min(xs), max(xs)
+        x_hi = x_hi if x_hi > x_lo else x_lo + 1
+        legend_x = margin_l
+        for k, (name, pts) in enumerate(self.series.items()):
+            if not pts:
+                continue
+            colour = QtGui.QColor(self.COLOURS[k % len(self.COLOURS)])
+            ys = [y for _, y in pts]
+            y_lo, y_hi = self.fixed_range.get(name, (min(ys), max(ys)))
+            y_hi = y_hi if y_hi > y_lo else y_lo + 1e-6
+            path = QtGui.QPainterPath()
+            for i, (x, y) in enumerate(pts):
+                px = area.left() + (x - x_lo) / (x_hi - x_lo) * area.width()
+                py = area.bottom() - (y - y_lo) / (y_hi - y_lo) * area.height()
+                path.moveTo(px, py) if i == 0 else path.lineTo(px, py)
+            p.setPen(QtGui.QPen(colour, 2))
+            p.drawPath(path)
+            text = f"{name} {pts[-1][1]:.3f} ({y_lo:.2f}-{y_hi:.2f})"
+            p.fillRect(QtCore.QRectF(legend_x, fm.height() + 8, 10, 10), colour)
+            p.setPen(QtGui.QColor("#222"))
+            p.drawText(QtCore.QPointF(legend_x + 14, fm.height() * 2 + 3), text)
+            legend_x += fm.horizontalAdvance(text) + 30
+        p.setPen(QtGui.QColor("#444"))
+        p.drawText(QtCore.QRectF(area.left(), area.bottom() + 2, area.width(), fm.height() + 6),
+                   QtCore.Qt.AlignCenter, f"step {x_lo:g} .. {x_hi:g}")
+
+
+class ModelPanel(QtWidgets.QGroupBox):
+    """Model picker, category, Segment/Cancel, progress, graph-cut toggle and smoothness slider."""
+
+    SLIDER_STEPS = 100
+
+    def __init__(self, parent=None):
+        super().__init__("Segment", parent)
+        form = QtWidgets.QGridLayout(self)
+        self.model_combo = QtWidgets.QComboBox()
+        self.model_combo.setSizeAdjustPolicy(QtWidgets.QComboBox.AdjustToMinimumContentsLengthWithIcon)
+        self.model_combo.setMinimumContentsLength(14)
+        self.load_model_button = QtWidgets.QToolButton()
+        self.load_model_button.setText("…")
+        self.load_model_button.setToolTip("Load a model file (Ctrl+M)")
+        self.category_combo = QtWidgets.QComboBox()
+        self.segment_button = QtWidgets.QPushButton("Segment")
+        self.segment_button.setToolTip("Run the network on this mesh (Ctrl+R)")
+        self.cancel_button = QtWidgets.QPushButton("Cancel")
+        self.cancel_button.setEnabled(False)
+        self.progress = QtWidgets.QProgressBar()
+        self.progress.setRange(0, 1000)
+        self.progress.setValue(0)
+        self.progress.setTextVisible(True)
+        self.progress.setFormat("idle")
+        self.graphcut_check = QtWidgets.QCheckBox("Graph cut")
+        self.graphcut_check.setChecked(True)
+        self.slider = QtWidgets.QSlider(QtCore.Qt.Horizontal)
+        self.slider.setRange(0, self.SLIDER_STEPS)
+        self.slider.setValue(self.SLIDER_STEPS // 2)
+        self.slider.setToolTip("Graph-cut smoothness (log scale): moving it re-runs only the cut")
+        self.smoothness_label = QtWidgets.QLabel()
+        self.smoothness_label.setMinimumWidth(48)
+        self.default_smoothness = 1.0
+        form.addWidget(QtWidgets.QLabel("Model"), 0, 0)
+        form.addWidget(self.model_combo, 0, 1)
+        form.addWidget(self.load_model_button, 0, 2)
+        form.addWidget(QtWidgets.QLabel("Category"), 1, 0)
+        form.addWidget(self.category_combo, 1, 1, 1, 2)
+        buttons = QtWidgets.QHBoxLayout()
+        buttons.addWidget(self.segment_button, 1)
+        buttons.addWidget(self.cancel_button)
+        form.addLayout(buttons, 2, 0, 1, 3)
+        form.addWidget(self.progress, 3, 0, 1, 3)
+        form.addWidget(self.graphcut_check, 4, 0, 1, 3)
+        form.addWidget(QtWidgets.QLabel("Smoothness"), 5, 0)
+        form.addWidget(self.slider, 5, 1)
+        form.addWidget(self.smoothness_label, 5, 2)
+        self.slider.valueChanged.connect(self._show_smoothness)
+        self._show_smoothness()
+
+    def smoothness(self) -> float:
+        """The slider's smoothness: default x 10^((v - 50) / 25), 0.01x .. 100x the default."""
+        return float(self.default_smoothness * 10 ** ((self.slider.value() - self.SLIDER_STEPS / 2) / 25.0))
+
+    def set_smoothness(self, value: float) -> None:
+        v = 25.0 * math.log10(max(value, 1e-12) / self.default_smoothness) + self.SLIDER_STEPS / 2
+        self.slider.setValue(int(round(min(max(v, 0), self.SLIDER_STEPS))))
+
+    def _show_smoothness(self, *_):
+        self.smoothness_label.setText(f"{self.smoothness():.3g}")
+
+    def set_running(self, running: bool) -> None:
+        self.segment_button.setEnabled(not running)
+        self.cancel_button.setEnabled(running)
+        self.model_combo.setEnabled(not running)
+        self.category_combo.setEnabled(not running)
+        if running:
+            self.progress.setValue(0)
+            self.progress.setFormat("starting…")
+
+    def show_progress(self, stage: str, fraction: float) -> None:
+        self.progress.setValue(int(round(1000 * min(max(fraction, 0.0), 1.0))))
+        self.progress.setFormat(f"{stage} %p%")
+
+
+class DisplayPanel(QtWidgets.QGroupBox):
+    """The one quantity selector (Polyscope-style), edges on/off and reset camera."""
+
+    def __init__(self, parent=None):
+        super().__init__("Display", parent)
+        grid = QtWidgets.QGridLayout(self)
+        self.quantity_combo = QtWidgets.QComboBox()
+        self.quantity_combo.setMaxVisibleItems(24)
+        self.quantity_combo.setSizeAdjustPolicy(QtWidgets.QComboBox.AdjustToMinimumContentsLengthWithIcon)
+        self.quantity_combo.setMinimumContentsLength(16)
+        self.edges_check = QtWidgets.QCheckBox("Edges")
+        self.compare_check = QtWidgets.QCheckBox("Side by side")
+        self.compare_check.setToolTip("Ground truth left, prediction right, one camera (Ctrl+D)")
+        self.reset_button = QtWidgets.QPushButton("Reset camera")
+        grid.addWidget(QtWidgets.QLabel("Show"), 0, 0)
+        grid.addWidget(self.quantity_combo, 0, 1, 1, 2)
+        grid.addWidget(self.edges_check, 1, 0)
+        grid.addWidget(self.compare_check, 1, 1)
+        grid.addWidget(self.reset_button, 1, 2)
+
+    def set_quantities(self, document: doc.Document) -> None:
+        combo = self.quantity_combo
+        combo.blockSignals(True)
+        combo.clear()
+        combo.addItem("surface", "")
+        labels, features = document.names("labels"), document.names("features")
+        if labels:
+            combo.insertSeparator(combo.count())
+            for name in labels:
+                combo.addItem(name, name)
+        if features:
+            combo.insertSeparator(combo.count())
+            for name in features:
+                combo.addItem(name, name)
+        index = combo.findData(document.current)
+        combo.setCurrentIndex(max(index, 0))
+        combo.blockSignals(False)
+
+    def show_current(self, name: str) -> None:
+        index = self.quantity_combo.findData(name)
+        if index >= 0 and index != self.quantity_combo.currentIndex():
+            self.quantity_combo.blockSignals(True)
+            self.quantity_combo.setCurrentIndex(index)
+            self.quantity_combo.blockSignals(False)
+
+
+class PickPanel(QtWidgets.QGroupBox):
+    """The picked face: index, label, class probabilities, shape context (5x6) and spin image (8x8)."""
+
+    def __init__(self, parent=None):
+        super().__init__("Picked face", parent)
+        layout = QtWidgets.QVBoxLayout(self)
+        self.info = QtWidgets.QLabel("Click the surface to pick a face.")
+        self.info.setWordWrap(True)
+        self.info.setTextInteractionFlags(QtCore.Qt.TextSelectableByMouse)
+        self.bars = ProbabilityBars()
+        maps = QtWidgets.QHBoxLayout()
+        self.shape_context_map = HeatMap("shape context 5x6", "log r", "angle")
+        self.spin_image_map = HeatMap("spin image 8x8", "beta", "alpha")
+        maps.addWidget(self.shape_context_map)
+        maps.addWidget(self.spin_image_map)
+        layout.addWidget(self.info)
+        layout.addWidget(self.bars)
+        layout.addLayout(maps)
+        self.face = -1
+        self.label_text = ""
+
+    def show_face(self, document: doc.Document, face: int) -> None:
+        self.face = face
+        if face < 0 or document.mesh is None:
+            self.info.setText("Click the surface to pick a face.")
+            self.label_text = ""
+            self.bars.set_values([], [], np.zeros((0, 3)))
+            self.shape_context_map.set_values(None)
+            self.spin_image_map.set_values(None)
+            return
+        lines = [f"<b>face {face}</b> of {document.mesh.n_faces:,}"
+                 + (f" (file face {int(document.mesh.source_face[face])})" if document.mesh.n_source_faces != document.mesh.n_faces else "")]
+        self.label_text = ""
+        for name in (doc.REFINED, doc.PREDICTED, doc.GROUND_TRUTH):
+            q = document.quantities.get(name)
+            if q is not None:
+                v = int(q.values[face])
+                text = q.label_names[v] if 0 <= v < len(q.label_names) else ("unlabelled" if v < 0 else str(v))
+                lines.append(f"{name}: <b>{text}</b>")
+                if not self.label_text:
+                    self.label_text = text
+        self.info.setText("<br>".join(lines))
+        if document.probabilities is not None:
+            from .viewport import label_colours
+
+            names = document.label_names
+            self.bars.set_values(names, document.probabilities[face], label_colours(len(names)))
+        else:
+            self.bars.set_values([], [], np.zeros((0, 3)))
+        if document.features is not None:
+            from sfcn_core.features import face_histograms
+
+            shape_context, spin_image = face_histograms(document.features, face)
+            self.shape_context_map.set_values(shape_context)
+            self.spin_image_map.set_values(spin_image)
+        else:
+            self.shape_context_map.set_values(None)
+            self.spin_image_map.set_values(None)
+
+
+class GroundTruthPanel(QtWidgets.QGroupBox):
+    """Ground-truth file, area-weighted accuracies and the per-label precision/recall table."""
+
+    def __init__(self, parent=None):
+        super().__init__("Ground truth", parent)
+        layout = QtWidgets.QVBoxLayout(self)
+        row = QtWidgets.QHBoxLayout()
+        self.file_label = QtWidgets.QLabel("none loaded")
+        self.file_label.setWordWrap(True)
+        self.load_button = QtWidgets.QPushButton("Load…")
+        self.load_button.setToolTip("Load a label file: PSB _labels.txt, .seg or labelled PLY (Ctrl+G)")
+        row.addWidget(self.file_label, 1)
+        row.addWidget(self.load_button)
+        self.accuracy_label = QtWidgets.QLabel("")
+        self.accuracy_label.setWordWrap(True)
+        self.table = QtWidgets.QTableWidget(0, 4)
+        self.table.setHorizontalHeaderLabels(["label", "precision", "recall", "area"])
+        self.table.verticalHeader().setVisible(False)
+        self.table.setEditTriggers(QtWidgets.QAbstractItemView.NoEditTriggers)
+        self.table.horizontalHeader().setSectionResizeMode(0, QtWidgets.QHeaderView.Stretch)
+        self.table.setMinimumHeight(120)
+        self.table.setToolTip("Area-weighted, for the refined labels where the graph cut is on")
+        layout.addLayout(row)
+        layout.addWidget(self.accuracy_label)
+        layout.addWidget(self.table)
+        self.accuracies: dict[str, float] = {}
+
+    def show_comparison(self, document: doc.Document) -> None:
+        gt = document.ground_truth
+        self.file_label.setText("none loaded" if gt is None else gt.path.rsplit("/", 1)[-1])
+        self.accuracies = {k: c.accuracy for k, c in document.comparison.items()}
+        parts = []
+        if doc.PREDICTED in document.comparison:
+            parts.append(f"accuracy (area-weighted): predicted <b>{100 * self.accuracies[doc.PREDICTED]:.2f}%</b>")
+        if doc.REFINED in document.comparison:
+            parts.append(f"refined <b>{100 * self.accuracies[doc.REFINED]:.2f}%</b>")
+        if gt is not None and not parts:
+            parts.append("Segment to compare with the ground truth.")
+        self.accuracy_label.setText(", ".join(parts))
+        source = doc.REFINED if doc.REFINED in document.comparison else doc.PREDICTED
+        comp = document.comparison.get(source)
+        self.table.setRowCount(0)
+        if comp is None:
+            return
+        names = document.label_names
+        self.table.setRowCount(len(names))
+        for i, name in enumerate(names):
+            cells = [name] + [("-" if not np.isfinite(v) else f"{100 * v:.1f}%")
+                              for v in (comp.precision[i], comp.recall[i], comp.truth_area[i])]
+            for j, text in enumerate(cells):
+                item = QtWidgets.QTableWidgetItem(text)
+                if j:
+                    item.setTextAlignment(QtCore.Qt.AlignRight | QtCore.Qt.AlignVCenter)
+                self.table.setItem(i, j, item)

@@ -1,0 +1,309 @@
+"""The Train dialog: runs `sfcn train DATASET --out DIR ... --progress jsonl` as a separate process
+(QProcess), plots its loss and accuracy live, can cancel it, survives it crashing, and hands the finished
+model to the main window's picker."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from PySide6 import QtCore, QtWidgets
+
+from .panels import LinePlot
+
+ROOT = Path(__file__).resolve().parents[1]
+KILL_AFTER_MS = 5000
+MAX_LOG_LINES = 400
+
+
+def train_arguments(dataset, out, categories, epochs, extra=()) -> list[str]:
+    """The argument list after the Python interpreter: ``-m sfcn_core.cli train ...``."""
+    args = ["-m", "sfcn_core.cli", "train", str(dataset), "--out", str(out), "--epochs", str(int(epochs)),
+            "--progress", "jsonl"]
+    if categories:
+        args += ["--categories", *categories]
+    return args + [str(a) for a in extra]
+
+
+def _number(record: dict, *keys):
+    for key in keys:
+        value = record.get(key)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+    return None
+
+
+def find_model(out_dir) -> Path | None:
+    """The model a finished run left in ``out_dir``: the best checkpoint if named so, else the newest."""
+    files = sorted(Path(out_dir).glob("*.safetensors"), key=lambda p: p.stat().st_mtime, reverse=True)
+    if not files:
+        return None
+    for f in files:
+        if f.name == "model.safetensors" or "best" in f.stem:
+            return f
+    return files[0]
+
+
+class TrainingDialog(QtWidgets.QDialog):
+    """Pick a labelled dataset folder, categories, epochs and an output folder; train; watch the curves."""
+
+    modelReady = QtCore.Signal(str)
+    stateChanged = QtCore.Signal(str)  # "running" | "finished" | "cancelled" | "crashed"
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("Train a model")
+        self.resize(760, 620)
+        self.process: QtCore.QProcess | None = None
+        self.state = "idle"
+        self.records: list[dict] = []
+        self.log_lines: list[str] = []
+        self._stdout_buffer = b""
+        self._cancelling = False
+        self.model_path: str | None = None
+
+        self.dataset_edit = QtWidgets.QLineEdit()
+        self.dataset_edit.setPlaceholderText("a labelled dataset folder (PSB, COSEG, labelled PLY)")
+        dataset_button = QtWidgets.QPushButton("Browse…")
+        dataset_button.clicked.connect(self._browse_dataset)
+        self.dataset_edit.editingFinished.connect(self._fill_categories)
+        self.category_list = QtWidgets.QListWidget()
+        self.category_list.setMaximumHeight(110)
+        self.category_list.setToolTip("Ticked categories are trained on; none ticked: the whole folder")
+        self.epochs_spin = QtWidgets.QSpinBox()
+        self.epochs_spin.setRange(1, 10000)
+        self.epochs_spin.setValue(20)
+        self.out_edit = QtWidgets.QLineEdit()
+        self.out_edit.setPlaceholderText("folder for the model and its checkpoints")
+        out_button = QtWidgets.QPushButton("Browse…")
+        out_button.clicked.connect(self._browse_out)
+        self.extra_edit = QtWidgets.QLineEdit()
+        self.extra_edit.setPlaceholderText("more `sfcn train` options, e.g. --width 0.25")
+
+        form = QtWidgets.QGridLayout()
+        form.addWidget(QtWidgets.QLabel("Dataset"), 0, 0)
+        form.addWidget(self.dataset_edit, 0, 1)
+        form.addWidget(dataset_button, 0, 2)
+        form.addWidget(QtWidgets.QLabel("Categories"), 1, 0, QtCore.Qt.AlignTop)
+        form.addWidget(self.category_list, 1, 1, 1, 2)
+        form.addWidget(QtWidgets.QLabel("Epochs"), 2, 0)
+        form.addWidget(self.epochs_spin, 2, 1)
+        form.addWidget(QtWidgets.QLabel("Output"), 3, 0)
+        form.addWidget(self.out_edit, 3, 1)
+        form.addWidget(out_button, 3, 2)
+        form.addWidget(QtWidgets.QLabel("Options"), 4, 0)
+        form.addWidget(self.extra_edit, 4, 1, 1, 2)
+
+        self.loss_plot = LinePlot("training loss")
+        self.accuracy_plot = LinePlot("accuracy")
+        self.accuracy_plot.fixed_range = {"train": (0.0, 1.0), "validation": (0.0, 1.0)}
+        plots = QtWidgets.QHBoxLayout()
+        plots.addWidget(self.loss_plot)
+        plots.addWidget(self.accuracy_plot)
+        self.status_label = QtWidgets.QLabel("Choose a dataset and an output folder, then Start.")
+        self.status_label.setWordWrap(True)
+        self.log_view = QtWidgets.QPlainTextEdit()
+        self.log_view.setReadOnly(True)
+        self.log_view.setMaximumBlockCount(MAX_LOG_LINES)
+        self.log_view.setMaximumHeight(120)
+        self.start_button = QtWidgets.QPushButton("Start")
+        self.cancel_button = QtWidgets.QPushButton("Cancel")
+        self.cancel_button.setEnabled(False)
+        close_button = QtWidgets.QPushButton("Close")
+        self.start_button.clicked.connect(self.start)
+        self.cancel_button.clicked.connect(self.cancel)
+        close_button.clicked.connect(self.close)
+        buttons = QtWidgets.QHBoxLayout()
+        buttons.addStretch(1)
+        for b in (self.start_button, self.cancel_button, close_button):
+            buttons.addWidget(b)
+
+        layout = QtWidgets.QVBoxLayout(self)
+        layout.addLayout(form)
+        layout.addLayout(plots, 1)
+        layout.addWidget(self.status_label)
+        layout.addWidget(self.log_view)
+        layout.addLayout(buttons)
+
+    # -- form ------------------------------------------------------------------------------
+    def _browse_dataset(self):
+        path = QtWidgets.QFileDialog.getExistingDirectory(self, "Labelled dataset folder", self.dataset_edit.text())
+        if path:
+            self.dataset_edit.setText(path)
+            self._fill_categories()
+
+    def _browse_out(self):
+        path = QtWidgets.QFileDialog.getExistingDirectory(self, "Output folder", self.out_edit.text())
+        if path:
+            self.out_edit.setText(path)
+
+    def _fill_categories(self):
+        self.category_list.clear()
+        root = Path(self.dataset_edit.text())
+        if not root.is_dir():
+            return
+        for sub in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            item = QtWidgets.QListWidgetItem(sub.name)
+            item.setFlags(item.flags() | QtCore.Qt.ItemIsUserCheckable)
+            item.setCheckState(QtCore.Qt.Unchecked)
+            self.category_list.addItem(item)
+
+    def set_categories(self, names) -> None:
+        wanted = set(names)
+        for i in range(self.category_list.count()):
+            item = self.category_list.item(i)
+            item.setCheckState(QtCore.Qt.Checked if item.text() in wanted else QtCore.Qt.Unchecked)
+
+    def categories(self) -> list[str]:
+        return [self.category_list.item(i).text() for i in range(self.category_list.count())
+                if self.category_list.item(i).checkState() == QtCore.Qt.Checked]
+
+    # -- process ---------------------------------------------------------------------------
+    def is_running(self) -> bool:
+        return self.process is not None and self.process.state() != QtCore.QProcess.NotRunning
+
+    def command(self) -> list[str]:
+        import shlex
+
+        return [sys.executable] + train_arguments(self.dataset_edit.text(), self.out_edit.text(), self.categories(),
+                                                  self.epochs_spin.value(), shlex.split(self.extra_edit.text()))
+
+    def start(self) -> bool:
+        if self.is_running():
+            return False
+        if not self.dataset_edit.text() or not self.out_edit.text():
+            self._set_status("idle", "Choose a dataset folder and an output folder first.")
+            return False
+        self.records, self.log_lines, self._stdout_buffer = [], [], b""
+        self.loss_plot.clear()
+        self.accuracy_plot.clear()
+        self.log_view.clear()
+        self.model_path = None
+        self._cancelling = False
+        program, *args = self.command()
+        process = QtCore.QProcess(self)
+        process.setWorkingDirectory(str(ROOT))
+        env = QtCore.QProcessEnvironment.systemEnvironment()
+        env.insert("PYTHONUNBUFFERED", "1")
+        process.setProcessEnvironment(env)
+        process.readyReadStandardOutput.connect(self._read_stdout)
+        process.readyReadStandardError.connect(self._read_stderr)
+        process.finished.connect(self._on_finished)
+        process.errorOccurred.connect(self._on_error)
+        self.process = process
+        self._append_log("$ " + " ".join([Path(program).name] + args))
+        process.start(program, args)
+        self.start_button.setEnabled(False)
+        self.cancel_button.setEnabled(True)
+        self._set_status("running", "Training…")
+        return True
+
+    def cancel(self) -> None:
+        if not self.is_running():
+            return
+        self._cancelling = True
+        self._set_status("running", "Cancelling…")
+        self.process.terminate()
+        QtCore.QTimer.singleShot(KILL_AFTER_MS, self._kill_if_running)
+
+    def _kill_if_running(self):
+        if self.is_running():
+            self.process.kill()
+
+    def stop_process(self) -> None:
+        """Stop the run now and wait for it (the window is closing)."""
+        if self.is_running():
+            self._cancelling = True
+            self.process.terminate()
+            if not self.process.waitForFinished(3000):
+                self.process.kill()
+                self.process.waitForFinished(3000)
+
+    def _read_stdout(self):
+        self._stdout_buffer += bytes(self.process.readAllStandardOutput())
+        *lines, self._stdout_buffer = self._stdout_buffer.split(b"\n")
+        for raw in lines:
+            self._handle_line(raw.decode("utf-8", "replace").strip())
+
+    def _read_stderr(self):
+        text = bytes(self.process.readAllStandardError()).decode("utf-8", "replace")
+        for line in text.replace("\r", "\n").split("\n"):
+            if line.strip():
+                self._append_log(line.rstrip())
+
+    def _handle_line(self, line: str) -> None:
+        if not line:
+            return
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            self._append_log(line)
+            return
+        if not isinstance(record, dict):
+            self._append_log(line)
+            return
+        self.records.append(record)
+        x = _number(record, "step")  # `sfcn train` numbers steps globally, epochs carry the last step
+        if x is None:
+            x = float(len(self.records))
+        if isinstance(record.get("model"), str):
+            self.model_path = record["model"]
+        if record.get("event") == "done":  # its accuracy is the best epoch's, already plotted
+            self._set_status("running", "Training finished; writing the model…")
+            return
+        loss = _number(record, "loss", "train_loss")
+        if loss is not None:
+            self.loss_plot.add_point("loss", x, loss)
+        train_acc = _number(record, "train_accuracy", "train_acc", "accuracy")
+        val_acc = _number(record, "val_accuracy", "validation_accuracy", "val_acc")
+        if train_acc is not None:
+            self.accuracy_plot.add_point("train", x, train_acc)
+        if val_acc is not None:
+            self.accuracy_plot.add_point("validation", x, val_acc)
+        parts = [f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in record.items()
+                 if isinstance(v, (int, float, str)) and not isinstance(v, bool)]
+        self._set_status("running", "Training: " + ", ".join(parts[:8]))
+
+    def _append_log(self, line: str) -> None:
+        self.log_lines.append(line)
+        del self.log_lines[:-MAX_LOG_LINES]
+        self.log_view.appendPlainText(line)
+
+    def _on_error(self, error):
+        if error == QtCore.QProcess.FailedToStart:
+            self._finish("crashed", f"The training process could not start: {self.process.errorString()}")
+
+    def _on_finished(self, code: int, status):
+        self._read_stdout()
+        if self._stdout_buffer:
+            self._handle_line(self._stdout_buffer.decode("utf-8", "replace").strip())
+            self._stdout_buffer = b""
+        if self._cancelling:
+            self._finish("cancelled", "Training cancelled.")
+            return
+        if status == QtCore.QProcess.CrashExit or code != 0:
+            last = next((l for l in reversed(self.log_lines) if l.strip() and not l.startswith("$ ")), "")
+            how = "crashed" if status == QtCore.QProcess.CrashExit else f"stopped with exit code {code}"
+            self._finish("crashed", f"The training process {how}. {last}".strip())
+            return
+        model = Path(self.model_path) if self.model_path else find_model(self.out_edit.text())
+        if model is None or not model.exists():
+            self._finish("crashed", f"Training finished but left no model in {self.out_edit.text()}.")
+            return
+        self.model_path = str(model)
+        self._finish("finished", f"Finished: {model} was added to the model picker.")
+        self.modelReady.emit(str(model))
+
+    def _finish(self, state: str, message: str) -> None:
+        self.start_button.setEnabled(True)
+        self.cancel_button.setEnabled(False)
+        self._set_status(state, message)
+
+    def _set_status(self, state: str, message: str) -> None:
+        self.state = state
+        self.status_label.setText(message)
+        self.stateChanged.emit(state)
+
+    def closeEvent(self, event):
+        # closing the dialog leaves a run going; the main window stops it when it closes
+        super().closeEvent(event)

@@ -1,0 +1,252 @@
+"""The 3D view: one `QtInteractor` showing one PolyData per mesh, coloured by the current quantity.
+
+The PolyData is built once per mesh, its cells in `Mesh.faces` order (cell id = face index). A quantity
+becomes one cell array the first time it is shown; switching only points the mapper at another array,
+so it is instant. Categorical quantities are stored as RGB colours (from `sfcn_core.labels.palette`) with
+a legend of label names; scalar ones as floats through a viridis lookup table with a scalar bar.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pyvista as pv
+from PySide6 import QtCore, QtWidgets
+from pyvistaqt import QtInteractor
+from vtkmodules.vtkRenderingAnnotation import vtkScalarBarActor
+from vtkmodules.vtkRenderingCore import vtkCellPicker
+
+from .document import CATEGORICAL, Quantity
+
+SURFACE_COLOUR = (0.82, 0.82, 0.80)
+UNLABELLED_COLOUR = np.array([150, 150, 150], dtype=np.uint8)
+BACKGROUND = ("#3a3f4b", "#1c1e24")
+CLICK_TOLERANCE_PX = 4
+
+
+def label_colours(n: int) -> np.ndarray:
+    """(n, 3) uint8 categorical colours, the same as the files' (`sfcn_core.labels.palette`)."""
+    from sfcn_core.labels import palette
+
+    return np.asarray(palette(max(n, 1)), dtype=np.uint8)[:n]
+
+
+def quantity_colours(q: Quantity) -> np.ndarray:
+    """(L, 3) uint8 colours of a categorical quantity's label ids."""
+    n = max(len(q.label_names), int(q.values.max()) + 1 if q.values.size else 0, 1)
+    colours = q.colours if q.colours is not None else label_colours(n)
+    if colours.shape[0] < n:
+        colours = np.concatenate([colours, label_colours(n)[colours.shape[0]:]])
+    return colours
+
+
+class Viewport(QtWidgets.QWidget):
+    """A 3D view of the document's mesh. Emits `facePicked(face)` on a click (not a drag) on the surface."""
+
+    facePicked = QtCore.Signal(int)
+
+    def __init__(self, parent=None, title: str = ""):
+        super().__init__(parent)
+        self.plotter = QtInteractor(self, auto_update=False)
+        self.plotter.set_background(BACKGROUND[0], top=BACKGROUND[1])
+        layout = QtWidgets.QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        self._title = QtWidgets.QLabel(title)
+        self._title.setAlignment(QtCore.Qt.AlignCenter)
+        self._title.setVisible(bool(title))
+        layout.addWidget(self._title)
+        layout.addWidget(self.plotter.interactor, 1)
+        self.poly: pv.PolyData | None = None
+        self.actor = None
+        self.quantity: Quantity | None = None
+        self._arrays: dict[str, np.ndarray] = {}  # cell-array name -> the values it was made from
+        self._edges = False
+        self._highlight = None
+        self._legend = None
+        self._partners: list[Viewport] = []
+        self._scalar_bar = vtkScalarBarActor()
+        self._scalar_bar.SetNumberOfLabels(5)
+        self._scalar_bar.SetMaximumWidthInPixels(90)
+        self._scalar_bar.SetPosition(0.88, 0.1)
+        self._scalar_bar.SetPosition2(0.1, 0.8)
+        self._scalar_bar.GetLabelTextProperty().SetFontSize(12)
+        self._scalar_bar.GetTitleTextProperty().SetFontSize(13)
+        self._scalar_bar.VisibilityOff()
+        self.plotter.renderer.AddViewProp(self._scalar_bar)
+        self._lut = pv.LookupTable("viridis")
+        self._picker = vtkCellPicker()
+        self._picker.SetTolerance(0.0005)
+        self._picker.PickFromListOn()
+        self._press_at = None
+        iren = self.plotter.iren
+        iren.add_observer("LeftButtonPressEvent", self._on_press)
+        iren.add_observer("LeftButtonReleaseEvent", self._on_release)
+        for event in ("InteractionEvent", "EndInteractionEvent", "MouseWheelForwardEvent", "MouseWheelBackwardEvent"):
+            iren.add_observer(event, self._sync_partners)
+
+    # -- mesh ------------------------------------------------------------------------------
+    def set_mesh(self, mesh, poly: pv.PolyData | None = None) -> None:
+        """Build (or share) the PolyData of ``mesh``; the camera is reset."""
+        self.plotter.clear_actors()
+        self._legend = None
+        self.plotter.remove_legend(render=False)
+        self._highlight = None
+        self._arrays = {}
+        self.quantity = None
+        self.poly = poly if poly is not None else pv.PolyData.from_regular_faces(mesh.vertices, mesh.faces)
+        self.actor = self.plotter.add_mesh(
+            self.poly, color=SURFACE_COLOUR, show_edges=self._edges, edge_color="#303030", line_width=0.5,
+            lighting=True, pickable=True, reset_camera=False, name="mesh",
+        )
+        mapper = self.actor.GetMapper()
+        mapper.SetScalarModeToUseCellFieldData()
+        mapper.ScalarVisibilityOff()
+        self._picker.InitializePickList()
+        self._picker.AddPickList(self.actor)
+        self._scalar_bar.VisibilityOff()
+        self.plotter.reset_camera()
+        self.plotter.render()
+
+    # -- quantities ------------------------------------------------------------------------
+    def _array_for(self, q: Quantity) -> str:
+        name = f"q:{q.name}"
+        if self._arrays.get(name) is not q.values:
+            if q.kind == CATEGORICAL:
+                colours = quantity_colours(q)
+                rgb = np.where((q.values >= 0)[:, None], colours[np.clip(q.values, 0, len(colours) - 1)], UNLABELLED_COLOUR)
+                self.poly.cell_data[name] = rgb.astype(np.uint8)
+            else:
+                self.poly.cell_data[name] = np.ascontiguousarray(q.values, dtype=np.float32)
+            self._arrays[name] = q.values
+        return name
+
+    def show_quantity(self, q: Quantity | None) -> None:
+        """Colour the surface by ``q`` (None: plain surface)."""
+        if self.actor is None:
+            return
+        mapper = self.actor.GetMapper()
+        self.quantity = q
+        self.plotter.remove_legend(render=False)
+        self._legend = None
+        if q is None:
+            mapper.ScalarVisibilityOff()
+            self._scalar_bar.VisibilityOff()
+        elif q.kind == CATEGORICAL:
+            mapper.SelectColorArray(self._array_for(q))
+            mapper.SetColorModeToDirectScalars()
+            mapper.ScalarVisibilityOn()
+            self._scalar_bar.VisibilityOff()
+            colours = quantity_colours(q)
+            present = np.unique(q.values[q.values >= 0])
+            entries = [[q.label_names[i] if i < len(q.label_names) else f"label {i}", colours[i] / 255.0]
+                       for i in present]
+            if entries:
+                self._legend = self.plotter.add_legend(entries, bcolor=(0.12, 0.13, 0.16), border=False,
+                                                       size=(0.22, min(0.05 * len(entries), 0.6)), loc="upper left",
+                                                       face="rectangle", background_opacity=0.6)
+        else:
+            mapper.SelectColorArray(self._array_for(q))
+            mapper.SetColorModeToMapScalars()
+            mapper.SetLookupTable(self._lut)
+            lo, hi = q.colour_range()
+            mapper.SetScalarRange(lo, hi)
+            mapper.SetUseLookupTableScalarRange(False)
+            mapper.ScalarVisibilityOn()
+            self._lut.SetRange(lo, hi)
+            self._scalar_bar.SetLookupTable(self._lut)
+            self._scalar_bar.SetTitle(q.name)
+            self._scalar_bar.VisibilityOn()
+        self.plotter.render()
+
+    def shown_colours(self) -> np.ndarray | None:
+        """(F, 3) uint8 colours of the current categorical quantity, as drawn."""
+        if self.quantity is None or self.quantity.kind != CATEGORICAL:
+            return None
+        return np.asarray(self.poly.cell_data[self._array_for(self.quantity)])
+
+    # -- display options -------------------------------------------------------------------
+    def set_edges(self, on: bool) -> None:
+        self._edges = bool(on)
+        if self.actor is not None:
+            self.actor.GetProperty().SetEdgeVisibility(self._edges)
+            self.plotter.render()
+
+    def edges_shown(self) -> bool:
+        return self._edges
+
+    def reset_camera(self) -> None:
+        self.plotter.reset_camera()
+        self.plotter.render()
+        self._sync_partners()
+
+    def link_camera(self, other: "Viewport") -> None:
+        """Share one camera with ``other``: moving either view moves both."""
+        other.plotter.renderer.SetActiveCamera(self.plotter.renderer.GetActiveCamera())
+        if other not in self._partners:
+            self._partners.append(other)
+        if self not in other._partners:
+            other._partners.append(self)
+
+    def _sync_partners(self, *_):
+        for other in self._partners:
+            if other.isVisible():
+                QtCore.QTimer.singleShot(0, other.plotter.render)
+
+    def render(self) -> None:
+        self.plotter.render()
+
+    # -- picking ---------------------------------------------------------------------------
+    def pick_display(self, x: int, y: int) -> int:
+        """The face under display position (x, y) (VTK pixels, origin bottom left), or -1."""
+        if self.actor is None:
+            return -1
+        if not self._picker.Pick(x, y, 0, self.plotter.renderer):
+            return -1
+        return int(self._picker.GetCellId())
+
+    def face_display_position(self, face: int) -> tuple[int, int]:
+        """Display position (VTK pixels, origin bottom left) of a face's centroid: for tests and tools."""
+        renderer = self.plotter.renderer
+        centroid = self.poly.points[self.poly.regular_faces[face]].mean(axis=0)
+        renderer.SetWorldPoint(*centroid, 1.0)
+        renderer.WorldToDisplay()
+        x, y, _ = renderer.GetDisplayPoint()
+        return int(round(x)), int(round(y))
+
+    def _event_position(self) -> tuple[int, int]:
+        return tuple(self.plotter.iren.interactor.GetEventPosition())
+
+    def _on_press(self, _obj, _event):
+        self._press_at = self._event_position()
+
+    def _on_release(self, _obj, _event):
+        if self._press_at is None:
+            return
+        x0, y0 = self._press_at
+        x, y = self._event_position()
+        self._press_at = None
+        if abs(x - x0) <= CLICK_TOLERANCE_PX and abs(y - y0) <= CLICK_TOLERANCE_PX:
+            face = self.pick_display(x, y)
+            if face >= 0:
+                self.facePicked.emit(face)
+
+    def highlight_face(self, face: int) -> None:
+        """Outline ``face`` (-1: none)."""
+        if self._highlight is not None:
+            self.plotter.remove_actor(self._highlight, render=False)
+            self._highlight = None
+        if face >= 0 and self.poly is not None:
+            corners = np.asarray(self.poly.points[self.poly.regular_faces[face]], dtype=np.float64)
+            normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+            normal /= max(np.linalg.norm(normal), 1e-300)
+            corners = corners + normal * 1e-3 * self.poly.length  # lift the outline off the surface
+            outline = pv.PolyData(corners, lines=np.array([4, 0, 1, 2, 0]))
+            self._highlight = self.plotter.add_mesh(outline, color="#ff2d55", line_width=4, pickable=False,
+                                                    render_lines_as_tubes=False, reset_camera=False, name="picked")
+        self.plotter.render()
+
+    def screenshot(self) -> np.ndarray:
+        """(H, W, 3) uint8 of the view as rendered."""
+        self.plotter.render()
+        return np.asarray(self.plotter.screenshot(return_img=True))
+
+    def close_view(self) -> None:
+        self.plotter.close()

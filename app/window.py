@@ -1,0 +1,749 @@
+"""The main window: menus, the 3D view (and the side-by-side ground-truth view), the side panels, the
+status line, and the jobs (load, model, Segment, graph cut) that run off the GUI thread."""
+from __future__ import annotations
+
+import io
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from . import document as doc
+from .panels import DisplayPanel, GroundTruthPanel, ModelPanel, PickPanel
+from .viewport import Viewport
+from .workers import Job
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "resources" / "samples" / "human_9.off"
+ICON = ROOT / "resources" / "icons" / "sfcn.svg"
+MESH_FILTER = "Meshes (*.off *.obj *.ply *.stl *.glb *.gltf);;All files (*)"
+LABEL_FILTER = "Label files (*_labels.txt *.txt *.seg *.ply);;All files (*)"
+MODEL_FILTER = "SFCN models (*.safetensors);;All files (*)"
+MAX_RECENT = 10
+REFINE_DEBOUNCE_MS = 120
+AUTOMATIC = "Automatic"
+
+ABOUT = """<h3>SFCN Viewer</h3>
+<p>Segments triangle meshes into labelled parts with a Shape Fully Convolutional Network.</p>
+<p><b>Method:</b> T. Zhang, <i>An Implementation of Fully Convolutional Network for Surface Mesh
+Segmentation</i>, MS thesis, University of Wisconsin-Milwaukee, 2019; after P. Wang et al., <i>3D Shape
+Segmentation via Shape Fully Convolutional Networks</i>, Computers &amp; Graphics, 2018.</p>
+<p><b>Data:</b> X. Chen, A. Golovinskiy, T. Funkhouser, <i>A Benchmark for 3D Mesh Segmentation</i>,
+ACM Trans. Graphics (SIGGRAPH) 28(3), 2009 (the Princeton Segmentation Benchmark); labels from
+E. Kalogerakis, A. Hertzmann, K. Singh, <i>Learning 3D Mesh Segmentation and Labeling</i>, ACM Trans.
+Graphics (SIGGRAPH) 29(3), 2010.</p>
+<p>Built with PySide6, VTK/PyVista, PyTorch, trimesh, SciPy and PyMaxflow.</p>"""
+
+
+# -- the functions the jobs run (worker thread; no Qt) --------------------------------------------------
+def _load_mesh_job(path, progress, cancel):
+    from sfcn_core.mesh import load_mesh
+
+    progress("loading", 0.0)
+    mesh = load_mesh(path)
+    progress("loading", 0.7)
+    _ = mesh.n_components, mesh.face_areas  # derived here, not on the GUI thread
+    progress("loading", 1.0)
+    return mesh
+
+
+def _load_model_job(path, progress, cancel):
+    from sfcn_core.models import load_model
+
+    progress("model", 0.0)
+    return load_model(path)
+
+
+def _have_pipeline() -> bool:
+    try:
+        from sfcn_core import pipeline  # noqa: F401
+    except ImportError:
+        return False
+    return hasattr(pipeline, "segment")
+
+
+def _segment_job(mesh, model, category, graphcut, smoothness, progress, cancel):
+    """The pipeline's one `segment`; before a model exists, features only (the AGD field is shown)."""
+    if model is not None and _have_pipeline():
+        from sfcn_core.pipeline import segment
+
+        return segment(mesh, model, category=category, graphcut=graphcut, smoothness=smoothness,
+                       progress=progress, cancel=cancel)
+    from sfcn_core.features import mesh_features
+
+    start = time.perf_counter()
+    progress("features", 0.0)
+    features = mesh_features(mesh)
+    progress("features", 1.0)
+    return {"features": features, "seconds": {"features": time.perf_counter() - start}}
+
+
+def _refine_job(refiner, smoothness, progress, cancel):
+    progress("graph cut", 0.0)
+    start = time.perf_counter()
+    labels = refiner.refine(smoothness)
+    return labels, smoothness, time.perf_counter() - start
+
+
+def atomic_png(path, image: np.ndarray) -> None:
+    """Write an (H, W, 3) uint8 image as PNG, atomically."""
+    from sfcn_core.atomic import atomic_write_bytes
+
+    image = np.ascontiguousarray(image[..., :3], dtype=np.uint8)
+    h, w = image.shape[:2]
+    qimage = QtGui.QImage(image.data, w, h, 3 * w, QtGui.QImage.Format_RGB888)
+    buffer = QtCore.QBuffer()
+    buffer.open(QtCore.QIODevice.WriteOnly)
+    if not qimage.save(buffer, "PNG"):
+        raise OSError(f"{path}: could not encode the PNG")
+    atomic_write_bytes(path, bytes(buffer.data()))
+
+
+class MainWindow(QtWidgets.QMainWindow):
+    """The viewer. ``settings``: where recent files live (tests pass a temporary INI file)."""
+
+    meshLoaded = QtCore.Signal(str)
+    segmentFinished = QtCore.Signal(str)  # "succeeded" | "failed" | "cancelled"
+
+    def __init__(self, settings: QtCore.QSettings | None = None, parent=None):
+        super().__init__(parent)
+        self.settings = settings if settings is not None else QtCore.QSettings("sfcn", "sfcn-viewer")
+        self.document = doc.Document(self)
+        self.setWindowTitle("SFCN Viewer")
+        if ICON.exists():
+            self.setWindowIcon(QtGui.QIcon(str(ICON)))
+        self.setAcceptDrops(True)
+        self.resize(1400, 880)
+        self.last_error = ""  # the latest message shown in an error dialog
+        self.error_box: QtWidgets.QMessageBox | None = None
+        self.jobs: dict[str, Job] = {}
+        self.models: dict[str, object] = {}  # path -> LoadedModel
+        self.refiner = None
+        self._refine_pending = False
+        self._show_refined_next = False
+        self._pending_labels_path: str | None = None
+        self.stage_seconds: dict[str, float] = {}
+
+        # views: the ground-truth view (left, made on first use) and the main view
+        self.viewport = Viewport(self)
+        self.compare_viewport: Viewport | None = None
+        self.splitter = QtWidgets.QSplitter(QtCore.Qt.Horizontal)
+        self.splitter.addWidget(self.viewport)
+        self.setCentralWidget(self.splitter)
+
+        # side panels
+        self.model_panel = ModelPanel()
+        self.display_panel = DisplayPanel()
+        self.pick_panel = PickPanel()
+        self.truth_panel = GroundTruthPanel()
+        side = QtWidgets.QWidget()
+        side_layout = QtWidgets.QVBoxLayout(side)
+        for panel in (self.model_panel, self.display_panel, self.pick_panel, self.truth_panel):
+            side_layout.addWidget(panel)
+        side_layout.addStretch(1)
+        scroll = QtWidgets.QScrollArea()
+        scroll.setWidget(side)
+        scroll.setWidgetResizable(True)
+        scroll.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarAlwaysOff)
+        scroll.setMinimumWidth(390)
+        self.dock = QtWidgets.QDockWidget("Panels", self)
+        self.dock.setObjectName("panels")
+        self.dock.setWidget(scroll)
+        self.dock.setFeatures(QtWidgets.QDockWidget.DockWidgetMovable | QtWidgets.QDockWidget.DockWidgetFloatable)
+        self.addDockWidget(QtCore.Qt.RightDockWidgetArea, self.dock)
+
+        # status line
+        self.mesh_status = QtWidgets.QLabel("no mesh")
+        self.times_status = QtWidgets.QLabel("")
+        self.statusBar().addPermanentWidget(self.times_status)
+        self.statusBar().addPermanentWidget(self.mesh_status)
+
+        self._refine_timer = QtCore.QTimer(self)
+        self._refine_timer.setSingleShot(True)
+        self._refine_timer.setInterval(REFINE_DEBOUNCE_MS)
+        self._refine_timer.timeout.connect(self._run_refine)
+
+        self._make_actions()
+        self._connect()
+        self._fill_models()
+        self._update_enabled()
+
+    # -- construction ----------------------------------------------------------------------
+    def _action(self, text, slot, shortcut=None, checkable=False, tip=None):
+        action = QtGui.QAction(text, self)
+        if shortcut:
+            action.setShortcut(QtGui.QKeySequence(shortcut))
+        action.setCheckable(checkable)
+        if tip:
+            action.setStatusTip(tip)
+        action.triggered.connect(slot)
+        self.addAction(action)  # shortcuts work wherever the focus is
+        return action
+
+    def _make_actions(self) -> None:
+        a = self._action
+        self.open_action = a("&Open mesh…", lambda: self.open_dialog(), QtGui.QKeySequence.Open)
+        self.truth_action = a("Load &ground truth…", lambda: self.ground_truth_dialog(), "Ctrl+G")
+        self.model_action = a("Load &model…", lambda: self.model_dialog(), "Ctrl+M")
+        self.export_ply_action = a("&Export labelled PLY…", lambda: self.export_dialog("ply"), "Ctrl+E")
+        self.export_seg_action = a("Export .&seg…", lambda: self.export_dialog("seg"), "Ctrl+Shift+E")
+        self.screenshot_action = a("Save screens&hot…", lambda: self.export_dialog("png"), "Ctrl+Shift+S")
+        self.quit_action = a("&Quit", self.close, QtGui.QKeySequence.Quit)
+        self.segment_action = a("&Segment", self.segment, "Ctrl+R")
+        self.cancel_action = a("&Cancel", self.cancel_segment, "Esc")
+        self.graphcut_action = a("&Graph cut", lambda on: self.model_panel.graphcut_check.setChecked(on), "G",
+                                 checkable=True)
+        self.graphcut_action.setChecked(True)
+        self.train_action = a("&Train a model…", self.open_training, "Ctrl+T")
+        self.reset_action = a("&Reset camera", self.viewport_reset, "R")
+        self.edges_action = a("Show &edges", lambda on: self.display_panel.edges_check.setChecked(on), "E",
+                              checkable=True)
+        self.compare_action = a("Side &by side with ground truth", lambda on: self.display_panel.compare_check.setChecked(on),
+                                "Ctrl+D", checkable=True)
+        self.next_action = a("&Next quantity", lambda: self.step_quantity(1), "]")
+        self.prev_action = a("&Previous quantity", lambda: self.step_quantity(-1), "[")
+        self.about_action = a("&About SFCN Viewer", self.about)
+
+        menu = self.menuBar()
+        file_menu = menu.addMenu("&File")
+        file_menu.addAction(self.open_action)
+        self.recent_menu = file_menu.addMenu("Open &recent")
+        file_menu.addSeparator()
+        for action in (self.truth_action, self.model_action):
+            file_menu.addAction(action)
+        file_menu.addSeparator()
+        for action in (self.export_ply_action, self.export_seg_action, self.screenshot_action):
+            file_menu.addAction(action)
+        file_menu.addSeparator()
+        file_menu.addAction(self.quit_action)
+        seg_menu = menu.addMenu("&Segment")
+        for action in (self.segment_action, self.cancel_action, self.graphcut_action, self.train_action):
+            seg_menu.addAction(action)
+        view_menu = menu.addMenu("&View")
+        for action in (self.reset_action, self.edges_action, self.compare_action, self.next_action, self.prev_action):
+            view_menu.addAction(action)
+        view_menu.addAction(self.dock.toggleViewAction())
+        help_menu = menu.addMenu("&Help")
+        help_menu.addAction(self.about_action)
+        self._fill_recent()
+
+    def _connect(self) -> None:
+        d = self.document
+        d.meshChanged.connect(self._on_mesh_changed)
+        d.quantitiesChanged.connect(lambda: self.display_panel.set_quantities(d))
+        d.currentChanged.connect(self._on_current_changed)
+        d.pickedChanged.connect(self._on_picked)
+        d.comparisonChanged.connect(lambda: self.truth_panel.show_comparison(d))
+        d.segmentationChanged.connect(lambda: self.pick_panel.show_face(d, d.picked))
+        d.segmentationChanged.connect(self._update_enabled)
+        d.groundTruthChanged.connect(self._update_enabled)
+        self.viewport.facePicked.connect(d.set_picked)
+        mp = self.model_panel
+        mp.segment_button.clicked.connect(self.segment)
+        mp.cancel_button.clicked.connect(self.cancel_segment)
+        mp.load_model_button.clicked.connect(lambda: self.model_dialog())
+        mp.model_combo.currentIndexChanged.connect(self._on_model_chosen)
+        mp.graphcut_check.toggled.connect(self._on_graphcut_toggled)
+        mp.slider.valueChanged.connect(lambda _v: self._refine_timer.start())
+        dp = self.display_panel
+        dp.quantity_combo.currentIndexChanged.connect(self._on_quantity_chosen)
+        dp.edges_check.toggled.connect(self._on_edges)
+        dp.compare_check.toggled.connect(self.set_side_by_side)
+        dp.reset_button.clicked.connect(self.viewport_reset)
+        self.truth_panel.load_button.clicked.connect(lambda: self.ground_truth_dialog())
+
+    # -- jobs ------------------------------------------------------------------------------
+    def _start(self, kind: str, fn, *args, on_success=None, on_progress=None, quiet=False) -> Job | None:
+        """Start a job of ``kind`` unless one is running (then None: a second click does nothing)."""
+        running = self.jobs.get(kind)
+        if running is not None and running.is_running():
+            return None
+        job = Job(kind, fn, *args, parent=self)
+        if on_success:
+            job.succeeded.connect(on_success)
+        if on_progress:
+            job.progress.connect(on_progress)
+        if not quiet:
+            job.failed.connect(lambda message, kind=kind: self.show_error(f"{kind.capitalize()} failed", message))
+        job.done.connect(self._update_enabled)
+        self.jobs[kind] = job
+        job.start()
+        self._update_enabled()
+        return job
+
+    def busy(self, kind: str | None = None) -> bool:
+        kinds = [kind] if kind else list(self.jobs)
+        return any(self.jobs[k].is_running() for k in kinds if k in self.jobs)
+
+    def _update_enabled(self, *_):
+        has_mesh = self.document.mesh is not None
+        running = self.busy("segment")
+        self.model_panel.set_running(running)
+        if not running and self.model_panel.progress.format() == "starting…":
+            self.model_panel.progress.setFormat("idle")
+        self.segment_action.setEnabled(has_mesh and not running)
+        self.model_panel.segment_button.setEnabled(has_mesh and not running)
+        self.cancel_action.setEnabled(running)
+        labels = self.document.shown_labels() is not None
+        self.export_ply_action.setEnabled(labels)
+        self.export_seg_action.setEnabled(labels)
+        self.screenshot_action.setEnabled(has_mesh)
+        self.truth_action.setEnabled(has_mesh)
+        self.truth_panel.load_button.setEnabled(has_mesh)
+
+    # -- errors ----------------------------------------------------------------------------
+    def show_error(self, title: str, message: str) -> None:
+        """An error dialog that does not block the event loop (the old state stays as it was)."""
+        self.last_error = message
+        self.statusBar().showMessage(f"{title}: {message}", 10000)
+        if self.error_box is not None:
+            self.error_box.close()
+        box = QtWidgets.QMessageBox(QtWidgets.QMessageBox.Critical, title, message, QtWidgets.QMessageBox.Ok, self)
+        box.setWindowModality(QtCore.Qt.WindowModal)
+        box.open()
+        self.error_box = box
+
+    # -- opening meshes --------------------------------------------------------------------
+    def open_dialog(self) -> None:
+        start = str(Path(self.document.mesh.path).parent) if self.document.mesh and self.document.mesh.path else ""
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open mesh", start, MESH_FILTER)
+        if path:
+            self.open_mesh(path)
+
+    def open_mesh(self, path, labels_path=None) -> Job | None:
+        """Load ``path`` off the GUI thread; on failure the loader's message is shown and the old mesh stays."""
+        path = str(path)
+        self._pending_labels_path = str(labels_path) if labels_path else None
+        self.statusBar().showMessage(f"loading {path}…")
+        job = self._start("load", _load_mesh_job, path, on_success=self._on_mesh_loaded, quiet=True)
+        if job is not None:
+            job.failed.connect(lambda message: self.show_error("Cannot open the mesh", message))
+        return job
+
+    def _on_mesh_loaded(self, mesh) -> None:
+        self.cancel_segment()
+        self.refiner = None
+        self.document.set_mesh(mesh)
+        self._add_recent(mesh.path)
+        self.statusBar().showMessage(f"opened {mesh.path}", 5000)
+        labels_path = self._pending_labels_path
+        self._pending_labels_path = None
+        if labels_path is None:
+            try:
+                from sfcn_core.labels import find_labels_beside
+
+                found = find_labels_beside(mesh.path)
+                labels_path = str(found) if found else None
+            except ImportError:
+                labels_path = None
+        if labels_path:
+            self.load_ground_truth(labels_path)
+        self.meshLoaded.emit(mesh.path)
+
+    def _on_mesh_changed(self) -> None:
+        mesh = self.document.mesh
+        self.viewport.set_mesh(mesh)
+        if self.compare_viewport is not None:
+            self.compare_viewport.set_mesh(mesh, poly=self.viewport.poly)
+        self.setWindowTitle(f"{mesh.name} — SFCN Viewer")
+        comps = mesh.n_components
+        self.mesh_status.setText(f"{mesh.name}  ·  {mesh.n_faces:,} faces  ·  {mesh.n_vertices:,} vertices  ·  "
+                                 f"{comps:,} component{'s' if comps != 1 else ''}")
+        self.times_status.setText("")
+        self.pick_panel.show_face(self.document, -1)
+        self.truth_panel.show_comparison(self.document)
+        self._update_enabled()
+
+    # -- recent files and drag and drop ----------------------------------------------------
+    def recent_files(self) -> list[str]:
+        value = self.settings.value("recentFiles", [])
+        if isinstance(value, str):
+            value = [value]
+        return [str(v) for v in (value or [])]
+
+    def _add_recent(self, path) -> None:
+        if not path:
+            return
+        path = str(Path(path).resolve())
+        files = [path] + [p for p in self.recent_files() if p != path]
+        self.settings.setValue("recentFiles", files[:MAX_RECENT])
+        self.settings.sync()
+        self._fill_recent()
+
+    def _fill_recent(self) -> None:
+        self.recent_menu.clear()
+        files = self.recent_files()
+        for i, path in enumerate(files):
+            action = self.recent_menu.addAction(f"&{(i + 1) % 10} {Path(path).name}")
+            action.setToolTip(path)
+            action.triggered.connect(lambda _=False, p=path: self.open_mesh(p))
+        self.recent_menu.setEnabled(bool(files))
+
+    def dragEnterEvent(self, event):
+        if event.mimeData().hasUrls() and any(u.isLocalFile() for u in event.mimeData().urls()):
+            event.acceptProposedAction()
+
+    def dropEvent(self, event):
+        from sfcn_core.mesh import MESH_SUFFIXES
+
+        paths = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
+        meshes = [p for p in paths if Path(p).suffix.lower() in MESH_SUFFIXES]
+        labels = [p for p in paths if p not in meshes]
+        if meshes:
+            self.open_mesh(meshes[0], labels_path=labels[0] if labels else None)
+        elif labels and self.document.mesh is not None:
+            self.load_ground_truth(labels[0])
+        event.acceptProposedAction()
+
+    # -- ground truth ----------------------------------------------------------------------
+    def ground_truth_dialog(self) -> None:
+        if self.document.mesh is None:
+            return
+        start = str(Path(self.document.mesh.path).parent) if self.document.mesh.path else ""
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Load ground truth", start, LABEL_FILTER)
+        if path:
+            self.load_ground_truth(path)
+
+    def load_ground_truth(self, path) -> bool:
+        from sfcn_core.labels import read_labels
+
+        try:
+            labels = read_labels(path, self.document.mesh)
+        except (ValueError, OSError) as exc:
+            self.show_error("Cannot load the ground truth", str(exc))
+            return False
+        self.document.set_ground_truth(str(path), labels.labels, labels.names)
+        if not self.document.current:
+            self.document.set_current(doc.GROUND_TRUTH)
+        self._refresh_compare()
+        self.statusBar().showMessage(f"ground truth: {path}", 5000)
+        return True
+
+    # -- models ----------------------------------------------------------------------------
+    def _fill_models(self) -> None:
+        combo = self.model_panel.model_combo
+        combo.blockSignals(True)
+        combo.clear()
+        try:
+            from sfcn_core.models import bundled_model_paths
+
+            paths = list(bundled_model_paths())
+        except ImportError:
+            paths = []
+        for path in paths:
+            combo.addItem(Path(path).stem, str(path))
+        for path in self.settings.value("userModels", []) or []:
+            if Path(str(path)).exists() and combo.findData(str(path)) < 0:
+                combo.addItem(f"{Path(str(path)).stem} (loaded)", str(path))
+        if combo.count() == 0:
+            combo.addItem("no model yet: features only", None)
+        combo.blockSignals(False)
+        self._on_model_chosen(combo.currentIndex())
+
+    def model_dialog(self) -> None:
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Load model", "", MODEL_FILTER)
+        if path:
+            self.add_model(path)
+
+    def add_model(self, path, remember: bool = True) -> None:
+        """Add a model file to the picker and choose it (its loading errors show when it loads)."""
+        path = str(Path(path).resolve())
+        combo = self.model_panel.model_combo
+        if combo.count() == 1 and combo.itemData(0) is None:
+            combo.clear()
+        index = combo.findData(path)
+        if index < 0:
+            combo.addItem(f"{Path(path).stem} (loaded)", path)
+            index = combo.count() - 1
+        if remember:
+            models = [str(p) for p in (self.settings.value("userModels", []) or []) if str(p) != path]
+            self.settings.setValue("userModels", ([path] + models)[:MAX_RECENT])
+        combo.setCurrentIndex(index)
+        self._on_model_chosen(index)
+
+    def current_model_path(self) -> str | None:
+        return self.model_panel.model_combo.currentData()
+
+    def _on_model_chosen(self, _index) -> None:
+        path = self.current_model_path()
+        self.model_panel.category_combo.clear()
+        self.model_panel.category_combo.addItem(AUTOMATIC, None)
+        if path is None:
+            return
+        if path in self.models:
+            self._show_model(path, self.models[path])
+            return
+        job = self._start("model", _load_model_job, path, quiet=True)
+        if job is None:  # another model is loading: look again when it is done
+            self.jobs["model"].done.connect(lambda: self._on_model_chosen(None))
+            return
+        job.succeeded.connect(lambda model, p=path: self._show_model(p, model))
+        job.failed.connect(lambda message: self.show_error("Cannot load the model", message))
+
+    def _show_model(self, path, model) -> None:
+        self.models[path] = model
+        if path != self.current_model_path():
+            return
+        categories = list((getattr(model, "metadata", {}) or {}).get("categories", {}) or {})
+        combo = self.model_panel.category_combo
+        combo.clear()
+        if len(categories) != 1:
+            combo.addItem(AUTOMATIC, None)
+        for c in categories:
+            combo.addItem(c, c)
+
+    # -- Segment ---------------------------------------------------------------------------
+    def segment(self) -> Job | None:
+        """Run the pipeline on the open mesh in a worker; does nothing while a run is going."""
+        if self.document.mesh is None or self.busy("segment"):
+            return None
+        path = self.current_model_path()
+        model = self.models.get(path) if path else None
+        if path and model is None:
+            if self.busy("model"):
+                self.statusBar().showMessage("the model is still loading; try again in a moment", 4000)
+            else:
+                self.statusBar().showMessage("the model could not be loaded", 4000)
+            return None
+        category = self.model_panel.category_combo.currentData()
+        graphcut = self.model_panel.graphcut_check.isChecked()
+        smoothness = self.model_panel.smoothness() if graphcut else None
+        mesh = self.document.mesh
+        self.model_panel.set_running(True)
+        self._segment_started = time.perf_counter()
+        job = self._start("segment", _segment_job, mesh, model, category, graphcut, smoothness,
+                          on_success=lambda result, m=mesh: self._on_segmented(m, result),
+                          on_progress=self.model_panel.show_progress, quiet=True)
+        if job is None:
+            return None
+        job.failed.connect(self._on_segment_failed)
+        job.cancelled.connect(self._on_segment_cancelled)
+        self.statusBar().showMessage("segmenting…")
+        return job
+
+    def cancel_segment(self) -> None:
+        job = self.jobs.get("segment")
+        if job is not None and job.is_running():
+            job.cancel()
+            self.model_panel.progress.setFormat("cancelling…")
+
+    def _on_segmented(self, mesh, result) -> None:
+        self.model_panel.progress.setValue(1000)
+        self.model_panel.progress.setFormat("done")
+        if mesh is not self.document.mesh:  # another mesh was opened meanwhile
+            return
+        if isinstance(result, dict):  # no model yet: features only
+            self.document.set_features(np.asarray(result["features"]))
+            self.document.set_current(doc.AGD)
+            seconds = result["seconds"]
+        else:
+            self.refiner = getattr(result, "refiner", None)
+            self.document.set_segmentation(result)
+            self.document.smoothness = self.model_panel.smoothness() if result.refined is not None else None
+            self.document.set_current(doc.REFINED if result.refined is not None else doc.PREDICTED)
+            seconds = dict(result.seconds)
+            if getattr(result, "category", None):
+                self.statusBar().showMessage(f"segmented as {result.category}", 8000)
+        self.stage_seconds = {k: float(v) for k, v in seconds.items()}
+        self.times_status.setText("  ".join(f"{k} {v:.2f}s" for k, v in self.stage_seconds.items()))
+        self._refresh_compare()
+        self._update_enabled()
+        self.segmentFinished.emit("succeeded")
+
+    def _on_segment_failed(self, message) -> None:
+        self.model_panel.progress.setFormat("failed")
+        self.show_error("Segment failed", message)
+        self.segmentFinished.emit("failed")
+
+    def _on_segment_cancelled(self) -> None:
+        self.model_panel.progress.setValue(0)
+        self.model_panel.progress.setFormat("cancelled")
+        self.statusBar().showMessage("Segment cancelled", 5000)
+        self.segmentFinished.emit("cancelled")
+
+    # -- graph cut -------------------------------------------------------------------------
+    def _on_graphcut_toggled(self, on: bool) -> None:
+        self.graphcut_action.setChecked(on)
+        self.model_panel.slider.setEnabled(on)
+        if self.document.predicted is None:
+            return
+        if on:
+            self._show_refined_next = self.document.current == doc.PREDICTED
+            self._refine_timer.start()
+        else:
+            self._refine_timer.stop()
+            self.document.set_refined(None)
+            if not self.document.current:
+                self.document.set_current(doc.PREDICTED)
+
+    def _run_refine(self) -> None:
+        if self.refiner is None or not self.model_panel.graphcut_check.isChecked():
+            return
+        if self.busy("refine"):
+            self._refine_pending = True
+            return
+        self._refine_pending = False
+        job = self._start("refine", _refine_job, self.refiner, self.model_panel.smoothness(),
+                          on_success=self._on_refined)
+        if job is not None:
+            job.done.connect(self._after_refine)
+
+    def _on_refined(self, result) -> None:
+        labels, smoothness, seconds = result
+        if not self.model_panel.graphcut_check.isChecked() or self.document.predicted is None:
+            return
+        if labels.shape != self.document.predicted.shape:
+            return  # a refiner of a previous mesh
+        self.document.set_refined(labels, smoothness)
+        if self._show_refined_next or not self.document.current:
+            self._show_refined_next = False
+            self.document.set_current(doc.REFINED)
+        self.stage_seconds["graphcut"] = seconds
+        self.times_status.setText("  ".join(f"{k} {v:.2f}s" for k, v in self.stage_seconds.items()))
+        self._refresh_compare()
+
+    def _after_refine(self) -> None:
+        if self._refine_pending:
+            self._run_refine()
+
+    def refine_settled(self) -> bool:
+        """No graph cut waiting or running (for tests and scripts)."""
+        return not self._refine_timer.isActive() and not self.busy("refine") and not self._refine_pending
+
+    # -- display ---------------------------------------------------------------------------
+    def _on_quantity_chosen(self, index) -> None:
+        name = self.display_panel.quantity_combo.itemData(index)
+        self.document.set_current(name or "")
+
+    def _on_current_changed(self, name: str) -> None:
+        self.display_panel.show_current(name)
+        self.viewport.show_quantity(self.document.quantities.get(name))
+        self._refresh_compare()
+        self._update_enabled()
+
+    def step_quantity(self, step: int) -> None:
+        names = [""] + list(self.document.quantities)
+        i = names.index(self.document.current) if self.document.current in names else 0
+        self.document.set_current(names[(i + step) % len(names)])
+
+    def _on_edges(self, on: bool) -> None:
+        self.edges_action.setChecked(on)
+        self.viewport.set_edges(on)
+        if self.compare_viewport is not None:
+            self.compare_viewport.set_edges(on)
+
+    def viewport_reset(self) -> None:
+        self.viewport.reset_camera()
+
+    def _on_picked(self, face: int) -> None:
+        self.viewport.highlight_face(face)
+        if self.compare_viewport is not None and self.compare_viewport.isVisible():
+            self.compare_viewport.highlight_face(face)
+        self.pick_panel.show_face(self.document, face)
+
+    def set_side_by_side(self, on: bool) -> None:
+        """Ground truth on the left, the shown labels on the right, one camera for both."""
+        self.compare_action.setChecked(on)
+        if self.display_panel.compare_check.isChecked() != on:
+            self.display_panel.compare_check.setChecked(on)
+        if on and self.compare_viewport is None:
+            self.compare_viewport = Viewport(self, title="ground truth")
+            self.splitter.insertWidget(0, self.compare_viewport)
+            self.viewport.link_camera(self.compare_viewport)
+            if self.document.mesh is not None:
+                self.compare_viewport.set_mesh(self.document.mesh, poly=self.viewport.poly)
+                self.viewport.link_camera(self.compare_viewport)
+            self.compare_viewport.set_edges(self.viewport.edges_shown())
+            self.compare_viewport.facePicked.connect(self.document.set_picked)
+        if self.compare_viewport is not None:
+            self.compare_viewport.setVisible(on)
+            if on:
+                self.splitter.setSizes([1, 1])
+                if self.document.current in ("", doc.GROUND_TRUTH):
+                    for name in (doc.REFINED, doc.PREDICTED):
+                        if name in self.document.quantities:
+                            self.document.set_current(name)
+                            break
+                self._refresh_compare()
+
+    def _refresh_compare(self) -> None:
+        view = self.compare_viewport
+        if view is None or not view.isVisible() or self.document.mesh is None:
+            return
+        view.show_quantity(self.document.quantities.get(doc.GROUND_TRUTH))
+        view.highlight_face(self.document.picked)
+
+    # -- export ----------------------------------------------------------------------------
+    def export_dialog(self, kind: str) -> None:
+        mesh = self.document.mesh
+        if mesh is None:
+            return
+        stem = Path(mesh.path).stem if mesh.path else "mesh"
+        suggestions = {"ply": (f"{stem}_labelled.ply", "PLY (*.ply)"), "seg": (f"{stem}.seg", "Segmentation (*.seg)"),
+                       "png": (f"{stem}.png", "PNG (*.png)")}
+        name, filt = suggestions[kind]
+        start = str(Path(mesh.path).with_name(name)) if mesh.path else name
+        path, _ = QtWidgets.QFileDialog.getSaveFileName(self, "Export", start, filt)
+        if path:
+            self.export(kind, path)
+
+    def export(self, kind: str, path) -> bool:
+        """Write the shown labels (PLY, .seg) or the 3D view (PNG) to ``path`` atomically."""
+        path = str(path)
+        try:
+            if kind == "png":
+                atomic_png(path, self.viewport.screenshot())
+            else:
+                shown = self.document.shown_labels()
+                if shown is None:
+                    raise ValueError("nothing to export: segment the mesh or load ground truth first")
+                labels, names = shown
+                from sfcn_core import labels as labels_module
+
+                if kind == "ply":
+                    labels_module.write_labelled_ply(path, self.document.mesh, labels, names)
+                elif kind == "seg":
+                    labels_module.write_seg(path, self.document.mesh, labels)
+                else:
+                    raise ValueError(f"unknown export kind {kind!r}")
+        except (ValueError, OSError) as exc:
+            self.show_error("Export failed", str(exc))
+            return False
+        self.statusBar().showMessage(f"wrote {path}", 5000)
+        return True
+
+    # -- training and about ----------------------------------------------------------------
+    def open_training(self):
+        from .training import TrainingDialog
+
+        if getattr(self, "training_dialog", None) is None:
+            self.training_dialog = TrainingDialog(self)
+            self.training_dialog.modelReady.connect(lambda p: self.add_model(p))
+        self.training_dialog.show()
+        self.training_dialog.raise_()
+        return self.training_dialog
+
+    def about(self) -> None:
+        box = QtWidgets.QMessageBox(self)
+        box.setWindowTitle("About SFCN Viewer")
+        box.setTextFormat(QtCore.Qt.RichText)
+        box.setText(ABOUT)
+        box.setStandardButtons(QtWidgets.QMessageBox.Ok)
+        box.open()
+        self.about_box = box
+
+    # -- shutdown --------------------------------------------------------------------------
+    def closeEvent(self, event):
+        for job in self.jobs.values():
+            job.cancel()
+        for job in self.jobs.values():
+            job.wait(30)
+        dialog = getattr(self, "training_dialog", None)
+        if dialog is not None:
+            dialog.stop_process()
+        self.viewport.close_view()
+        if self.compare_viewport is not None:
+            self.compare_viewport.close_view()
+        super().closeEvent(event)

@@ -1,0 +1,270 @@
+"""The viewer's real window under Xvfb (pytest-xvfb), driven with pytest-qt: open, quantities, picking,
+export, errors, ground truth, side by side, drag and drop, recent files."""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("XDG_CACHE_HOME", tempfile.mkdtemp(prefix="sfcn_test_xdg_"))  # Mesa/Qt caches
+
+from PySide6 import QtCore, QtGui, QtWidgets  # noqa: E402
+
+from app import document as doc  # noqa: E402
+from app.window import MainWindow  # noqa: E402
+from sfcn_core.labels import palette, read_labels  # noqa: E402
+from sfcn_core.mesh import load_mesh  # noqa: E402
+
+pytestmark = pytest.mark.gui
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+WAIT_MS = 120_000
+
+
+@pytest.fixture
+def settings(tmp_path):
+    """A throw-away settings file: the tests never touch the user's QSettings."""
+    return QtCore.QSettings(str(tmp_path / "settings.ini"), QtCore.QSettings.IniFormat)
+
+
+def wait_idle(qtbot, window, timeout=WAIT_MS):
+    qtbot.waitUntil(lambda: not window.busy() and window.refine_settled(), timeout=timeout)
+    QtWidgets.QApplication.processEvents()
+
+
+@pytest.fixture
+def window(qtbot, settings):
+    w = MainWindow(settings=settings)
+    w.resize(790, 580)  # pytest-xvfb's screen is 800x600
+    qtbot.addWidget(w)
+    w.show()
+    qtbot.waitExposed(w)
+    return w
+
+
+@pytest.fixture
+def sample_window(qtbot, window, sample_mesh_path):
+    window.open_mesh(sample_mesh_path)
+    wait_idle(qtbot, window)
+    assert window.document.mesh is not None, window.last_error
+    return window
+
+
+def features_window(qtbot, window):
+    """Segment with no model yet gives the features (the pipeline's first stage)."""
+    window.segment()
+    wait_idle(qtbot, window)
+    assert window.document.features is not None, window.last_error
+    return window
+
+
+def test_open_sample_title_status_recent_and_ground_truth_beside(sample_window, sample_mesh_path, settings):
+    w = sample_window
+    mesh = load_mesh(sample_mesh_path)
+    assert sample_mesh_path.name in w.windowTitle()
+    status = w.mesh_status.text()
+    assert f"{mesh.n_faces:,} faces" in status and f"{mesh.n_vertices:,} vertices" in status
+    assert f"{mesh.n_components} component" in status
+    assert w.recent_files() == [str(sample_mesh_path.resolve())]
+    assert QtCore.QSettings(settings.fileName(), QtCore.QSettings.IniFormat).value("recentFiles") is not None
+    # the PSB label file beside the mesh is found and shown as ground truth
+    truth = read_labels(SAMPLES / "human_9_labels.txt", mesh)
+    q = w.document.quantities[doc.GROUND_TRUTH]
+    np.testing.assert_array_equal(q.values, truth.labels)
+    assert list(q.label_names) == truth.names
+    assert w.document.current == doc.GROUND_TRUTH
+    # the view shows the ground truth in the files' palette, unlabelled faces aside
+    np.testing.assert_array_equal(w.viewport.shown_colours(), palette(len(truth.names))[truth.labels])
+    assert w.viewport.poly.n_cells == mesh.n_faces
+
+
+def test_switch_every_quantity(qtbot, sample_window):
+    w = features_window(qtbot, sample_window)
+    combo = w.display_panel.quantity_combo
+    names = [combo.itemData(i) for i in range(combo.count()) if combo.itemText(i)]
+    assert len(names) >= 1 + 1 + 95  # surface, ground truth, every feature channel
+    poly_before = w.viewport.poly
+    mapper = w.viewport.actor.GetMapper()
+    for i in range(combo.count()):
+        name = combo.itemData(i)
+        if not combo.itemText(i):
+            continue  # a separator
+        combo.setCurrentIndex(i)
+        assert w.document.current == (name or "")
+        if not name:
+            assert not mapper.GetScalarVisibility()
+            continue
+        q = w.document.quantities[name]
+        assert mapper.GetScalarVisibility() and mapper.GetArrayName() == f"q:{name}"
+        shown = np.asarray(w.viewport.poly.cell_data[f"q:{name}"])
+        if q.kind == doc.CATEGORICAL:
+            np.testing.assert_array_equal(shown, palette(len(q.label_names))[q.values])
+        else:
+            np.testing.assert_allclose(shown, q.values)
+            np.testing.assert_allclose(mapper.GetScalarRange(), q.colour_range(), rtol=1e-6)
+            assert w.viewport._scalar_bar.GetVisibility()
+    from sfcn_core.features import CHANNEL_NAMES, face_field
+
+    for name in ("agd", "shape_context[7]", "spin_image[63]"):
+        assert name in CHANNEL_NAMES
+        np.testing.assert_allclose(w.document.quantities[name].values, face_field(w.document.features, name))
+    assert w.viewport.poly is poly_before  # switching never rebuilt the mesh
+
+
+def _display_ray(viewport, x, y):
+    renderer = viewport.plotter.renderer
+    renderer.SetDisplayPoint(x, y, 0.0)
+    renderer.DisplayToWorld()
+    world = np.array(renderer.GetWorldPoint())
+    world = world[:3] / world[3]
+    origin = np.array(renderer.GetActiveCamera().GetPosition())
+    direction = world - origin
+    return origin, direction / np.linalg.norm(direction)
+
+
+def first_hit(triangles, origin, direction) -> int:
+    """Möller-Trumbore over all triangles (T, 3, 3): the index of the nearest one the ray hits, or -1."""
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    e1, e2 = b - a, c - a
+    p = np.cross(direction, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-15
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = origin - a
+    u = np.einsum("ij,ij->i", s, p) * inv
+    q = np.cross(s, e1)
+    v = (q @ direction) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return int(np.flatnonzero(hit)[np.argmin(t[hit])]) if hit.any() else -1
+
+
+def test_pick_face_shows_its_histograms(qtbot, sample_window):
+    """A click on a face picks the triangle an independent ray cast hits first there."""
+    w = features_window(qtbot, sample_window)
+    mesh = w.document.mesh
+    view = w.viewport.plotter
+    width, height = view.interactor.width(), view.interactor.height()
+    rng = np.random.default_rng(0)
+    chosen = None
+    for face in rng.choice(np.argsort(mesh.face_areas)[-500:], 60, replace=False):
+        x, y = w.viewport.face_display_position(int(face))
+        if not (5 < x < width - 5 and 5 < y < height - 5):
+            continue
+        origin, direction = _display_ray(w.viewport, x, y)
+        hit = first_hit(mesh.triangles, origin, direction)
+        if hit == face:
+            chosen = (int(face), x, y)
+            break
+    assert chosen is not None, "no visible face found to click"
+    face, x, y = chosen
+    qtbot.mouseClick(view.interactor, QtCore.Qt.LeftButton, pos=QtCore.QPoint(x, height - 1 - y))
+    qtbot.waitUntil(lambda: w.document.picked >= 0, timeout=5000)
+    assert w.document.picked == face
+    from sfcn_core.features import face_histograms
+
+    shape_context, spin_image = face_histograms(w.document.features, face)
+    np.testing.assert_array_equal(w.pick_panel.shape_context_map.values, shape_context)
+    np.testing.assert_array_equal(w.pick_panel.spin_image_map.values, spin_image)
+    assert w.pick_panel.shape_context_map.values.shape == (5, 6)
+    assert w.pick_panel.spin_image_map.values.shape == (8, 8)
+    truth = w.document.ground_truth
+    assert w.pick_panel.label_text == truth.names[truth.labels[face]]
+    assert f"face {face}" in w.pick_panel.info.text()
+    assert w.viewport._highlight is not None
+
+
+def test_export_ply_seg_png_read_back(qtbot, sample_window, tmp_path):
+    import pyvista as pv
+    import trimesh
+
+    w = sample_window
+    labels, names = w.document.shown_labels()
+    ply = tmp_path / "out.ply"
+    assert w.export("ply", ply), w.last_error
+    loaded = trimesh.load(str(ply), process=False)
+    np.testing.assert_array_equal(np.asarray(loaded.metadata["_ply_raw"]["face"]["data"]["label"]).reshape(-1),
+                                  w.document.mesh.to_source_faces(labels))
+    header = ply.read_bytes().split(b"end_header")[0].decode()
+    assert [ln.split(" ", 3)[3] for ln in header.splitlines() if ln.startswith("comment label ")] == names
+    colours = np.asarray(pv.read(str(ply)).cell_data["RGB"])
+    np.testing.assert_array_equal(colours, w.viewport.shown_colours())  # the file carries the colours shown
+    seg = tmp_path / "out.seg"
+    assert w.export("seg", seg), w.last_error
+    np.testing.assert_array_equal(np.loadtxt(seg, dtype=np.int64), w.document.mesh.to_source_faces(labels))
+    png = tmp_path / "out.png"
+    assert w.export("png", png), w.last_error
+    image = QtGui.QImage(str(png))
+    assert image.width() == w.viewport.plotter.interactor.width() and image.height() > 100
+    pixels = np.asarray(pv.read(str(png)).active_scalars)
+    assert len(np.unique(pixels.reshape(len(pixels), -1), axis=0)) > 20  # a rendered mesh, not a blank
+    assert not list(tmp_path.glob(".*.part"))  # no temporary files left behind
+
+
+def test_broken_file_shows_error_and_keeps_mesh(qtbot, sample_window, tmp_path):
+    w = sample_window
+    before = w.document.mesh
+    broken = tmp_path / "broken.off"
+    broken.write_text("OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n3 0 1 9\n")
+    w.open_mesh(broken)
+    qtbot.waitUntil(lambda: w.error_box is not None and w.error_box.isVisible(), timeout=WAIT_MS)
+    assert str(broken) in w.error_box.text() and str(broken) in w.last_error
+    assert w.document.mesh is before
+    assert "human_9" in w.windowTitle()
+    assert w.viewport.poly.n_cells == before.n_faces
+    assert w.recent_files() == [str(Path(before.path).resolve())]
+    w.error_box.close()
+
+
+def test_bad_ground_truth_file_is_refused(qtbot, sample_window, tmp_path):
+    w = sample_window
+    bad = tmp_path / "bad.seg"
+    bad.write_text("0\n1\n")  # two lines for thousands of faces
+    assert not w.load_ground_truth(bad)
+    assert str(bad) in w.last_error
+    assert w.document.ground_truth.path.endswith("human_9_labels.txt")
+    w.error_box.close()
+
+
+def test_side_by_side_shares_one_camera(qtbot, sample_window):
+    w = sample_window
+    w.document.set_current("")
+    w.set_side_by_side(True)
+    left = w.compare_viewport
+    assert left is not None and left.isVisible()
+    assert left.quantity is w.document.quantities[doc.GROUND_TRUTH]
+    assert left.poly is w.viewport.poly  # one dataset, two colourings
+    camera = w.viewport.plotter.renderer.GetActiveCamera()
+    camera.Azimuth(40)
+    camera.Elevation(10)
+    np.testing.assert_allclose(left.plotter.renderer.GetActiveCamera().GetPosition(), camera.GetPosition())
+    w.set_side_by_side(False)
+    assert not left.isVisible()
+
+
+def test_drop_a_mesh_and_recent_files(qtbot, sample_window):
+    w = sample_window
+    other = SAMPLES / "glasses_52.off"
+    mime = QtCore.QMimeData()
+    mime.setUrls([QtCore.QUrl.fromLocalFile(str(other))])
+    event = QtGui.QDropEvent(QtCore.QPointF(10, 10), QtCore.Qt.CopyAction, mime, QtCore.Qt.LeftButton,
+                             QtCore.Qt.NoModifier)
+    w.dropEvent(event)
+    wait_idle(qtbot, w)
+    assert w.document.mesh.name == "glasses_52.off"
+    assert w.document.ground_truth.path.endswith("glasses_52_labels.txt")
+    assert w.recent_files()[:2] == [str(other.resolve()), str((SAMPLES / "human_9.off").resolve())]
+    assert [a.toolTip() for a in w.recent_menu.actions()][:2] == w.recent_files()[:2]
+
+
+def test_features_only_segment_shows_agd(qtbot, sample_window):
+    """Segment before any model exists: the features stage runs in the worker and AGD is shown."""
+    w = sample_window
+    if w.current_model_path() is not None:
+        pytest.skip("a model is available: the Segment tests cover the full pipeline")
+    features_window(qtbot, w)
+    assert w.document.current == doc.AGD
+    assert "features" in w.times_status.text()
