@@ -1,0 +1,664 @@
+"""Training an SFCN on a labelled dataset folder (`sfcn train`), on one process or several (torchrun).
+
+Data: `datasets.discover` finds the shapes; ``--categories`` keeps some; ``--folds K --fold I`` holds out
+fold I of `datasets.kfold` (stratified by category) as the test part. From the remaining shapes a
+validation subset is taken per category (``val_fraction``, at least one shape where a category has 3 or
+more); it chooses the best checkpoint. The held-out fold, when given, is evaluated each epoch as
+``test_accuracy`` for the record only: it never chooses anything. With ``val_fraction=0`` there is no
+validation and model.safetensors is the last epoch.
+
+Every shape is prepared once through `prepare.prepare_mesh` (work mesh, features, pyramid: all cached) for
+each of ``pyramid_seeds`` pyramid seeds; each epoch a shape uses one of its pyramids (a cheap augmentation:
+another coarsening, another permutation and other neighbourhoods). Labels go to the work mesh through
+`prepare.work_labels`.
+
+Label space: label ``i`` is named ``"<Category>/<label>"``; a category's labels are the union of the names in
+its label files, in order of first appearance over the shapes (discover order). ``categories`` maps each
+category to its label ids; the loss and every accuracy restrict the logits to the shape's category, which is
+what inference does (so one joint model over all categories is a shared network with per-category heads).
+
+Loss: cross-entropy over the real, labelled faces of the work mesh, weighted by face area (the metric is
+area-weighted accuracy) unless ``loss="uniform"``. One mesh per step (each has its own h), Adam
+(lr 1e-3, betas 0.9/0.999). Inputs are standardised per channel with the training set's mean and std
+(stored in the network's buffers and the metadata).
+
+Reproducibility: the network is initialised from ``torch.manual_seed(seed)``; epoch e shuffles with
+``numpy.random.default_rng([seed, e])`` and seeds dropout with ``torch.manual_seed(seed, e, rank)``, so an
+epoch's result depends only on the state at its start, and ``--resume`` continues exactly (same threads).
+
+Files in ``out`` (all written atomically, rank 0 only):
+  model.safetensors      the best checkpoint (by validation accuracy; the last epoch without validation)
+  last.safetensors       the last epoch's model; optimizer.safetensors its Adam state (tensors; the param
+                         groups in the metadata); state.json the epoch, best figures, history, settings
+  history.jsonl          one JSON object per epoch
+Resume checks that the three checkpoint files are of the same epoch and that the settings match.
+
+Distributed: under torchrun (WORLD_SIZE > 1) each rank prepares and trains on its own shard of the
+shapes (shape i goes to rank i % world); every step all ranks run one mesh each and average their gradients
+with one all-reduce (gloo on the CPU, nccl on GPUs); a rank whose shard is shorter repeats shapes so all
+ranks take the same number of steps. Validation is sharded too and summed.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import datasets
+from .atomic import atomic_write_bytes
+from .model import SFCN
+from .models import ModelError, load_model, save_model
+
+STATE_VERSION = 1
+PROGRESS_MODES = ("bar", "jsonl", "none")
+# settings that must match when resuming (epochs may grow)
+RESUME_KEYS = ("dataset", "categories", "width", "work_faces", "folds", "fold", "seed", "sort", "max_shapes",
+               "val_fraction", "pyramid_seeds", "loss", "lr", "n_neighbours", "levels")
+
+
+class TrainError(ValueError):
+    """Training cannot start or continue (no shapes, bad fold, a resume that does not fit); the message
+    names the folder or file and the problem."""
+
+
+@dataclass
+class TrainConfig:
+    dataset: str
+    out: str
+    categories: list[str] | None = None
+    epochs: int = 30
+    width: float = 0.5
+    work_faces: int | None = 4000
+    folds: int | None = None
+    fold: int | None = None
+    seed: int = 0
+    resume: bool = False
+    progress: str = "bar"
+    sort: bool = True
+    max_shapes: int | None = None
+    threads: int | None = None
+    val_fraction: float = 0.1
+    pyramid_seeds: int = 2
+    loss: str = "area"
+    lr: float = 1e-3
+    n_neighbours: int = 8
+    levels: int = 10
+    half: bool = False
+    command: str = ""
+
+    def check(self) -> None:
+        if self.epochs < 1:
+            raise TrainError(f"epochs must be >= 1, got {self.epochs}")
+        if not self.width > 0:
+            raise TrainError(f"width must be positive, got {self.width}")
+        if (self.folds is None) != (self.fold is None):
+            raise TrainError("--folds and --fold go together")
+        if self.folds is not None and not (self.folds >= 2 and 0 <= self.fold < self.folds):
+            raise TrainError(f"--fold must be in 0..{self.folds - 1} and --folds >= 2, got {self.fold} of {self.folds}")
+        if self.progress not in PROGRESS_MODES:
+            raise TrainError(f"progress must be one of {PROGRESS_MODES}, got {self.progress!r}")
+        if not 0 <= self.val_fraction < 1:
+            raise TrainError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        if self.pyramid_seeds < 1:
+            raise TrainError(f"pyramid_seeds must be >= 1, got {self.pyramid_seeds}")
+        if self.loss not in ("area", "uniform"):
+            raise TrainError(f"loss must be 'area' or 'uniform', got {self.loss!r}")
+        if self.max_shapes is not None and self.max_shapes < 1:
+            raise TrainError(f"max_shapes must be >= 1, got {self.max_shapes}")
+
+    def settings(self) -> dict:
+        d = asdict(self)
+        return {k: d[k] for k in RESUME_KEYS}
+
+
+# -- shapes and labels ---------------------------------------------------------------------------
+def select_shapes(config: TrainConfig) -> tuple[list, list, list]:
+    """(train, validation, test) shape lists for the config, deterministic."""
+    try:
+        shapes = datasets.discover(config.dataset)
+    except datasets.DatasetError as exc:
+        raise TrainError(str(exc)) from None
+    if config.categories:
+        known = sorted({s.category for s in shapes})
+        unknown = [c for c in config.categories if c not in known]
+        if unknown:
+            raise TrainError(f"{config.dataset}: no category {', '.join(unknown)} (it has {', '.join(known)})")
+        shapes = [s for s in shapes if s.category in config.categories]
+    if config.max_shapes is not None:
+        # round-robin over categories in discover order, so a few shapes still cover every category
+        groups: dict[str, list] = {}
+        for s in shapes:
+            groups.setdefault(s.category, []).append(s)
+        picked = []
+        depth = 0
+        while len(picked) < config.max_shapes and any(depth < len(g) for g in groups.values()):
+            for g in groups.values():
+                if depth < len(g) and len(picked) < config.max_shapes:
+                    picked.append(g[depth])
+            depth += 1
+        keep = set(map(id, picked))
+        shapes = [s for s in shapes if id(s) in keep]
+    test: list = []
+    if config.folds is not None:
+        try:
+            shapes, test = datasets.kfold(shapes, config.folds, config.seed)[config.fold]
+        except datasets.DatasetError as exc:
+            raise TrainError(f"{config.dataset}: {exc}") from None
+    val: list = []
+    if config.val_fraction > 0:
+        rng = np.random.default_rng([config.seed, 7])
+        groups = {}
+        for s in shapes:
+            groups.setdefault(s.category, []).append(s)
+        chosen = set()
+        for group in groups.values():
+            n_val = int(round(config.val_fraction * len(group)))
+            if len(group) >= 3:
+                n_val = max(n_val, 1)
+            n_val = min(n_val, len(group) - 1)
+            for i in rng.permutation(len(group))[:n_val]:
+                chosen.add(str(group[i].mesh_path))
+        val = [s for s in shapes if str(s.mesh_path) in chosen]
+        shapes = [s for s in shapes if str(s.mesh_path) not in chosen]
+    if not shapes:
+        raise TrainError(f"{config.dataset}: no training shapes left after the selection")
+    return shapes, val, test
+
+
+def label_space(shapes) -> tuple[list[str], dict[str, list[int]], list[list[int]]]:
+    """Label names "<Category>/<label>", {category: [label ids]} and colours, from the shapes' label files.
+
+    Colours: each category's labels take `labels.palette` in order, so a category's parts are distinct."""
+    from .labels import palette
+
+    per_category: dict[str, list[str]] = {}
+    for s in shapes:
+        names = per_category.setdefault(s.category, [])
+        for name in s.label_names:
+            if name not in names:
+                names.append(name)
+    label_names, categories, colours = [], {}, []
+    for cat in sorted(per_category):
+        ids = []
+        pal = palette(len(per_category[cat]))
+        for k, name in enumerate(per_category[cat]):
+            ids.append(len(label_names))
+            label_names.append(f"{cat}/{name}")
+            colours.append([int(v) for v in pal[k]])
+        categories[cat] = ids
+    return label_names, categories, colours
+
+
+@dataclass
+class Sample:
+    """One prepared training shape: work-mesh features, its pyramids and per-face targets."""
+
+    name: str
+    category: str
+    features: torch.Tensor  # (F_work, C) float32
+    pyramids: list  # prepare.Pyramid per pyramid seed
+    targets: np.ndarray  # (F_work,) int64, index into the category's labels, -1 unlabelled
+    areas: np.ndarray  # (F_work,) float64
+    label_ids: torch.Tensor  # (k,) long, the category's label ids
+    cache: dict = field(default_factory=dict)
+
+    def tensors(self, k: int, area_weighted: bool, device):
+        """(x (1, h, C), neighbours, real (h,), targets (h,), weights (h,)) for pyramid k."""
+        if k not in self.cache:
+            p = self.pyramids[k]
+            neighbours = [torch.as_tensor(nb, dtype=torch.long, device=device) for nb in p.neighbours]
+            real = torch.as_tensor(p.perm >= 0, device=device)
+            targets = torch.as_tensor(p.permute(self.targets + 1) - 1, device=device)  # fakes: -1
+            w = self.areas / max(self.areas.sum(), 1e-300) * self.areas.size if area_weighted else np.ones_like(self.areas)
+            w = np.where(self.targets >= 0, w, 0.0)
+            weights = torch.as_tensor(p.permute(w.astype(np.float32)), device=device)
+            perm = torch.as_tensor(p.perm, device=device)
+            self.cache[k] = (perm, neighbours, real, targets, weights)
+        perm, neighbours, real, targets, weights = self.cache[k]
+        padded = torch.cat([self.features, self.features.new_zeros(1, self.features.shape[1])])
+        x = padded[perm].unsqueeze(0)  # -1 takes the zero row
+        return x, neighbours, real, targets, weights
+
+
+def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: list[str], device, log=None) -> list[Sample]:
+    """Prepare (cached) and load every shape: features, pyramids for each seed, work-mesh labels."""
+    from .labels import read_labels
+    from .mesh import load_mesh
+    from .prepare import PrepSettings, prepare_mesh, work_labels
+
+    index = {name: i for i, name in enumerate(label_names)}
+    samples = []
+    for n, shape in enumerate(shapes):
+        mesh = load_mesh(shape.mesh_path)
+        labels = read_labels(shape.label_path, mesh)
+        pyramids = []
+        prepared = None
+        for k in range(config.pyramid_seeds):
+            settings = PrepSettings(work_faces=config.work_faces, levels=config.levels,
+                                    n_neighbours=config.n_neighbours, seed=k)
+            prepared = prepare_mesh(mesh, settings)
+            pyramids.append(prepared.pyramid)
+        work = work_labels(prepared, labels.labels)
+        ids = categories[shape.category]
+        # file label id -> position within the category's label list
+        to_local = np.full(len(labels.names) + 1, -1, dtype=np.int64)
+        for i, name in enumerate(labels.names):
+            gid = index.get(f"{shape.category}/{name}")
+            if gid is not None:
+                to_local[i] = ids.index(gid)
+        targets = np.where(work >= 0, to_local[np.maximum(work, 0)], -1)
+        samples.append(Sample(
+            name=f"{shape.category}/{shape.shape_id}",
+            category=shape.category,
+            features=torch.as_tensor(prepared.features, dtype=torch.float32, device=device),
+            pyramids=pyramids,
+            targets=targets,
+            areas=prepared.work_mesh.face_areas.astype(np.float64),
+            label_ids=torch.as_tensor(ids, dtype=torch.long, device=device),
+        ))
+        if log is not None:
+            log(n + 1, len(shapes), samples[-1].name)
+    return samples
+
+
+# -- one step and one evaluation -----------------------------------------------------------------
+def step_loss(net, sample: Sample, k: int, area_weighted: bool, device):
+    """(loss, correct area, labelled area) for one mesh with pyramid k; logits restricted to its category."""
+    x, neighbours, real, targets, weights = sample.tensors(k, area_weighted, device)
+    logits = net(x, neighbours, real)[0].index_select(1, sample.label_ids)  # (h, k)
+    mask = targets >= 0
+    per_face = torch.nn.functional.cross_entropy(logits[mask], targets[mask], reduction="none")
+    w = weights[mask]
+    loss = (per_face * w).sum() / w.sum().clamp(min=1e-12)
+    with torch.no_grad():
+        area = _area_tensor(sample, k, device)[mask]
+        correct = (logits[mask].argmax(1) == targets[mask]).to(area.dtype)
+        return loss, float((correct * area).sum()), float(area.sum())
+
+
+def _area_tensor(sample: Sample, k: int, device) -> torch.Tensor:
+    key = ("area", k)
+    if key not in sample.cache:
+        p = sample.pyramids[k]
+        sample.cache[key] = torch.as_tensor(p.permute(sample.areas.astype(np.float64)), device=device)
+    return sample.cache[key]
+
+
+def evaluate_samples(net, samples: list[Sample], device) -> list[float]:
+    """Area-weighted accuracy on the work mesh of each sample (pyramid 0, eval mode)."""
+    was = net.training
+    net.eval()
+    out = []
+    with torch.no_grad():
+        for s in samples:
+            _, correct, area = step_loss(net, s, 0, True, device)
+            out.append(correct / area if area > 0 else float("nan"))
+    net.train(was)
+    return out
+
+
+def category_means(names_categories: list[str], accuracies: list[float]) -> tuple[float | None, dict]:
+    """Mean over categories of the per-category mean accuracy, and the per-category means."""
+    per: dict[str, list[float]] = {}
+    for cat, acc in zip(names_categories, accuracies):
+        if not math.isnan(acc):
+            per.setdefault(cat, []).append(acc)
+    means = {c: float(np.mean(v)) for c, v in sorted(per.items())}
+    return (float(np.mean(list(means.values()))) if means else None), means
+
+
+# -- distributed helpers -------------------------------------------------------------------------
+class Dist:
+    """The process group when run under torchrun (WORLD_SIZE > 1), else a single process."""
+
+    def __init__(self):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        self.device = torch.device(f"cuda:{self.local_rank}" if torch.cuda.is_available() else "cpu")
+        self.enabled = self.world > 1
+        if self.enabled:
+            import torch.distributed as dist
+
+            backend = "nccl" if self.device.type == "cuda" else "gloo"
+            if self.device.type == "cuda":
+                torch.cuda.set_device(self.device)
+            dist.init_process_group(backend=backend)
+            self.dist = dist
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def all_sum(self, values: torch.Tensor) -> torch.Tensor:
+        if self.enabled:
+            self.dist.all_reduce(values, op=self.dist.ReduceOp.SUM)
+        return values
+
+    def average_gradients(self, params) -> None:
+        if not self.enabled:
+            return
+        grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+        flat = torch.cat([g.reshape(-1) for g in grads])
+        self.all_sum(flat)
+        flat /= self.world
+        offset = 0
+        for p, g in zip(params, grads):
+            n = g.numel()
+            p.grad = flat[offset:offset + n].view_as(p).clone()
+            offset += n
+
+    def broadcast_parameters(self, net) -> None:
+        if self.enabled:
+            for t in net.state_dict().values():
+                self.dist.broadcast(t, 0)
+
+    def barrier(self) -> None:
+        if self.enabled:
+            self.dist.barrier()
+
+    def close(self) -> None:
+        if self.enabled:
+            self.dist.destroy_process_group()
+
+
+# -- checkpoints -----------------------------------------------------------------------------------
+def save_optimizer(path, optimizer: torch.optim.Optimizer, epoch: int) -> None:
+    """Adam's state as safetensors: tensors "state.<param>.<name>", param groups in the metadata."""
+    from safetensors.torch import save
+
+    sd = optimizer.state_dict()
+    tensors = {}
+    for idx, st in sd["state"].items():
+        for name, value in st.items():
+            tensors[f"state.{idx}.{name}"] = torch.as_tensor(value).detach().cpu().contiguous()
+    meta = {"param_groups": json.dumps(sd["param_groups"]), "epoch": str(epoch)}
+    atomic_write_bytes(path, save(tensors, metadata=meta))
+
+
+def load_optimizer(path, optimizer: torch.optim.Optimizer) -> int:
+    """Restore Adam's state saved by `save_optimizer`; returns the epoch it was saved at."""
+    from safetensors import SafetensorError, safe_open
+    from safetensors.torch import load
+
+    try:
+        with safe_open(str(path), "pt") as f:
+            meta = f.metadata() or {}
+        tensors = load(Path(path).read_bytes())
+        groups = json.loads(meta["param_groups"])
+        epoch = int(meta["epoch"])
+    except (SafetensorError, OSError, KeyError, ValueError) as exc:
+        raise TrainError(f"{path}: cannot read the optimizer state ({exc})") from None
+    state: dict = {}
+    for key, value in tensors.items():
+        _, idx, name = key.split(".", 2)
+        state.setdefault(int(idx), {})[name] = value
+    try:
+        optimizer.load_state_dict({"state": state, "param_groups": groups})
+    except (ValueError, KeyError, RuntimeError) as exc:
+        raise TrainError(f"{path}: optimizer state does not fit the model ({exc})") from None
+    return epoch
+
+
+def _write_json(path, obj) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1) + "\n").encode())
+
+
+# -- progress ----------------------------------------------------------------------------------------
+class Progress:
+    """Prints JSON lines to stdout (--progress jsonl), draws a tqdm bar on stderr (bar), or stays quiet."""
+
+    def __init__(self, mode: str, enabled: bool):
+        self.mode = mode if enabled else "none"
+        self.bar = None
+        self.t0 = time.perf_counter()
+
+    def seconds(self) -> float:
+        return round(time.perf_counter() - self.t0, 3)
+
+    def emit(self, event: str, **fields) -> None:
+        if self.mode == "jsonl":
+            obj = {"event": event, **fields, "seconds": fields.get("seconds", self.seconds())}
+            sys.stdout.write(json.dumps(obj) + "\n")
+            sys.stdout.flush()
+
+    def start_epoch(self, epoch: int, total: int) -> None:
+        if self.mode == "bar":
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=f"epoch {epoch}", file=sys.stderr, leave=True, dynamic_ncols=True)
+
+    def step(self, **fields) -> None:
+        self.emit("step", **fields)
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(loss=f"{fields['loss']:.3f}", acc=f"{fields['train_accuracy']:.3f}")
+
+    def end_epoch(self, **fields) -> None:
+        if self.bar is not None:
+            val = fields.get("val_accuracy")
+            self.bar.set_postfix(loss=f"{fields['loss']:.3f}", acc=f"{fields['train_accuracy']:.3f}",
+                                 val="-" if val is None else f"{val:.3f}")
+            self.bar.close()
+            self.bar = None
+        self.emit("epoch", **fields)
+
+    def message(self, text: str) -> None:
+        if self.mode == "bar":
+            print(text, file=sys.stderr, flush=True)
+
+
+# -- the training run ------------------------------------------------------------------------------
+def _seed_torch(*parts: int) -> None:
+    torch.manual_seed(int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1, np.uint64)[0] >> 1))
+
+
+def train(config: TrainConfig) -> dict:
+    """Run the training described by ``config``; returns the final state dict (see module doc)."""
+    config.check()
+    if config.threads:
+        torch.set_num_threads(int(config.threads))
+    dist = Dist()
+    progress = Progress(config.progress, dist.main)
+    try:
+        return _train(config, dist, progress)
+    except Exception as exc:
+        progress.emit("error", message=str(exc))
+        raise
+    finally:
+        dist.close()
+
+
+def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
+    out = Path(config.out)
+    state_path, last_path, opt_path = out / "state.json", out / "last.safetensors", out / "optimizer.safetensors"
+    state = None
+    if state_path.exists() and not config.resume:
+        raise TrainError(f"{out}: already holds a training run (state.json); pass --resume to continue it "
+                         "or choose another --out")
+    if config.resume and state_path.exists():
+        try:
+            state = json.loads(state_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise TrainError(f"{state_path}: cannot read ({exc})") from None
+        if state.get("version") != STATE_VERSION:
+            raise TrainError(f"{state_path}: state version {state.get('version')!r}, expected {STATE_VERSION}")
+        stored = state.get("settings", {})
+        diff = [k for k in RESUME_KEYS if stored.get(k) != config.settings()[k]]
+        if diff:
+            raise TrainError(f"{state_path}: --resume with other settings than the run it continues "
+                             f"({', '.join(f'{k}: {stored.get(k)!r} then, {config.settings()[k]!r} now' for k in diff)})")
+
+    train_shapes, val_shapes, test_shapes = select_shapes(config)
+    label_names, categories, colours = label_space(train_shapes + val_shapes + test_shapes)
+    device = dist.device
+
+    def log(i, n, name):
+        progress.emit("prepare", done=i, total=n, shape=name)
+        if progress.mode == "bar" and (i == n or i % 10 == 0):
+            progress.message(f"prepared {i}/{n} shapes (rank {dist.rank})")
+
+    # each rank prepares and keeps only its shard
+    shard = lambda items: items[dist.rank::dist.world]  # noqa: E731
+    train_samples = prepare_samples(shard(train_shapes), config, categories, label_names, device, log)
+    val_samples = prepare_samples(shard(val_shapes), config, categories, label_names, device)
+    test_samples = prepare_samples(shard(test_shapes), config, categories, label_names, device)
+    if not train_samples:
+        raise TrainError(f"{config.dataset}: fewer training shapes ({len(train_shapes)}) than processes ({dist.world})")
+
+    # per-channel standardisation over the training faces of all ranks
+    c = train_samples[0].features.shape[1]
+    sums = torch.zeros(2 * c + 1, dtype=torch.float64)
+    for s in train_samples:
+        f = s.features.double().cpu()
+        sums[:c] += f.sum(0)
+        sums[c:2 * c] += f.square().sum(0)
+        sums[-1] += f.shape[0]
+    dist.all_sum(sums)
+    mean = sums[:c] / sums[-1]
+    std = (sums[c:2 * c] / sums[-1] - mean.square()).clamp(min=0).sqrt()
+
+    torch.manual_seed(config.seed)
+    net = SFCN(c, len(label_names), config.n_neighbours, width=config.width, sort_neighbours=config.sort)
+    net.set_standardisation(mean.numpy(), std.numpy())
+    net.to(device)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, betas=(0.9, 0.999))
+    start_epoch, best, history, global_step = 0, None, [], 0
+    if state is not None:
+        try:
+            loaded = load_model(last_path)
+        except ModelError as exc:
+            raise TrainError(f"cannot resume: {exc}") from None
+        opt_epoch = load_optimizer(opt_path, optimizer)
+        model_epoch = loaded.metadata.get("training", {}).get("epoch")
+        if not (opt_epoch == model_epoch == state["epoch"]):
+            raise TrainError(f"{out}: checkpoint files are of different epochs (state {state['epoch']}, model "
+                             f"{model_epoch}, optimizer {opt_epoch}): the save was interrupted; start again")
+        net.load_state_dict(loaded.net.state_dict())
+        net.sort_neighbours = config.sort
+        start_epoch, best, history, global_step = state["epoch"], state.get("best"), state["history"], state["step"]
+    dist.broadcast_parameters(net)
+    params = list(net.parameters())
+    area_weighted = config.loss == "area"
+    steps_per_epoch = math.ceil(len(train_shapes) / dist.world)
+
+    def metadata(epoch: int, validation: dict) -> dict:
+        from .features import CHANNEL_NAMES
+        from .prepare import PrepSettings
+
+        prep = PrepSettings(work_faces=config.work_faces, levels=config.levels, n_neighbours=config.n_neighbours)
+        return {
+            "label_names": label_names,
+            "label_colours": colours,
+            "categories": categories,
+            "input_channels": list(CHANNEL_NAMES)[:c],
+            "prep_settings": prep.to_dict(),
+            "feature_settings": prep.features.to_dict(),
+            "pyramid_settings": {"levels": config.levels, "n_neighbours": config.n_neighbours, "seed": 0},
+            "work_faces": config.work_faces,
+            "training": {
+                **config.settings(),
+                "epochs": config.epochs,
+                "epoch": epoch,
+                "command": config.command,
+                "world_size": dist.world,
+                "optimizer": {"name": "Adam", "lr": config.lr, "betas": [0.9, 0.999]},
+                "train_shapes": [_rel(s.mesh_path, config.dataset) for s in train_shapes],
+                "val_shapes": [_rel(s.mesh_path, config.dataset) for s in val_shapes],
+                "test_shapes": [_rel(s.mesh_path, config.dataset) for s in test_shapes],
+            },
+            "validation": validation,
+        }
+
+    val_cats = [s.category for s in val_shapes]
+    test_cats = [s.category for s in test_shapes]
+    for epoch in range(start_epoch, config.epochs):
+        t_epoch = time.perf_counter()
+        rng = np.random.default_rng([config.seed, epoch])
+        _seed_torch(config.seed, epoch, dist.rank)
+        # the same draw on every rank, then each takes its part: ranks stay in step with any world size
+        order = [int(i) for i in rng.permutation(len(train_shapes))]
+        pyramid_choice = rng.integers(0, config.pyramid_seeds, size=len(train_shapes))
+        mine = [i for i in order if i % dist.world == dist.rank]
+        while len(mine) < steps_per_epoch:  # a shorter shard repeats its first shapes
+            mine.append(mine[len(mine) % max(len(mine), 1)])
+        net.train()
+        progress.start_epoch(epoch + 1, steps_per_epoch)
+        loss_sum, correct_sum, area_sum = 0.0, 0.0, 0.0
+        for step in range(steps_per_epoch):
+            i = mine[step]
+            sample = train_samples[i // dist.world]
+            optimizer.zero_grad(set_to_none=True)
+            loss, correct, area = step_loss(net, sample, int(pyramid_choice[i]), area_weighted, device)
+            loss.backward()
+            dist.average_gradients(params)
+            optimizer.step()
+            global_step += 1
+            loss_sum += float(loss.detach())
+            correct_sum += correct
+            area_sum += area
+            progress.step(epoch=epoch + 1, step=global_step, loss=float(loss.detach()),
+                          train_accuracy=correct / area if area > 0 else None, val_accuracy=None)
+        totals = dist.all_sum(torch.tensor([loss_sum, correct_sum, area_sum, float(steps_per_epoch)],
+                                           dtype=torch.float64))
+        train_loss = float(totals[0] / totals[3])
+        train_acc = float(totals[1] / totals[2]) if totals[2] > 0 else None
+        val_mean, val_per = _sharded_eval(net, val_samples, len(val_shapes), val_cats, dist, device)
+        test_mean, test_per = _sharded_eval(net, test_samples, len(test_shapes), test_cats, dist, device)
+        seconds = time.perf_counter() - t_epoch
+        record = {"epoch": epoch + 1, "step": global_step, "loss": train_loss, "train_accuracy": train_acc,
+                  "val_accuracy": val_mean, "val_categories": val_per, "test_accuracy": test_mean,
+                  "test_categories": test_per, "epoch_seconds": round(seconds, 3)}
+        history.append(record)
+        improved = val_mean is not None and (best is None or val_mean > best["val_accuracy"])
+        if val_mean is None or improved:
+            best = {"epoch": epoch + 1, "val_accuracy": val_mean, "val_categories": val_per,
+                    "test_accuracy": test_mean, "test_categories": test_per}
+        if dist.main:
+            validation = {"accuracy": val_mean, "categories": val_per, "test_accuracy": test_mean,
+                          "test_categories": test_per, "epoch": epoch + 1,
+                          "metric": "area-weighted face accuracy on the work mesh, mean over categories"}
+            meta = metadata(epoch + 1, validation)
+            save_optimizer(opt_path, optimizer, epoch + 1)
+            save_model(last_path, net, meta)
+            if val_mean is None or improved:
+                save_model(out / "model.safetensors", net, meta, half=config.half)
+            state = {"version": STATE_VERSION, "epoch": epoch + 1, "step": global_step, "best": best,
+                     "history": history, "settings": config.settings(), "epochs": config.epochs}
+            _write_json(state_path, state)
+            atomic_write_bytes(out / "history.jsonl", "".join(json.dumps(r) + "\n" for r in history).encode())
+        dist.barrier()
+        progress.end_epoch(epoch=epoch + 1, step=global_step, loss=train_loss, train_accuracy=train_acc,
+                           val_accuracy=val_mean, test_accuracy=test_mean, epoch_seconds=round(seconds, 3))
+    final = {"model": str(out / "model.safetensors"), "epochs": config.epochs, "best": best,
+             "history": history}
+    progress.emit("done", epoch=config.epochs, step=global_step, loss=history[-1]["loss"] if history else None,
+                  train_accuracy=history[-1]["train_accuracy"] if history else None,
+                  val_accuracy=best["val_accuracy"] if best else None, model=final["model"])
+    return final
+
+
+def _sharded_eval(net, samples, n_total: int, cats: list[str], dist: Dist, device):
+    """Per-shape accuracies of this rank's shard summed over ranks, then per-category means."""
+    if n_total == 0:
+        return None, {}
+    acc = torch.zeros(n_total, dtype=torch.float64)
+    mine = evaluate_samples(net, samples, device)
+    for j, a in enumerate(mine):
+        acc[dist.rank + j * dist.world] = a
+    dist.all_sum(acc)
+    return category_means(cats, acc.tolist())
+
+
+def _rel(path, root) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(Path(root).resolve()))
+    except ValueError:
+        return str(path)
