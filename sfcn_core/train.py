@@ -269,14 +269,24 @@ def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: 
 
 
 # -- one step and one evaluation -----------------------------------------------------------------
+def masked_loss(logits: torch.Tensor, targets: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Weighted cross-entropy over the nodes with a target: logits (h, k), targets (h,) long with -1 for
+    fake and unlabelled nodes (they add nothing, not even to the normaliser), weights (h,)."""
+    if logits.dim() != 2 or targets.shape != logits.shape[:1] or weights.shape != logits.shape[:1]:
+        raise ValueError(f"logits (h, k), targets (h,), weights (h,) expected, got {tuple(logits.shape)}, "
+                         f"{tuple(targets.shape)}, {tuple(weights.shape)}")
+    mask = targets >= 0
+    per_face = torch.nn.functional.cross_entropy(logits[mask], targets[mask], reduction="none")
+    w = weights[mask]
+    return (per_face * w).sum() / w.sum().clamp(min=1e-12)
+
+
 def step_loss(net, sample: Sample, k: int, area_weighted: bool, device):
     """(loss, correct area, labelled area) for one mesh with pyramid k; logits restricted to its category."""
     x, neighbours, real, targets, weights = sample.tensors(k, area_weighted, device)
     logits = net(x, neighbours, real)[0].index_select(1, sample.label_ids)  # (h, k)
+    loss = masked_loss(logits, targets, weights)
     mask = targets >= 0
-    per_face = torch.nn.functional.cross_entropy(logits[mask], targets[mask], reduction="none")
-    w = weights[mask]
-    loss = (per_face * w).sum() / w.sum().clamp(min=1e-12)
     with torch.no_grad():
         area = _area_tensor(sample, k, device)[mask]
         correct = (logits[mask].argmax(1) == targets[mask]).to(area.dtype)
