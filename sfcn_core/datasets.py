@@ -66,8 +66,8 @@ def read_label_names(label_path) -> list[str]:
         return [f"segment_{k}" for k in range(max(n, 0))]
     names: list[str] = []
     lines = [line.strip() for line in text.splitlines() if line.strip()]
-    for name in lines[0::2]:
-        if name not in names:
+    for name in lines:
+        if name[0] not in "0123456789+-" and name not in names:  # the rule of labels._parse_psb
             names.append(name)
     return names
 

@@ -119,19 +119,24 @@ def _numbers(text: str, where: str, what: str) -> np.ndarray:
 
 
 def _parse_psb(text: str, where: str, n_faces: int) -> tuple[np.ndarray, list[str]]:
+    # a line starting with a digit lists faces of the label named last; any other line is a name (a name
+    # with no index line after it is a label with no faces)
     lines = [line.strip() for line in text.splitlines() if line.strip()]  # a few dozen lines: names + index lists
     if not lines:
         raise LabelError(f"{where}: the label file is empty")
-    if len(lines) % 2:
-        raise LabelError(f"{where}: expected alternating name and face-index lines, got {len(lines)} lines (odd)")
     names: list[str] = []
-    index_parts, label_parts = [], []
-    for k in range(0, len(lines), 2):
-        name, indices = lines[k], _numbers(lines[k + 1], where, f"the face indices of '{lines[k]}'")
-        if name not in names:
-            names.append(name)
+    index_parts, label_parts = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for line in lines:
+        if line[0] not in "0123456789+-":
+            if line not in names:
+                names.append(line)
+            current = names.index(line)
+            continue
+        if not names:
+            raise LabelError(f"{where}: face indices come before any label name (expected a name line first)")
+        indices = _numbers(line, where, f"the face indices of '{names[current]}'")
         index_parts.append(indices)
-        label_parts.append(np.full(indices.size, names.index(name), dtype=np.int64))
+        label_parts.append(np.full(indices.size, current, dtype=np.int64))
     faces = np.concatenate(index_parts) - 1  # the file counts faces from 1
     labels = np.concatenate(label_parts)
     if faces.size and (faces.min() < 0 or faces.max() >= n_faces):

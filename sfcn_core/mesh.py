@@ -290,6 +290,13 @@ def from_arrays(vertices, faces, path: str | None = None, source_face=None, n_so
     if source_face is None:
         source_face = np.arange(faces.shape[0], dtype=np.int64)
         n_source_faces = faces.shape[0]
+    else:
+        source_face = np.asarray(source_face)
+        n_source_faces = int(source_face.max()) + 1 if n_source_faces is None else int(n_source_faces)
+        if source_face.shape != (faces.shape[0],) or not np.issubdtype(source_face.dtype, np.integer):
+            raise ValueError(f"source_face must be ({faces.shape[0]},) integers, got {source_face.shape} {source_face.dtype}")
+        if source_face.min() < 0 or source_face.max() >= n_source_faces:
+            raise ValueError(f"source_face values must be in [0, {n_source_faces}), got {source_face.min()}..{source_face.max()}")
     return Mesh(
         vertices=np.ascontiguousarray(vertices),
         faces=np.ascontiguousarray(faces),

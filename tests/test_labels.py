@@ -182,7 +182,8 @@ def test_count_mismatch_names_file_found_and_expected(human, tmp_path):
 
 
 BAD_LABELS = [
-    ("odd_labels.txt", "head\n1 2 3\ntorso\n", "alternating"),
+    ("few_labels.txt", "head\n1 2 3\ntorso\n", "labels 3 faces, but the mesh has 5274 faces"),
+    ("first_labels.txt", "1 2 3\nhead\n", "before any label name"),
     ("empty_labels.txt", "", "empty"),
     ("word_labels.txt", "head\n1 two 3\n", "not a number"),
     ("zero_labels.txt", "head\n0 1 2\n", "count from 1"),

@@ -381,6 +381,12 @@ def test_from_arrays_validates(tmp_path):
         from_arrays(np.zeros((3, 3)), [[0, 1, 3]])
     mesh = from_arrays(np.eye(3), [[0, 1, 2]])
     assert mesh.n_faces == 1 and np.isclose(mesh.face_areas[0], np.sqrt(3) / 2)
+    two = from_arrays(np.eye(4)[:, :3], [[0, 1, 2], [0, 2, 3]], source_face=[0, 0])
+    assert two.n_source_faces == 1 and two.to_source_faces(np.array([5, 6])).tolist() == [5]
+    with pytest.raises(ValueError, match=r"\(2,\)"):
+        from_arrays(np.eye(4)[:, :3], [[0, 1, 2], [0, 2, 3]], source_face=[0])
+    with pytest.raises(ValueError, match="in \\[0, 1\\)"):
+        from_arrays(np.eye(4)[:, :3], [[0, 1, 2], [0, 2, 3]], source_face=[0, 1], n_source_faces=1)
 
 
 # -- fuzzing: any bytes give a mesh or a MeshError -------------------------------------------------
