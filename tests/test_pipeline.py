@@ -1,0 +1,152 @@
+"""segment() end to end with a small real model trained in the session: shapes, carrying back, category
+choice, graph cut, cancellation, model lookup."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from _tiny_model import SAMPLES, TINY_WORK_FACES, tiny_model_path
+
+from sfcn_core import graphcut, labels, models, pipeline
+from sfcn_core.features import N_CHANNELS
+from sfcn_core.mesh import load_mesh
+from sfcn_core.model import SFCN, mesh_logits
+from sfcn_core.pipeline import Cancelled, segment
+from sfcn_core.prepare import PrepSettings, prepare_mesh
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return pipeline.load_models([tiny_model_path()])[0]
+
+
+@pytest.fixture(scope="module")
+def plier():
+    return load_mesh(SAMPLES / "plier_214.off")  # 7,604 faces: simplified to the model's 2,000
+
+
+def _random_model(path, label_names, categories, seed=0):
+    torch.manual_seed(seed)
+    net = SFCN(N_CHANNELS, len(label_names), 8, width=0.0625)
+    meta = {"label_names": label_names, "label_colours": labels.palette(len(label_names)).tolist(),
+            "categories": categories, "prep_settings": PrepSettings(work_faces=1000).to_dict()}
+    models.save_model(path, net, meta)
+    return models.load_model(path)
+
+
+def test_segment_shapes_and_carrying_back(tiny, plier):
+    stages = []
+    seg = segment(plier, tiny, category="Plier", progress=lambda s, f: stages.append((s, f)))
+    f, ids = plier.n_faces, tiny.categories["Plier"]
+    assert seg.category == "Plier" and seg.category_scores == {"Plier": 1.0}
+    assert seg.label_ids == ids and seg.label_names == [tiny.label_names[i] for i in ids]
+    assert seg.probabilities.shape == (f, len(ids)) and seg.probabilities.dtype == np.float32
+    np.testing.assert_allclose(seg.probabilities.sum(axis=1), 1.0, atol=1e-5)
+    np.testing.assert_array_equal(seg.predicted, seg.probabilities.argmax(axis=1))
+    assert seg.refined.shape == (f,) and seg.refined.min() >= 0 and seg.refined.max() < len(ids)
+    np.testing.assert_array_equal(seg.labels, seg.refined)
+    # the work mesh's results reach every triangle through to_work
+    prepared = seg.prepared
+    assert prepared.simplified and prepared.work_mesh.n_faces <= 1.1 * TINY_WORK_FACES
+    assert seg.features.shape == (f, N_CHANNELS)
+    np.testing.assert_array_equal(seg.features, prepared.features[prepared.to_work])
+    # probabilities are the restricted softmax of the network's own logits, carried back
+    logits = mesh_logits(tiny.net, prepared.features, prepared.pyramid)[:, ids].astype(np.float64)
+    expected = np.exp(logits - logits.max(axis=1, keepdims=True))
+    expected /= expected.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(seg.probabilities, expected[prepared.to_work], atol=1e-5)
+    # the graph cut is graphcut.Refiner's answer on the input mesh at the model's smoothness
+    np.testing.assert_array_equal(seg.refined, graphcut.refine(plier, seg.probabilities, seg.smoothness))
+    assert seg.smoothness == graphcut.DEFAULT_SMOOTHNESS
+    assert set(seg.seconds) == {"features", "pyramid", "network", "graphcut", "total"}
+    assert all(v >= 0 for v in seg.seconds.values())
+    assert seg.seconds["total"] >= seg.seconds["network"] + seg.seconds["graphcut"]
+    assert [s for s, _ in stages if _ == 1.0] == ["features", "pyramid", "network", "graphcut"]
+    counts = seg.label_counts()
+    assert list(counts) == seg.label_names and sum(counts.values()) == plier.n_source_faces
+
+
+def test_no_graphcut_and_smoothness(tiny, plier):
+    seg = segment(plier, tiny, category="plier", graphcut=False)  # category names are case-insensitive
+    assert seg.category == "Plier" and seg.refined is None
+    np.testing.assert_array_equal(seg.labels, seg.predicted)
+    assert seg.seconds["graphcut"] == 0.0
+    smooth = segment(plier, tiny, category="Plier", smoothness=50.0)
+    assert smooth.smoothness == 50.0
+    # a strong smoothness leaves fewer label boundaries than the arg-max
+    a, b = plier.face_adjacency.T
+    assert (smooth.refined[a] != smooth.refined[b]).sum() < (seg.predicted[a] != seg.predicted[b]).sum()
+    # the lazy refiner of a run without graph cut gives the same cut
+    np.testing.assert_array_equal(seg.refiner.refine(50.0), smooth.refined)
+
+
+def test_automatic_category_is_the_largest_label_group(tiny):
+    for stem in ("human_9", "plier_214"):
+        mesh = load_mesh(SAMPLES / f"{stem}.off")
+        seg = segment(mesh, tiny, graphcut=False)
+        prepared = seg.prepared
+        logits = mesh_logits(tiny.net, prepared.features, prepared.pyramid).astype(np.float64)
+        p = np.exp(logits - logits.max(axis=1, keepdims=True))
+        p /= p.sum(axis=1, keepdims=True)
+        area = np.zeros(prepared.work_mesh.n_faces)
+        np.add.at(area, prepared.to_work, mesh.face_areas)
+        expected = {c: float((p[:, ids].sum(axis=1) * area).sum() / area.sum()) for c, ids in tiny.categories.items()}
+        assert seg.category_scores == pytest.approx(expected, abs=1e-6)
+        assert sum(seg.category_scores.values()) == pytest.approx(1.0)
+        assert seg.category == max(expected, key=expected.get)
+        assert seg.label_names == [tiny.label_names[i] for i in tiny.categories[seg.category]]
+
+
+def test_several_models_prefer_the_specialist(tmp_path, tiny):
+    joint = _random_model(tmp_path / "joint.safetensors", ["Cup/body", "Cup/handle", "Vase/body"],
+                          {"Cup": [0, 1], "Vase": [2]})
+    cup = _random_model(tmp_path / "cup.safetensors", ["Cup/body", "Cup/handle"], {"Cup": [0, 1]}, seed=1)
+    chosen, category = pipeline.model_for_category([joint, cup], "cup")
+    assert chosen is cup and category == "Cup"
+    assert pipeline.model_for_category([joint, cup], "Vase")[0] is joint
+    with pytest.raises(models.ModelError, match="no category 'Chair'.*Cup, Vase"):
+        pipeline.model_for_category([joint, cup], "Chair")
+    mesh = load_mesh(SAMPLES / "glasses_52.off")
+    seg = segment(mesh, [joint, cup, tiny], graphcut=False)
+    assert set(seg.category_scores) == {"Cup", "Vase", "Human", "Plier"}
+    assert seg.category == max(seg.category_scores, key=seg.category_scores.get)
+    assert seg.probabilities.shape == (mesh.n_faces, len(seg.label_names))
+    with pytest.raises(models.ModelError, match="no category"):
+        segment(mesh, tiny, category="Chair")
+
+
+@pytest.mark.parametrize("stop_after", ["features", "pyramid", "network", "graphcut"])
+def test_cancel_between_stages(tiny, stop_after):
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    reached = []
+    flag = {"stop": False}
+
+    def progress(stage, fraction):
+        reached.append(stage)
+        if stage == stop_after and fraction == 1.0:
+            flag["stop"] = True
+
+    with pytest.raises(Cancelled):
+        segment(mesh, tiny, category="Human", progress=progress, cancel=lambda: flag["stop"])
+    later = pipeline.STAGES[pipeline.STAGES.index(stop_after) + 1:]
+    assert stop_after in reached and not set(later) & set(reached)
+
+
+def test_model_lookup_and_prep_settings(tmp_path, tiny):
+    path = tiny_model_path()
+    again = pipeline.load_models([path])[0]
+    assert again is tiny  # loaded once per process while the file is unchanged
+    settings = pipeline.prep_settings_for(tiny)
+    assert settings.work_faces == TINY_WORK_FACES
+    assert settings == PrepSettings.from_dict(tiny.metadata["prep_settings"])
+    # an unsimplified preparation has the same pipeline path: identity map
+    mesh = load_mesh(SAMPLES / "octopus_125.off")  # 2,682 faces > 2,000: simplified
+    assert prepare_mesh(mesh, settings).simplified
+    assert pipeline.strip_category("Human/head", "Human") == "head"
+    assert pipeline.strip_category("Human/head", "Plier") == "Human/head"
+    assert pipeline.strip_category("head") == "head"
+    if not models.bundled_model_paths():
+        with pytest.raises(models.ModelError, match="no bundled model"):
+            pipeline.load_default_models()
+    with pytest.raises(models.ModelError, match="no such model file"):
+        pipeline.load_models([tmp_path / "missing.safetensors"])
