@@ -11,14 +11,19 @@ and a non-positive weight would break the degree normalisation while the two fac
 Coarsening (3.1.1): at each level nodes are matched in pairs by the normalised weight
 ``e(u,v)/d(u) + e(u,v)/d(v)``, d the weighted degree; unmatched nodes are singletons; the coarse graph sums
 the weights between clusters and drops self loops.
-Deviation from the thesis, for speed: the thesis visits unmarked nodes one by one in a random order (a
-Python loop over 55k nodes takes seconds). Here the matching is built in vectorised rounds of handshakes:
-every unmarked node proposes to its unmarked neighbour of largest normalised weight (ties broken by a
-seeded random order of the edges), mutual proposals are matched, repeat until no unmarked node has an
-unmarked neighbour. This is the locally-dominant matching (the same as visiting edges in decreasing
-normalised weight); it is maximal, like the thesis's, so a singleton only ever remains where all its
-neighbours were taken. `sequential_matching` is the thesis's loop, kept as the reference that tests and
-bench/bench_pyramid.py compare cluster counts against.
+Deviations from the thesis, both documented with figures in BENCHMARKS.md (bench/bench_pyramid.py):
+1. Speed. The thesis visits unmarked nodes one by one in a random order (a Python loop over 55k nodes
+   takes seconds). Here the matching is built in vectorised rounds of handshakes: every unmarked node
+   proposes to its unmarked neighbour of largest normalised weight (ties broken by a seeded random order of
+   the edges), mutual proposals are matched, repeat until no unmarked node has an unmarked neighbour. This
+   is the locally-dominant matching (the same as visiting edges in decreasing normalised weight); it is
+   maximal like the thesis's and gives within a few per cent as many clusters per level
+   (`sequential_matching` is the thesis's loop, kept as the reference). Seeds only decide exact ties.
+2. Fewer fake nodes. A singleton at level l costs 2**l fake leaves, and the plain matching leaves about
+   12% singletons per level: more than half of h was fake on the PSB meshes. `augment_matching` then
+   rematches along augmenting paths through up to AUGMENT_PAIRS matched pairs (u - (v w) - x becomes
+   (u v) (w x)), best gain of normalised weight first. Clusters stay pairs of adjacent nodes, so the tree,
+   the pooling and the thesis's weighting are unchanged; only fewer nodes are left alone.
 
 Balanced tree and permutation (3.1.2): from the coarsest level down, each node owns two slots one level
 finer: its two children, or a singleton child and a fake node; a fake node has two fake children. Reading
@@ -45,7 +50,8 @@ from . import cache
 EPS = float(np.finfo(np.float32).eps)
 DEFAULT_LEVELS = 10
 DEFAULT_N_NEIGHBOURS = 8
-PYRAMID_VERSION = 1  # bump when the output of build_pyramid changes: old cache entries are then ignored
+AUGMENT_PAIRS = 2  # augmenting paths of length 3 and 5; 3 pairs cost 1.6x the coarsening time for little
+PYRAMID_VERSION = 2  # bump when the output of build_pyramid changes: old cache entries are then ignored
 
 
 class PyramidError(ValueError):
@@ -119,15 +125,52 @@ def handshake_matching(graph: scipy.sparse.csr_matrix, rng: np.random.Generator)
     return mate
 
 
-def augment_matching(graph: scipy.sparse.csr_matrix, mate: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Fewer singletons: rematch along augmenting paths of length 3, in vectorised rounds.
+def _expand(indptr, indices, nodes):
+    """All edges out of nodes (k,): (which row of nodes (K,), entry in the csr (K,))."""
+    degree = indptr[nodes + 1] - indptr[nodes]
+    rows = np.repeat(np.arange(nodes.size), degree)
+    offsets = np.arange(rows.size) - np.repeat(np.cumsum(degree) - degree, degree)
+    return rows, indptr[nodes][rows] + offsets
 
-    For singletons u and x and a matched pair (v, w) with u-v and w-x edges, the pair (v, w) becomes the
-    two pairs (u, v) and (w, x): one singleton fewer on each side, clusters still pairs. Candidates are
-    ranked by the change of normalised weight s(u,v) + s(w,x) - s(v,w) (seeded random ties); a candidate
-    is applied when it ranks first at all four of its nodes, so every round applies the best one at least.
-    mate (n,) as `handshake_matching`; returns the improved mate (a new array)."""
+
+def _augmenting_paths(indptr, indices, keys, score, mate, single, pairs):
+    """Augmenting paths u - (v1 w1) - ... - (vk wk) - x with k = pairs matched pairs and u, x singletons.
+
+    keys (nnz,) sorted row * n + column of the csr entries. Returns nodes (P, 2k + 2) in path order and
+    gain (P,), the change of summed normalised weight."""
+    n = indptr.size - 1
+    row = keys // n
+    first = single[row] & ~single[indices]
+    path = np.stack([row[first], indices[first]], axis=1)
+    gain = score[first].copy()
+    for step in range(pairs):
+        w = mate[path[:, -1]]
+        gain -= score[np.searchsorted(keys, path[:, -1] * n + w)]
+        rows, entry = _expand(indptr, indices, w)
+        nxt = indices[entry]
+        last = step == pairs - 1
+        ok = single[nxt] if last else ~single[nxt]
+        ok &= ~(path[rows] == nxt[:, None]).any(axis=1) & (nxt != w[rows])
+        if not last:
+            ok &= ~(path[rows] == mate[nxt][:, None]).any(axis=1)
+        rows, entry, nxt = rows[ok], entry[ok], nxt[ok]
+        path = np.concatenate([path[rows], w[rows, None], nxt[:, None]], axis=1)
+        gain = gain[rows] + score[entry]
+    return path, gain
+
+
+def augment_matching(graph: scipy.sparse.csr_matrix, mate: np.ndarray, rng: np.random.Generator,
+                     max_pairs: int = AUGMENT_PAIRS) -> np.ndarray:
+    """Fewer singletons: rematch along short augmenting paths, in vectorised rounds.
+
+    For singletons u and x joined through matched pairs, e.g. u - (v, w) - x with edges u-v and w-x, the
+    pair (v, w) becomes (u, v) and (w, x): two singletons fewer, clusters still pairs. Paths through up to
+    ``max_pairs`` matched pairs are used (1: length 3, 2: length 5), shortest first. Candidates are ranked
+    by the change of normalised weight (seeded random ties); a candidate is applied when it ranks first at
+    all of its nodes, so each round applies at least the best one. mate (n,) as `handshake_matching`;
+    returns the improved mate (a new array)."""
     graph = graph.tocsr()
+    graph.sort_indices()
     mate = mate.copy()
     n = graph.shape[0]
     if graph.nnz == 0:
@@ -136,34 +179,22 @@ def augment_matching(graph: scipy.sparse.csr_matrix, mate: np.ndarray, rng: np.r
     degree = np.asarray(graph.sum(axis=1)).reshape(-1)
     row = np.repeat(np.arange(n, dtype=np.int64), np.diff(indptr))
     score = graph.data / degree[row] + graph.data / degree[indices]
-    score_csr = scipy.sparse.csr_matrix((score, indices, indptr), shape=(n, n))
-    while True:
+    keys = row * n + indices  # sorted: rows are sorted by column
+    pairs = 1
+    while pairs <= max_pairs:
         single = mate == np.arange(n)
-        first = single[row] & ~single[indices]
-        u, v, s_uv = row[first], indices[first], score[first]
-        if u.size == 0:
-            break
-        w = mate[v]
-        deg_w = indptr[w + 1] - indptr[w]
-        rows = np.repeat(np.arange(u.size), deg_w)
-        offsets = np.arange(rows.size) - np.repeat(np.cumsum(deg_w) - deg_w, deg_w)
-        entry = indptr[w][rows] + offsets
-        x = indices[entry]
-        ok = single[x] & (x != u[rows])
-        rows, entry, x = rows[ok], entry[ok], x[ok]
-        if rows.size == 0:
-            break
-        cu, cv, cw = u[rows], v[rows], w[rows]
-        s_vw = np.asarray(score_csr[cv, cw]).reshape(-1)
-        gain = s_uv[rows] + score[entry] - s_vw
-        rank = np.empty(rows.size, dtype=np.int64)
-        rank[np.lexsort((rng.random(rows.size), gain))] = np.arange(rows.size)
+        path, gain = _augmenting_paths(indptr, indices, keys, score, mate, single, pairs)
+        if path.shape[0] == 0:
+            pairs += 1
+            continue
+        rank = np.empty(gain.size, dtype=np.int64)
+        rank[np.lexsort((rng.random(gain.size), gain))] = np.arange(gain.size)
         best = np.full(n, -1, dtype=np.int64)
-        for nodes in (cu, cv, cw, x):
-            np.maximum.at(best, nodes, rank)
-        win = (best[cu] == rank) & (best[cv] == rank) & (best[cw] == rank) & (best[x] == rank)
-        cu, cv, cw, x = cu[win], cv[win], cw[win], x[win]
-        mate[cu], mate[cv], mate[cw], mate[x] = cv, cu, x, cw
+        np.maximum.at(best, path.reshape(-1), np.repeat(rank, path.shape[1]))
+        win = path[(best[path] == rank[:, None]).all(axis=1)]
+        a, b = win[:, 0::2].reshape(-1), win[:, 1::2].reshape(-1)
+        mate[a], mate[b] = b, a
+        pairs = 1  # shorter paths may have appeared
     return mate
 
 

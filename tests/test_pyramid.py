@@ -156,13 +156,34 @@ def test_matchings_valid_and_close_to_sequential_reference(make):
     assert counts["graclus"][0] < counts["hand"][0]
 
 
+def path_graph(weights):
+    n = len(weights) + 1
+    return P._symmetric_csr(np.arange(n - 1), np.arange(1, n), np.asarray(weights, dtype=float), n)
+
+
 def test_augment_keeps_pairs_and_removes_singletons():
     # a path of 4 nodes matched in the middle: augmenting gives two pairs at the ends
-    g = P._symmetric_csr(np.array([0, 1, 2]), np.array([1, 2, 3]), np.array([1.0, 5.0, 1.0]), 4)
+    g = path_graph([1.0, 5.0, 1.0])
     mate = P.handshake_matching(g, np.random.default_rng(0))
     assert mate.tolist() == [0, 2, 1, 3]
-    better = P.augment_matching(g, mate, np.random.default_rng(0))
-    assert better.tolist() == [1, 0, 3, 2]
+    assert P.augment_matching(g, mate, np.random.default_rng(0)).tolist() == [1, 0, 3, 2]
+    # a path of 6 nodes with the two strong edges matched: only a length-5 path pairs the ends
+    g = path_graph([1.0, 5.0, 1.0, 5.0, 1.0])
+    mate = P.handshake_matching(g, np.random.default_rng(0))
+    assert mate.tolist() == [0, 2, 1, 4, 3, 5]
+    assert P.augment_matching(g, mate, np.random.default_rng(0), max_pairs=1).tolist() == mate.tolist()
+    assert P.augment_matching(g, mate, np.random.default_rng(0), max_pairs=2).tolist() == [1, 0, 3, 2, 5, 4]
+
+
+def test_augmented_matching_on_a_real_mesh_is_valid_and_fills_in(human):
+    g = P.face_graph(human)
+    plain = P.handshake_matching(g, np.random.default_rng(0))
+    better = P.augment_matching(g, plain, np.random.default_rng(0))
+    check_matching(g, better)
+    n_single = lambda mate: int(np.count_nonzero(mate == np.arange(mate.size)))  # noqa: E731
+    assert n_single(better) < 0.6 * n_single(plain)
+    # every node matched before stays matched (augmenting only ever adds nodes to the matching)
+    assert np.all(better[plain != np.arange(plain.size)] != np.flatnonzero(plain != np.arange(plain.size)))
 
 
 def test_contract_sums_weights_and_drops_self_loops():
@@ -179,7 +200,7 @@ def test_human_pyramid_invariants(human, human_pyramid):
     check_invariants(human, human_pyramid)
     assert human_pyramid.levels == 10 and len(human_pyramid.neighbours) == 5
     assert human_pyramid.n_neighbours == P.DEFAULT_N_NEIGHBOURS
-    assert human_pyramid.fake_share < 0.4  # the augmented matching; the plain one leaves about 0.5
+    assert human_pyramid.fake_share < 0.2  # augmented matching: 6 coarsest nodes (the floor); plain: 11
 
 
 def test_pooling_by_four_equals_pooling_through_the_cluster_tree(human, human_pyramid):
