@@ -1,0 +1,197 @@
+"""Model files: round trips through safetensors, and refusal of every kind of bad file with ModelError."""
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save
+
+from sfcn_core.model import SFCN
+from sfcn_core.models import (
+    MODEL_VERSION,
+    ModelError,
+    bundled_model_paths,
+    encode_metadata,
+    load_model,
+    read_header,
+    save_model,
+)
+
+
+def metadata(n_labels=3):
+    return {
+        "label_names": [f"Cup/part{i}" for i in range(n_labels)],
+        "label_colours": [[10 * i, 20, 30] for i in range(n_labels)],
+        "categories": {"Cup": list(range(n_labels))},
+        "training": {"epochs": 1},
+    }
+
+
+@pytest.fixture
+def net():
+    torch.manual_seed(0)
+    net = SFCN(95, 3, 8, width=0.125)
+    net.set_standardisation(np.linspace(0, 1, 95), np.linspace(0.5, 2, 95))
+    return net
+
+
+@pytest.fixture
+def model_path(tmp_path, net):
+    path = tmp_path / "m.safetensors"
+    save_model(path, net, metadata())
+    return path
+
+
+def test_round_trip_keeps_weights_and_metadata(model_path, net):
+    loaded = load_model(model_path)
+    for name, tensor in net.state_dict().items():
+        assert torch.equal(loaded.net.state_dict()[name], tensor), name
+    assert loaded.metadata["label_names"] == ["Cup/part0", "Cup/part1", "Cup/part2"]
+    assert loaded.metadata["architecture"] == net.architecture()
+    assert loaded.metadata["version"] == MODEL_VERSION and loaded.metadata["format"] == "sfcn-model"
+    assert loaded.category_label_ids("Cup") == [0, 1, 2] and not loaded.net.training
+    # an independent reader sees the tensors and the metadata as JSON strings
+    tensors = load_file(str(model_path))
+    assert torch.equal(tensors["out.weight"], net.out.weight.detach())
+    from safetensors import safe_open
+
+    with safe_open(str(model_path), "pt") as f:
+        assert json.loads(f.metadata()["categories"]) == {"Cup": [0, 1, 2]}
+
+
+def test_half_precision_halves_the_file_and_keeps_outputs(tmp_path, net):
+    full, half = tmp_path / "full.safetensors", tmp_path / "half.safetensors"
+    save_model(full, net, metadata())
+    save_model(half, net, metadata(), half=True)
+    assert half.stat().st_size < 0.55 * full.stat().st_size
+    g = torch.Generator().manual_seed(0)
+    neighbours = [torch.randint(-1, 1024 // 4**s, (1024 // 4**s, 8), generator=g) for s in range(5)]
+    real = torch.ones(1024, dtype=torch.bool)
+    x = torch.rand(1, 1024, 95)
+    with torch.no_grad():
+        a = load_model(full).net(x, neighbours, real)
+        b = load_model(half).net(x, neighbours, real)
+    assert (a.argmax(-1) == b.argmax(-1)).float().mean() > 0.99
+    torch.testing.assert_close(a, b, rtol=0.05, atol=2e-3)
+
+
+def test_refuses_missing_and_folder(tmp_path):
+    with pytest.raises(ModelError, match="no such model file"):
+        load_model(tmp_path / "absent.safetensors")
+    with pytest.raises(ModelError, match="is a folder"):
+        load_model(tmp_path)
+
+
+@pytest.mark.parametrize("keep", [0.0, 0.004, 0.5, 0.999])
+def test_refuses_truncated_files(tmp_path, model_path, keep):
+    data = model_path.read_bytes()
+    bad = tmp_path / "cut.safetensors"
+    bad.write_bytes(data[: int(len(data) * keep)])
+    with pytest.raises(ModelError, match=str(bad)):
+        load_model(bad)
+
+
+def test_refuses_garbage_and_pickles(tmp_path, net):
+    garbage = tmp_path / "garbage.safetensors"
+    garbage.write_bytes(np.random.default_rng(0).bytes(5000))
+    with pytest.raises(ModelError, match="not a safetensors model file"):
+        load_model(garbage)
+    text = tmp_path / "text.safetensors"
+    text.write_bytes(struct.pack("<Q", 10) + b"not json!!" + b"x" * 100)
+    with pytest.raises(ModelError, match="header is not JSON"):
+        load_model(text)
+    pickled = tmp_path / "model.pt"
+    torch.save(net.state_dict(), pickled)
+    with pytest.raises(ModelError, match="not a safetensors model file"):
+        load_model(pickled)
+    # a plain safetensors file without SFCN metadata
+    plain = tmp_path / "plain.safetensors"
+    plain.write_bytes(save({"w": torch.zeros(3)}))
+    with pytest.raises(ModelError, match="without SFCN metadata"):
+        load_model(plain)
+
+
+def rewrite(path, tensors, meta):
+    path.write_bytes(save(tensors, metadata=encode_metadata(meta)))
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda m: m.update(format="other"), "not an SFCN model"),
+        (lambda m: m.update(version=MODEL_VERSION + 1), "version"),
+        (lambda m: m.pop("label_names"), "lacks label_names"),
+        (lambda m: m.update(label_names=["a", "b"]), "label_names must be 3"),
+        (lambda m: m.update(label_names=["a", "a", "b"]), "duplicates"),
+        (lambda m: m.update(label_colours=[[0, 0, 0]] * 2), "label_colours"),
+        (lambda m: m.update(label_colours=[[0, 0, 300]] * 3), "label_colours"),
+        (lambda m: m.update(categories={"Cup": [0, 7]}), "categories"),
+        (lambda m: m.update(categories={}), "categories"),
+        (lambda m: m["architecture"].pop("width"), "architecture must give"),
+        (lambda m: m["architecture"].update(n_labels="3"), "n_labels"),
+        (lambda m: m.update(input_mean=[0.0] * 4), "input_mean"),
+    ],
+)
+def test_refuses_wrong_metadata(tmp_path, model_path, change, message):
+    _, meta = read_header(model_path)
+    change(meta)
+    bad = tmp_path / "bad.safetensors"
+    rewrite(bad, load_file(str(model_path)), meta)
+    with pytest.raises(ModelError, match=message):
+        load_model(bad)
+
+
+def test_refuses_tensors_that_do_not_fit_the_architecture(tmp_path, model_path):
+    _, meta = read_header(model_path)
+    tensors = load_file(str(model_path))
+    bad = tmp_path / "bad.safetensors"
+    # metadata of a wider network over the weights of a narrow one
+    wide = dict(meta, architecture=dict(meta["architecture"], width=0.25))
+    rewrite(bad, tensors, wide)
+    with pytest.raises(ModelError, match="has shape"):
+        load_model(bad)
+    missing = dict(tensors)
+    missing.pop("full1.bias")
+    rewrite(bad, missing, meta)
+    with pytest.raises(ModelError, match=r"missing \['full1.bias'\]"):
+        load_model(bad)
+    extra = dict(tensors, sneaky=torch.zeros(2))
+    rewrite(bad, extra, meta)
+    with pytest.raises(ModelError, match="unexpected"):
+        load_model(bad)
+    nan = dict(tensors)
+    nan["out.weight"] = nan["out.weight"].clone()
+    nan["out.weight"][0, 0] = float("nan")
+    rewrite(bad, nan, meta)
+    with pytest.raises(ModelError, match="out.weight has NaN"):
+        load_model(bad)
+    ints = dict(tensors, **{"out.bias": torch.zeros(3, dtype=torch.int32)})
+    rewrite(bad, ints, meta)
+    with pytest.raises(ModelError, match="dtype"):
+        load_model(bad)
+    moved = dict(tensors, input_mean=tensors["input_mean"] + 1)
+    rewrite(bad, moved, meta)
+    with pytest.raises(ModelError, match="disagrees"):
+        load_model(bad)
+
+
+def test_save_is_atomic_and_checks_metadata(tmp_path, net):
+    path = tmp_path / "m.safetensors"
+    save_model(path, net, metadata())
+    before = path.read_bytes()
+    with pytest.raises(ModelError, match="label_colours"):
+        save_model(path, net, dict(metadata(), label_colours=[]))
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.safetensors"]
+
+
+def test_bundled_model_paths_lists_safetensors_files():
+    paths = bundled_model_paths()
+    assert all(p.suffix == ".safetensors" and p.parent.name == "models" for p in paths)
+    assert paths == sorted(paths)
+    for p in paths:
+        loaded = load_model(p)
+        assert loaded.metadata["categories"]
