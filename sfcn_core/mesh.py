@@ -328,21 +328,26 @@ class _Tokens:
 
     def __init__(self, data: bytes, comment: int | None = None):
         chars = np.frombuffer(data, dtype=np.uint8)
-        newline = chars == 10
-        line_of_char = np.cumsum(newline, dtype=np.int64) - newline
         blank = _WHITESPACE[chars]
-        if comment is not None:
+        newline_at = np.flatnonzero(chars == 10)
+        if comment is not None and data.find(bytes([comment])) >= 0:
             # everything from the comment character to the end of its line is blank
+            newline = chars == 10
+            line_of_char = np.cumsum(newline, dtype=np.int64) - newline
             hashes = np.cumsum(chars == comment, dtype=np.int64)
-            line_start = np.flatnonzero(np.r_[True, newline[:-1]]) if chars.size else np.zeros(0, np.int64)
+            line_start = np.r_[0, newline_at + 1][: line_of_char[-1] + 1]
             before_line = hashes[line_start] - (chars[line_start] == comment)
             blank |= (hashes - before_line[line_of_char]) > 0
-        self.chars = np.where(blank, np.uint8(32), chars)
+            chars = np.where(blank, np.uint8(32), chars)
+        self.chars = chars
         solid = ~blank
-        edge = np.diff(np.r_[False, solid, False].astype(np.int8))
-        self.start = np.flatnonzero(edge == 1)
-        self.end = np.flatnonzero(edge == -1)
-        self.line = line_of_char[self.start] if self.start.size else np.zeros(0, np.int64)
+        self.start = np.flatnonzero(solid[1:] & blank[:-1]) + 1
+        self.end = np.flatnonzero(solid[:-1] & blank[1:]) + 1
+        if solid.size and solid[0]:
+            self.start = np.r_[0, self.start]
+        if solid.size and solid[-1]:
+            self.end = np.r_[self.end, solid.size]
+        self.line = np.searchsorted(newline_at, self.start)  # newlines before each token
 
     def __len__(self) -> int:
         return int(self.start.size)
