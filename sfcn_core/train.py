@@ -2,7 +2,7 @@
 
 Data: `datasets.discover` finds the shapes; ``--categories`` keeps some; ``--folds K --fold I`` holds out
 fold I of `datasets.kfold` (stratified by category) as the test part. From the remaining shapes a
-validation subset is taken per category (``val_fraction``, at least one shape where a category has 3 or
+validation subset is taken per category (``val_fraction``, at least one shape where a category has 2 or
 more); it chooses the best checkpoint. The held-out fold, when given, is evaluated each epoch as
 ``test_accuracy`` for the record only: it never chooses anything. With ``val_fraction=0`` there is no
 validation and model.safetensors is the last epoch.
@@ -160,7 +160,7 @@ def select_shapes(config: TrainConfig) -> tuple[list, list, list]:
         chosen = set()
         for group in groups.values():
             n_val = int(round(config.val_fraction * len(group)))
-            if len(group) >= 3:
+            if len(group) >= 2:
                 n_val = max(n_val, 1)
             n_val = min(n_val, len(group) - 1)
             for i in rng.permutation(len(group))[:n_val]:

@@ -1,0 +1,183 @@
+"""Training for real on small PSB meshes: it learns, resumes exactly, reports JSON lines, runs under torchrun."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from sfcn_core import cli
+from sfcn_core.mesh import load_mesh
+from sfcn_core.model import mesh_logits
+from sfcn_core.models import load_model
+from sfcn_core.prepare import PrepSettings, prepare_mesh, work_labels
+from sfcn_core.labels import read_labels
+from sfcn_core.train import TrainConfig, TrainError, label_space, select_shapes, train
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "resources" / "samples"
+# (category, id): small PSB meshes that ship in resources/samples
+TINY = [("Octopus", "125"), ("Glasses", "52"), ("Plier", "214")]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory, psb_root) -> Path:
+    """A PSB-layout folder <Category>/<id>.off + <id>_labels.txt of four small real PSB meshes."""
+    root = tmp_path_factory.mktemp("tiny_psb")
+    for category, shape_id in TINY:
+        (root / category).mkdir()
+        stem = f"{category.lower()}_{shape_id}"
+        shutil.copy(SAMPLES / f"{stem}.off", root / category / f"{shape_id}.off")
+        shutil.copy(SAMPLES / f"{stem}_labels.txt", root / category / f"{shape_id}_labels.txt")
+    for name in ("58.off", "58_labels.txt"):  # a second Glasses, so that category has a validation shape
+        shutil.copy(psb_root / "Glasses" / name, root / "Glasses" / name)
+    return root
+
+
+def config(dataset, out, **kw) -> TrainConfig:
+    base = dict(dataset=str(dataset), out=str(out), epochs=2, width=0.125, work_faces=800, progress="none",
+                val_fraction=0.0, pyramid_seeds=1, threads=1)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def work_accuracy(model, shape) -> float:
+    """Area-weighted accuracy of a loaded model on a shape's work mesh, logits restricted to its category."""
+    mesh = load_mesh(shape.mesh_path)
+    prepared = prepare_mesh(mesh, PrepSettings.from_dict(model.metadata["prep_settings"]))
+    labels = read_labels(shape.label_path, mesh)
+    truth = work_labels(prepared, labels.labels)
+    ids = model.category_label_ids(shape.category)
+    logits = mesh_logits(model.net, prepared.features, prepared.pyramid)[:, ids]
+    names = [model.label_names[i].split("/", 1)[1] for i in ids]
+    predicted = np.array([labels.names.index(names[k]) for k in logits.argmax(1)])
+    area = prepared.work_mesh.face_areas
+    return float(area[predicted == truth].sum() / area.sum())
+
+
+def test_label_space_is_the_union_of_category_labels(tiny_dataset):
+    shapes, _, _ = select_shapes(config(tiny_dataset, "unused"))
+    names, categories, colours = label_space(shapes)
+    assert sorted(categories) == ["Glasses", "Octopus", "Plier"]
+    assert all(n.split("/", 1)[0] in categories for n in names) and len(colours) == len(names)
+    glasses = [names[i] for i in categories["Glasses"]]
+    assert set(glasses) == {f"Glasses/{n}" for n in read_labels(
+        tiny_dataset / "Glasses" / "52_labels.txt", load_mesh(tiny_dataset / "Glasses" / "52.off")).names}
+    # ids are consecutive and disjoint per category
+    assert sorted(i for ids in categories.values() for i in ids) == list(range(len(names)))
+
+
+def test_a_tiny_model_overfits_real_meshes(tiny_dataset, tmp_path):
+    out = tmp_path / "run"
+    result = train(config(tiny_dataset, out, epochs=40, width=0.25, categories=["Octopus", "Glasses"],
+                          pyramid_seeds=1, work_faces=1000))
+    history = result["history"]
+    assert history[-1]["loss"] < 0.25 * history[0]["loss"]
+    model = load_model(out / "model.safetensors")
+    assert set(model.categories) == {"Octopus", "Glasses"}
+    shapes, _, _ = select_shapes(config(tiny_dataset, out, categories=["Octopus", "Glasses"]))
+    accuracies = [work_accuracy(model, s) for s in shapes]
+    assert min(accuracies) > 0.95, accuracies
+    meta = model.metadata
+    assert meta["training"]["epoch"] == 40 and meta["work_faces"] == 1000
+    assert meta["training"]["train_shapes"] == ["Glasses/52.off", "Glasses/58.off", "Octopus/125.off"]
+
+
+def test_resume_continues_exactly_where_it_stopped(tiny_dataset, tmp_path, capsys):
+    whole, split = tmp_path / "whole", tmp_path / "split"
+    settings = dict(val_fraction=0.5, pyramid_seeds=2)
+    train(config(tiny_dataset, whole, epochs=3, **settings))
+    train(config(tiny_dataset, split, epochs=2, **settings))
+    assert json.loads((split / "state.json").read_text())["epoch"] == 2
+    with pytest.raises(TrainError, match="already holds a training run"):
+        train(config(tiny_dataset, split, epochs=3, **settings))
+    with pytest.raises(TrainError, match="width"):
+        train(config(tiny_dataset, split, epochs=3, resume=True, **dict(settings, width=0.25)))
+    capsys.readouterr()
+    train(config(tiny_dataset, split, epochs=3, resume=True, progress="jsonl", **settings))
+    a, b = load_file(str(whole / "last.safetensors")), load_file(str(split / "last.safetensors"))
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+    ha = [json.loads(line) for line in (whole / "history.jsonl").read_text().splitlines()]
+    hb = [json.loads(line) for line in (split / "history.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in hb] == [1, 2, 3]
+    for ra, rb in zip(ha, hb):
+        assert ra["loss"] == rb["loss"] and ra["val_accuracy"] == rb["val_accuracy"]
+    # the resumed run printed only epoch 3, as JSON lines
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    epochs = [r for r in lines if r["event"] == "epoch"]
+    assert [r["epoch"] for r in epochs] == [3]
+    steps = [r for r in lines if r["event"] == "step"]
+    assert len(steps) == 3 and all(r["epoch"] == 3 for r in steps)  # one Glasses is for validation
+    for r in steps + epochs:
+        assert {"event", "epoch", "step", "loss", "train_accuracy", "val_accuracy", "seconds"} <= r.keys()
+        assert np.isfinite(r["loss"]) and r["seconds"] >= 0
+    assert epochs[0]["val_accuracy"] == hb[2]["val_accuracy"] and 0 <= epochs[0]["val_accuracy"] <= 1
+    assert lines[-1]["event"] == "done" and lines[-1]["model"] == str(split / "model.safetensors")
+    # the best checkpoint is the epoch of the best validation accuracy
+    best = max(hb, key=lambda r: r["val_accuracy"])
+    assert load_model(split / "model.safetensors").metadata["training"]["epoch"] == best["epoch"]
+
+
+def test_folds_hold_out_a_test_part(tiny_dataset, tmp_path):
+    train_shapes, val, test = select_shapes(config(tiny_dataset, tmp_path, folds=3, fold=1))
+    assert len(test) in (1, 2) and len(train_shapes) + len(test) + len(val) == 4
+    assert not {str(s.mesh_path) for s in test} & {str(s.mesh_path) for s in train_shapes}
+    tests = [str(s.mesh_path) for i in range(3) for s in select_shapes(config(tiny_dataset, tmp_path, folds=3, fold=i))[2]]
+    assert len(tests) == len(set(tests)) == 4
+
+
+def test_cli_reports_user_errors_in_one_line(tiny_dataset, tmp_path, capsys):
+    assert cli.main(["train", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "nowhere" in err and "no such folder" in err
+    assert cli.main(["train", str(tiny_dataset), "--out", str(tmp_path / "o"), "--categories", "Teapot"]) == 2
+    assert "no category Teapot" in capsys.readouterr().err
+    assert cli.main(["train", str(tiny_dataset), "--out", str(tmp_path / "o"), "--folds", "3", "--fold", "3"]) == 2
+    assert "--fold must be in 0..2" in capsys.readouterr().err
+
+
+def test_two_process_ddp_run_yields_a_loadable_model(tiny_dataset, tmp_path):
+    out = tmp_path / "ddp"
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+           "-m", "sfcn_core.cli", "train", str(tiny_dataset), "--out", str(out), "--epochs", "2",
+           "--width", "0.125", "--work-faces", "800", "--threads", "1", "--progress", "jsonl",
+           "--val-fraction", "0", "--pyramid-seeds", "1"]
+    run = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stderr[-3000:]
+    lines = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
+    # only rank 0 reports: 4 shapes over 2 ranks = 2 steps per epoch
+    steps = [r for r in lines if r["event"] == "step"]
+    assert [r["step"] for r in steps] == [1, 2, 3, 4]
+    assert [r["epoch"] for r in lines if r["event"] == "epoch"] == [1, 2]
+    assert lines[-1]["event"] == "done"
+    model = load_model(out / "model.safetensors")
+    assert model.metadata["training"]["world_size"] == 2
+    assert sorted(model.categories) == ["Glasses", "Octopus", "Plier"]
+    assert sorted(model.metadata["training"]["train_shapes"]) == \
+        ["Glasses/52.off", "Glasses/58.off", "Octopus/125.off", "Plier/214.off"]
+    # the same kind of model as one process gives
+    single = tmp_path / "single"
+    train(config(tiny_dataset, single, epochs=1))
+    one = load_model(single / "model.safetensors")
+    assert one.metadata["architecture"] == model.metadata["architecture"]
+    assert one.label_names == model.label_names
+    assert {k: tuple(v.shape) for k, v in one.net.state_dict().items()} == \
+        {k: tuple(v.shape) for k, v in model.net.state_dict().items()}
