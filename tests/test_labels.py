@@ -124,6 +124,37 @@ def test_quad_mesh_labels_and_ply_keep_the_files_faces(quad_human, human, tmp_pa
     np.testing.assert_array_equal(read_labels(path, quads).labels, read.labels)
 
 
+def quadrangulate(mesh):
+    """Split every triangle into three quads (corner, edge midpoint, centroid, edge midpoint): an all-quad
+    mesh with shared midpoints. Returns vertices, quads (3F, 4), parent triangle of each quad (3F,)."""
+    sides = np.sort(mesh.faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    edges, side_edge = np.unique(sides, axis=0, return_inverse=True)
+    side_edge = side_edge.reshape(-1, 3)  # side k of a face goes from corner k to corner k+1
+    mid = mesh.n_vertices + side_edge
+    centre = mesh.n_vertices + len(edges) + np.arange(mesh.n_faces)
+    vertices = np.r_[mesh.vertices, mesh.vertices[edges].mean(axis=1), mesh.face_centroids]
+    quads = np.concatenate([np.stack([mesh.faces[:, k], mid[:, k], centre, mid[:, (k + 2) % 3]], axis=1)
+                            for k in range(3)])
+    return vertices, quads, np.tile(np.arange(mesh.n_faces), 3)
+
+
+def test_all_quad_ply_reads_back_in_trimesh_and_pyvista(human, tmp_path):
+    mesh, lab = human
+    vertices, quads, parent = quadrangulate(mesh)
+    quad_mesh = load_mesh(write_off(tmp_path / "allquads.off", vertices, quads.tolist()))
+    assert quad_mesh.n_source_faces == len(quads) and quad_mesh.n_faces == 2 * len(quads)
+    assert np.isclose(quad_mesh.total_area, mesh.total_area, rtol=1e-9)
+    per_quad = lab.labels[parent]
+    path = tmp_path / "allquads.ply"
+    write_labelled_ply(path, quad_mesh, quad_mesh.from_source_faces(per_quad), lab.names)
+    raw = trimesh.load(str(path), process=False).metadata["_ply_raw"]["face"]["data"]
+    np.testing.assert_array_equal(raw["label"], per_quad)
+    np.testing.assert_array_equal(raw["vertex_indices"]["f1"], quads)
+    grid = pyvista.read(str(path))
+    np.testing.assert_array_equal(grid.regular_faces, quads)
+    np.testing.assert_array_equal(np.asarray(grid.cell_data["RGB"]), palette(len(lab.names))[per_quad])
+
+
 def test_unlabelled_faces_are_grey_and_minus_one(human, tmp_path):
     mesh, lab = human
     partial = lab.labels.copy()
