@@ -135,6 +135,18 @@ def test_samples_match_trimesh_reader(name):
     assert mesh.face_adjacency.shape == (mesh.n_faces * 3 // 2, 2)
 
 
+@pytest.mark.parametrize("name", ["airplane.ply", "ant.ply", "nut.ply", "sphere.ply"])
+def test_ply_files_from_elsewhere_match_vtk(name):
+    import pyvista
+    from pyvista import examples
+
+    path = Path(examples.__file__).parent / name  # real PLYs that ship inside the pyvista wheel
+    mesh = load_mesh(path)
+    reference = pyvista.read(str(path))
+    np.testing.assert_allclose(mesh.vertices, reference.points, rtol=1e-6)
+    np.testing.assert_array_equal(mesh.faces, reference.regular_faces)
+
+
 def test_trailing_meshlab_text_is_ignored(tmp_path, octopus):
     script = "\n<!DOCTYPE FilterScript>\n<FilterScript>\n <filter name=\"Remove Duplicate Faces\"/>\n</FilterScript>\n"
     path = write_off(tmp_path / "tail.off", octopus.vertices, octopus.faces.tolist(), trailing=script)
