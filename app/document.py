@@ -98,16 +98,26 @@ def compare(predicted: np.ndarray, truth: np.ndarray, areas: np.ndarray, n_label
     )
 
 
-def match_label_ids(truth: np.ndarray, truth_names, model_names) -> np.ndarray:
-    """Ground-truth ids (F,) re-expressed in the model's label ids, matched by name (case-insensitive).
+def match_label_ids(truth: np.ndarray, truth_names, model_names, category: str | None = None) -> np.ndarray:
+    """Ground-truth ids (F,) re-expressed in the segmentation's label ids, matched by name as `sfcn eval`
+    matches them (`sfcn_core.evaluate.truth_columns`: "head" is "Human/head" of a Human shape).
 
     Ground-truth labels the model does not know become ``len(model_names)`` (never equal to a prediction,
-    so they count as wrong). Where no name matches at all (a `.seg` file's "segment_<k>"), ids are kept."""
-    model_index = {n.lower(): i for i, n in enumerate(model_names)}
-    if not any(n.lower() in model_index for n in truth_names):
+    so they count as wrong, as in `sfcn eval`). Where no name matches at all (a `.seg` file's
+    "segment_<k>"), the file's ids are kept."""
+    from sfcn_core.evaluate import truth_columns
+
+    columns = truth_columns(list(model_names), list(truth_names), category or "")
+    if truth_names and not (columns >= 0).any():
         return truth.copy()
-    lookup = np.array([model_index.get(n.lower(), len(model_names)) for n in truth_names] + [-1], dtype=np.int64)
+    columns = np.where(columns >= 0, columns, len(model_names))
+    lookup = np.append(columns, -1).astype(np.int64)
     return lookup[np.where(truth >= 0, truth, len(truth_names))]
+
+
+def display_name(name: str) -> str:
+    """"Human/head" -> "head": a joint model's names carry their category."""
+    return name.split("/", 1)[1] if "/" in name else name
 
 
 @dataclass
@@ -141,6 +151,7 @@ class Document(QtCore.QObject):
         self.predicted: np.ndarray | None = None  # (F,)
         self.refined: np.ndarray | None = None  # (F,)
         self.smoothness: float | None = None
+        self.category: str | None = None
         self.ground_truth: GroundTruth | None = None
         self.comparison: dict[str, Comparison] = {}
 
@@ -157,6 +168,7 @@ class Document(QtCore.QObject):
         self.label_names = []
         self.predicted = None
         self.refined = None
+        self.category = None
         self.ground_truth = None
         self.comparison = {}
         self.meshChanged.emit()
@@ -235,6 +247,8 @@ class Document(QtCore.QObject):
         self.segmentation = seg
         self.probabilities = probs
         self.label_names = list(seg.label_names)
+        self.category = getattr(seg, "category", None)
+        self.smoothness = getattr(seg, "smoothness", None) if seg.refined is not None else None
         self.predicted = self._check_per_face(seg.predicted, PREDICTED).astype(np.int64)
         if getattr(seg, "features", None) is not None:
             self.set_features(np.asarray(seg.features))
@@ -305,7 +319,7 @@ class Document(QtCore.QObject):
             return None
         if not self.label_names:
             return self.ground_truth.labels
-        return match_label_ids(self.ground_truth.labels, self.ground_truth.names, self.label_names)
+        return match_label_ids(self.ground_truth.labels, self.ground_truth.names, self.label_names, self.category)
 
     def _update_comparison(self, emit: bool = True) -> None:
         self.comparison = {}

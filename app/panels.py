@@ -215,7 +215,9 @@ class ModelPanel(QtWidgets.QGroupBox):
         self.slider.setToolTip("Graph-cut smoothness (log scale): moving it re-runs only the cut")
         self.smoothness_label = QtWidgets.QLabel()
         self.smoothness_label.setMinimumWidth(48)
-        self.default_smoothness = 1.0
+        from sfcn_core.graphcut import DEFAULT_SMOOTHNESS
+
+        self.default_smoothness = float(DEFAULT_SMOOTHNESS)
         form.addWidget(QtWidgets.QLabel("Model"), 0, 0)
         form.addWidget(self.model_combo, 0, 1)
         form.addWidget(self.load_model_button, 0, 2)
@@ -341,7 +343,8 @@ class PickPanel(QtWidgets.QGroupBox):
             q = document.quantities.get(name)
             if q is not None:
                 v = int(q.values[face])
-                text = q.label_names[v] if 0 <= v < len(q.label_names) else ("unlabelled" if v < 0 else str(v))
+                text = doc.display_name(q.label_names[v]) if 0 <= v < len(q.label_names) else (
+                    "unlabelled" if v < 0 else str(v))
                 lines.append(f"{name}: <b>{text}</b>")
                 if not self.label_text:
                     self.label_text = text
@@ -350,7 +353,8 @@ class PickPanel(QtWidgets.QGroupBox):
             from .viewport import label_colours
 
             names = document.label_names
-            self.bars.set_values(names, document.probabilities[face], label_colours(len(names)))
+            self.bars.set_values([doc.display_name(n) for n in names], document.probabilities[face],
+                                 label_colours(len(names)))
         else:
             self.bars.set_values([], [], np.zeros((0, 3)))
         if document.features is not None:
@@ -411,7 +415,7 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
         names = document.label_names
         self.table.setRowCount(len(names))
         for i, name in enumerate(names):
-            cells = [name] + [("-" if not np.isfinite(v) else f"{100 * v:.1f}%")
+            cells = [doc.display_name(name)] + [("-" if not np.isfinite(v) else f"{100 * v:.1f}%")
                               for v in (comp.precision[i], comp.recall[i], comp.truth_area[i])]
             for j, text in enumerate(cells):
                 item = QtWidgets.QTableWidgetItem(text)

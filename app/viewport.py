@@ -14,10 +14,11 @@ from pyvistaqt import QtInteractor
 from vtkmodules.vtkRenderingAnnotation import vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import vtkCellPicker
 
-from .document import CATEGORICAL, Quantity
+from sfcn_core.labels import UNLABELLED_COLOUR  # the files' grey for -1
+
+from .document import CATEGORICAL, Quantity, display_name
 
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
-UNLABELLED_COLOUR = np.array([150, 150, 150], dtype=np.uint8)
 BACKGROUND = ("#3a3f4b", "#1c1e24")
 CLICK_TOLERANCE_PX = 4
 
@@ -136,7 +137,7 @@ class Viewport(QtWidgets.QWidget):
             self._scalar_bar.VisibilityOff()
             colours = quantity_colours(q)
             present = np.unique(q.values[q.values >= 0])
-            entries = [[q.label_names[i] if i < len(q.label_names) else f"label {i}", colours[i] / 255.0]
+            entries = [[display_name(q.label_names[i]) if i < len(q.label_names) else f"label {i}", colours[i] / 255.0]
                        for i in present]
             if entries:
                 self._legend = self.plotter.add_legend(entries, bcolor=(0.12, 0.13, 0.16), border=False,

@@ -49,27 +49,24 @@ def _load_mesh_job(path, progress, cancel):
     return mesh
 
 
+BUNDLED = "<bundled>"  # the picker's entry for all bundled models (the pipeline picks the category)
+
+
 def _load_model_job(path, progress, cancel):
-    from sfcn_core.models import load_model
+    """A list of `LoadedModel`s: every bundled model for BUNDLED, else the one file."""
+    from sfcn_core.pipeline import load_models
 
     progress("model", 0.0)
-    return load_model(path)
+    return load_models(None if path == BUNDLED else [path])
 
 
-def _have_pipeline() -> bool:
-    try:
-        from sfcn_core import pipeline  # noqa: F401
-    except ImportError:
-        return False
-    return hasattr(pipeline, "segment")
-
-
-def _segment_job(mesh, model, category, graphcut, smoothness, progress, cancel):
-    """The pipeline's one `segment`; before a model exists, features only (the AGD field is shown)."""
-    if model is not None and _have_pipeline():
+def _segment_job(mesh, models, category, graphcut, smoothness, progress, cancel):
+    """The pipeline's one `segment` (as `sfcn segment` calls it). With no model at all (none bundled, none
+    loaded), only the features stage runs, so the feature fields can still be explored."""
+    if models:
         from sfcn_core.pipeline import segment
 
-        return segment(mesh, model, category=category, graphcut=graphcut, smoothness=smoothness,
+        return segment(mesh, models, category=category, graphcut=graphcut, smoothness=smoothness,
                        progress=progress, cancel=cancel)
     from sfcn_core.features import mesh_features
 
@@ -123,6 +120,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.refiner = None
         self._refine_pending = False
         self._show_refined_next = False
+        self._slider_moved = False
         self._pending_labels_path: str | None = None
         self.stage_seconds: dict[str, float] = {}
 
@@ -246,7 +244,7 @@ class MainWindow(QtWidgets.QMainWindow):
         mp.load_model_button.clicked.connect(lambda: self.model_dialog())
         mp.model_combo.currentIndexChanged.connect(self._on_model_chosen)
         mp.graphcut_check.toggled.connect(self._on_graphcut_toggled)
-        mp.slider.valueChanged.connect(lambda _v: self._refine_timer.start())
+        mp.slider.valueChanged.connect(self._on_slider)
         dp = self.display_panel
         dp.quantity_combo.currentIndexChanged.connect(self._on_quantity_chosen)
         dp.edges_check.toggled.connect(self._on_edges)
@@ -426,12 +424,11 @@ class MainWindow(QtWidgets.QMainWindow):
         combo = self.model_panel.model_combo
         combo.blockSignals(True)
         combo.clear()
-        try:
-            from sfcn_core.models import bundled_model_paths
+        from sfcn_core.models import bundled_model_paths
 
-            paths = list(bundled_model_paths())
-        except ImportError:
-            paths = []
+        paths = list(bundled_model_paths())
+        if len(paths) > 1:
+            combo.addItem("bundled models (automatic)", BUNDLED)
         for path in paths:
             combo.addItem(Path(path).stem, str(path))
         for path in self.settings.value("userModels", []) or []:
@@ -448,7 +445,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.add_model(path)
 
     def add_model(self, path, remember: bool = True) -> None:
-        """Add a model file to the picker and choose it (its loading errors show when it loads)."""
+        """Add a model file to the picker and choose it (a file that cannot be used shows why)."""
         path = str(Path(path).resolve())
         combo = self.model_panel.model_combo
         if combo.count() == 1 and combo.itemData(0) is None:
@@ -460,7 +457,10 @@ class MainWindow(QtWidgets.QMainWindow):
         if remember:
             models = [str(p) for p in (self.settings.value("userModels", []) or []) if str(p) != path]
             self.settings.setValue("userModels", ([path] + models)[:MAX_RECENT])
+        self.models.pop(path, None)  # a retrained file is read again
+        combo.blockSignals(True)
         combo.setCurrentIndex(index)
+        combo.blockSignals(False)
         self._on_model_chosen(index)
 
     def current_model_path(self) -> str | None:
@@ -468,8 +468,9 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _on_model_chosen(self, _index) -> None:
         path = self.current_model_path()
-        self.model_panel.category_combo.clear()
-        self.model_panel.category_combo.addItem(AUTOMATIC, None)
+        combo = self.model_panel.category_combo
+        combo.clear()
+        combo.addItem(AUTOMATIC, None)
         if path is None:
             return
         if path in self.models:
@@ -479,20 +480,33 @@ class MainWindow(QtWidgets.QMainWindow):
         if job is None:  # another model is loading: look again when it is done
             self.jobs["model"].done.connect(lambda: self._on_model_chosen(None))
             return
-        job.succeeded.connect(lambda model, p=path: self._show_model(p, model))
-        job.failed.connect(lambda message: self.show_error("Cannot load the model", message))
+        job.succeeded.connect(lambda models, p=path: self._show_model(p, models))
+        job.failed.connect(lambda message, p=path: self._model_failed(p, message))
 
-    def _show_model(self, path, model) -> None:
-        self.models[path] = model
+    def _model_failed(self, path, message) -> None:
+        self.show_error("Cannot load the model", message)
+        combo = self.model_panel.model_combo
+        index = combo.findData(path)
+        if index >= 0 and path != BUNDLED:
+            combo.removeItem(index)
+            models = [str(p) for p in (self.settings.value("userModels", []) or []) if str(p) != path]
+            self.settings.setValue("userModels", models)
+
+    def _show_model(self, path, models) -> None:
+        self.models[path] = models
         if path != self.current_model_path():
             return
-        categories = list((getattr(model, "metadata", {}) or {}).get("categories", {}) or {})
+        categories = sorted({c for m in models for c in m.categories})
         combo = self.model_panel.category_combo
         combo.clear()
-        if len(categories) != 1:
-            combo.addItem(AUTOMATIC, None)
+        combo.addItem(AUTOMATIC, None)
         for c in categories:
             combo.addItem(c, c)
+        self._update_enabled()
+
+    def set_category(self, category: str | None) -> None:
+        combo = self.model_panel.category_combo
+        combo.setCurrentIndex(max(combo.findData(category), 0) if category else 0)
 
     # -- Segment ---------------------------------------------------------------------------
     def segment(self) -> Job | None:
@@ -500,8 +514,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.document.mesh is None or self.busy("segment"):
             return None
         path = self.current_model_path()
-        model = self.models.get(path) if path else None
-        if path and model is None:
+        models = self.models.get(path) if path else None
+        if path and models is None:
             if self.busy("model"):
                 self.statusBar().showMessage("the model is still loading; try again in a moment", 4000)
             else:
@@ -509,11 +523,12 @@ class MainWindow(QtWidgets.QMainWindow):
             return None
         category = self.model_panel.category_combo.currentData()
         graphcut = self.model_panel.graphcut_check.isChecked()
-        smoothness = self.model_panel.smoothness() if graphcut else None
+        # the model's own smoothness until the slider is moved
+        smoothness = self.model_panel.smoothness() if graphcut and self._slider_moved else None
         mesh = self.document.mesh
         self.model_panel.set_running(True)
         self._segment_started = time.perf_counter()
-        job = self._start("segment", _segment_job, mesh, model, category, graphcut, smoothness,
+        job = self._start("segment", _segment_job, mesh, models, category, graphcut, smoothness,
                           on_success=lambda result, m=mesh: self._on_segmented(m, result),
                           on_progress=self.model_panel.show_progress, quiet=True)
         if job is None:
@@ -539,13 +554,21 @@ class MainWindow(QtWidgets.QMainWindow):
             self.document.set_current(doc.AGD)
             seconds = result["seconds"]
         else:
-            self.refiner = getattr(result, "refiner", None)
+            self.refiner = result.refiner
+            self.model_panel.slider.blockSignals(True)
+            self.model_panel.set_smoothness(result.smoothness)
+            self.model_panel.slider.blockSignals(False)
+            self.model_panel._show_smoothness()
             self.document.set_segmentation(result)
-            self.document.smoothness = self.model_panel.smoothness() if result.refined is not None else None
             self.document.set_current(doc.REFINED if result.refined is not None else doc.PREDICTED)
             seconds = dict(result.seconds)
-            if getattr(result, "category", None):
-                self.statusBar().showMessage(f"segmented as {result.category}", 8000)
+            note = f"segmented as {result.category}"
+            if len(result.category_scores) > 1:
+                note += " (automatic: " + ", ".join(
+                    f"{c} {v:.2f}" for c, v in sorted(result.category_scores.items(), key=lambda cv: -cv[1])[:3]) + ")"
+            if result.warning:
+                note += f"; {result.warning}"
+            self.statusBar().showMessage(note, 15000)
         self.stage_seconds = {k: float(v) for k, v in seconds.items()}
         self.times_status.setText("  ".join(f"{k} {v:.2f}s" for k, v in self.stage_seconds.items()))
         self._refresh_compare()
@@ -577,6 +600,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self.document.set_refined(None)
             if not self.document.current:
                 self.document.set_current(doc.PREDICTED)
+
+    def _on_slider(self, _value) -> None:
+        self._slider_moved = True
+        self._refine_timer.start()
 
     def _run_refine(self) -> None:
         if self.refiner is None or not self.model_panel.graphcut_check.isChecked():

@@ -1,0 +1,196 @@
+"""Segment in the real window against `sfcn segment` and `sfcn eval`, the smoothness slider against
+`graphcut.Refiner`, cancelling a run, and a second click while running. A tiny model is trained for real
+(`sfcn train`, a few seconds) so these tests need no bundled model."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("XDG_CACHE_HOME", tempfile.mkdtemp(prefix="sfcn_test_xdg_"))
+
+from PySide6 import QtCore, QtWidgets  # noqa: E402
+
+from app import document as doc  # noqa: E402
+from app.window import MainWindow  # noqa: E402
+from sfcn_core.labels import read_labels  # noqa: E402
+from sfcn_core.mesh import from_arrays, load_mesh  # noqa: E402
+
+pytestmark = pytest.mark.gui
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "resources" / "samples"
+WAIT_MS = 180_000
+
+
+def sfcn(*args, check=True) -> subprocess.CompletedProcess:
+    result = subprocess.run([sys.executable, "-m", "sfcn_core.cli", *map(str, args)], cwd=ROOT,
+                            capture_output=True, text=True, timeout=600)
+    if check and result.returncode != 0:
+        raise AssertionError(f"sfcn {' '.join(map(str, args))} failed:\n{result.stderr}")
+    return result
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory, psb_root) -> Path:
+    out = tmp_path_factory.mktemp("tiny_model")
+    sfcn("train", psb_root, "--categories", "Human", "--max-shapes", 3, "--out", out, "--epochs", 30,
+         "--width", 0.125, "--work-faces", 1000, "--threads", 1, "--progress", "none")
+    return out / "model.safetensors"
+
+
+@pytest.fixture
+def window(qtbot, tmp_path, tiny_model):
+    settings = QtCore.QSettings(str(tmp_path / "settings.ini"), QtCore.QSettings.IniFormat)
+    w = MainWindow(settings=settings)
+    w.resize(790, 580)
+    qtbot.addWidget(w)
+    w.show()
+    qtbot.waitExposed(w)
+    w.add_model(tiny_model)
+    qtbot.waitUntil(lambda: not w.busy("model"), timeout=WAIT_MS)
+    assert str(tiny_model.resolve()) in w.models, w.last_error
+    return w
+
+
+def wait_idle(qtbot, w):
+    qtbot.waitUntil(lambda: not w.busy() and w.refine_settled(), timeout=WAIT_MS)
+    QtWidgets.QApplication.processEvents()
+
+
+@pytest.fixture
+def segmented(qtbot, window, sample_mesh_path):
+    window.open_mesh(sample_mesh_path)
+    wait_idle(qtbot, window)
+    qtbot.mouseClick(window.model_panel.segment_button, QtCore.Qt.LeftButton)
+    first = window.jobs.get("segment")
+    assert first is not None and first.is_running()
+    assert window.segment() is None  # a second click while running starts nothing
+    qtbot.mouseClick(window.model_panel.segment_button, QtCore.Qt.LeftButton)
+    assert window.jobs["segment"] is first
+    wait_idle(qtbot, window)
+    assert first.outcome == "succeeded", window.last_error
+    return window
+
+
+def test_segment_matches_the_command_line(segmented, tiny_model, sample_mesh_path, tmp_path):
+    w = segmented
+    out = tmp_path / "cli.ply"
+    report = json.loads(sfcn("segment", sample_mesh_path, "--model", tiny_model, "-o", out, "--json").stdout)
+    from sfcn_core.labels import read_labels as read
+
+    mesh = w.document.mesh
+    cli_labels = read(out, mesh)
+    assert w.document.label_names == report["label_names"] == cli_labels.names
+    assert w.document.category == report["category"]
+    np.testing.assert_array_equal(w.document.refined, cli_labels.labels)
+    assert w.document.current == doc.REFINED
+    np.testing.assert_array_equal(w.viewport.quantity.values, cli_labels.labels)
+    counts = np.bincount(mesh.to_source_faces(w.document.refined), minlength=len(report["label_names"]))
+    assert dict(zip(report["label_names"], counts.tolist())) == report["labels"]
+    for stage in ("features", "pyramid", "network", "graphcut"):
+        assert stage in w.times_status.text()
+    assert w.model_panel.progress.format() == "done"
+    # every quantity the segmentation adds is there and each is a valid per-face array
+    for name in (doc.PREDICTED, doc.REFINED, doc.CONFIDENCE, doc.ENTROPY, doc.ERRORS_PREDICTED, doc.ERRORS_REFINED,
+                 doc.GROUND_TRUTH, doc.AGD, "shape_context[0]", "spin_image[0]"):
+        w.document.set_current(name)
+        assert w.viewport.quantity.name == name
+        assert w.viewport.quantity.values.shape == (mesh.n_faces,)
+    np.testing.assert_allclose(w.document.quantities[doc.CONFIDENCE].values, w.document.probabilities.max(axis=1))
+
+
+def test_ground_truth_accuracy_equals_sfcn_eval(segmented, tiny_model, sample_mesh_path, tmp_path):
+    w = segmented
+    dataset = tmp_path / "dataset" / "Human"
+    dataset.mkdir(parents=True)
+    (dataset / "9.off").symlink_to(sample_mesh_path)
+    (dataset / "9_labels.txt").symlink_to(SAMPLES / "human_9_labels.txt")
+    sfcn("eval", dataset.parent, "--model", tiny_model, "--json", tmp_path / "eval.json")
+    row = json.loads((tmp_path / "eval.json").read_text())["shapes"][0]
+    shown = w.truth_panel.accuracies
+    assert shown[doc.PREDICTED] == pytest.approx(row["accuracy"], abs=1e-9)
+    assert shown[doc.REFINED] == pytest.approx(row["accuracy_graphcut"], abs=1e-9)
+    assert f"{100 * row['accuracy']:.2f}%" in w.truth_panel.accuracy_label.text()
+
+    # and an independent computation, names matched by hand, for accuracy and one label's precision/recall
+    mesh = w.document.mesh
+    truth = read_labels(SAMPLES / "human_9_labels.txt", mesh)
+    model_names = [n.split("/", 1)[-1] for n in w.document.label_names]
+    to_model = np.array([model_names.index(n) if n in model_names else -2 for n in truth.names])
+    truth_ids = to_model[truth.labels]
+    area = mesh.face_areas
+    refined = w.document.refined
+    assert shown[doc.REFINED] == pytest.approx(area[refined == truth_ids].sum() / area.sum(), abs=1e-9)
+    both = (refined == truth_ids) & (truth_ids >= 0)
+    k = int(np.bincount(truth_ids[both], weights=area[both]).argmax())  # a label both predicted and true
+    hit = area[(refined == k) & (truth_ids == k)].sum()
+    precision, recall = hit / area[refined == k].sum(), hit / area[truth_ids == k].sum()
+    table = w.truth_panel.table
+    assert table.item(k, 0).text() == model_names[k]
+    assert table.item(k, 1).text() == f"{100 * precision:.1f}%"
+    assert table.item(k, 2).text() == f"{100 * recall:.1f}%"
+    # the errors quantity marks exactly the wrongly labelled faces
+    np.testing.assert_array_equal(w.document.quantities[doc.ERRORS_REFINED].values, (refined != truth_ids).astype(int))
+    # side by side: ground truth on the left, the refined labels on the right
+    w.set_side_by_side(True)
+    assert w.compare_viewport.quantity.name == doc.GROUND_TRUTH
+    assert w.viewport.quantity.name == doc.REFINED
+
+
+def test_smoothness_slider_reruns_only_the_cut(qtbot, segmented):
+    from sfcn_core.graphcut import Refiner
+
+    w = segmented
+    mesh, probs = w.document.mesh, w.document.probabilities
+    features_before = w.document.features
+    slider = w.model_panel.slider
+    refined = {}
+    for end in (0, slider.maximum()):
+        for value in (end + 5 if end == 0 else end - 5, end):  # two quick moves: one debounced cut at the end
+            slider.setValue(value)
+        wait_idle(qtbot, w)
+        expected = Refiner(mesh, probs).refine(w.model_panel.smoothness())
+        np.testing.assert_array_equal(w.document.refined, expected)
+        assert w.document.smoothness == pytest.approx(w.model_panel.smoothness())
+        assert w.viewport.quantity.name == doc.REFINED
+        np.testing.assert_array_equal(w.viewport.quantity.values, expected)
+        refined[end] = expected
+    assert (refined[0] != refined[slider.maximum()]).any()  # a much smoother cut changes labels
+    assert w.document.features is features_before  # nothing but the cut was recomputed
+    # graph cut off: the refined labels go, the prediction stays shown
+    w.model_panel.graphcut_check.setChecked(False)
+    assert doc.REFINED not in w.document.quantities and w.document.current == doc.PREDICTED
+    w.model_panel.graphcut_check.setChecked(True)
+    wait_idle(qtbot, w)
+    assert w.document.current == doc.REFINED
+
+
+def test_cancel_a_run(qtbot, window, tmp_path):
+    w = window
+    mesh = load_mesh(SAMPLES / "airplane_74.off")
+    moved = from_arrays(mesh.vertices * 1.001 + 0.01, mesh.faces)  # new geometry: nothing cached
+    path = tmp_path / "airplane_moved.off"
+    from sfcn_core.atomic import atomic_write_bytes
+
+    lines = ["OFF", f"{moved.n_vertices} {moved.n_faces} 0"]
+    lines += [" ".join(f"{c:.9g}" for c in v) for v in moved.vertices]
+    lines += ["3 " + " ".join(map(str, f)) for f in moved.faces]
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    w.open_mesh(path)
+    wait_idle(qtbot, w)
+    job = w.segment()
+    assert job is not None and w.model_panel.cancel_button.isEnabled()
+    qtbot.mouseClick(w.model_panel.cancel_button, QtCore.Qt.LeftButton)
+    wait_idle(qtbot, w)
+    assert job.outcome == "cancelled"
+    assert w.document.predicted is None and doc.PREDICTED not in w.document.quantities
+    assert w.model_panel.progress.format() == "cancelled"
+    assert w.model_panel.segment_button.isEnabled() and not w.model_panel.cancel_button.isEnabled()
+    assert not w.last_error
