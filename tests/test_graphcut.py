@@ -1,0 +1,341 @@
+"""Graph-cut refinement: exactness on tiny graphs (brute force), local optimality, energy history, repair of a
+noisy labelling of a real mesh, resolution independence, odd inputs."""
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse.csgraph
+
+from sfcn_core import graphcut
+from sfcn_core.mesh import from_arrays, load_mesh
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+SOLVERS = {"swap": graphcut.alpha_beta_swap, "expansion": graphcut.alpha_expansion}
+
+
+# -- helpers -----------------------------------------------------------------------------------
+def read_psb_labels(path: Path, n_faces: int) -> np.ndarray:
+    lines = [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    labels = np.full(n_faces, -1, dtype=np.int64)
+    names: list[str] = []
+    for name, indices in zip(lines[0::2], lines[1::2]):
+        if name not in names:
+            names.append(name)
+        labels[np.asarray(indices.split(), dtype=np.int64) - 1] = names.index(name)
+    return labels
+
+
+@pytest.fixture(scope="module")
+def human():
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    truth = read_psb_labels(SAMPLES / "human_9_labels.txt", mesh.n_faces)
+    assert (truth >= 0).all() and truth.max() == 7
+    return mesh, truth
+
+
+def noisy_probabilities(mesh, truth, n_labels, seed, n_patches=12, rings=6, face_noise=1.2):
+    """Ground truth with random patches (a few face rings around random seeds) flipped to another label,
+    plus independent per-face noise on the logits."""
+    rng = np.random.default_rng(seed)
+    logits = 4.0 * np.eye(n_labels)[truth]
+    seeds = rng.choice(mesh.n_faces, size=n_patches, replace=False)
+    ring = scipy.sparse.csgraph.dijkstra(mesh.face_adjacency_matrix, indices=seeds, unweighted=True, limit=rings)
+    for j, dist in enumerate(ring):
+        flip = np.isfinite(dist)
+        logits[flip] = 4.0 * np.eye(n_labels)[(truth[seeds[j]] + 1 + j % (n_labels - 1)) % n_labels]
+    logits += face_noise * rng.normal(size=logits.shape)
+    p = np.exp(logits - logits.max(axis=1, keepdims=True))
+    return p / p.sum(axis=1, keepdims=True)
+
+
+def random_problem(rng, n_nodes, n_labels, density=0.4):
+    pairs = np.array([(i, j) for i in range(n_nodes) for j in range(i + 1, n_nodes) if rng.random() < density],
+                     dtype=np.int64).reshape(-1, 2)
+    unary = rng.exponential(1.0, size=(n_nodes, n_labels))
+    costs = rng.exponential(1.0, size=pairs.shape[0])
+    return unary, pairs, costs
+
+
+def all_energies(unary, pairs, costs, smoothness, labellings):
+    """Energies (N,) of labellings (N, F), vectorised: the brute-force reference."""
+    data = unary[np.arange(unary.shape[0])[None, :], labellings].sum(axis=1)
+    cut = labellings[:, pairs[:, 0]] != labellings[:, pairs[:, 1]]
+    return data + smoothness * (cut * costs[None, :]).sum(axis=1)
+
+
+def brute_force_minimum(unary, pairs, costs, smoothness):
+    f, n_labels = unary.shape
+    labellings = np.asarray(list(itertools.product(range(n_labels), repeat=f)), dtype=np.int64)
+    energies = all_energies(unary, pairs, costs, smoothness, labellings)
+    return float(energies.min())
+
+
+def best_swap(unary, pairs, costs, smoothness, labels, alpha, beta):
+    """The lowest energy reachable from ``labels`` by one alpha-beta swap, by enumeration."""
+    nodes = np.flatnonzero((labels == alpha) | (labels == beta))
+    choices = np.asarray(list(itertools.product((alpha, beta), repeat=nodes.size)), dtype=np.int64)
+    labellings = np.repeat(labels[None, :], choices.shape[0], axis=0)
+    labellings[:, nodes] = choices
+    return float(all_energies(unary, pairs, costs, smoothness, labellings).min())
+
+
+def best_expansion(unary, pairs, costs, smoothness, labels, alpha):
+    nodes = np.flatnonzero(labels != alpha)
+    take = np.asarray(list(itertools.product((False, True), repeat=nodes.size)), dtype=bool).reshape(2 ** nodes.size, nodes.size)
+    labellings = np.repeat(labels[None, :], take.shape[0], axis=0)
+    labellings[:, nodes] = np.where(take, alpha, labels[nodes][None, :])
+    return float(all_energies(unary, pairs, costs, smoothness, labellings).min())
+
+
+def subdivide(mesh):
+    """Midpoint subdivision: each triangle into 4 coplanar children; returns (mesh, parent (4F,))."""
+    faces = mesh.faces
+    sides = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    edges, side_edge = np.unique(sides, axis=0, return_inverse=True)
+    mid = mesh.n_vertices + side_edge.reshape(-1, 3)  # midpoint vertex of sides ab, bc, ca
+    vertices = np.vstack([mesh.vertices, 0.5 * (mesh.vertices[edges[:, 0]] + mesh.vertices[edges[:, 1]])])
+    a, b, c = faces.T
+    ab, bc, ca = mid.T
+    children = np.stack([np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))], axis=1)
+    parent = np.repeat(np.arange(mesh.n_faces), 4)
+    return from_arrays(vertices, children.reshape(-1, 3)), parent
+
+
+# -- exactness and local optimality on tiny graphs ---------------------------------------------
+@pytest.mark.parametrize("method", sorted(SOLVERS))
+def test_two_labels_is_the_exact_minimum(method):
+    rng = np.random.default_rng(1)
+    for trial in range(40):
+        n_nodes = int(rng.integers(2, 13))
+        unary, pairs, costs = random_problem(rng, n_nodes, 2)
+        smoothness = float(rng.choice([0.3, 1.0, 3.0]))
+        labels, energies = SOLVERS[method](unary, pairs, costs, smoothness)
+        best = brute_force_minimum(unary, pairs, costs, smoothness)
+        assert energies[-1] == pytest.approx(best, abs=1e-9), f"trial {trial}"
+        assert graphcut.energy(unary, pairs, costs, smoothness, labels) == pytest.approx(energies[-1], abs=1e-12)
+
+
+def test_swap_result_is_swap_local_minimum_and_near_optimal():
+    rng = np.random.default_rng(2)
+    excess = []
+    for trial in range(30):
+        n_labels = int(rng.integers(3, 5))
+        n_nodes = 8 if n_labels == 3 else 7
+        unary, pairs, costs = random_problem(rng, n_nodes, n_labels)
+        smoothness = float(rng.choice([0.5, 1.0, 2.0]))
+        init = rng.integers(0, n_labels, size=n_nodes)
+        labels, energies = graphcut.alpha_beta_swap(unary, pairs, costs, smoothness, init=init)
+        final = energies[-1]
+        for alpha, beta in itertools.combinations(range(n_labels), 2):
+            reachable = best_swap(unary, pairs, costs, smoothness, labels, alpha, beta)
+            assert reachable >= final - 1e-9, f"trial {trial}: swap {alpha}-{beta} lowers E to {reachable} < {final}"
+        optimum = brute_force_minimum(unary, pairs, costs, smoothness)
+        assert final >= optimum - 1e-9
+        excess.append(final / optimum - 1.0)
+    excess = np.asarray(excess)
+    # a swap-local minimum need not be global, but on these small problems it nearly always is
+    assert (excess < 1e-9).mean() >= 0.7, excess
+    assert excess.max() < 0.5, excess
+
+
+def test_expansion_result_is_expansion_local_minimum_within_factor_two():
+    rng = np.random.default_rng(3)
+    for trial in range(30):
+        n_labels = int(rng.integers(3, 5))
+        n_nodes = 8 if n_labels == 3 else 7
+        unary, pairs, costs = random_problem(rng, n_nodes, n_labels)
+        smoothness = float(rng.choice([0.5, 1.0, 2.0]))
+        labels, energies = graphcut.alpha_expansion(unary, pairs, costs, smoothness)
+        for alpha in range(n_labels):
+            assert best_expansion(unary, pairs, costs, smoothness, labels, alpha) >= energies[-1] - 1e-9
+        optimum = brute_force_minimum(unary, pairs, costs, smoothness)
+        assert optimum - 1e-9 <= energies[-1] <= 2.0 * optimum + 1e-9  # Boykov et al.'s bound for Potts
+
+
+@pytest.mark.parametrize("method", sorted(SOLVERS))
+def test_energy_never_increases_and_history_matches(human, method):
+    mesh, truth = human
+    probabilities = noisy_probabilities(mesh, truth, 8, seed=4)
+    unary = graphcut.unary_costs(mesh, probabilities)
+    costs = graphcut.smoothness_costs(mesh)
+    init = np.random.default_rng(5).integers(0, 8, size=mesh.n_faces)  # a bad start: many sweeps
+    labels, energies = SOLVERS[method](unary, mesh.face_adjacency, costs, 2.0, init=init)
+    assert len(energies) >= 3
+    assert np.all(np.diff(energies) <= 1e-9 * abs(energies[0]))
+    assert energies[-1] < 0.5 * energies[0]
+    assert graphcut.energy(unary, mesh.face_adjacency, costs, 2.0, labels) == pytest.approx(energies[-1], rel=1e-12)
+    # converged: running again from the result finds nothing
+    again, more = SOLVERS[method](unary, mesh.face_adjacency, costs, 2.0, init=labels)
+    assert np.array_equal(again, labels) and len(more) == 1
+
+
+# -- the refinement on real meshes -------------------------------------------------------------
+@pytest.mark.parametrize("method", graphcut.METHODS)
+def test_noisy_labelling_of_a_real_mesh_is_repaired(human, method):
+    mesh, truth = human
+    probabilities = noisy_probabilities(mesh, truth, 8, seed=6)
+    before = graphcut.area_accuracy(mesh, probabilities.argmax(axis=1), truth)
+    refined = graphcut.Refiner(mesh, probabilities, method=method).refine(graphcut.DEFAULT_SMOOTHNESS)
+    after = graphcut.area_accuracy(mesh, refined, truth)
+    assert before < 0.85, before  # the corruption is real
+    assert after > 0.95, (before, after)
+
+
+def test_smoothness_zero_returns_the_arg_max(human):
+    mesh, truth = human
+    probabilities = noisy_probabilities(mesh, truth, 8, seed=7)
+    argmax = probabilities.argmax(axis=1)
+    refiner = graphcut.Refiner(mesh, probabilities)
+    assert not np.array_equal(refiner.refine(3.0), argmax)
+    assert np.array_equal(refiner.refine(0.0), argmax)
+    assert np.array_equal(graphcut.refine(mesh, probabilities, smoothness=0.0), argmax)
+    # and the solvers themselves reach it from any start when nothing couples the faces
+    unary = graphcut.unary_costs(mesh, probabilities)
+    init = np.random.default_rng(8).integers(0, 8, size=mesh.n_faces)
+    for solver in SOLVERS.values():
+        labels, _ = solver(unary, mesh.face_adjacency, graphcut.smoothness_costs(mesh), 0.0, init=init)
+        assert np.array_equal(labels, argmax)
+
+
+def test_larger_smoothness_gives_shorter_boundaries(human):
+    mesh, truth = human
+    probabilities = noisy_probabilities(mesh, truth, 8, seed=9)
+    refiner = graphcut.Refiner(mesh, probabilities)
+    a, b = mesh.face_adjacency.T
+    lengths = []
+    for smoothness in (0.0, 0.5, 2.0, 8.0):
+        labels = refiner.refine(smoothness)
+        lengths.append(mesh.face_adjacency_edge_length[labels[a] != labels[b]].sum())
+    assert np.all(np.diff(lengths) < 0), lengths
+
+
+def test_subdivided_mesh_gives_the_same_energy_and_labelling(human):
+    mesh, truth = human
+    fine, parent = subdivide(mesh)
+    assert fine.n_faces == 4 * mesh.n_faces
+    probabilities = noisy_probabilities(mesh, truth, 8, seed=10)
+    coarse_refiner = graphcut.Refiner(mesh, probabilities)
+    fine_refiner = graphcut.Refiner(fine, probabilities[parent])
+    # the energy of a labelling and of its copy on the subdivided mesh are equal (area and length units)
+    some = coarse_refiner.refine(1.0)
+    e_coarse = graphcut.energy(graphcut.unary_costs(mesh, probabilities), mesh.face_adjacency,
+                               graphcut.smoothness_costs(mesh), 1.0, some)
+    e_fine = graphcut.energy(graphcut.unary_costs(fine, probabilities[parent]), fine.face_adjacency,
+                             graphcut.smoothness_costs(fine), 1.0, some[parent])
+    assert e_fine == pytest.approx(e_coarse, rel=1e-6)
+    for smoothness in (1.0, graphcut.DEFAULT_SMOOTHNESS, 6.0):
+        coarse = coarse_refiner.refine(smoothness)
+        refined_fine = fine_refiner.refine(smoothness)
+        area = fine.face_areas
+        agree = area[refined_fine == coarse[parent]].sum() / area.sum()
+        assert agree > 0.97, (smoothness, agree)
+        changed = area[refined_fine != probabilities[parent].argmax(axis=1)].sum() / area.sum()
+        assert changed > 0.05  # the cut did real work in both
+
+
+def test_scale_does_not_change_costs(human):
+    mesh, _ = human
+    scaled = from_arrays(mesh.vertices * 37.0, mesh.faces)
+    assert np.allclose(graphcut.smoothness_costs(scaled), graphcut.smoothness_costs(mesh), rtol=1e-9)
+    p = np.full((mesh.n_faces, 3), 1 / 3)
+    assert np.allclose(graphcut.unary_costs(scaled, p), graphcut.unary_costs(mesh, p), rtol=1e-9)
+
+
+def test_costs_are_dear_on_flat_surfaces_and_cheap_on_concave_creases(human):
+    mesh, _ = human
+    costs = graphcut.smoothness_costs(mesh)
+    _, unit_length = graphcut._units(mesh)
+    per_length = costs / (mesh.face_adjacency_edge_length / unit_length)
+    theta = mesh.face_adjacency_angle
+    convex = mesh.face_adjacency_convex
+    assert costs.min() >= 0
+    flat = -np.log(graphcut.ANGLE_EPS / (1 + graphcut.ANGLE_EPS))
+    assert per_length[theta < 1e-6].size == 0 or np.allclose(per_length[theta < 1e-6], flat)
+    assert per_length.max() <= flat + 1e-12
+    for mask in (convex, ~convex):  # decreasing in the angle on each kind of crease
+        order = np.argsort(theta[mask])
+        assert np.all(np.diff(per_length[mask][order]) <= 1e-12)
+    # at the same angle, concave creases are cheaper to cut than convex ones
+    sharp = theta > 0.5
+    assert per_length[sharp & ~convex].mean() < per_length[sharp & convex].mean()
+
+
+# -- odd inputs ---------------------------------------------------------------------------------
+def test_components_isolated_faces_and_absent_labels(human):
+    mesh, truth = human
+    n = mesh.n_vertices
+    lone = np.array([[0.0, 0.0, 5.0], [0.01, 0.0, 5.0], [0.0, 0.01, 5.0]])
+    vertices = np.vstack([mesh.vertices, mesh.vertices + [3.0, 0.0, 0.0], lone])
+    faces = np.vstack([mesh.faces, mesh.faces + n, [[2 * n, 2 * n + 1, 2 * n + 2]]])
+    twice = from_arrays(vertices, faces)
+    assert twice.n_components == 3
+    p = noisy_probabilities(mesh, truth, 8, seed=11)
+    q = noisy_probabilities(mesh, truth, 8, seed=12)
+    lone_p = np.array([[0.1, 0.2, 0.3, 0.05, 0.05, 0.1, 0.1, 0.1]])
+    probabilities = np.vstack([p, q, lone_p])
+    # two extra labels: one that nothing predicts (all zero), one below SKIP_PROBABILITY everywhere
+    padded = np.hstack([probabilities, np.zeros((twice.n_faces, 1)), np.full((twice.n_faces, 1), 1e-5)])
+    refiner = graphcut.Refiner(twice, padded)
+    assert list(refiner.considered) == list(range(8))
+    labels = refiner.refine(graphcut.DEFAULT_SMOOTHNESS)
+    assert labels.max() < 8
+    assert labels[-1] == 2  # the isolated face keeps its arg-max
+    f = mesh.n_faces
+    # each component is repaired as when refined alone, at the smoothness that means the same there: the
+    # units come from the whole mesh's area, so E scales by unit_area and lambda by sqrt(area ratio)
+    same = graphcut.DEFAULT_SMOOTHNESS * np.sqrt(twice.total_area / mesh.total_area)
+    alone_p, alone_q = graphcut.refine(mesh, p, same), graphcut.refine(mesh, q, same)
+    assert not np.array_equal(alone_p, p.argmax(axis=1))
+    assert np.array_equal(labels[:f], alone_p)
+    assert np.array_equal(labels[f:2 * f], alone_q)
+    # skipping the two labels changes nothing: the full solver with every label gives the same result
+    full, _ = graphcut.alpha_beta_swap(graphcut.unary_costs(twice, padded), twice.face_adjacency,
+                                       graphcut.smoothness_costs(twice), graphcut.DEFAULT_SMOOTHNESS,
+                                       init=padded.argmax(axis=1))
+    assert np.array_equal(full, labels)
+
+
+@pytest.mark.parametrize("method", graphcut.METHODS)
+def test_a_label_absent_from_the_arg_max_can_still_win(human, method):
+    mesh, _ = human
+    # faces are at random 0.5 / 0.45 / 0.05 or 0.05 / 0.45 / 0.5: label 1 is nowhere the arg-max, but with
+    # strong smoothing one label everywhere is best, and label 1 costs least everywhere at once
+    first = np.random.default_rng(14).random(mesh.n_faces) < 0.5
+    p = np.where(first[:, None], [0.5, 0.45, 0.05], [0.05, 0.45, 0.5])
+    refiner = graphcut.Refiner(mesh, p, method=method)
+    assert 1 not in refiner.predicted
+    assert np.array_equal(refiner.refine(20.0), np.ones(mesh.n_faces))
+
+
+def test_warm_start_is_a_valid_descent(human):
+    mesh, truth = human
+    refiner = graphcut.Refiner(mesh, noisy_probabilities(mesh, truth, 8, seed=13))
+    cold = refiner.refine(2.0)
+    refiner.refine(1.5)
+    warm = refiner.refine(2.0, warm_start=True)
+    assert np.all(np.diff(refiner.energies) <= 0)
+    assert graphcut.area_accuracy(mesh, warm, cold) > 0.97
+
+
+def test_bad_shapes_raise_graph_cut_error(human):
+    mesh, _ = human
+    with pytest.raises(graphcut.GraphCutError, match=r"\(F, L\) with F = 5274"):
+        graphcut.Refiner(mesh, np.ones((10, 3)))
+    with pytest.raises(graphcut.GraphCutError, match="finite"):
+        graphcut.Refiner(mesh, np.full((mesh.n_faces, 3), np.nan))
+    unary = np.ones((4, 2))
+    with pytest.raises(graphcut.GraphCutError, match=r"\(A,\) with A = 1"):
+        graphcut.alpha_beta_swap(unary, [[0, 1]], [1.0, 2.0], 1.0)
+    with pytest.raises(graphcut.GraphCutError, match=r"\(A, 2\)"):
+        graphcut.alpha_beta_swap(unary, [[0, 1, 2]], [1.0], 1.0)
+    with pytest.raises(graphcut.GraphCutError, match="non-negative"):
+        graphcut.alpha_expansion(unary, [[0, 1]], [-1.0], 1.0)
+    with pytest.raises(graphcut.GraphCutError, match="smoothness"):
+        graphcut.alpha_beta_swap(unary, [[0, 1]], [1.0], -1.0)
+    with pytest.raises(graphcut.GraphCutError, match=r"\(F,\) integers with F = 4"):
+        graphcut.alpha_beta_swap(unary, [[0, 1]], [1.0], 1.0, init=[0, 1])
+    with pytest.raises(graphcut.GraphCutError, match="method"):
+        graphcut.Refiner(mesh, np.ones((mesh.n_faces, 2)), method="icm")
