@@ -251,15 +251,26 @@ class TrainingDialog(QtWidgets.QDialog):
         if record.get("event") == "done":  # its accuracy is the best epoch's, already plotted
             self._set_status("running", "Training finished; writing the model…")
             return
-        loss = _number(record, "loss", "train_loss")
-        if loss is not None:
-            self.loss_plot.add_point("loss", x, loss)
-        train_acc = _number(record, "train_accuracy", "train_acc", "accuracy")
-        val_acc = _number(record, "val_accuracy", "validation_accuracy", "val_acc")
-        if train_acc is not None:
-            self.accuracy_plot.add_point("train", x, train_acc)
-        if val_acc is not None:
-            self.accuracy_plot.add_point("validation", x, val_acc)
+        event = record.get("event")
+        # steps carry the loss and training accuracy, epochs the validation accuracy (their loss and
+        # training accuracy are means of the steps already drawn)
+        if event in (None, "step"):
+            loss = _number(record, "loss", "train_loss")
+            if loss is not None:
+                self.loss_plot.add_point("loss", x, loss)
+            train_acc = _number(record, "train_accuracy", "train_acc", "accuracy")
+            if train_acc is not None:
+                self.accuracy_plot.add_point("train", x, train_acc)
+        if event in (None, "epoch"):
+            val_acc = _number(record, "val_accuracy", "validation_accuracy", "val_acc")
+            if val_acc is not None:
+                self.accuracy_plot.add_point("validation", x, val_acc)
+        if event == "prepare":
+            self._set_status("running", f"Preparing shapes (features, pyramids): {record.get('done')} of "
+                                        f"{record.get('total')}")
+            return
+        if event not in (None, "step", "epoch"):
+            return
         parts = [f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in record.items()
                  if isinstance(v, (int, float, str)) and not isinstance(v, bool)]
         self._set_status("running", "Training: " + ", ".join(parts[:8]))
