@@ -154,9 +154,10 @@ def _run_segment(args) -> int:
         raise UserError(f"--smoothness must be >= 0, got {args.smoothness}")
     from .labels import write_labelled_ply
     from .mesh import load_mesh
+
+    mesh = load_mesh(args.mesh)  # before importing torch: a bad mesh fails fast
     from .pipeline import STAGES, load_models
 
-    mesh = load_mesh(args.mesh)
     models = load_models(args.model)
     load_seconds = time.perf_counter() - started
     seg = _segment_with_warnings(mesh, models, category=args.category, graphcut=not args.no_graphcut,
@@ -331,6 +332,7 @@ def _add_demo(sub) -> None:
     )
     p.add_argument("mesh")
     p.add_argument("--out", default="out", metavar="DIR")
+    p.add_argument("--model", action="append", metavar="M", help="model file instead of the bundled models")
     p.set_defaults(run=_run_demo)
 
 
@@ -377,14 +379,14 @@ def _run_demo(args) -> int:
     from .labels import label_colours, palette, write_labelled_ply
     from .mesh import load_mesh
     from .models import bundled_model_paths
-    from .pipeline import load_models
+    from .pipeline import load_models, strip_category
 
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UserError(f"{out}: exists and is not a folder")
     mesh = load_mesh(args.mesh)
     png = out / "sample.png"
-    if not bundled_model_paths():
+    if not args.model and not bundled_model_paths():
         from .features import face_field
         from .prepare import PrepSettings, prepare_mesh
 
@@ -396,13 +398,14 @@ def _run_demo(args) -> int:
         print(f"{mesh.path}: {mesh.n_faces} faces, work mesh {prepared.work_mesh.n_faces}, pyramid "
               f"h = {prepared.pyramid.h}; wrote {png}")
         return 0
-    seg = _segment_with_warnings(mesh, load_models(None))
+    seg = _segment_with_warnings(mesh, load_models(args.model))
     ply = out / "sample_labelled.ply"
     try:
         write_labelled_ply(ply, mesh, seg.labels, seg.label_names)
         colours = palette(len(seg.label_names))
         _render_png(png, mesh, cell_rgb=label_colours(seg.labels), title=f"{mesh.name}: {seg.category}",
-                    legend=[(name, colours[k].tolist()) for k, name in enumerate(seg.label_names)])
+                    legend=[(strip_category(name, seg.category), colours[k].tolist())
+                            for k, name in enumerate(seg.label_names)])
     except OSError as exc:
         raise UserError(f"{out}: cannot write ({exc.strerror or exc})") from None
     print(f"{mesh.path}: {mesh.n_faces} faces, category {seg.category}, "

@@ -1,0 +1,164 @@
+"""`sfcn segment`, `sfcn eval` and `sfcn demo` as a user runs them (subprocesses), files read back by
+independent readers."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from _tiny_model import SAMPLES, tiny_dataset, tiny_model_path
+from test_evaluate import check_report_schema, independent_accuracy
+
+from sfcn_core import models, pipeline
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sfcn(*args, timeout=300):
+    env = dict(os.environ, VTK_DEFAULT_OPENGL_WINDOW="vtkEGLRenderWindow")
+    return subprocess.run([sys.executable, "-m", "sfcn_core.cli", *map(str, args)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def model_path():
+    return tiny_model_path()
+
+
+def _ply_labels(path):
+    """Per-face labels and header comments of a labelled PLY, read by trimesh (not our reader)."""
+    import trimesh
+
+    loaded = trimesh.load(str(path), process=False)
+    face_data = loaded.metadata["_ply_raw"]["face"]["data"]
+    header = Path(path).read_bytes().split(b"end_header")[0].decode()
+    comments = [line.split(" ", 3)[2:] for line in header.splitlines() if line.startswith("comment label ")]
+    return loaded, np.asarray(face_data["label"]).reshape(-1), comments
+
+
+def test_segment_json_and_labelled_ply(tmp_path, model_path):
+    out = tmp_path / "out.ply"
+    mesh_path = SAMPLES / "plier_214.off"
+    done = sfcn("segment", mesh_path, "--model", model_path, "--category", "Plier", "-o", out, "--json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)  # exactly one JSON object on stdout
+    assert set(report) == {"faces", "category", "label_names", "labels", "seconds"}
+    assert set(report["seconds"]) == {"load", "features", "pyramid", "network", "graphcut", "total"}
+    assert report["seconds"]["total"] >= report["seconds"]["network"] > 0
+    assert report["category"] == "Plier" and report["faces"] == 7604
+    assert report["label_names"] == ["Plier/handle", "Plier/edge", "Plier/center"]
+    loaded, face_labels, comments = _ply_labels(out)
+    assert len(loaded.faces) == 7604 and face_labels.shape == (7604,)
+    assert comments == [[str(k), name] for k, name in enumerate(report["label_names"])]
+    counts = np.bincount(face_labels, minlength=len(report["label_names"]))
+    assert {name: int(c) for name, c in zip(report["label_names"], counts)} == report["labels"]
+    # the file's labels are the pipeline's graph-cut labels
+    from sfcn_core.mesh import load_mesh
+
+    seg = pipeline.segment(load_mesh(mesh_path), pipeline.load_models([model_path]), category="Plier")
+    np.testing.assert_array_equal(face_labels, seg.refined)
+
+
+def test_segment_text_output_chooses_the_category(tmp_path, model_path):
+    out = tmp_path / "human.ply"
+    done = sfcn("segment", SAMPLES / "human_9.off", "--model", model_path, "--no-graphcut", "-o", out)
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].endswith("human_9.off: 5274 faces")
+    assert lines[1].startswith("category: ") and "chosen automatically" in lines[1]
+    for stage in ("load", "features", "pyramid", "network", "graphcut", "total"):
+        assert f"{stage} " in lines[-2]
+    assert lines[-1] == f"wrote {out}" and out.exists()
+
+
+@pytest.mark.parametrize("case", ["missing mesh", "not a mesh", "bad model", "truncated model", "bad category",
+                                  "bad output"])
+def test_bad_input_gives_one_line_and_status_2(tmp_path, model_path, case):
+    mesh, model, extra, out = SAMPLES / "human_9.off", model_path, [], tmp_path / "out.ply"
+    if case == "missing mesh":
+        mesh = tmp_path / "nothing.off"
+        expected = str(mesh)
+    elif case == "not a mesh":
+        mesh = tmp_path / "broken.off"
+        mesh.write_text("OFF\n3 1 0\n0 0 0\n1 0 zero\n")
+        expected = str(mesh)
+    elif case == "bad model":
+        model = tmp_path / "model.safetensors"
+        model.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json at all}")
+        expected = str(model)
+    elif case == "truncated model":
+        model = tmp_path / "cut.safetensors"
+        model.write_bytes(Path(model_path).read_bytes()[:-1000])
+        expected = f"{model}: truncated"
+    elif case == "bad category":
+        extra = ["--category", "Chair"]
+        expected = "no category 'Chair'"
+    else:
+        out = tmp_path / "out.txt"
+        expected = str(out)
+    done = sfcn("segment", mesh, "--model", model, *extra, "-o", out)
+    assert done.returncode == 2
+    assert done.stdout == ""
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sfcn: error: ") and expected in lines[0], done.stderr
+    assert "Traceback" not in done.stderr
+
+
+def test_eval_json(tmp_path, model_path):
+    root = tiny_dataset(tmp_path / "data")
+    out = tmp_path / "eval.json"
+    done = sfcn("eval", root, "--model", model_path, "--json", out)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(out.read_text())
+    check_report_schema(report)
+    model = models.load_model(model_path)
+    for row in report["shapes"]:
+        path = Path(row["mesh"])
+        acc, acc_cut = independent_accuracy(path, path.with_name(path.stem + "_labels.txt"), row["category"], model)
+        assert row["accuracy"] == pytest.approx(acc, abs=1e-9)
+        assert row["accuracy_graphcut"] == pytest.approx(acc_cut, abs=1e-9)
+    assert f"{report['mean']['accuracy']:.4f}" in done.stdout.splitlines()[-2]
+
+
+def _png(path):
+    from PIL import Image
+
+    image = np.asarray(Image.open(path).convert("RGB"))
+    assert image.shape == (900, 1200, 3)
+    # the mesh is drawn: a good share of pixels differ from the white background, in several colours
+    drawn = np.any(image < 240, axis=2)
+    assert 0.05 < drawn.mean() < 0.9
+    assert len(np.unique(image[drawn].reshape(-1, 3) // 32, axis=0)) >= 3
+    return image
+
+
+def test_demo_segments_and_renders_with_a_legend(tmp_path, model_path):
+    out = tmp_path / "demo"
+    done = sfcn("demo", SAMPLES / "human_9.off", "--out", out, "--model", model_path)
+    assert done.returncode == 0, done.stderr
+    assert "category Human" in done.stdout or "category Plier" in done.stdout
+    image = _png(out / "sample.png")
+    _, face_labels, comments = _ply_labels(out / "sample_labelled.ply")
+    assert face_labels.shape == (5274,) and len(comments) >= 3
+    # the legend shows every label's palette colour unshaded
+    from sfcn_core.labels import palette
+
+    pixels = image.reshape(-1, 3).astype(int)
+    for colour in palette(len(comments)):
+        assert np.any(np.abs(pixels - colour).max(axis=1) <= 3), colour
+
+
+def test_demo_without_model(tmp_path):
+    out = tmp_path / "demo"
+    done = sfcn("demo", SAMPLES / "human_9.off", "--out", out)
+    assert done.returncode == 0, done.stderr
+    _png(out / "sample.png")
+    if models.bundled_model_paths():
+        assert (out / "sample_labelled.ply").exists() and "category" in done.stdout
+    else:
+        assert "no bundled model" in done.stdout and "AGD" in done.stdout
+        assert not (out / "sample_labelled.ply").exists()

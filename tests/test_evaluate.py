@@ -1,0 +1,108 @@
+"""Evaluation: the report's schema, its accuracy against an independent computation, name matching, folds."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _tiny_model import tiny_dataset, tiny_model_path
+
+from sfcn_core import datasets, evaluate, pipeline
+from sfcn_core.labels import read_labels
+from sfcn_core.mesh import load_mesh
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return pipeline.load_models([tiny_model_path()])[0]
+
+
+def check_report_schema(report: dict) -> None:
+    """The exact JSON shape of `sfcn eval --json`."""
+    assert set(report) == {"mean", "categories", "shapes"}
+    assert set(report["mean"]) == {"accuracy", "accuracy_graphcut"}
+    for value in report["mean"].values():
+        assert isinstance(value, float) and 0 <= value <= 1
+    for cat, row in report["categories"].items():
+        assert isinstance(cat, str) and set(row) == {"shapes", "accuracy", "accuracy_graphcut"}
+        assert isinstance(row["shapes"], int) and row["shapes"] >= 1
+        assert 0 <= row["accuracy"] <= 1 and 0 <= row["accuracy_graphcut"] <= 1
+    for row in report["shapes"]:
+        assert set(row) == {"mesh", "category", "faces", "accuracy", "accuracy_graphcut", "seconds"}
+        assert isinstance(row["mesh"], str) and row["category"] in report["categories"]
+        assert isinstance(row["faces"], int) and row["faces"] > 0
+        assert 0 <= row["accuracy"] <= 1 and 0 <= row["accuracy_graphcut"] <= 1 and row["seconds"] > 0
+    assert sum(r["shapes"] for r in report["categories"].values()) == len(report["shapes"])
+
+
+def independent_accuracy(mesh_path, label_path, category, model):
+    """Area of triangles whose predicted name equals the ground-truth name, over the total area."""
+    mesh = load_mesh(mesh_path)
+    truth = read_labels(label_path, mesh)
+    seg = pipeline.segment(mesh, model, category=category)
+    truth_names = np.array([f"{category}/{n}" for n in truth.names])[truth.labels]
+    names = np.array(seg.label_names)
+    out = []
+    for predicted in (seg.predicted, seg.refined):
+        correct = names[predicted] == truth_names
+        out.append(float(mesh.face_areas[correct].sum() / mesh.face_areas.sum()))
+    return out
+
+
+def test_report_matches_independent_computation(tmp_path, tiny):
+    root = tiny_dataset(tmp_path / "data")
+    shapes = evaluate.select_shapes(root)
+    report, skipped = evaluate.evaluate(shapes, [tiny])
+    assert skipped == []
+    check_report_schema(report)
+    assert [r["category"] for r in report["shapes"]] == ["Human", "Plier"]
+    for shape, row in zip(shapes, report["shapes"]):
+        acc, acc_cut = independent_accuracy(shape.mesh_path, shape.label_path, shape.category, tiny)
+        assert row["accuracy"] == pytest.approx(acc, abs=1e-9)
+        assert row["accuracy_graphcut"] == pytest.approx(acc_cut, abs=1e-9)
+        assert row["faces"] == load_mesh(shape.mesh_path).n_faces
+    cats = report["categories"]
+    assert cats["Human"]["accuracy"] == report["shapes"][0]["accuracy"]
+    assert report["mean"]["accuracy"] == pytest.approx((cats["Human"]["accuracy"] + cats["Plier"]["accuracy"]) / 2)
+
+
+def test_category_mean_counts_each_category_once():
+    rows = [{"category": "A", "accuracy": 1.0, "accuracy_graphcut": 1.0},
+            {"category": "A", "accuracy": 0.5, "accuracy_graphcut": 0.7},
+            {"category": "B", "accuracy": 0.25, "accuracy_graphcut": 0.5}]
+    report = evaluate.summarise(rows)
+    assert report["categories"]["A"] == {"shapes": 2, "accuracy": 0.75, "accuracy_graphcut": 0.85}
+    assert report["mean"] == {"accuracy": 0.5, "accuracy_graphcut": pytest.approx(0.675)}
+
+
+def test_labels_matched_by_name():
+    names = ["Human/head", "Human/torso", "Plier/handle"]
+    np.testing.assert_array_equal(evaluate.truth_columns(names, ["torso", "head", "tail"], "Human"), [1, 0, -1])
+    # models without category prefixes match the plain names
+    np.testing.assert_array_equal(evaluate.truth_columns(["body", "handle"], ["handle", "body"], "Cup"), [1, 0])
+
+
+def test_unknown_categories_are_skipped(tmp_path, tiny, psb_root):
+    root = tmp_path / "mixed"
+    tiny_dataset(root)
+    (root / "Cup").mkdir()
+    for name in ("21.off", "21_labels.txt"):
+        (root / "Cup" / name).symlink_to(psb_root / "Cup" / name)
+    shapes = evaluate.select_shapes(root)
+    assert {s.category for s in shapes} == {"Human", "Plier", "Cup"}
+    report, skipped = evaluate.evaluate(shapes, [tiny])
+    assert [s.category for s in skipped] == ["Cup"] and set(report["categories"]) == {"Human", "Plier"}
+
+
+def test_folds_hold_out_the_same_shapes_as_training(psb_root):
+    from sfcn_core.train import TrainConfig, select_shapes
+
+    held_out = evaluate.select_shapes(psb_root, ["Cup", "Vase"], folds=4, fold=1, seed=0)
+    assert len(held_out) == 8 and {s.category for s in held_out} == {"Cup", "Vase"}
+    _, _, test = select_shapes(TrainConfig(dataset=str(psb_root), out="unused", categories=["Cup", "Vase"],
+                                           folds=4, fold=1, seed=0))
+    assert [s.mesh_path for s in held_out] == [s.mesh_path for s in test]
+    every = [s.mesh_path for i in range(4) for s in evaluate.select_shapes(psb_root, ["Cup"], 4, i)]
+    assert sorted(every) == sorted(s.mesh_path for s in datasets.discover(psb_root / "Cup"))
+    with pytest.raises(datasets.DatasetError, match="together"):
+        evaluate.select_shapes(psb_root, ["Cup"], folds=4)
+    with pytest.raises(datasets.DatasetError, match="no category Nope"):
+        evaluate.select_shapes(psb_root, ["Nope"])
