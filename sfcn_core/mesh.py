@@ -444,8 +444,9 @@ def _read_off(data: bytes, where: str):
     values = tok.numbers(start, stop, where, "the vertex and face lines")
     vertices = values[(v_first - start)[:, None] + np.arange(3)] if n_vertices else np.zeros((0, 3))
     sizes = _as_indices(values[f_first - start], where, "the face sizes")
-    if np.any(sizes < 0) or np.any(sizes + 1 > f_size):
-        bad = int(np.flatnonzero(sizes + 1 > f_size)[0])
+    short = (sizes < 0) | (sizes + 1 > f_size)
+    if short.any():
+        bad = int(np.flatnonzero(short)[0])
         raise MeshError(f"{where}: face {bad} announces {int(sizes[bad])} corners but its line has fewer")
     corners = values[np.repeat(f_first - start + 1, sizes) + _ranks(sizes)]  # drops optional colours
     return vertices, corners, np.cumsum(sizes) - sizes, sizes
@@ -535,16 +536,26 @@ def _ply_ascii(body: bytes, elements, where: str):
             if np.any(col >= end):
                 raise MeshError(f"{where}: a '{name}' row has fewer values than its properties")
             if size_type is None:
-                out[name][prop] = values[col].astype(item_type)
+                out[name][prop] = _cast(values[col], item_type, where, prop)
                 col = col + 1
             else:
                 sizes = _as_indices(values[col], where, f"the '{prop}' sizes")
                 if np.any(sizes < 0) or np.any(col + 1 + sizes > end):
                     raise MeshError(f"{where}: a '{name}' row has a '{prop}' list longer than its line")
                 flat_at = np.repeat(col + 1, sizes) + _ranks(sizes)
-                out[name][prop] = (values[flat_at].astype(item_type), sizes)
+                out[name][prop] = (_cast(values[flat_at], item_type, where, prop), sizes)
                 col = col + 1 + sizes
     return out
+
+
+def _cast(values: np.ndarray, item_type: str, where: str, prop: str) -> np.ndarray:
+    """ASCII PLY values (N,) float64 as the header's type; MeshError when an integer one does not fit."""
+    dtype = np.dtype(item_type)
+    if dtype.kind in "iu" and values.size:
+        info = np.iinfo(dtype)
+        if not np.all(np.isfinite(values)) or values.min() < info.min or values.max() > info.max:
+            raise MeshError(f"{where}: property '{prop}' has a value out of range for its type {dtype.name}")
+    return values.astype(dtype)
 
 
 def _ranks(sizes: np.ndarray) -> np.ndarray:
@@ -557,6 +568,9 @@ def _ply_binary(body: memoryview, elements, order: str, where: str):
     buf = np.frombuffer(body, dtype=np.uint8)
     out, pos = {}, 0
     for name, count, props in elements:
+        if not props:  # an element without properties takes no bytes
+            out[name] = {}
+            continue
         if all(size_type is None for _, size_type, _ in props):
             dtype = np.dtype([(p, order + t) for p, _, t in props])
             nbytes = dtype.itemsize * count
@@ -769,7 +783,8 @@ def load_mesh(path) -> Mesh:
     if suffix not in _POLYGON_READERS:
         vertices, faces = _read_with_trimesh(path, where, suffix)
         return from_arrays(vertices, faces, path=where)
-    vertices, corners, first, sizes = _POLYGON_READERS[suffix](data, where)
+    with np.errstate(over="ignore", invalid="ignore"):  # out-of-range numbers become inf/NaN, caught below
+        vertices, corners, first, sizes = _POLYGON_READERS[suffix](data, where)
     corners = _as_indices(np.asarray(corners), where, "the face corners")
     if not np.all(np.isfinite(vertices)):
         bad = int(np.flatnonzero(~np.isfinite(vertices).all(axis=1))[0])

@@ -354,6 +354,8 @@ BAD_FILES = [
     ("zero.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n", "out of range"),
     ("word.off", "OFF\n3 1 0\n0 0 0\n1 zero 0\n0 1 0\n3 0 1 2\n", "not a number"),
     ("fraction.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1.5 2\n", "not an integer"),
+    ("negsize.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n-1 0 1 2\n", "announces -1 corners"),
+    ("longface.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n4 0 1 2\n", "its line has fewer"),
     ("twocorner.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n", "at least 3"),
     ("binary.off", "OFF BINARY\n", "binary OFF"),
     ("points.obj", "v 0 0 0\nv 1 0 0\n", "no faces"),
@@ -454,4 +456,23 @@ def test_truncated_and_corrupted_real_files_give_mesh_or_mesh_error(tmp_path, fu
     data = bytes(data[: int(cut * len(data))])
     path = tmp_path / f"broken{kind.split('.ascii')[0]}"
     path.write_bytes(data)
+    _load_or_mesh_error(path)
+
+
+SUSPICIOUS_TOKENS = [b"-1", b"0", b"1e300", b"nan", b"inf", b"999999999999", b"abc", b"", b"3.5", b"-5", b"4", b"2",
+                     b"\n", b"#", b"/", b"f", b"v", b"OFF", b"end_header", b"element face 3", b"1/2/3",
+                     b"property list uchar int vertex_indices", b"property float x"]
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from([".off", ".obj", ".ply.ascii"]),
+       edits=st.lists(st.tuples(st.floats(0, 1), st.sampled_from(SUSPICIOUS_TOKENS)), min_size=1, max_size=4))
+def test_real_files_with_replaced_tokens_give_mesh_or_mesh_error(tmp_path, fuzz_sources, kind, edits):
+    import re
+
+    tokens = re.split(rb"(\s+)", fuzz_sources[kind])
+    for where, token in edits:
+        tokens[int(where * (len(tokens) - 1))] = token
+    path = tmp_path / f"edited{kind.split('.ascii')[0]}"
+    path.write_bytes(b"".join(tokens))
     _load_or_mesh_error(path)
