@@ -211,36 +211,56 @@ def alpha_beta_swap(unary, pairs, costs, smoothness: float, init=None, labels=No
         out; energies: list of E after each sweep, the first entry being E(init), non-increasing.
 
     Each move (alpha, beta) cuts only the faces labelled alpha or beta: for the Potts model the edges to
-    faces outside the pair cost the same whichever of the two labels a face takes, so they drop out.
+    faces outside the pair cost the same whichever of the two labels a face takes, so they drop out. For
+    the same reason a move that found nothing is not retried until a face of alpha or beta has changed.
     """
     unary, pairs, weights, current, candidates = _start(unary, pairs, costs, smoothness, init, labels)
     energies = [_energy(unary, pairs, weights, current)]
-    a, b = pairs[:, 0], pairs[:, 1]
-    local = np.empty(unary.shape[0], dtype=np.int64)
+    n_faces, n_labels = unary.shape
+    # each face's neighbours as a CSR of directed pairs, so a move touches only its own faces' edges
+    src, dst, wt = np.r_[pairs[:, 0], pairs[:, 1]], np.r_[pairs[:, 1], pairs[:, 0]], np.r_[weights, weights]
+    order = np.argsort(src, kind="stable")
+    src, dst, wt = src[order], dst[order], wt[order]
+    indptr = np.zeros(n_faces + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=n_faces), out=indptr[1:])
+    by_label = np.argsort(current, kind="stable")
+    bounds = np.searchsorted(current[by_label], np.arange(n_labels + 1))
+    members = [by_label[bounds[k]:bounds[k + 1]] for k in range(n_labels)]  # faces of each label
+    local = np.empty(n_faces, dtype=np.int64)
+    in_pair = np.zeros(n_faces, dtype=bool)
+    version = np.zeros(n_labels, dtype=np.int64)  # bumped whenever a label's faces change
+    tried: dict[tuple[int, int], tuple[int, int]] = {}  # pair -> label versions when its move was optimal
     for _ in range(max_sweeps):
         improved = False
-        present = np.zeros(unary.shape[1], dtype=bool)
-        present[np.unique(current)] = True
         for i, alpha in enumerate(candidates):
             for beta in candidates[i + 1:]:
-                if not (present[alpha] or present[beta]):
+                key = (int(alpha), int(beta))
+                if members[alpha].size + members[beta].size == 0 or tried.get(key) == (version[alpha], version[beta]):
                     continue
-                in_pair = (current == alpha) | (current == beta)
-                nodes = np.flatnonzero(in_pair)
-                inside = in_pair[a] & in_pair[b]
-                ea, eb, ew = a[inside], b[inside], weights[inside]
+                tried[key] = (version[alpha], version[beta])
+                nodes = np.concatenate([members[alpha], members[beta]])
+                old = np.zeros(nodes.size, dtype=bool)
+                old[members[alpha].size:] = True
                 local[nodes] = np.arange(nodes.size)
+                in_pair[nodes] = True
+                counts = indptr[nodes + 1] - indptr[nodes]
+                first = np.cumsum(counts) - counts
+                half = np.repeat(indptr[nodes] - first, counts) + np.arange(counts.sum())
+                half = half[in_pair[dst[half]] & (src[half] < dst[half])]  # each pair inside once
+                in_pair[nodes] = False
+                ea, eb, ew = local[src[half]], local[dst[half]], wt[half]
                 d = unary[nodes, beta] - unary[nodes, alpha]
-                is_beta = _min_cut(nodes.size, d, local[ea], local[eb], ew)
-                old = current[nodes] == beta
+                is_beta = _min_cut(nodes.size, d, ea, eb, ew)
                 if np.array_equal(is_beta, old):
                     continue
-                old_e = d[old].sum() + ew[old[local[ea]] != old[local[eb]]].sum()
-                new_e = d[is_beta].sum() + ew[is_beta[local[ea]] != is_beta[local[eb]]].sum()
+                old_e = d[old].sum() + ew[old[ea] != old[eb]].sum()
+                new_e = d[is_beta].sum() + ew[is_beta[ea] != is_beta[eb]].sum()
                 if new_e < old_e - _RELATIVE_TOLERANCE * (abs(energies[-1]) + 1.0):
                     current[nodes] = np.where(is_beta, beta, alpha)
-                    present[alpha] = present[beta] = False
-                    present[np.unique(current[nodes])] = True
+                    members[alpha], members[beta] = nodes[~is_beta], nodes[is_beta]
+                    version[alpha] += 1
+                    version[beta] += 1
+                    tried[key] = (version[alpha], version[beta])  # the pair is now at its swap optimum
                     improved = True
         energies.append(_energy(unary, pairs, weights, current))
         if not improved:
