@@ -11,12 +11,14 @@ Correspondence: ``to_work[t]`` is the work triangle whose centroid is nearest th
 ``t`` (a k-d tree over work centroids). Labels go the other way by an area-weighted vote of the input
 triangles mapped to each work triangle (`work_labels`).
 
-Measured over all 304 PSB meshes (bench/bench_prepare.py, work_faces=4000): the label round trip
-(ground truth -> work mesh -> back to the input triangles) keeps 0.9943 of the area correctly labelled on
-average (worst mesh 0.9784); what is lost lies along part boundaries, where one coarse triangle straddles two
-parts. Exact point-to-triangle distance (best of the 8 or 16 nearest centroids) instead of the nearest
-centroid gave 0.9935 / 0.9934 on a 38-mesh sample against 0.9939 for centroids, at 6-12x the cost, so the
-centroid map is kept.
+Measured over all 304 PSB meshes (bench/bench_prepare.py): the label round trip (ground truth -> work
+mesh -> back to the input triangles) keeps 0.9937 of the area correctly labelled on average at work_faces
+4000 (median 0.9952, worst 0.9747 on Armadillo/284), 0.9893 at 2000 and 0.9971 at 8000; what is lost lies
+along part boundaries, where one coarse triangle straddles two parts. Exact point-to-triangle distance (best
+of the 8 or 16 nearest centroids) instead of the nearest centroid gave 0.9935 / 0.9934 on a 38-mesh sample
+against 0.9939 for centroids, at 6-12x the cost, so the centroid map is kept. Default 4000: the forward pass
+at h = 4096..6144 is well inside the inference budget (bench/bench_segment.py) and 8000 buys 0.3 points of
+transfer ceiling for about 2x the network's cost in training.
 
 Robustness: decimation is checked (finite output, total area within 5% of the input's, no input triangle
 farther than 8% of the bounding-box diagonal from its work triangle, which catches collapsed parts). An

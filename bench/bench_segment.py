@@ -1,0 +1,97 @@
+"""Inference cost: the network's forward pass against the working resolution, and `sfcn segment` end to end.
+
+1. For work_faces in {2000, 4000, 8000, none}: a 20,192-face PSB mesh (Human/6) is prepared; the forward pass
+   (eval, no gradient) and one training step (forward + backward) of an SFCN of the given width are timed
+   (median of 5 after a warm-up).
+2. `sfcn segment` on the same mesh as a user runs it (a new process, a cold cache), with a model file of the
+   given width (random weights: the cost does not depend on them), per stage from its --json output.
+
+    .venv/bin/python bench/bench_segment.py [--width 0.5] [--threads N]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+MESH = ROOT.parent / "shared" / "data" / "psb" / "Human" / "6.off"
+
+
+def median_time(fn, repeats=5):
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--width", type=float, default=0.5)
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--mesh", default=str(MESH))
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ["SFCN_CACHE_DIR"] = str(Path(tmp) / "cache")
+        import torch
+
+        if args.threads:
+            torch.set_num_threads(args.threads)
+        from sfcn_core import labels, models
+        from sfcn_core.features import N_CHANNELS
+        from sfcn_core.mesh import load_mesh
+        from sfcn_core.model import SFCN, mesh_logits, pyramid_tensors
+        from sfcn_core.prepare import PrepSettings, prepare_mesh
+
+        mesh = load_mesh(args.mesh)
+        print(f"{args.mesh}: {mesh.n_faces} faces; SFCN width {args.width}, torch threads {torch.get_num_threads()}")
+        torch.manual_seed(0)
+        net = SFCN(N_CHANNELS, 8, 8, width=args.width)
+        for work_faces in (2000, 4000, 8000, None):
+            prepared = prepare_mesh(mesh, PrepSettings(work_faces=work_faces))
+            forward = median_time(lambda: mesh_logits(net, prepared.features, prepared.pyramid))
+            neighbours, real = pyramid_tensors(prepared.pyramid)
+            x = torch.as_tensor(prepared.pyramid.permute(prepared.features)).unsqueeze(0)
+
+            def step():
+                net.train()
+                net.zero_grad()
+                net(x, neighbours, real).square().mean().backward()
+
+            train_step = median_time(step, repeats=3)
+            print(f"work_faces {str(work_faces):>5}: work mesh {prepared.work_mesh.n_faces:6d} faces, h {prepared.pyramid.h:6d}; "
+                  f"prepare (cold) {sum(prepared.seconds.values()):.2f} s; forward {forward * 1e3:.0f} ms; "
+                  f"train step {train_step * 1e3:.0f} ms")
+
+        names = [f"Human/{k}" for k in range(8)]
+        model_path = Path(tmp) / "model.safetensors"
+        models.save_model(model_path, net, {"label_names": names, "label_colours": labels.palette(8).tolist(),
+                                            "categories": {"Human": list(range(8))},
+                                            "prep_settings": PrepSettings().to_dict()})
+        env = dict(os.environ, SFCN_CACHE_DIR=str(Path(tmp) / "cold"))
+        for run in ("cold cache", "warm cache"):
+            t0 = time.perf_counter()
+            done = subprocess.run([sys.executable, "-m", "sfcn_core.cli", "segment", args.mesh, "--model",
+                                   str(model_path), "-o", str(Path(tmp) / "out.ply"), "--json"],
+                                  cwd=ROOT, capture_output=True, text=True, env=env)
+            wall = time.perf_counter() - t0
+            if done.returncode:
+                raise SystemExit(done.stderr)
+            seconds = json.loads(done.stdout)["seconds"]
+            print(f"sfcn segment ({run}, default work_faces {PrepSettings().work_faces}): process wall {wall:.2f} s; "
+                  + ", ".join(f"{k} {v:.3f}" for k, v in seconds.items()))
+
+
+if __name__ == "__main__":
+    main()
