@@ -77,7 +77,7 @@ DEFAULT_N_TARGETS = 256
 _CHUNK_ELEMENTS = 1 << 21  # face-target pairs per vectorised step (about 16 MB per float64 temporary)
 _EXACT_KEEP_BYTES = 512 << 20  # exact mode keeps the full distance matrix below this size
 _SOURCE_CHUNK_BYTES = 64 << 20  # exact mode: Dijkstra rows per call
-_IN_PLANE = 1e-9  # |beta| below this (in units of the radius R) is on the face's plane
+_IN_PLANE = 1e-9  # |beta| at most this (in units of the radius R) is on the face's plane
 
 
 @dataclass(frozen=True)
@@ -229,11 +229,16 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) 
     dist_edges = scale * np.geomspace(SC_R_MIN, SC_R_MAX, N_SC_DIST + 1)[1:-1]  # 4 inner edges
     cos_edges = np.cos(np.pi * np.arange(1, N_SC_ANGLE) / N_SC_ANGLE)  # 5 inner edges, decreasing
     cos_edges[np.isclose(cos_edges, 0.0, atol=1e-12)] = 0.0  # the pi/2 edge exactly: in-plane targets
+    # beta and |x - p|^2 in float64 (they cancel when x is near p), the rest of the pair geometry in float32
+    # (2-3x faster than float64 there)
+    plane_offset = np.einsum("ij,ij->i", normals, centroids)  # (F,) n . p
+    centroid_sq = np.einsum("ij,ij->i", centroids, centroids)  # (F,) |p|^2
+    dist_edges32 = (3.0 * dist_edges).astype(np.float32)  # compared with 3x the face distance
     for sl, rows in dist.chunks():
         rows_t = np.ascontiguousarray(rows.T)  # (V, Tc): face gathers read contiguous rows
         tw = w[sl]
         tx = points[dist.targets[sl]]  # (Tc, 3)
-        tx_sq = np.einsum("ij,ij->i", tx, tx)
+        tx_sq = np.einsum("ij,ij->i", tx, tx)[None, :]
         n_t = tw.size
         step = max(1, _CHUNK_ELEMENTS // max(n_t, 1))
         for f0 in range(0, n_faces, step):
@@ -244,37 +249,43 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) 
             d += rows_t[fv[:, 2]]  # 3x the face-to-target geodesic distance, (fc, Tc) float32
             ok = np.isfinite(d)
             weight = np.where(ok, tw[None, :], 0.0) if not ok.all() else np.broadcast_to(tw, d.shape)
-            dist_bin = np.zeros(d.shape, np.int64)
-            for edge in dist_edges:
-                dist_bin += d > np.float32(3.0 * edge)
-            p, nrm = centroids[f0:f1], normals[f0:f1]
-            beta = nrm @ tx.T  # (fc, Tc)
-            beta -= np.einsum("ij,ij->i", nrm, p)[:, None]
+            sc_bin = np.zeros(d.shape, np.int8)  # becomes dist_bin * 6 + angle_bin
+            for edge in dist_edges32:
+                np.add(sc_bin, d > edge, out=sc_bin, casting="unsafe")
+            sc_bin *= N_SC_ANGLE
+            del d
+            beta64 = normals[f0:f1] @ tx.T  # (fc, Tc)
+            beta64 -= plane_offset[f0:f1, None]
             # a face's own corners and coplanar neighbours have beta = 0 up to rounding, exactly on a bin
             # edge of both histograms: snap them to 0 so rounding (a rotation, a shift) cannot move them
-            beta[np.abs(beta) <= _IN_PLANE] = 0.0
-            dist_sq = p @ tx.T
-            dist_sq *= -2.0
-            dist_sq += tx_sq[None, :]
-            dist_sq += np.einsum("ij,ij->i", p, p)[:, None]
+            beta64[np.abs(beta64) <= _IN_PLANE] = 0.0
+            euclid64 = centroids[f0:f1] @ tx.T
+            euclid64 *= -2.0
+            euclid64 += tx_sq
+            euclid64 += centroid_sq[f0:f1, None]  # |x - p|^2
+            beta = beta64.astype(np.float32)
+            euclid = euclid64.astype(np.float32)
+            del beta64, euclid64
             beta_sq = beta * beta
-            np.maximum(dist_sq, beta_sq, out=dist_sq)
-            alpha = np.sqrt(dist_sq - beta_sq)
-            # cos(angle to the normal) = beta / |x - p| against the edges' cosines, without the division
-            euclid = np.sqrt(dist_sq)
-            angle_bin = np.zeros(d.shape, np.int64)
+            np.maximum(euclid, beta_sq, out=euclid)
+            alpha = np.subtract(euclid, beta_sq, out=beta_sq)
+            np.sqrt(alpha, out=alpha)
+            np.sqrt(euclid, out=euclid)
+            cos = np.divide(beta, euclid, out=np.zeros_like(beta), where=euclid > 0)  # 0 at the centroid
+            del euclid
             for c in cos_edges:
-                angle_bin += beta <= c * euclid
-            angle_bin[euclid == 0.0] = N_SC_ANGLE // 2  # a target at the centroid: angle pi/2
-            beta_row = np.minimum(((2.0 - beta) * (N_SPIN / 4.0)).astype(np.int64), N_SPIN - 1)
-            alpha_col = np.minimum((alpha * (N_SPIN / 2.0)).astype(np.int64), N_SPIN - 1)
+                np.add(sc_bin, cos <= c, out=sc_bin, casting="unsafe")
+            del cos
+            beta *= -(N_SPIN / 4.0)
+            beta += 2.0 * (N_SPIN / 4.0)  # (2 - beta) * 2 >= 0: the row, truncated below
+            spin_bin = np.minimum(beta.astype(np.int8), N_SPIN - 1)
+            spin_bin *= N_SPIN
+            alpha *= N_SPIN / 2.0
+            spin_bin += np.minimum(alpha.astype(np.int8), N_SPIN - 1)
+            del alpha, beta
             local = np.arange(fc, dtype=np.int64)[:, None]
-            sc_index = dist_bin * N_SC_ANGLE
-            sc_index += angle_bin
-            sc_index += local * (N_SC_DIST * N_SC_ANGLE)
-            spin_index = beta_row * N_SPIN
-            spin_index += alpha_col
-            spin_index += local * (N_SPIN * N_SPIN)
+            sc_index = np.add(local * (N_SC_DIST * N_SC_ANGLE), sc_bin, dtype=np.int64)
+            spin_index = np.add(local * (N_SPIN * N_SPIN), spin_bin, dtype=np.int64)
             wf = weight.reshape(-1)
             sc[f0:f1] += np.bincount(sc_index.reshape(-1), wf, minlength=fc * N_SC_DIST * N_SC_ANGLE).reshape(fc, -1)
             spin[f0:f1] += np.bincount(spin_index.reshape(-1), wf, minlength=fc * N_SPIN * N_SPIN).reshape(fc, -1)
