@@ -30,7 +30,7 @@ def _add_features(sub) -> None:
 
 
 def _run_features(args) -> int:
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
     from pathlib import Path
 
     from tqdm import tqdm
@@ -79,7 +79,7 @@ def _run_features(args) -> int:
     else:
         pool = ProcessPoolExecutor(max_workers=min(args.workers, len(jobs)))
         futures = [pool.submit(features_file_job, str(m), settings, o) for (m, _), o in zip(jobs, outputs)]
-        results = (f.result() for f in futures)
+        results = (f.result() for f in as_completed(futures))  # the bar moves as each mesh ends
     try:
         for path, n_faces, seconds, error in results:
             bar.update(1)
