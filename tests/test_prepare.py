@@ -10,7 +10,7 @@ import pytest
 from sfcn_core import cache, prepare
 from sfcn_core.features import N_CHANNELS, FeatureSettings
 from sfcn_core.labels import find_labels_beside, read_labels
-from sfcn_core.mesh import from_arrays, load_mesh
+from sfcn_core.mesh import MeshError, from_arrays, load_mesh
 from sfcn_core.prepare import Cancelled, PreparationWarning, PrepSettings, prepare_mesh, work_labels
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
@@ -176,3 +176,14 @@ def test_cancel_between_stages():
         prepare_mesh(mesh, PrepSettings(features=FAST), cancel=cancel_after(2),
                      progress=lambda stage, fraction: seen.append(stage))
     assert "features" in seen and "pyramid" not in seen
+
+
+def test_too_fragmented_mesh_is_refused():
+    """A soup of 600 separate triangles: every piece keeps a coarsest pyramid node (1024 padded nodes), so
+    h would be 614,400 for 600 faces: refused with a MeshError naming the mesh, not an out-of-memory."""
+    rng = np.random.default_rng(0)
+    corners = rng.normal(size=(600, 1, 3)) + 0.05 * rng.normal(size=(600, 3, 3))
+    mesh = from_arrays(corners.reshape(-1, 3), np.arange(1800).reshape(-1, 3), path="soup.off")
+    assert mesh.n_components == 600
+    with pytest.raises(MeshError, match=r"soup.off: 600 separate parts .* pyramid of \d+ nodes"):
+        prepare_mesh(mesh, PrepSettings(features=FAST))
