@@ -55,7 +55,7 @@ def main() -> None:
           f"{os.getloadavg()[0]:.1f} at start")
 
     # -- epoch time with and without sorting ------------------------------------------------------
-    config = TrainConfig(dataset=str(PSB), out="", max_shapes=args.shapes, work_faces=args.work_faces, pyramid_seeds=1)
+    config = TrainConfig(dataset=str(PSB), out="", max_shapes=args.shapes, work_faces=args.work_faces, augment=1)
     shapes = datasets.discover(PSB)
     groups: dict[str, list] = {}
     for s in shapes:
@@ -65,8 +65,8 @@ def main() -> None:
     t0 = time.perf_counter()
     samples = prepare_samples(picked, config, categories, names, "cpu")
     print(f"prepared {len(samples)} shapes in {time.perf_counter() - t0:.1f} s (cached after the first run); "
-          f"mean h {np.mean([s.pyramids[0].h for s in samples]):.0f}, "
-          f"mean work faces {np.mean([s.features.shape[0] for s in samples]):.0f}")
+          f"mean h {np.mean([s.variants[0].pyramid.h for s in samples]):.0f}, "
+          f"mean work faces {np.mean([s.variants[0].features.shape[0] for s in samples]):.0f}")
     torch.manual_seed(0)
     net = SFCN(95, len(names), 8, width=args.width)
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-3)

@@ -219,7 +219,8 @@ def _add_train(sub) -> None:
     p.add_argument("--threads", type=int, help="torch threads per process")
     p.add_argument("--val-fraction", type=float, default=0.1,
                    help="share of each category's training shapes kept for validation (0: none, keep the last epoch)")
-    p.add_argument("--pyramid-seeds", type=int, default=2, help="pyramids per shape, one drawn per epoch (augmentation)")
+    p.add_argument("--augment", type=int, default=1, metavar="N",
+                   help="N preparations per shape (work faces +-10%%, +-20%%.., other pyramid seeds), one drawn per epoch")
     p.add_argument("--loss", choices=("area", "uniform"), default="area", help="face weighting of the cross-entropy")
     p.add_argument("--half", action="store_true", help="store model.safetensors weights as float16")
     p.set_defaults(run=_run_train)
@@ -237,7 +238,7 @@ def _run_train(args) -> int:
         dataset=args.dataset, out=args.out, categories=args.categories, epochs=args.epochs, width=args.width,
         work_faces=args.work_faces, folds=args.folds, fold=args.fold, seed=args.seed, resume=args.resume,
         progress=args.progress, sort=not args.no_sort, max_shapes=args.max_shapes, threads=args.threads,
-        val_fraction=args.val_fraction, pyramid_seeds=args.pyramid_seeds, loss=args.loss, half=args.half,
+        val_fraction=args.val_fraction, augment=args.augment, loss=args.loss, half=args.half,
         command="sfcn " + shlex.join(sys.argv[1:]),
     )
     try:

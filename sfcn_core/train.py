@@ -7,10 +7,13 @@ more); it chooses the best checkpoint. The held-out fold, when given, is evaluat
 ``test_accuracy`` for the record only: it never chooses anything. With ``val_fraction=0`` there is no
 validation and model.safetensors is the last epoch.
 
-Every shape is prepared once through `prepare.prepare_mesh` (work mesh, features, pyramid: all cached) for
-each of ``pyramid_seeds`` pyramid seeds; each epoch a shape uses one of its pyramids (a cheap augmentation:
-another coarsening, another permutation and other neighbourhoods). Labels go to the work mesh through
-`prepare.work_labels`.
+Every shape is prepared once through `prepare.prepare_mesh` (work mesh, features, pyramid: all cached).
+Augmentation (``augment`` > 1): variant k of a shape is prepared at another working resolution
+(`variant_work_faces`: +10%, -10%, +20%, ...) with pyramid seed k, i.e. another triangulation, another
+coarsening and other neighbourhoods; each epoch a training shape uses one of its variants, validation
+always variant 0 (the model's own settings). Pyramid seeds alone change nothing measurable: on PSB the
+seeded coarsening only breaks exact ties, and Human/1's pyramids for seeds 0 and 1 were identical. Labels
+go to the work mesh through `prepare.work_labels`.
 
 Label space: label ``i`` is named ``"<Category>/<label>"``; a category's labels are the union of the names in
 its label files, in order of first appearance over the shapes (discover order). ``categories`` maps each
@@ -60,7 +63,7 @@ STATE_VERSION = 1
 PROGRESS_MODES = ("bar", "jsonl", "none")
 # settings that must match when resuming (epochs may grow)
 RESUME_KEYS = ("dataset", "categories", "width", "work_faces", "folds", "fold", "seed", "sort", "max_shapes",
-               "val_fraction", "pyramid_seeds", "loss", "lr", "n_neighbours", "levels")
+               "val_fraction", "augment", "loss", "lr", "n_neighbours", "levels")
 
 
 class TrainError(ValueError):
@@ -85,7 +88,7 @@ class TrainConfig:
     max_shapes: int | None = None
     threads: int | None = None
     val_fraction: float = 0.1
-    pyramid_seeds: int = 2
+    augment: int = 1
     loss: str = "area"
     lr: float = 1e-3
     n_neighbours: int = 8
@@ -106,8 +109,8 @@ class TrainConfig:
             raise TrainError(f"progress must be one of {PROGRESS_MODES}, got {self.progress!r}")
         if not 0 <= self.val_fraction < 1:
             raise TrainError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-        if self.pyramid_seeds < 1:
-            raise TrainError(f"pyramid_seeds must be >= 1, got {self.pyramid_seeds}")
+        if self.augment < 1:
+            raise TrainError(f"augment must be >= 1, got {self.augment}")
         if self.loss not in ("area", "uniform"):
             raise TrainError(f"loss must be 'area' or 'uniform', got {self.loss!r}")
         if self.max_shapes is not None and self.max_shapes < 1:
@@ -196,39 +199,61 @@ def label_space(shapes) -> tuple[list[str], dict[str, list[int]], list[list[int]
     return label_names, categories, colours
 
 
+def variant_work_faces(work_faces: int | None, k: int) -> int | None:
+    """Working resolution of augmentation variant k: k = 0 is ``work_faces``; then +10%, -10%, +20%, ..."""
+    if work_faces is None or k == 0:
+        return work_faces
+    step = (k + 1) // 2
+    return int(round(work_faces * (1 + 0.1 * step * (1 if k % 2 else -1))))
+
+
+@dataclass
+class Variant:
+    """One preparation of a shape: work-mesh features (F_work, C), its pyramid, targets (F_work,) (index into
+    the category's labels, -1 unlabelled) and face areas (F_work,)."""
+
+    features: torch.Tensor
+    pyramid: object
+    targets: np.ndarray
+    areas: np.ndarray
+
+
 @dataclass
 class Sample:
-    """One prepared training shape: work-mesh features, its pyramids and per-face targets."""
+    """One prepared training shape: its variants (variant 0 at the model's own settings) and category."""
 
     name: str
     category: str
-    features: torch.Tensor  # (F_work, C) float32
-    pyramids: list  # prepare.Pyramid per pyramid seed
-    targets: np.ndarray  # (F_work,) int64, index into the category's labels, -1 unlabelled
-    areas: np.ndarray  # (F_work,) float64
+    variants: list
     label_ids: torch.Tensor  # (k,) long, the category's label ids
     cache: dict = field(default_factory=dict)
 
     def tensors(self, k: int, area_weighted: bool, device):
-        """(x (1, h, C), neighbours, real (h,), targets (h,), weights (h,)) for pyramid k."""
-        if k not in self.cache:
-            p = self.pyramids[k]
+        """(x (1, h, C), neighbours, real (h,), targets (h,), weights (h,), areas (h,)) for variant k."""
+        v = self.variants[k]
+        key = (k, area_weighted)
+        if key not in self.cache:
+            p = v.pyramid
             neighbours = [torch.as_tensor(nb, dtype=torch.long, device=device) for nb in p.neighbours]
             real = torch.as_tensor(p.perm >= 0, device=device)
-            targets = torch.as_tensor(p.permute(self.targets + 1) - 1, device=device)  # fakes: -1
-            w = self.areas / max(self.areas.sum(), 1e-300) * self.areas.size if area_weighted else np.ones_like(self.areas)
-            w = np.where(self.targets >= 0, w, 0.0)
+            targets = torch.as_tensor(p.permute(v.targets + 1) - 1, device=device)  # fakes: -1
+            w = v.areas / max(v.areas.sum(), 1e-300) * v.areas.size if area_weighted else np.ones_like(v.areas)
+            w = np.where(v.targets >= 0, w, 0.0)
             weights = torch.as_tensor(p.permute(w.astype(np.float32)), device=device)
+            areas = torch.as_tensor(p.permute(v.areas), device=device)
             perm = torch.as_tensor(p.perm, device=device)
-            self.cache[k] = (perm, neighbours, real, targets, weights)
-        perm, neighbours, real, targets, weights = self.cache[k]
-        padded = torch.cat([self.features, self.features.new_zeros(1, self.features.shape[1])])
+            self.cache[key] = (perm, neighbours, real, targets, weights, areas)
+        perm, neighbours, real, targets, weights, areas = self.cache[key]
+        padded = torch.cat([v.features, v.features.new_zeros(1, v.features.shape[1])])
         x = padded[perm].unsqueeze(0)  # -1 takes the zero row
-        return x, neighbours, real, targets, weights
+        return x, neighbours, real, targets, weights, areas
 
 
-def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: list[str], device, log=None) -> list[Sample]:
-    """Prepare (cached) and load every shape: features, pyramids for each seed, work-mesh labels."""
+def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: list[str], device, log=None,
+                    n_variants: int | None = None) -> list[Sample]:
+    """Prepare (cached) and load every shape: ``n_variants`` (default ``config.augment``) preparations
+    (`variant_work_faces`, pyramid seed k), work-mesh labels; variants that give the same work mesh as an
+    earlier one are dropped."""
     from .labels import read_labels
     from .mesh import load_mesh
     from .prepare import PrepSettings, prepare_mesh, work_labels
@@ -238,31 +263,31 @@ def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: 
     for n, shape in enumerate(shapes):
         mesh = load_mesh(shape.mesh_path)
         labels = read_labels(shape.label_path, mesh)
-        pyramids = []
-        prepared = None
-        for k in range(config.pyramid_seeds):
-            settings = PrepSettings(work_faces=config.work_faces, levels=config.levels,
-                                    n_neighbours=config.n_neighbours, seed=k)
-            prepared = prepare_mesh(mesh, settings)
-            pyramids.append(prepared.pyramid)
-        work = work_labels(prepared, labels.labels)
         ids = categories[shape.category]
         # file label id -> position within the category's label list
-        to_local = np.full(len(labels.names) + 1, -1, dtype=np.int64)
+        to_local = np.full(len(labels.names), -1, dtype=np.int64)
         for i, name in enumerate(labels.names):
             gid = index.get(f"{shape.category}/{name}")
             if gid is not None:
                 to_local[i] = ids.index(gid)
-        targets = np.where(work >= 0, to_local[np.maximum(work, 0)], -1)
-        samples.append(Sample(
-            name=f"{shape.category}/{shape.shape_id}",
-            category=shape.category,
-            features=torch.as_tensor(prepared.features, dtype=torch.float32, device=device),
-            pyramids=pyramids,
-            targets=targets,
-            areas=prepared.work_mesh.face_areas.astype(np.float64),
-            label_ids=torch.as_tensor(ids, dtype=torch.long, device=device),
-        ))
+        variants, seen = [], set()
+        for k in range(config.augment if n_variants is None else n_variants):
+            settings = PrepSettings(work_faces=variant_work_faces(config.work_faces, k), levels=config.levels,
+                                    n_neighbours=config.n_neighbours, seed=k)
+            prepared = prepare_mesh(mesh, settings)
+            if prepared.work_mesh.content_hash in seen and k > 0:
+                continue
+            seen.add(prepared.work_mesh.content_hash)
+            work = work_labels(prepared, labels.labels)
+            targets = np.where(work >= 0, to_local[np.maximum(work, 0)], -1) if to_local.size else np.full_like(work, -1)
+            variants.append(Variant(
+                features=torch.as_tensor(prepared.features, dtype=torch.float32, device=device),
+                pyramid=prepared.pyramid,
+                targets=targets,
+                areas=prepared.work_mesh.face_areas.astype(np.float64),
+            ))
+        samples.append(Sample(name=f"{shape.category}/{shape.shape_id}", category=shape.category,
+                              variants=variants, label_ids=torch.as_tensor(ids, dtype=torch.long, device=device)))
         if log is not None:
             log(n + 1, len(shapes), samples[-1].name)
     return samples
@@ -282,27 +307,19 @@ def masked_loss(logits: torch.Tensor, targets: torch.Tensor, weights: torch.Tens
 
 
 def step_loss(net, sample: Sample, k: int, area_weighted: bool, device):
-    """(loss, correct area, labelled area) for one mesh with pyramid k; logits restricted to its category."""
-    x, neighbours, real, targets, weights = sample.tensors(k, area_weighted, device)
+    """(loss, correct area, labelled area) for one mesh with variant k; logits restricted to its category."""
+    x, neighbours, real, targets, weights, areas = sample.tensors(k, area_weighted, device)
     logits = net(x, neighbours, real)[0].index_select(1, sample.label_ids)  # (h, k)
     loss = masked_loss(logits, targets, weights)
     mask = targets >= 0
     with torch.no_grad():
-        area = _area_tensor(sample, k, device)[mask]
+        area = areas[mask]
         correct = (logits[mask].argmax(1) == targets[mask]).to(area.dtype)
         return loss, float((correct * area).sum()), float(area.sum())
 
 
-def _area_tensor(sample: Sample, k: int, device) -> torch.Tensor:
-    key = ("area", k)
-    if key not in sample.cache:
-        p = sample.pyramids[k]
-        sample.cache[key] = torch.as_tensor(p.permute(sample.areas.astype(np.float64)), device=device)
-    return sample.cache[key]
-
-
 def evaluate_samples(net, samples: list[Sample], device) -> list[float]:
-    """Area-weighted accuracy on the work mesh of each sample (pyramid 0, eval mode)."""
+    """Area-weighted accuracy on the work mesh of each sample (variant 0, eval mode)."""
     was = net.training
     net.eval()
     out = []
@@ -523,11 +540,11 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
     if not train_samples:
         raise TrainError(f"{config.dataset}: fewer training shapes ({len(train_shapes)}) than processes ({dist.world})")
 
-    # per-channel standardisation over the training faces of all ranks
-    c = train_samples[0].features.shape[1]
+    # per-channel standardisation over the training faces (variant 0) of all ranks
+    c = train_samples[0].variants[0].features.shape[1]
     sums = torch.zeros(2 * c + 1, dtype=torch.float64)
     for s in train_samples:
-        f = s.features.double().cpu()
+        f = s.variants[0].features.double().cpu()
         sums[:c] += f.sum(0)
         sums[c:2 * c] += f.square().sum(0)
         sums[-1] += f.shape[0]
@@ -595,7 +612,7 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
         _seed_torch(config.seed, epoch, dist.rank)
         # the same draw on every rank, then each takes its part: ranks stay in step with any world size
         order = [int(i) for i in rng.permutation(len(train_shapes))]
-        pyramid_choice = rng.integers(0, config.pyramid_seeds, size=len(train_shapes))
+        variant_choice = rng.integers(0, 1 << 30, size=len(train_shapes))
         mine = [i for i in order if i % dist.world == dist.rank]
         while len(mine) < steps_per_epoch:  # a shorter shard repeats its first shapes
             mine.append(mine[len(mine) % max(len(mine), 1)])
@@ -606,7 +623,8 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
             i = mine[step]
             sample = train_samples[i // dist.world]
             optimizer.zero_grad(set_to_none=True)
-            loss, correct, area = step_loss(net, sample, int(pyramid_choice[i]), area_weighted, device)
+            k = int(variant_choice[i]) % len(sample.variants)
+            loss, correct, area = step_loss(net, sample, k, area_weighted, device)
             loss.backward()
             dist.average_gradients(params)
             optimizer.step()

@@ -51,7 +51,7 @@ def tiny_dataset(tmp_path_factory, psb_root) -> Path:
 
 def config(dataset, out, **kw) -> TrainConfig:
     base = dict(dataset=str(dataset), out=str(out), epochs=2, width=0.125, work_faces=800, progress="none",
-                val_fraction=0.0, pyramid_seeds=1, threads=1)
+                val_fraction=0.0, augment=1, threads=1)
     base.update(kw)
     return TrainConfig(**base)
 
@@ -85,7 +85,7 @@ def test_label_space_is_the_union_of_category_labels(tiny_dataset):
 def test_a_tiny_model_overfits_real_meshes(tiny_dataset, tmp_path):
     out = tmp_path / "run"
     result = train(config(tiny_dataset, out, epochs=40, width=0.25, categories=["Octopus", "Glasses"],
-                          pyramid_seeds=1, work_faces=1000))
+                          augment=1, work_faces=1000))
     history = result["history"]
     assert history[-1]["loss"] < 0.25 * history[0]["loss"]
     model = load_model(out / "model.safetensors")
@@ -100,7 +100,7 @@ def test_a_tiny_model_overfits_real_meshes(tiny_dataset, tmp_path):
 
 def test_resume_continues_exactly_where_it_stopped(tiny_dataset, tmp_path, capsys):
     whole, split = tmp_path / "whole", tmp_path / "split"
-    settings = dict(val_fraction=0.5, pyramid_seeds=2)
+    settings = dict(val_fraction=0.5, augment=2)
     train(config(tiny_dataset, whole, epochs=3, **settings))
     train(config(tiny_dataset, split, epochs=2, **settings))
     assert json.loads((split / "state.json").read_text())["epoch"] == 2
@@ -159,7 +159,7 @@ def test_two_process_ddp_run_yields_a_loadable_model(tiny_dataset, tmp_path):
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
            "-m", "sfcn_core.cli", "train", str(tiny_dataset), "--out", str(out), "--epochs", "2",
            "--width", "0.125", "--work-faces", "800", "--threads", "1", "--progress", "jsonl",
-           "--val-fraction", "0", "--pyramid-seeds", "1"]
+           "--val-fraction", "0", "--augment", "1"]
     run = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     assert run.returncode == 0, run.stderr[-3000:]
     lines = [json.loads(line) for line in run.stdout.splitlines() if line.startswith("{")]
