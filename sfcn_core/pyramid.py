@@ -389,7 +389,7 @@ class Pyramid:
             import torch
 
             padded = torch.cat([values, values.new_zeros((1,) + tuple(values.shape[1:]))])
-            return padded[torch.from_numpy(self.perm)]
+            return padded[torch.from_numpy(self.perm).to(values.device)]
         values = np.asarray(values)
         padded = np.concatenate([values, np.zeros((1,) + values.shape[1:], dtype=values.dtype)])
         return padded[self.perm]  # -1 takes the zero row
@@ -401,7 +401,7 @@ class Pyramid:
         if hasattr(values, "new_zeros"):
             import torch
 
-            return values[torch.from_numpy(self.inverse)]
+            return values[torch.from_numpy(self.inverse).to(values.device)]
         return np.asarray(values)[self.inverse]
 
     def to_arrays(self) -> dict[str, np.ndarray]:
