@@ -95,6 +95,11 @@ class TrainConfig:
     levels: int = 10
     half: bool = False
     command: str = ""
+    pyramid_seeds: int | None = None  # the former name of ``augment`` (callers written before it); None = unused
+
+    def __post_init__(self):
+        if self.pyramid_seeds is not None:
+            self.augment, self.pyramid_seeds = int(self.pyramid_seeds), None
 
     def check(self) -> None:
         if self.epochs < 1:
