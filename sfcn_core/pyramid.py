@@ -139,10 +139,12 @@ def _augmenting_paths(indptr, indices, keys, score, mate, single, pairs):
     keys (nnz,) sorted row * n + column of the csr entries. Returns nodes (P, 2k + 2) in path order and
     gain (P,), the change of summed normalised weight."""
     n = indptr.size - 1
-    row = keys // n
-    first = single[row] & ~single[indices]
-    path = np.stack([row[first], indices[first]], axis=1)
-    gain = score[first].copy()
+    u = np.flatnonzero(single)  # a few per cent of the nodes: expand from them, not from every edge
+    rows, entry = _expand(indptr, indices, u)
+    first = ~single[indices[entry]]
+    rows, entry = rows[first], entry[first]
+    path = np.stack([u[rows], indices[entry]], axis=1)
+    gain = score[entry]
     for step in range(pairs):
         w = mate[path[:, -1]]
         gain -= score[np.searchsorted(keys, path[:, -1] * n + w)]
