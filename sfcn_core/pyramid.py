@@ -50,7 +50,7 @@ from . import cache
 EPS = float(np.finfo(np.float32).eps)
 DEFAULT_LEVELS = 10
 DEFAULT_N_NEIGHBOURS = 8
-AUGMENT_PAIRS = 2  # augmenting paths of length 3 and 5; 3 pairs cost 1.6x the coarsening time for little
+AUGMENT_PAIRS = 2  # paths of length 3 and 5; 3 pairs: 1.4x the coarsening time, no gain at 4000 faces
 PYRAMID_VERSION = 2  # bump when the output of build_pyramid changes: old cache entries are then ignored
 
 
@@ -313,10 +313,9 @@ def bfs_neighbourhoods(graph: scipy.sparse.csr_matrix, n_neighbours: int) -> np.
     f_node = f_src.copy()
     f_rank = np.zeros(m, dtype=np.int64)
     while f_src.size:
-        degree = indptr[f_node + 1] - indptr[f_node]
-        rows = np.repeat(np.arange(f_src.size), degree)
-        offsets = np.arange(rows.size) - np.repeat(np.cumsum(degree) - degree, degree)
-        src, nbr = f_src[rows], indices[indptr[f_node][rows] + offsets]
+        rows, entry = _expand(indptr, indices, f_node)
+        offsets = entry - indptr[f_node][rows]  # place in the visiting order of the adjacency list
+        src, nbr = f_src[rows], indices[entry]
         visit = f_rank[rows] * max_degree + offsets  # BFS visiting order within the source
         # a source still expanding has all it has reached in its row of out (fewer than n_neighbours)
         new = (nbr != src) & (out[src] != nbr[:, None]).all(axis=1)
