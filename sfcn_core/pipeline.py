@@ -62,13 +62,22 @@ class Segmentation:
     label_ids: list[int]
     category: str
     category_scores: dict[str, float]
-    features: np.ndarray
     seconds: dict[str, float]
     smoothness: float
     model: LoadedModel
     prepared: PreparedMesh
     warning: str | None = None
     _refiner: graphcut.Refiner | None = field(default=None, repr=False)
+    _features: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def features(self) -> np.ndarray:
+        """(F, 95) float32 the work mesh's features carried to every input triangle (made on first use:
+        328 MB for an 860k-face mesh)."""
+        if self._features is None:
+            p = self.prepared
+            self._features = p.features[p.to_work] if p.simplified else p.features
+        return self._features
 
     @property
     def labels(self) -> np.ndarray:
@@ -291,7 +300,6 @@ def segment(
     work_probabilities = _softmax(logits[:, label_ids].astype(np.float64)).astype(np.float32)
     probabilities = np.ascontiguousarray(work_probabilities[prepared.to_work])
     predicted = probabilities.argmax(axis=1).astype(np.int64)
-    features = prepared.features[prepared.to_work] if prepared.simplified else prepared.features
     seconds["network"] += time.perf_counter() - t0
     report("network", 1.0)
     check()
@@ -312,6 +320,6 @@ def segment(
     return Segmentation(
         mesh=mesh, probabilities=probabilities, predicted=predicted, refined=refined,
         label_names=[chosen.label_names[i] for i in label_ids], label_ids=label_ids, category=category,
-        category_scores=scores, features=features, seconds=seconds, smoothness=float(smoothness), model=chosen,
+        category_scores=scores, seconds=seconds, smoothness=float(smoothness), model=chosen,
         prepared=prepared, warning=prepared.warning, _refiner=refiner,
     )
