@@ -12,7 +12,8 @@
    subdivided Bust/305), each in its own process, and the growth exponent (least-squares slope of log time
    against log faces).
 
-Times include building the mesh's derived geometry (graph, normals), not reading the file.
+Times include building the mesh's derived geometry (graph, normals), not reading the file. Wall and CPU time
+(time.process_time) are both printed: on a shared machine CPU time is the steadier figure.
 """
 from __future__ import annotations
 
@@ -85,12 +86,13 @@ def _child(recipe, n_targets, repeats, trace) -> dict:
     settings = FeatureSettings(n_targets=n_targets)
     base = _build(recipe)
     rss_before = _peak_rss_mib()
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
         mesh = from_arrays(base.vertices, base.faces)  # fresh derived geometry each time
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         compute_features(mesh, settings)
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
     rss_peak = _peak_rss_mib()
     traced = None
     if trace:
@@ -101,7 +103,7 @@ def _child(recipe, n_targets, repeats, trace) -> dict:
         tracemalloc.stop()
     return {
         "faces": base.n_faces, "vertices": base.n_vertices, "seconds": float(np.median(times)),
-        "all_seconds": times, "rss_before_mib": rss_before, "rss_peak_mib": rss_peak, "traced_peak_mib": traced,
+        "all_seconds": times, "cpu_seconds": float(np.median(cpu)), "rss_before_mib": rss_before, "rss_peak_mib": rss_peak, "traced_peak_mib": traced,
     }
 
 
@@ -157,11 +159,13 @@ def main() -> None:
 
     r = _run_child(("file", str(MESH_20K)), n_targets, repeats=3)
     print(f"\n[1] {MESH_20K.parent.name}/{MESH_20K.name}: {r['faces']} faces, {r['vertices']} vertices: "
-          f"{r['seconds']:.2f} s (median of {', '.join(f'{t:.2f}' for t in r['all_seconds'])}); target < 2 s")
+          f"{r['seconds']:.2f} s (median of {', '.join(f'{t:.2f}' for t in r['all_seconds'])}; CPU time "
+          f"{r['cpu_seconds']:.2f} s); target < 2 s")
 
     r = _run_child(("file", str(MESH_LARGEST)), n_targets, repeats=3, trace=True)
     print(f"[2] {MESH_LARGEST.parent.name}/{MESH_LARGEST.name}: {r['faces']} faces: {r['seconds']:.2f} s "
-          f"(median of {', '.join(f'{t:.2f}' for t in r['all_seconds'])}); target < 6 s; peak RSS of the "
+          f"(median of {', '.join(f'{t:.2f}' for t in r['all_seconds'])}; CPU time {r['cpu_seconds']:.2f} s); "
+          f"target < 6 s; peak RSS of the "
           f"process {r['rss_peak_mib']:.0f} MiB ({r['rss_before_mib']:.0f} MiB after imports and loading), "
           f"traced peak of compute_features {r['traced_peak_mib']:.0f} MiB; target < 2 GB")
 
@@ -176,16 +180,20 @@ def main() -> None:
                   f"{c['spin_face_l1']:.3f} | {c['agd_corr']:.5f} |")
 
     print("\n[4] scaling (each in a fresh process, one run)")
-    print("| mesh | faces | vertices | seconds | peak RSS MiB |")
-    print("|---|---|---|---|---|")
-    faces, secs = [], []
+    print("| mesh | faces | vertices | seconds | CPU seconds | peak RSS MiB |")
+    print("|---|---|---|---|---|---|")
+    faces, secs, cpus = [], [], []
     for label, recipe in SCALING:
         r = _run_child(recipe, n_targets)
         faces.append(r["faces"])
         secs.append(r["seconds"])
-        print(f"| {label} | {r['faces']} | {r['vertices']} | {r['seconds']:.2f} | {r['rss_peak_mib']:.0f} |")
+        print(f"| {label} | {r['faces']} | {r['vertices']} | {r['seconds']:.2f} | {r['cpu_seconds']:.2f} | "
+              f"{r['rss_peak_mib']:.0f} |")
+        cpus.append(r["cpu_seconds"])
     slope = np.polyfit(np.log(faces), np.log(secs), 1)[0]
-    print(f"growth exponent (time ~ faces^k): k = {slope:.2f}; load average at end {os.getloadavg()[0]:.2f}")
+    slope_cpu = np.polyfit(np.log(faces), np.log(cpus), 1)[0]
+    print(f"growth exponent (time ~ faces^k): k = {slope:.2f} (wall), {slope_cpu:.2f} (CPU); load average at end "
+          f"{os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
