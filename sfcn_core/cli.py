@@ -280,7 +280,7 @@ def _run_eval(args) -> int:
 
     from .atomic import atomic_write
     from .datasets import DatasetError
-    from .evaluate import evaluate, select_shapes
+    from .evaluate import evaluate, seen_in_training, select_shapes
     from .pipeline import load_models
 
     if args.smoothness is not None and not args.smoothness >= 0:
@@ -306,6 +306,10 @@ def _run_eval(args) -> int:
               file=sys.stderr)
     if not report["shapes"]:
         raise UserError(f"{args.dataset}: no shape of a category the models know")
+    seen = seen_in_training([s for s in shapes if s not in skipped], args.dataset, models)
+    if seen:
+        print(f"sfcn: warning: {len(seen)} of the {len(report['shapes'])} shapes were used to train the model "
+              "(training or validation): these figures are not held-out", file=sys.stderr)
     for cat, row in report["categories"].items():
         print(f"{cat:12s} {row['shapes']:4d} shapes  accuracy {row['accuracy']:.4f}  with graph cut "
               f"{row['accuracy_graphcut']:.4f}")

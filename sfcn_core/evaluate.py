@@ -54,6 +54,28 @@ def select_shapes(root, categories: Sequence[str] | None = None, folds: int | No
     return shapes
 
 
+def seen_in_training(shapes: Sequence[datasets.Shape], root, models: Sequence[LoadedModel]) -> list[datasets.Shape]:
+    """The shapes a model's metadata lists among its training or validation shapes (paths relative to the
+    dataset folder, as `sfcn train` records them): figures on them are not held-out."""
+    from pathlib import Path
+
+    seen = set()
+    for model in models:
+        training = model.metadata.get("training", {})
+        for key in ("train_shapes", "val_shapes"):
+            seen.update(str(p) for p in training.get(key, []) if isinstance(p, str))
+    root = Path(root).resolve()
+    out = []
+    for shape in shapes:
+        try:
+            rel = str(Path(shape.mesh_path).resolve().relative_to(root))
+        except ValueError:
+            continue
+        if rel in seen:
+            out.append(shape)
+    return out
+
+
 def truth_columns(label_names: Sequence[str], truth_names: Sequence[str], category: str) -> np.ndarray:
     """(len(truth_names),) int64: for each dataset label id, the segmentation's label id of the same name
     ("Category/name" or "name"), -1 where the model has no such label."""

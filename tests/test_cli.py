@@ -122,6 +122,8 @@ def test_eval_json(tmp_path, model_path):
         assert row["accuracy"] == pytest.approx(acc, abs=1e-9)
         assert row["accuracy_graphcut"] == pytest.approx(acc_cut, abs=1e-9)
     assert f"{report['mean']['accuracy']:.4f}" in done.stdout.splitlines()[-2]
+    # the model was trained on these very shapes: said on stderr, the figures are not held-out
+    assert "2 of the 2 shapes were used to train the model" in done.stderr
 
 
 def _png(path):

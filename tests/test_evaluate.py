@@ -106,3 +106,15 @@ def test_folds_hold_out_the_same_shapes_as_training(psb_root):
         evaluate.select_shapes(psb_root, ["Cup"], folds=4)
     with pytest.raises(datasets.DatasetError, match="no category Nope"):
         evaluate.select_shapes(psb_root, ["Nope"])
+
+
+def test_shapes_seen_in_training_are_found(tmp_path, tiny):
+    # the tiny model was trained on exactly these two shapes, recorded relative to its dataset folder
+    root = tiny_dataset(tmp_path / "copy")
+    shapes = evaluate.select_shapes(root)
+    assert evaluate.seen_in_training(shapes, root, [tiny]) == shapes
+    other = tmp_path / "other" / "Human"
+    other.mkdir(parents=True)
+    for name in ("human_9.off", "human_9_labels.txt"):
+        (other / f"x{name}").write_bytes((root / "Human" / name).read_bytes())
+    assert evaluate.seen_in_training(evaluate.select_shapes(tmp_path / "other"), tmp_path / "other", [tiny]) == []
