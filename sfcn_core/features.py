@@ -116,13 +116,13 @@ def _vertex_weights(mesh: Mesh, used: np.ndarray) -> np.ndarray:
     return weights
 
 
-def farthest_point_targets(mesh: Mesh, n_targets: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def farthest_point_targets(mesh: Mesh, n_targets: int, seed: int = 0, progress=None) -> tuple[np.ndarray, np.ndarray]:
     """Geodesic farthest-point sampling of target vertices.
 
     Returns ``targets  # (T,) int64`` and ``distances  # (T, V) float32`` (Dijkstra from each target; inf
     where unreachable). The first target is a seeded random used vertex; then each pick is the vertex
     farthest from all picks so far, an unreached component first. T = min(max(n_targets, components), used
-    vertices)."""
+    vertices). ``progress(fraction)`` is called every few picks."""
     graph = mesh.vertex_graph
     used = np.zeros(mesh.n_vertices, bool)
     used[mesh.faces.reshape(-1)] = True
@@ -141,6 +141,8 @@ def farthest_point_targets(mesh: Mesh, n_targets: int, seed: int = 0) -> tuple[n
         rows[k] = d
         np.minimum(nearest, d, out=nearest, where=used)
         pick = int(np.argmax(nearest))
+        if progress is not None and k % 16 == 15:
+            progress((k + 1) / n)
     return targets, rows
 
 
@@ -155,51 +157,73 @@ def _voronoi_weights(distances: np.ndarray, vertex_weight: np.ndarray) -> np.nda
 class _Distances:
     """Rows of target-to-vertex distances in chunks: ``chunks()`` yields (target slice, (Tc, V) float32)."""
 
-    def __init__(self, mesh: Mesh, settings: FeatureSettings, used: np.ndarray, vertex_weight: np.ndarray):
+    def __init__(self, mesh: Mesh, settings: FeatureSettings, used: np.ndarray, vertex_weight: np.ndarray,
+                 progress):
         self.mesh = mesh
+        self.step = max(1, _SOURCE_CHUNK_BYTES // (4 * max(mesh.n_vertices, 1)))
         if settings.n_targets is None:
             self.targets = np.flatnonzero(used)
             self.weights = vertex_weight[self.targets]
             self._rows = None
-            nbytes = self.targets.size * mesh.n_vertices * 4
-            if nbytes <= _EXACT_KEEP_BYTES:
-                self._rows = np.concatenate([rows for _, rows in self._dijkstra_chunks()]) if self.targets.size else None
+            if not _exact_too_large(mesh, used):
+                self._rows = np.concatenate([rows for _, rows in self._dijkstra_chunks(progress)])
         else:
-            self.targets, self._rows = farthest_point_targets(mesh, settings.n_targets, settings.seed)
+            self.targets, self._rows = farthest_point_targets(mesh, settings.n_targets, settings.seed, progress)
             self.weights = _voronoi_weights(self._rows, vertex_weight)
 
-    def _dijkstra_chunks(self):
-        step = max(1, _SOURCE_CHUNK_BYTES // (4 * max(self.mesh.n_vertices, 1)))
-        for start in range(0, self.targets.size, step):
-            sl = slice(start, min(start + step, self.targets.size))
+    @property
+    def computes_on_the_fly(self) -> bool:
+        return self._rows is None
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.targets.size // self.step)
+
+    def _dijkstra_chunks(self, progress=None):
+        for start in range(0, self.targets.size, self.step):
+            sl = slice(start, min(start + self.step, self.targets.size))
             d = scipy.sparse.csgraph.dijkstra(self.mesh.vertex_graph, directed=True, indices=self.targets[sl])
+            if progress is not None:
+                progress(sl.stop / self.targets.size)
             yield sl, d.astype(np.float32)
 
-    def chunks(self):
+    def chunks(self, progress=None):
         if self._rows is None:
-            yield from self._dijkstra_chunks()
+            yield from self._dijkstra_chunks(progress)
         else:
-            step = max(1, _SOURCE_CHUNK_BYTES // (4 * max(self.mesh.n_vertices, 1)))
-            for start in range(0, self.targets.size, step):
-                sl = slice(start, min(start + step, self.targets.size))
+            for start in range(0, self.targets.size, self.step):
+                sl = slice(start, min(start + self.step, self.targets.size))
                 yield sl, self._rows[sl]
 
 
 # -- features -----------------------------------------------------------------------------------
-def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) -> np.ndarray:
-    """The 95 feature channels of every triangle: ``features  # (F, 95) float32`` (see module docstring)."""
+def _span(progress, lo: float, hi: float):
+    """``progress`` seen through [lo, hi], or None."""
+    if progress is None:
+        return None
+    return lambda fraction: progress(lo + (hi - lo) * min(max(fraction, 0.0), 1.0))
+
+
+def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), progress=None) -> np.ndarray:
+    """The 95 feature channels of every triangle: ``features  # (F, 95) float32`` (see module docstring).
+
+    ``progress(fraction)``, if given, is called a few dozen times with a fraction in [0, 1]; to cancel, let it
+    raise (the exception propagates, nothing is cached)."""
     n_faces, n_vertices = mesh.n_faces, mesh.n_vertices
     faces = mesh.faces
     used = np.zeros(n_vertices, bool)
     used[faces.reshape(-1)] = True
     vertex_weight = _vertex_weights(mesh, used)
-    dist = _Distances(mesh, settings, used, vertex_weight)
+    exact_on_the_fly = settings.n_targets is None and _exact_too_large(mesh, used)
+    first = 0.0 if exact_on_the_fly else (0.5 if settings.n_targets is None else 0.4)
+    dist = _Distances(mesh, settings, used, vertex_weight, _span(progress, 0.0, first))
+    split = 0.5 if exact_on_the_fly else first + 0.02  # end of pass 1
     w = dist.weights.astype(np.float64)
 
     # pass 1: vertex AGD (weighted mean distance to the reachable targets) and the mesh's geodesic scale
     agd_sum = np.zeros(n_vertices)
     reach_w = np.zeros(n_vertices)
-    for sl, rows in dist.chunks():
+    for sl, rows in dist.chunks(_span(progress, first, split)):
         finite = np.isfinite(rows)
         agd_sum += w[sl] @ np.where(finite, rows, 0.0)
         reach_w += w[sl] @ finite
@@ -234,7 +258,8 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) 
     plane_offset = np.einsum("ij,ij->i", normals, centroids)  # (F,) n . p
     centroid_sq = np.einsum("ij,ij->i", centroids, centroids)  # (F,) |p|^2
     dist_edges32 = (3.0 * dist_edges).astype(np.float32)  # compared with 3x the face distance
-    for sl, rows in dist.chunks():
+    pass2 = _span(progress, split, 1.0)
+    for chunk_index, (sl, rows) in enumerate(dist.chunks()):
         rows_t = np.ascontiguousarray(rows.T)  # (V, Tc): face gathers read contiguous rows
         tw = w[sl]
         tx = points[dist.targets[sl]]  # (Tc, 3)
@@ -290,8 +315,12 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) 
             sc[f0:f1] += np.bincount(sc_index.reshape(-1), wf, minlength=fc * N_SC_DIST * N_SC_ANGLE).reshape(fc, -1)
             spin[f0:f1] += np.bincount(spin_index.reshape(-1), wf, minlength=fc * N_SPIN * N_SPIN).reshape(fc, -1)
             total[f0:f1] += weight.sum(axis=1)
+            if pass2 is not None:
+                pass2((chunk_index + f1 / n_faces) / dist.n_chunks)
 
     total = np.where(total > 0, total, 1.0)  # cannot happen: every component has a target
+    if progress is not None:
+        progress(1.0)
     out = np.empty((n_faces, N_CHANNELS), np.float32)
     out[:, 0] = agd
     out[:, SC_SLICE] = sc / total[:, None]
@@ -299,13 +328,21 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings()) 
     return out
 
 
+def _exact_too_large(mesh: Mesh, used: np.ndarray) -> bool:
+    """Whether exact mode's (V, V) float32 distance matrix is too large to keep (then it is computed twice)."""
+    n = int(used.sum())
+    return n * mesh.n_vertices * 4 > _EXACT_KEEP_BYTES
+
+
 def _cache_key(mesh: Mesh, settings: FeatureSettings) -> str:
     return cache.make_key("features", FEATURE_VERSION, mesh.content_hash, settings.to_dict())
 
 
-def mesh_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), use_cache: bool = True) -> np.ndarray:
+def mesh_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), use_cache: bool = True,
+                  progress=None) -> np.ndarray:
     """`compute_features` through the disk cache: ``features  # (F, 95) float32``. An entry of the wrong
-    shape, type or with non-finite values is recomputed and replaced."""
+    shape, type or with non-finite values is recomputed and replaced. ``progress`` as in `compute_features`
+    (called with 1.0 on a cache hit)."""
     key = _cache_key(mesh, settings)
     if use_cache:
         entry = cache.load("features", key)
@@ -317,8 +354,10 @@ def mesh_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), use
                 and got.dtype == np.float32
                 and np.all(np.isfinite(got))
             ):
+                if progress is not None:
+                    progress(1.0)
                 return got
-    features = compute_features(mesh, settings)
+    features = compute_features(mesh, settings, progress)
     if use_cache:
         cache.save("features", key, {"features": features})
     return features

@@ -211,6 +211,38 @@ def test_zero_area_component_is_finite():
     np.testing.assert_allclose(f[:, features.SC_SLICE].sum(axis=1), 1.0, atol=1e-5)
 
 
+def test_exact_mode_without_room_for_the_matrix_gives_the_same(small_mesh, monkeypatch):
+    """Exact mode computes the distances twice in chunks when the (V, V) matrix does not fit."""
+    kept = compute_features(small_mesh, EXACT)
+    monkeypatch.setattr(features, "_EXACT_KEEP_BYTES", 0)
+    monkeypatch.setattr(features, "_SOURCE_CHUNK_BYTES", 4 * small_mesh.n_vertices * 40)  # 40 rows a chunk
+    monkeypatch.setattr(features, "_CHUNK_ELEMENTS", 5000)  # and several face chunks per target chunk
+    seen = []
+    chunked = compute_features(small_mesh, EXACT, progress=seen.append)
+    np.testing.assert_array_equal(chunked, kept)
+    assert len(seen) > 10 and seen[-1] == 1.0
+    assert all(0.0 <= a <= b <= 1.0 for a, b in zip(seen, seen[1:]))
+
+
+def test_progress_is_monotone_and_can_cancel(small_mesh):
+    seen = []
+    mesh_features(small_mesh, FeatureSettings(n_targets=64, seed=9), progress=seen.append)
+    assert len(seen) >= 4 and seen[-1] == 1.0
+    assert all(0.0 <= a <= b <= 1.0 for a, b in zip(seen, seen[1:]))
+
+    class Stop(Exception):
+        pass
+
+    def stop(fraction):
+        if fraction > 0.3:
+            raise Stop
+
+    before = set(_entries())
+    with pytest.raises(Stop):
+        mesh_features(small_mesh, FeatureSettings(n_targets=64, seed=10), progress=stop)
+    assert set(_entries()) == before  # nothing cached
+
+
 # -- field API ----------------------------------------------------------------------------------
 def test_face_field_and_histograms(octopus_exact):
     f = octopus_exact
