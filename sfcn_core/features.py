@@ -46,6 +46,10 @@ Definitions, tied to the thesis and what this implementation chose:
 Histograms are accumulated with `np.bincount` over (face, bin) flat indices, over chunks of faces and of
 targets, so memory stays bounded (about `_CHUNK_ELEMENTS` face-target pairs at a time); exact mode keeps the
 whole (V, V) distance matrix only while it fits in `_EXACT_KEEP_BYTES`, else computes it twice in chunks.
+Precision: distances are stored as float32; beta and |x - p|^2 are formed in float64 (they cancel for near
+pairs) and the in-plane snap is done there, the rest of the binning in float32. So a pair within float32
+rounding of a bin edge may fall in either neighbouring bin: against an all-float64 version, 3 of 20,192
+faces of PSB Human/6 differed, each by one target's weight.
 
 `mesh_features` is the cached entry point every caller uses (`sfcn_core.cache`, kind "features").
 """
