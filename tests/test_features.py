@@ -3,7 +3,6 @@ components and open meshes, the field API, the cache and the `sfcn features` com
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
