@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -34,12 +33,13 @@ def fresh(mesh):
 
 
 def timed(fn, repeats):
+    """Best of ``repeats`` runs: on a shared machine the minimum is the figure least inflated by others."""
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times)
+    return min(times)
 
 
 def fake_share(mesh, matching=None):
@@ -93,7 +93,7 @@ def main():
     p = P.build_pyramid(mesh)
     print(f"\n[largest] {largest.parent.name}/{largest.name}: {mesh.n_faces} faces, h {p.h}, "
           f"coarsest {p.graphs[-1].shape[0]} nodes, fake share {p.fake_share:.3f}")
-    print(f"  build_pyramid (adjacency already on the mesh): {t_pyramid:.3f} s (median of 5)")
+    print(f"  build_pyramid (adjacency already on the mesh): {t_pyramid:.3f} s (best of 5)")
     print(f"  mesh face adjacency + angles alone:             {t_adjacency:.3f} s")
     print(f"  build_pyramid on a fresh mesh (both):           {t_total:.3f} s")
     for name, fn in [("coarsen (10 levels)", lambda: P.coarsen(P.face_graph(mesh), 10, 0)),
@@ -211,7 +211,7 @@ def timing(largest):
     from sfcn_core.prepare import simplify
 
     # 5. time against face count
-    print("\n[time against face count: build_pyramid on a fresh mesh (adjacency included), median of 3]")
+    print("\n[time against face count: build_pyramid on a fresh mesh (adjacency included), best of 3]")
     base = load_mesh(largest)
     meshes = []
     for target in (2000, 5000, 10000, 20000):
