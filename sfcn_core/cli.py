@@ -267,7 +267,9 @@ def _add_eval(sub) -> None:
                    help="model file (.safetensors); repeat for several (default: the bundled models)")
     p.add_argument("--json", metavar="OUT", help="write the report as JSON to OUT")
     p.add_argument("--categories", nargs="+", metavar="C", help="evaluate these categories only")
-    p.add_argument("--folds", type=int, metavar="K", help="with --fold: evaluate fold I's held-out shapes")
+    p.add_argument("--folds", type=int, metavar="K",
+                   help="with --fold: evaluate fold I's held-out shapes; without: cross-validation, fold i's "
+                   "held-out shapes with the i-th --model (give K models, fold 0 first)")
     p.add_argument("--fold", type=int, metavar="I", help="the held-out fold (0..K-1), as in sfcn train")
     p.add_argument("--seed", type=int, default=0, help="the folds' seed (as in sfcn train; default 0)")
     p.add_argument("--smoothness", type=float, metavar="S", help="graph-cut smoothness (default: the model's)")
@@ -280,13 +282,20 @@ def _run_eval(args) -> int:
 
     from .atomic import atomic_write
     from .datasets import DatasetError
-    from .evaluate import evaluate, seen_in_training, select_shapes
+    from .evaluate import cross_validate, evaluate, fold_shapes, seen_in_training, select_shapes
     from .pipeline import load_models
 
     if args.smoothness is not None and not args.smoothness >= 0:
         raise UserError(f"--smoothness must be >= 0, got {args.smoothness}")
+    cross = args.folds is not None and args.fold is None
+    if cross and len(args.model or []) != args.folds:
+        raise UserError(f"--folds {args.folds} without --fold evaluates each fold with its own model: give "
+                        f"--model {args.folds} times, fold 0 first (got {len(args.model or [])})")
     try:
-        shapes = select_shapes(args.dataset, args.categories, args.folds, args.fold, args.seed)
+        if cross:
+            folds = fold_shapes(args.dataset, args.categories, args.folds, args.seed)
+        else:
+            shapes = select_shapes(args.dataset, args.categories, args.folds, args.fold, args.seed)
     except DatasetError as exc:
         raise UserError(str(exc)) from None
     models = load_models(args.model)
@@ -297,7 +306,10 @@ def _run_eval(args) -> int:
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        report, skipped = evaluate(shapes, models, smoothness=args.smoothness, progress=progress)
+        if cross:
+            report, skipped = cross_validate(folds, models, smoothness=args.smoothness, progress=progress)
+        else:
+            report, skipped = evaluate(shapes, models, smoothness=args.smoothness, progress=progress)
     for message in sorted({str(w.message) for w in caught}):
         print(f"sfcn: warning: {message}", file=sys.stderr)
     if skipped:
@@ -306,9 +318,10 @@ def _run_eval(args) -> int:
               file=sys.stderr)
     if not report["shapes"]:
         raise UserError(f"{args.dataset}: no shape of a category the models know")
-    seen = seen_in_training([s for s in shapes if s not in skipped], args.dataset, models)
+    pairs = zip(folds, ([m] for m in models)) if cross else [(shapes, models)]
+    seen = sum(len(seen_in_training([s for s in part if s not in skipped], args.dataset, ms)) for part, ms in pairs)
     if seen:
-        print(f"sfcn: warning: {len(seen)} of the {len(report['shapes'])} shapes were used to train the model "
+        print(f"sfcn: warning: {seen} of the {len(report['shapes'])} shapes were used to train the model "
               "(training or validation): these figures are not held-out", file=sys.stderr)
     for cat, row in report["categories"].items():
         print(f"{cat:12s} {row['shapes']:4d} shapes  accuracy {row['accuracy']:.4f}  with graph cut "

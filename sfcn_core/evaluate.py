@@ -38,6 +38,21 @@ def select_shapes(root, categories: Sequence[str] | None = None, folds: int | No
     """The shapes of a dataset folder to evaluate: all, those of ``categories``, and with ``folds``/``fold``
     the held-out part of `datasets.kfold` (the same split `sfcn train --folds K --fold I --seed S` holds out
     when it was given the same categories). Raises `datasets.DatasetError`."""
+    if (folds is None) != (fold is None):
+        raise datasets.DatasetError("--folds and --fold go together")
+    if folds is None:
+        return _discover(root, categories)
+    if not 0 <= fold < folds:
+        raise datasets.DatasetError(f"fold must be in 0..{folds - 1}, got {fold}")
+    return fold_shapes(root, categories, folds, seed)[fold]
+
+
+def fold_shapes(root, categories: Sequence[str] | None, folds: int, seed: int = 0) -> list[list[datasets.Shape]]:
+    """The held-out shapes of each of the ``folds`` folds (as `sfcn train --folds K --fold I` holds out)."""
+    return [test for _, test in datasets.kfold(_discover(root, categories), folds, seed)]
+
+
+def _discover(root, categories) -> list[datasets.Shape]:
     shapes = datasets.discover(root)
     if categories:
         known = sorted({s.category for s in shapes})
@@ -45,12 +60,6 @@ def select_shapes(root, categories: Sequence[str] | None = None, folds: int | No
         if unknown:
             raise datasets.DatasetError(f"{root}: no category {', '.join(unknown)} (it has {', '.join(known)})")
         shapes = [s for s in shapes if s.category in categories]
-    if (folds is None) != (fold is None):
-        raise datasets.DatasetError("--folds and --fold go together")
-    if folds is not None:
-        if not 0 <= fold < folds:
-            raise datasets.DatasetError(f"fold must be in 0..{folds - 1}, got {fold}")
-        shapes = datasets.kfold(shapes, folds, seed)[fold][1]
     return shapes
 
 
@@ -148,4 +157,24 @@ def evaluate(shapes: Sequence[datasets.Shape], models: Sequence[LoadedModel], sm
         rows.append(row)
         if progress is not None:
             progress(i + 1, len(usable), row)
+    return summarise(rows), skipped
+
+
+def cross_validate(folds: Sequence[Sequence[datasets.Shape]], fold_models: Sequence[LoadedModel],
+                   smoothness: float | None = None, progress: Callable[[int, int, dict], None] | None = None,
+                   cancel: Callable[[], bool] | None = None) -> tuple[dict, list[datasets.Shape]]:
+    """Fold i's held-out shapes evaluated with fold i's model, all in one report (see `evaluate`)."""
+    if len(folds) != len(fold_models):
+        raise ValueError(f"{len(folds)} folds need {len(folds)} models, got {len(fold_models)}")
+    rows, skipped = [], []
+    total = sum(len(f) for f in folds)
+
+    def counted(i, n, row):
+        if progress is not None:
+            progress(len(rows) + i, total, row)
+
+    for shapes, model in zip(folds, fold_models):
+        report, fold_skipped = evaluate(shapes, [model], smoothness, counted, cancel)
+        rows += report["shapes"]
+        skipped += fold_skipped
     return summarise(rows), skipped

@@ -118,3 +118,17 @@ def test_shapes_seen_in_training_are_found(tmp_path, tiny):
     for name in ("human_9.off", "human_9_labels.txt"):
         (other / f"x{name}").write_bytes((root / "Human" / name).read_bytes())
     assert evaluate.seen_in_training(evaluate.select_shapes(tmp_path / "other"), tmp_path / "other", [tiny]) == []
+
+
+def test_cross_validation_pairs_each_fold_with_its_model(tmp_path, tiny):
+    root = tiny_dataset(tmp_path / "data")
+    folds = evaluate.fold_shapes(root, None, 2)
+    assert [[s.category for s in f] for f in folds] == [["Human"], ["Plier"]]
+    seen = []
+    report, skipped = evaluate.cross_validate(folds, [tiny, tiny], progress=lambda i, n, row: seen.append((i, n)))
+    assert skipped == [] and seen == [(1, 2), (2, 2)]
+    check_report_schema(report)
+    plain, _ = evaluate.evaluate(evaluate.select_shapes(root), [tiny])
+    assert report == {**plain, "shapes": [dict(r, seconds=s["seconds"]) for r, s in zip(plain["shapes"], report["shapes"])]}
+    with pytest.raises(ValueError, match="2 folds need 2 models"):
+        evaluate.cross_validate(folds, [tiny])
