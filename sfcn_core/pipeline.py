@@ -33,6 +33,7 @@ import numpy as np
 from . import graphcut
 from .features import CHANNEL_NAMES
 from .mesh import Mesh
+from .model import mesh_logits
 from .models import LoadedModel, ModelError, bundled_model_paths, load_model
 from .prepare import Cancelled, PreparedMesh, PrepSettings, prepare_mesh
 
@@ -273,8 +274,6 @@ def segment(
         check()
         report("network", k / len(candidates))
         t0 = time.perf_counter()
-        from .model import mesh_logits
-
         logits = mesh_logits(candidate.net, _network_input(prepared, candidate), prepared.pyramid)
         seconds["network"] += time.perf_counter() - t0
         if logits.shape != (prepared.work_mesh.n_faces, len(candidate.label_names)):
