@@ -86,6 +86,7 @@ class ProbabilityBars(QtWidgets.QWidget):
         self.names: list[str] = []
         self.values = np.zeros(0)
         self.colours = np.zeros((0, 3), np.uint8)
+        self.empty_text = "no face picked"
         self.setSizePolicy(QtWidgets.QSizePolicy.Expanding, QtWidgets.QSizePolicy.Fixed)
 
     def set_values(self, names, values, colours) -> None:
@@ -99,7 +100,7 @@ class ProbabilityBars(QtWidgets.QWidget):
         p = QtGui.QPainter(self)
         fm = p.fontMetrics()
         if not self.names:
-            p.drawText(self.rect(), QtCore.Qt.AlignCenter, "no probabilities (run Segment)")
+            p.drawText(self.rect(), QtCore.Qt.AlignCenter, self.empty_text)
             return
         name_w = max(fm.horizontalAdvance(n) for n in self.names) + 8
         value_w = fm.horizontalAdvance("100.0%") + 6
@@ -356,6 +357,7 @@ class PickPanel(QtWidgets.QGroupBox):
             self.bars.set_values([doc.display_name(n) for n in names], document.probabilities[face],
                                  label_colours(len(names)))
         else:
+            self.bars.empty_text = "no class probabilities (run Segment)"
             self.bars.set_values([], [], np.zeros((0, 3)))
         if document.features is not None:
             from sfcn_core.features import face_histograms
@@ -387,7 +389,10 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
         self.table.setHorizontalHeaderLabels(["label", "precision", "recall", "area"])
         self.table.verticalHeader().setVisible(False)
         self.table.setEditTriggers(QtWidgets.QAbstractItemView.NoEditTriggers)
-        self.table.horizontalHeader().setSectionResizeMode(0, QtWidgets.QHeaderView.Stretch)
+        header = self.table.horizontalHeader()
+        header.setSectionResizeMode(0, QtWidgets.QHeaderView.Stretch)
+        for column in (1, 2, 3):
+            header.setSectionResizeMode(column, QtWidgets.QHeaderView.ResizeToContents)
         self.table.setMinimumHeight(120)
         self.table.setToolTip("Area-weighted, for the refined labels where the graph cut is on")
         layout.addLayout(row)

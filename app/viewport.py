@@ -68,8 +68,14 @@ class Viewport(QtWidgets.QWidget):
         self._scalar_bar.SetMaximumWidthInPixels(90)
         self._scalar_bar.SetPosition(0.88, 0.1)
         self._scalar_bar.SetPosition2(0.1, 0.8)
-        self._scalar_bar.GetLabelTextProperty().SetFontSize(12)
-        self._scalar_bar.GetTitleTextProperty().SetFontSize(13)
+        for text in (self._scalar_bar.GetLabelTextProperty(), self._scalar_bar.GetTitleTextProperty()):
+            text.SetItalic(False)
+            text.SetBold(False)
+            text.SetShadow(False)
+            text.SetColor(0.92, 0.92, 0.92)
+        self._scalar_bar.SetTitleRatio(0.4)
+        self._scalar_bar.SetVerticalTitleSeparation(6)
+        self._scalar_bar.SetLabelFormat("%.3g")
         self._scalar_bar.VisibilityOff()
         self.plotter.renderer.AddViewProp(self._scalar_bar)
         self._lut = pv.LookupTable("viridis")
@@ -103,8 +109,9 @@ class Viewport(QtWidgets.QWidget):
         self._picker.InitializePickList()
         self._picker.AddPickList(self.actor)
         self._scalar_bar.VisibilityOff()
-        self.plotter.reset_camera()
-        self.plotter.render()
+        if not self.plotter.renderer.HasViewProp(self._scalar_bar):  # clearing may have taken it
+            self.plotter.renderer.AddViewProp(self._scalar_bar)
+        self.reset_camera()
 
     # -- quantities ------------------------------------------------------------------------
     def _array_for(self, q: Quantity) -> str:
@@ -141,7 +148,7 @@ class Viewport(QtWidgets.QWidget):
                        for i in present]
             if entries:
                 self._legend = self.plotter.add_legend(entries, bcolor=(0.12, 0.13, 0.16), border=False,
-                                                       size=(0.22, min(0.05 * len(entries), 0.6)), loc="upper left",
+                                                       size=(0.16, min(0.032 * len(entries), 0.5)), loc="upper left",
                                                        face="rectangle", background_opacity=0.6)
         else:
             mapper.SelectColorArray(self._array_for(q))
@@ -174,7 +181,20 @@ class Viewport(QtWidgets.QWidget):
         return self._edges
 
     def reset_camera(self) -> None:
-        self.plotter.reset_camera()
+        """A front view: up along the mesh's longest extent, looking along its thinnest, fitted to the view
+        (to the narrowest of the linked views, so the mesh fits in each)."""
+        if self.poly is not None:
+            lo, hi = np.asarray(self.poly.bounds).reshape(3, 2).T
+            extent = hi - lo
+            order = np.argsort(extent)
+            view, up = np.zeros(3), np.zeros(3)
+            view[order[0]] = 1.0
+            up[order[2]] = 1.0
+            self.plotter.view_vector(view + 0.35 * np.eye(3)[order[1]], viewup=up, render=False)
+        views = [self] + [v for v in self._partners if v.isVisible()]
+        narrowest = min(views, key=lambda v: v.plotter.interactor.width() / max(v.plotter.interactor.height(), 1))
+        narrowest.plotter.renderer.ResetCamera()
+        self.plotter.renderer.ResetCameraClippingRange()
         self.plotter.render()
         self._sync_partners()
 
@@ -193,6 +213,10 @@ class Viewport(QtWidgets.QWidget):
 
     def render(self) -> None:
         self.plotter.render()
+
+    def set_title(self, title: str) -> None:
+        self._title.setText(title)
+        self._title.setVisible(bool(title))
 
     # -- picking ---------------------------------------------------------------------------
     def pick_display(self, x: int, y: int) -> int:

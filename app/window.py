@@ -686,8 +686,11 @@ class MainWindow(QtWidgets.QMainWindow):
             self.compare_viewport.facePicked.connect(self.document.set_picked)
         if self.compare_viewport is not None:
             self.compare_viewport.setVisible(on)
+            if not on:
+                self.viewport.set_title("")
             if on:
-                self.splitter.setSizes([1, 1])
+                half = max(self.splitter.width() // 2, 100)
+                self.splitter.setSizes([half, half])
                 if self.document.current in ("", doc.GROUND_TRUTH):
                     for name in (doc.REFINED, doc.PREDICTED):
                         if name in self.document.quantities:
@@ -698,7 +701,9 @@ class MainWindow(QtWidgets.QMainWindow):
     def _refresh_compare(self) -> None:
         view = self.compare_viewport
         if view is None or not view.isVisible() or self.document.mesh is None:
+            self.viewport.set_title("")
             return
+        self.viewport.set_title(self.document.current or "surface")
         view.show_quantity(self.document.quantities.get(doc.GROUND_TRUTH))
         view.highlight_face(self.document.picked)
 
