@@ -10,8 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _tiny_model import SAMPLES, tiny_dataset, tiny_model_path
-from test_evaluate import check_report_schema, independent_accuracy
+from _tiny_model import SAMPLES, check_report_schema, independent_accuracy, tiny_dataset, tiny_model_path
 
 from sfcn_core import models, pipeline
 

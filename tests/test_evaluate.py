@@ -3,48 +3,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _tiny_model import tiny_dataset, tiny_model_path
+from _tiny_model import check_report_schema, independent_accuracy, tiny_dataset, tiny_model_path
 
 from sfcn_core import datasets, evaluate, pipeline
-from sfcn_core.labels import read_labels
 from sfcn_core.mesh import load_mesh
 
 
 @pytest.fixture(scope="module")
 def tiny():
     return pipeline.load_models([tiny_model_path()])[0]
-
-
-def check_report_schema(report: dict) -> None:
-    """The exact JSON shape of `sfcn eval --json`."""
-    assert set(report) == {"mean", "categories", "shapes"}
-    assert set(report["mean"]) == {"accuracy", "accuracy_graphcut"}
-    for value in report["mean"].values():
-        assert isinstance(value, float) and 0 <= value <= 1
-    for cat, row in report["categories"].items():
-        assert isinstance(cat, str) and set(row) == {"shapes", "accuracy", "accuracy_graphcut"}
-        assert isinstance(row["shapes"], int) and row["shapes"] >= 1
-        assert 0 <= row["accuracy"] <= 1 and 0 <= row["accuracy_graphcut"] <= 1
-    for row in report["shapes"]:
-        assert set(row) == {"mesh", "category", "faces", "accuracy", "accuracy_graphcut", "seconds"}
-        assert isinstance(row["mesh"], str) and row["category"] in report["categories"]
-        assert isinstance(row["faces"], int) and row["faces"] > 0
-        assert 0 <= row["accuracy"] <= 1 and 0 <= row["accuracy_graphcut"] <= 1 and row["seconds"] > 0
-    assert sum(r["shapes"] for r in report["categories"].values()) == len(report["shapes"])
-
-
-def independent_accuracy(mesh_path, label_path, category, model):
-    """Area of triangles whose predicted name equals the ground-truth name, over the total area."""
-    mesh = load_mesh(mesh_path)
-    truth = read_labels(label_path, mesh)
-    seg = pipeline.segment(mesh, model, category=category)
-    truth_names = np.array([f"{category}/{n}" for n in truth.names])[truth.labels]
-    names = np.array(seg.label_names)
-    out = []
-    for predicted in (seg.predicted, seg.refined):
-        correct = names[predicted] == truth_names
-        out.append(float(mesh.face_areas[correct].sum() / mesh.face_areas.sum()))
-    return out
 
 
 def test_report_matches_independent_computation(tmp_path, tiny):
