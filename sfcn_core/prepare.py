@@ -48,7 +48,7 @@ MAX_GAP = 0.08  # no input centroid farther than this fraction of the bbox diago
 _AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in order until one passes
 # The pyramid keeps at least one coarsest node per component, i.e. 1024 padded nodes each: a triangle soup
 # of 6,000 pieces gives h = 6.1M and the network runs out of memory. Refuse such meshes with a clear error.
-MIN_NODE_LIMIT = 262_144
+MIN_NODE_LIMIT = 524_288  # 512 components; the first stage then gathers (h, 9, 95) floats = 1.8 GB
 NODES_PER_FACE_LIMIT = 8
 
 
