@@ -167,24 +167,34 @@ def run_speed(repeats: int) -> None:
     probabilities = corrupt(mesh, truth, len(kept), seed=285)
     print(f"{SPEED_MESH.relative_to(PSB)}: {mesh.n_faces} faces, {len(kept)} labels, "
           f"arg-max accuracy {graphcut.area_accuracy(mesh, probabilities.argmax(1), truth):.4f}")
+    fresh = load_mesh(SPEED_MESH)  # nothing derived computed yet
+    started, cpu = time.perf_counter(), time.process_time()
+    graphcut.Refiner(fresh, probabilities)
+    print(f"Refiner set-up on a freshly loaded mesh (face adjacency, angles, costs, unaries): "
+          f"{time.perf_counter() - started:.3f} s wall, {time.process_time() - cpu:.3f} s CPU")
     started = time.perf_counter()
     refiner = graphcut.Refiner(mesh, probabilities)
-    print(f"Refiner set-up (face adjacency, angles, costs, unaries): {time.perf_counter() - started:.3f} s")
+    print(f"Refiner set-up when the mesh's adjacency is already computed: {time.perf_counter() - started:.3f} s")
     for method in graphcut.METHODS:
         refiner.method = method
         for smoothness in (0.5, graphcut.DEFAULT_SMOOTHNESS, 3.0):
-            times = []
+            times, cpu = [], []
             for _ in range(repeats):
+                started = time.process_time()
                 labels = refiner.refine(smoothness)
+                cpu.append(time.process_time() - started)
                 times.append(refiner.seconds)
-            print(f"  {method:9s} smoothness {smoothness:4.2f}: {np.median(times):.3f} s median of {repeats} "
-                  f"(min {min(times):.3f}), {len(refiner.energies) - 1} sweeps, E {refiner.energies[0]:.1f} -> "
+            print(f"  {method:9s} smoothness {smoothness:4.2f}: {np.median(times):.3f} s wall median of {repeats} "
+                  f"(min {min(times):.3f}), {np.median(cpu):.3f} s CPU, {len(refiner.energies) - 1} improving "
+                  f"sweeps, E {refiner.energies[0]:.1f} -> "
                   f"{refiner.energies[-1]:.1f}, accuracy {graphcut.area_accuracy(mesh, labels, truth):.4f}")
         # the slider: next value from the previous result
-        refiner.refine(1.0)
-        started = time.perf_counter()
-        refiner.refine(1.25, warm_start=True)
-        print(f"  {method:9s} slider step 1.00 -> 1.25 warm-started: {time.perf_counter() - started:.3f} s")
+        steps = []
+        for low, high in ((1.0, 1.25), (4.0, 5.0), (5.0, 6.0)):
+            refiner.refine(low)
+            refiner.refine(high, warm_start=True)
+            steps.append(f"{low:g} -> {high:g}: {refiner.seconds:.3f} s")
+        print(f"  {method:9s} slider steps, warm-started: " + ", ".join(steps))
 
 
 # -- quality -----------------------------------------------------------------------------------
@@ -207,6 +217,30 @@ def run_quality(per_category: int, categories: list[str] | None, methods: list[s
     for method in methods:
         for convex_scale in convex_scales:
             _quality_report(shapes, method, convex_scale)
+    _compare_methods(shapes, graphcut.DEFAULT_SMOOTHNESS)
+
+
+def _compare_methods(shapes, smoothness: float) -> None:
+    """Swap against expansion on every shape, interleaved so that the machine's load hits both alike."""
+    seconds = {m: [] for m in graphcut.METHODS}
+    energy = {m: [] for m in graphcut.METHODS}
+    accuracy = {m: [] for m in graphcut.METHODS}
+    for _, _, mesh, probabilities, truth, _ in shapes:
+        refiner = graphcut.Refiner(mesh, probabilities)
+        for method in graphcut.METHODS:
+            refiner.method = method
+            labels = refiner.refine(smoothness)
+            seconds[method].append(refiner.seconds)
+            energy[method].append(refiner.energies[-1])
+            accuracy[method].append(graphcut.area_accuracy(mesh, labels, truth))
+    swap, expansion = (np.asarray(energy[m]) for m in ("swap", "expansion"))
+    ratio = np.asarray(seconds["swap"]) / np.asarray(seconds["expansion"])
+    print(f"\nswap vs expansion at smoothness {smoothness} on {len(shapes)} shapes: median time "
+          f"{np.median(seconds['swap']):.3f} s vs {np.median(seconds['expansion']):.3f} s (median ratio "
+          f"{np.median(ratio):.2f}); final energy swap/expansion - 1: mean {np.mean(swap / expansion - 1):+.2e}, "
+          f"swap lower on {(swap < expansion - 1e-9 * expansion).sum()}, expansion lower on "
+          f"{(expansion < swap - 1e-9 * swap).sum()}; accuracy {100 * np.mean(accuracy['swap']):.2f} vs "
+          f"{100 * np.mean(accuracy['expansion']):.2f}")
 
 
 def _quality_report(shapes, method: str, convex_scale: float) -> None:

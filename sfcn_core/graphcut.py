@@ -51,6 +51,12 @@ at least -log(1e-3) = 6.9 nats per unit area wherever it went, against at most l
 no neighbour of that label to save boundary against: a move to it cannot lower the energy in practice,
 and skipping it removes L-1 swap moves per sweep.
 
+Defaults (bench/bench_graphcut.py, BENCHMARKS.md "Graph cut"): smoothness 3, chosen by cross-validation
+on PSB shapes with synthetic noisy predictions whose arg-max is 93% right (the best value moves with the
+noise: 1-1.5 at 98%, 5 at 84%; re-choose it with `choose_smoothness` on the network's predictions).
+Alpha-expansion is the default method: on those shapes it reached the same accuracy as swap, a lower
+energy more often than not, in about 0.9x the time; swap is kept as the thesis's algorithm (figure 26).
+
 Entry points: `smoothness_costs`, `unary_costs`, `energy`, `alpha_beta_swap` (figure 26),
 `alpha_expansion`, `Refiner` (precomputes once; ``.refine(smoothness)`` for the viewer's slider), `refine`,
 `choose_smoothness` (cross-validation over labelled shapes).
@@ -66,8 +72,8 @@ ANGLE_EPS = 0.01
 CONVEX_SCALE = 0.5
 REFERENCE_FACES = 10_000
 SKIP_PROBABILITY = 1e-3
-DEFAULT_SMOOTHNESS = 5.0  # chosen by cross-validation on noisy PSB predictions (BENCHMARKS.md)
-DEFAULT_METHOD = "swap"
+DEFAULT_SMOOTHNESS = 3.0  # chosen by cross-validation on noisy PSB predictions (BENCHMARKS.md)
+DEFAULT_METHOD = "expansion"  # as good as swap, a little faster on PSB (BENCHMARKS.md)
 METHODS = ("swap", "expansion")
 MAX_SWEEPS = 100
 _RELATIVE_TOLERANCE = 1e-12  # a move must lower the energy by more than rounding

@@ -36,7 +36,7 @@ def human():
     return mesh, truth
 
 
-def noisy_probabilities(mesh, truth, n_labels, seed, n_patches=12, rings=6, face_noise=1.2):
+def noisy_probabilities(mesh, truth, n_labels, seed, n_patches=12, rings=4, face_noise=1.2):
     """Ground truth with random patches (a few face rings around random seeds) flipped to another label,
     plus independent per-face noise on the logits."""
     rng = np.random.default_rng(seed)
@@ -180,8 +180,8 @@ def test_noisy_labelling_of_a_real_mesh_is_repaired(human, method):
     before = graphcut.area_accuracy(mesh, probabilities.argmax(axis=1), truth)
     refined = graphcut.Refiner(mesh, probabilities, method=method).refine(graphcut.DEFAULT_SMOOTHNESS)
     after = graphcut.area_accuracy(mesh, refined, truth)
-    assert before < 0.85, before  # the corruption is real
-    assert after > 0.95, (before, after)
+    assert before < 0.9, before  # the corruption is real
+    assert after > 0.96, (before, after)
 
 
 def test_smoothness_zero_returns_the_arg_max(human):
@@ -264,7 +264,8 @@ def test_costs_are_dear_on_flat_surfaces_and_cheap_on_concave_creases(human):
 
 
 # -- odd inputs ---------------------------------------------------------------------------------
-def test_components_isolated_faces_and_absent_labels(human):
+@pytest.mark.parametrize("method", graphcut.METHODS)
+def test_components_isolated_faces_and_absent_labels(human, method):
     mesh, truth = human
     n = mesh.n_vertices
     lone = np.array([[0.0, 0.0, 5.0], [0.01, 0.0, 5.0], [0.0, 0.01, 5.0]])
@@ -278,7 +279,7 @@ def test_components_isolated_faces_and_absent_labels(human):
     probabilities = np.vstack([p, q, lone_p])
     # two extra labels: one that nothing predicts (all zero), one below SKIP_PROBABILITY everywhere
     padded = np.hstack([probabilities, np.zeros((twice.n_faces, 1)), np.full((twice.n_faces, 1), 1e-5)])
-    refiner = graphcut.Refiner(twice, padded)
+    refiner = graphcut.Refiner(twice, padded, method=method)
     assert list(refiner.considered) == list(range(8))
     labels = refiner.refine(graphcut.DEFAULT_SMOOTHNESS)
     assert labels.max() < 8
@@ -287,14 +288,13 @@ def test_components_isolated_faces_and_absent_labels(human):
     # each component is repaired as when refined alone, at the smoothness that means the same there: the
     # units come from the whole mesh's area, so E scales by unit_area and lambda by sqrt(area ratio)
     same = graphcut.DEFAULT_SMOOTHNESS * np.sqrt(twice.total_area / mesh.total_area)
-    alone_p, alone_q = graphcut.refine(mesh, p, same), graphcut.refine(mesh, q, same)
+    alone_p, alone_q = graphcut.refine(mesh, p, same, method), graphcut.refine(mesh, q, same, method)
     assert not np.array_equal(alone_p, p.argmax(axis=1))
     assert np.array_equal(labels[:f], alone_p)
     assert np.array_equal(labels[f:2 * f], alone_q)
     # skipping the two labels changes nothing: the full solver with every label gives the same result
-    full, _ = graphcut.alpha_beta_swap(graphcut.unary_costs(twice, padded), twice.face_adjacency,
-                                       graphcut.smoothness_costs(twice), graphcut.DEFAULT_SMOOTHNESS,
-                                       init=padded.argmax(axis=1))
+    full, _ = SOLVERS[method](graphcut.unary_costs(twice, padded), twice.face_adjacency,
+                              graphcut.smoothness_costs(twice), graphcut.DEFAULT_SMOOTHNESS, init=padded.argmax(axis=1))
     assert np.array_equal(full, labels)
 
 
