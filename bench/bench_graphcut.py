@@ -177,7 +177,7 @@ def run_speed(repeats: int) -> None:
     print(f"Refiner set-up when the mesh's adjacency is already computed: {time.perf_counter() - started:.3f} s")
     for method in graphcut.METHODS:
         refiner.method = method
-        for smoothness in (0.5, graphcut.DEFAULT_SMOOTHNESS, 3.0):
+        for smoothness in sorted({0.5, graphcut.DEFAULT_SMOOTHNESS, 6.0}):
             times, cpu = [], []
             for _ in range(repeats):
                 started = time.process_time()
