@@ -191,7 +191,7 @@ class Document(QtCore.QObject):
         if kind not in (CATEGORICAL, SCALAR):
             raise ValueError(f"kind must be '{CATEGORICAL}' or '{SCALAR}', got {kind!r}")
         values = self._check_per_face(values, name)
-        values = values.astype(np.int64) if kind == CATEGORICAL else values.astype(np.float32)
+        values = np.asarray(values, dtype=np.int64 if kind == CATEGORICAL else np.float32)  # no copy if it fits
         q = Quantity(name, values, kind, tuple(label_names), colours, clim=clim, group=group)
         self.quantities[name] = q
         if emit:
@@ -225,16 +225,12 @@ class Document(QtCore.QObject):
             raise ValueError(f"features: expected shape ({self.mesh and self.mesh.n_faces}, {len(CHANNEL_NAMES)}), "
                              f"got {features.shape}")
         self.features = features
+        # histogram bins share one range per descriptor so neighbouring bins compare by colour
+        ranges = {"shape_context": (0.0, float(max(features[:, 1:31].max(), 1e-9))),
+                  "spin_image": (0.0, float(max(features[:, 31:95].max(), 1e-9)))}
         for k, name in enumerate(CHANNEL_NAMES):
-            column = features[:, k]
-            # histogram bins share one range per descriptor so neighbouring bins compare by colour
-            if name.startswith("shape_context"):
-                clim = (0.0, float(max(features[:, 1:31].max(), 1e-9)))
-            elif name.startswith("spin_image"):
-                clim = (0.0, float(max(features[:, 31:95].max(), 1e-9)))
-            else:
-                clim = None
-            self.add_quantity(name, column, SCALAR, clim=clim, group="features", emit=False)
+            clim = ranges.get(name.split("[", 1)[0])
+            self.add_quantity(name, features[:, k], SCALAR, clim=clim, group="features", emit=False)
         self.quantitiesChanged.emit()
 
     # -- segmentation ----------------------------------------------------------------------

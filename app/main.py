@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 
@@ -14,16 +15,32 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    from PySide6 import QtWidgets
+SETTINGS_ENV = "SFCN_VIEWER_SETTINGS"  # an INI file to use instead of the user's settings (tests, kiosks)
+last_window = None  # the window of the latest `main` call, for tests
 
-    from .window import SAMPLE, MainWindow
+
+def _settings():
+    from PySide6 import QtCore
+
+    path = os.environ.get(SETTINGS_ENV)
+    if path:
+        return QtCore.QSettings(path, QtCore.QSettings.IniFormat)
+    return QtCore.QSettings("sfcn", "sfcn-viewer")
+
+
+def main(argv=None) -> int:
+    global last_window
+    args = build_parser().parse_args(argv)
+    from PySide6 import QtGui, QtWidgets
+
+    from .window import ICON, SAMPLE, MainWindow
 
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication(sys.argv[:1])
-    app.setOrganizationName("sfcn")
     app.setApplicationName("sfcn-viewer")
-    window = MainWindow()
+    if ICON.exists():
+        app.setWindowIcon(QtGui.QIcon(str(ICON)))
+    window = MainWindow(settings=_settings())
+    last_window = window
     if args.model:
         window.add_model(args.model)
     window.show()

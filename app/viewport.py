@@ -11,7 +11,7 @@ import numpy as np
 import pyvista as pv
 from PySide6 import QtCore, QtWidgets
 from pyvistaqt import QtInteractor
-from vtkmodules.vtkRenderingAnnotation import vtkScalarBarActor
+from vtkmodules.vtkRenderingAnnotation import vtkLegendBoxActor, vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import vtkCellPicker
 
 from sfcn_core.labels import UNLABELLED_COLOUR  # the files' grey for -1
@@ -39,6 +39,11 @@ def quantity_colours(q: Quantity) -> np.ndarray:
     return colours
 
 
+def make_polydata(mesh) -> pv.PolyData:
+    """The PolyData of a mesh, cells in `Mesh.faces` order (no GL: may be built on a worker thread)."""
+    return pv.PolyData.from_regular_faces(mesh.vertices, mesh.faces)
+
+
 class Viewport(QtWidgets.QWidget):
     """A 3D view of the document's mesh. Emits `facePicked(face)` on a click (not a drag) on the surface."""
 
@@ -46,7 +51,8 @@ class Viewport(QtWidgets.QWidget):
 
     def __init__(self, parent=None, title: str = ""):
         super().__init__(parent)
-        self.plotter = QtInteractor(self, auto_update=False)
+        # no multisampling: with software OpenGL (llvmpipe) 4x MSAA made a 50k-face frame 4x dearer
+        self.plotter = QtInteractor(self, auto_update=False, multi_samples=0)
         self.plotter.set_background(BACKGROUND[0], top=BACKGROUND[1])
         layout = QtWidgets.QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
@@ -79,6 +85,22 @@ class Viewport(QtWidgets.QWidget):
         self._scalar_bar.VisibilityOff()
         self.plotter.renderer.AddViewProp(self._scalar_bar)
         self._lut = pv.LookupTable("viridis")
+        self._legend_box = vtkLegendBoxActor()
+        self._legend_box.SetNumberOfEntries(0)
+        self._legend_box.UseBackgroundOn()
+        self._legend_box.SetBackgroundColor(0.12, 0.13, 0.16)
+        self._legend_box.SetBackgroundOpacity(0.6)
+        self._legend_box.BorderOff()
+        self._legend_box.GetEntryTextProperty().SetColor(0.95, 0.95, 0.95)
+        self._legend_box.GetEntryTextProperty().SetShadow(False)
+        self._legend_box.VisibilityOff()
+        self.plotter.renderer.AddViewProp(self._legend_box)
+        self._legend_symbol = pv.PolyData(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float),
+                                          faces=np.array([4, 0, 1, 2, 3]))
+        self._render_timer = QtCore.QTimer(self)
+        self._render_timer.setSingleShot(True)
+        self._render_timer.setInterval(0)
+        self._render_timer.timeout.connect(self._render_now)
         self._picker = vtkCellPicker()
         self._picker.SetTolerance(0.0005)
         self._picker.PickFromListOn()
@@ -93,15 +115,14 @@ class Viewport(QtWidgets.QWidget):
     def set_mesh(self, mesh, poly: pv.PolyData | None = None) -> None:
         """Build (or share) the PolyData of ``mesh``; the camera is reset."""
         self.plotter.clear_actors()
-        self._legend = None
-        self.plotter.remove_legend(render=False)
+        self._legend_box.VisibilityOff()
         self._highlight = None
         self._arrays = {}
         self.quantity = None
-        self.poly = poly if poly is not None else pv.PolyData.from_regular_faces(mesh.vertices, mesh.faces)
+        self.poly = poly if poly is not None else make_polydata(mesh)
         self.actor = self.plotter.add_mesh(
             self.poly, color=SURFACE_COLOUR, show_edges=self._edges, edge_color="#303030", line_width=0.5,
-            lighting=True, pickable=True, reset_camera=False, name="mesh",
+            lighting=True, pickable=True, reset_camera=False, name="mesh", render=False,
         )
         mapper = self.actor.GetMapper()
         mapper.SetScalarModeToUseCellFieldData()
@@ -109,8 +130,9 @@ class Viewport(QtWidgets.QWidget):
         self._picker.InitializePickList()
         self._picker.AddPickList(self.actor)
         self._scalar_bar.VisibilityOff()
-        if not self.plotter.renderer.HasViewProp(self._scalar_bar):  # clearing may have taken it
-            self.plotter.renderer.AddViewProp(self._scalar_bar)
+        for prop in (self._scalar_bar, self._legend_box):  # clearing may have taken them
+            if not self.plotter.renderer.HasViewProp(prop):
+                self.plotter.renderer.AddViewProp(prop)
         self.reset_camera()
 
     # -- quantities ------------------------------------------------------------------------
@@ -132,8 +154,7 @@ class Viewport(QtWidgets.QWidget):
             return
         mapper = self.actor.GetMapper()
         self.quantity = q
-        self.plotter.remove_legend(render=False)
-        self._legend = None
+        self._legend_box.VisibilityOff()
         if q is None:
             mapper.ScalarVisibilityOff()
             self._scalar_bar.VisibilityOff()
@@ -144,12 +165,9 @@ class Viewport(QtWidgets.QWidget):
             self._scalar_bar.VisibilityOff()
             colours = quantity_colours(q)
             present = np.unique(q.values[q.values >= 0])
-            entries = [[display_name(q.label_names[i]) if i < len(q.label_names) else f"label {i}", colours[i] / 255.0]
+            entries = [(display_name(q.label_names[i]) if i < len(q.label_names) else f"label {i}", colours[i] / 255.0)
                        for i in present]
-            if entries:
-                self._legend = self.plotter.add_legend(entries, bcolor=(0.12, 0.13, 0.16), border=False,
-                                                       size=(0.16, min(0.032 * len(entries), 0.5)), loc="upper left",
-                                                       face="rectangle", background_opacity=0.6)
+            self._set_legend(entries)
         else:
             mapper.SelectColorArray(self._array_for(q))
             mapper.SetColorModeToMapScalars()
@@ -162,7 +180,26 @@ class Viewport(QtWidgets.QWidget):
             self._scalar_bar.SetLookupTable(self._lut)
             self._scalar_bar.SetTitle(q.name)
             self._scalar_bar.VisibilityOn()
-        self.plotter.render()
+        self.request_render()
+
+    def _set_legend(self, entries) -> None:
+        box = self._legend_box
+        box.SetNumberOfEntries(len(entries))
+        for i, (text, colour) in enumerate(entries):
+            box.SetEntry(i, self._legend_symbol, str(text), tuple(float(c) for c in colour))
+        height = min(0.045 * len(entries), 0.6)
+        box.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+        box.GetPositionCoordinate().SetValue(0.015, 0.985 - height)
+        box.GetPosition2Coordinate().SetCoordinateSystemToNormalizedViewport()
+        box.GetPosition2Coordinate().SetValue(0.17, height)
+        box.SetVisibility(bool(entries))
+
+    def legend_entries(self) -> list[str]:
+        """The legend's label names as shown (empty when there is no legend)."""
+        box = self._legend_box
+        if not box.GetVisibility():
+            return []
+        return [box.GetEntryString(i) for i in range(box.GetNumberOfEntries())]
 
     def shown_colours(self) -> np.ndarray | None:
         """(F, 3) uint8 colours of the current categorical quantity, as drawn."""
@@ -175,7 +212,7 @@ class Viewport(QtWidgets.QWidget):
         self._edges = bool(on)
         if self.actor is not None:
             self.actor.GetProperty().SetEdgeVisibility(self._edges)
-            self.plotter.render()
+            self.request_render()
 
     def edges_shown(self) -> bool:
         return self._edges
@@ -195,7 +232,7 @@ class Viewport(QtWidgets.QWidget):
         narrowest = min(views, key=lambda v: v.plotter.interactor.width() / max(v.plotter.interactor.height(), 1))
         narrowest.plotter.renderer.ResetCamera()
         self.plotter.renderer.ResetCameraClippingRange()
-        self.plotter.render()
+        self.request_render()
         self._sync_partners()
 
     def link_camera(self, other: "Viewport") -> None:
@@ -209,10 +246,20 @@ class Viewport(QtWidgets.QWidget):
     def _sync_partners(self, *_):
         for other in self._partners:
             if other.isVisible():
-                QtCore.QTimer.singleShot(0, other.plotter.render)
+                other.request_render()
+
+    def request_render(self) -> None:
+        """Render once at the next turn of the event loop, however many changes asked for it."""
+        self._render_timer.start()
+
+    def _render_now(self) -> None:
+        if not getattr(self.plotter, "_closed", False):
+            self.plotter._render_now()
 
     def render(self) -> None:
-        self.plotter.render()
+        """Render now (screenshots, tests)."""
+        self._render_timer.stop()
+        self._render_now()
 
     def set_title(self, title: str) -> None:
         self._title.setText(title)
@@ -265,12 +312,13 @@ class Viewport(QtWidgets.QWidget):
             corners = corners + normal * 1e-3 * self.poly.length  # lift the outline off the surface
             outline = pv.PolyData(corners, lines=np.array([4, 0, 1, 2, 0]))
             self._highlight = self.plotter.add_mesh(outline, color="#ff2d55", line_width=4, pickable=False,
-                                                    render_lines_as_tubes=False, reset_camera=False, name="picked")
-        self.plotter.render()
+                                                    render_lines_as_tubes=False, reset_camera=False, name="picked",
+                                                    render=False)
+        self.request_render()
 
     def screenshot(self) -> np.ndarray:
         """(H, W, 3) uint8 of the view as rendered."""
-        self.plotter.render()
+        self.render()
         return np.asarray(self.plotter.screenshot(return_img=True))
 
     def close_view(self) -> None:

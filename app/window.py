@@ -45,8 +45,11 @@ def _load_mesh_job(path, progress, cancel):
     mesh = load_mesh(path)
     progress("loading", 0.7)
     _ = mesh.n_components, mesh.face_areas  # derived here, not on the GUI thread
+    from .viewport import make_polydata
+
+    poly = make_polydata(mesh)
     progress("loading", 1.0)
-    return mesh
+    return mesh, poly
 
 
 BUNDLED = "<bundled>"  # the picker's entry for all bundled models (the pipeline picks the category)
@@ -320,10 +323,12 @@ class MainWindow(QtWidgets.QMainWindow):
             job.failed.connect(lambda message: self.show_error("Cannot open the mesh", message))
         return job
 
-    def _on_mesh_loaded(self, mesh) -> None:
+    def _on_mesh_loaded(self, loaded) -> None:
+        mesh, self._loaded_poly = loaded
         self.cancel_segment()
         self.refiner = None
         self.document.set_mesh(mesh)
+        self._loaded_poly = None
         self._add_recent(mesh.path)
         self.statusBar().showMessage(f"opened {mesh.path}", 5000)
         labels_path = self._pending_labels_path
@@ -342,7 +347,8 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _on_mesh_changed(self) -> None:
         mesh = self.document.mesh
-        self.viewport.set_mesh(mesh)
+        poly = getattr(self, "_loaded_poly", None)
+        self.viewport.set_mesh(mesh, poly=poly if poly is not None and poly.n_cells == mesh.n_faces else None)
         if self.compare_viewport is not None:
             self.compare_viewport.set_mesh(mesh, poly=self.viewport.poly)
         self.setWindowTitle(f"{mesh.name} — SFCN Viewer")
