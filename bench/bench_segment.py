@@ -27,13 +27,16 @@ MESH = ROOT.parent / "shared" / "data" / "psb" / "Human" / "6.off"
 
 
 def median_time(fn, repeats=5):
+    """(wall, cpu) seconds, medians over ``repeats`` calls after one warm-up; cpu = this process's CPU time
+    (all threads), which contention from other jobs inflates far less than wall time."""
     fn()
-    times = []
+    walls, cpus = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return float(np.median(walls)), float(np.median(cpus))
 
 
 def main() -> None:
@@ -71,8 +74,8 @@ def main() -> None:
 
             train_step = median_time(step, repeats=3)
             print(f"work_faces {str(work_faces):>5}: work mesh {prepared.work_mesh.n_faces:6d} faces, h {prepared.pyramid.h:6d}; "
-                  f"prepare (cold) {sum(prepared.seconds.values()):.2f} s; forward {forward * 1e3:.0f} ms; "
-                  f"train step {train_step * 1e3:.0f} ms")
+                  f"prepare (cold) {sum(prepared.seconds.values()):.2f} s; forward {forward[0] * 1e3:.0f} ms "
+                  f"(cpu {forward[1] * 1e3:.0f}); train step {train_step[0] * 1e3:.0f} ms (cpu {train_step[1] * 1e3:.0f})")
 
         names = [f"Human/{k}" for k in range(8)]
         model_path = Path(tmp) / "model.safetensors"

@@ -11,6 +11,12 @@ reported through ``progress(stage, fraction)``, with ``cancel()`` checked betwee
   graphcut  `graphcut.Refiner` on the input mesh, smoothness from the argument, else the model's
             metadata ``graphcut.smoothness``, else `graphcut.DEFAULT_SMOOTHNESS`.
 
+Threads: the forward pass runs with `INFERENCE_THREADS` torch threads (1 unless ``$SFCN_INFERENCE_THREADS``
+says otherwise), restored afterwards. At the working resolution (h = 4096..6144) the ops are too small to
+gain from a second thread, and torch's threads spin-wait when other work holds the cores: on the 2-core
+development machine with other jobs running, the forward pass on a 20k-face mesh took 0.09 s with 1 thread
+and 1.2-1.4 s with 2 (bench/bench_segment.py).
+
 Labels of a `Segmentation` are ids into its own ``label_names``: the chosen category's labels of the model,
 in the model's order, with the model's full names ("Human/head" for a joint model).
 
@@ -22,7 +28,9 @@ several models, the model trained on that category alone is preferred over a joi
 """
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +49,19 @@ __all__ = ["Cancelled", "Segmentation", "segment", "load_default_models", "load_
            "model_for_category", "strip_category"]
 
 STAGES = ("features", "pyramid", "network", "graphcut")
+INFERENCE_THREADS = max(1, int(os.environ.get("SFCN_INFERENCE_THREADS", "1") or 1))
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 @dataclass(eq=False)
@@ -274,7 +295,8 @@ def segment(
         check()
         report("network", k / len(candidates))
         t0 = time.perf_counter()
-        logits = mesh_logits(candidate.net, _network_input(prepared, candidate), prepared.pyramid)
+        with _torch_threads(INFERENCE_THREADS):
+            logits = mesh_logits(candidate.net, _network_input(prepared, candidate), prepared.pyramid)
         seconds["network"] += time.perf_counter() - t0
         if logits.shape != (prepared.work_mesh.n_faces, len(candidate.label_names)):
             raise ModelError(f"{_where(candidate)}: the network gave logits of shape {logits.shape}, expected "

@@ -36,7 +36,9 @@ def _random_model(path, label_names, categories, seed=0):
 
 def test_segment_shapes_and_carrying_back(tiny, plier):
     stages = []
+    threads = torch.get_num_threads()
     seg = segment(plier, tiny, category="Plier", progress=lambda s, f: stages.append((s, f)))
+    assert torch.get_num_threads() == threads  # the forward pass's own thread count is restored
     f, ids = plier.n_faces, tiny.categories["Plier"]
     assert seg.category == "Plier" and seg.category_scores == {"Plier": 1.0}
     assert seg.label_ids == ids and seg.label_names == [tiny.label_names[i] for i in ids]
