@@ -40,7 +40,7 @@ def tiny_model_path() -> Path:
     try:
         train(TrainConfig(dataset=str(dataset), out=str(base / "run"), epochs=20, width=0.125,
                           work_faces=TINY_WORK_FACES, val_fraction=0.0, pyramid_seeds=1, progress="none",
-                          threads=2, seed=0))
+                          threads=1, seed=0))  # 1 thread: far faster on a busy 2-core machine
     finally:
         torch.set_num_threads(threads)
     return model
