@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sfcn_core import graphcut  # noqa: E402
+from sfcn_core.labels import read_labels  # noqa: E402
 from sfcn_core.mesh import load_mesh  # noqa: E402
 
 PSB = ROOT.parent / "shared" / "data" / "psb"
@@ -34,21 +35,9 @@ GRID = (0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 7.5, 10.0, 15.0)
 
 
 # -- data --------------------------------------------------------------------------------------
-def read_psb_labels(path, n_faces: int) -> tuple[np.ndarray, list[str]]:
-    """PSB `_labels.txt`: alternating name / 1-based face index lines -> labels (F,) i8, names."""
-    lines = [line.strip() for line in Path(path).read_text().splitlines()]
-    lines = [line for line in lines if line]
-    labels = np.full(n_faces, -1, dtype=np.int64)
-    names: list[str] = []
-    for name, indices in zip(lines[0::2], lines[1::2]):
-        if name not in names:
-            names.append(name)
-        labels[np.asarray(indices.split(), dtype=np.int64) - 1] = names.index(name)
-    return labels, names
-
-
 def category_labels(category_dir: Path) -> list[str]:
-    """All label names of a category, in first-seen order over its sorted shapes."""
+    """All label names of a category, in first-seen order over its sorted shapes (the name lines of the
+    PSB files only: one label id per name across the category, without loading every mesh)."""
     names: list[str] = []
     for path in sorted(category_dir.glob("*_labels.txt"), key=lambda p: int(p.name.split("_")[0])):
         lines = [line.strip() for line in path.read_text().splitlines() if line.strip()]
@@ -57,9 +46,10 @@ def category_labels(category_dir: Path) -> list[str]:
 
 
 def load_shape(mesh_path: Path, names: list[str]):
+    """The mesh and its ground truth (F,) in the category's label ids ``names``."""
     mesh = load_mesh(mesh_path)
-    local, local_names = read_psb_labels(mesh_path.with_name(mesh_path.stem + "_labels.txt"), mesh.n_faces)
-    return mesh, np.asarray([names.index(n) for n in local_names], dtype=np.int64)[local]
+    labels = read_labels(mesh_path.with_name(mesh_path.stem + "_labels.txt"), mesh)
+    return mesh, np.asarray([names.index(n) for n in labels.names], dtype=np.int64)[labels.labels]
 
 
 # -- synthetic predictions ---------------------------------------------------------------------
@@ -160,7 +150,8 @@ def boundary_scores(mesh, predicted: np.ndarray, truth: np.ndarray, tolerance: f
 # -- speed -------------------------------------------------------------------------------------
 def run_speed(repeats: int) -> None:
     mesh = load_mesh(SPEED_MESH)
-    local, names = read_psb_labels(SPEED_MESH.with_name("285_labels.txt"), mesh.n_faces)
+    labels = read_labels(SPEED_MESH.with_name("285_labels.txt"), mesh)
+    local, names = labels.labels, labels.names
     merged = [SPEED_MERGE.get(n, n) for n in names]
     kept = sorted(set(merged), key=merged.index)
     truth = np.asarray([kept.index(n) for n in merged])[local]
@@ -297,7 +288,7 @@ def main(argv=None) -> int:
     parser.add_argument("--per-category", type=int, default=6)
     parser.add_argument("--categories", nargs="*")
     parser.add_argument("--methods", nargs="*", default=[graphcut.DEFAULT_METHOD], choices=graphcut.METHODS)
-    parser.add_argument("--level", type=float, default=1.0, help="noise level of `corrupt`")
+    parser.add_argument("--level", type=float, default=0.75, help="noise level of `corrupt` (quality)")
     parser.add_argument("--convex-scales", nargs="*", type=float, default=[graphcut.CONVEX_SCALE])
     args = parser.parse_args(argv)
     if args.part in ("speed", "all"):

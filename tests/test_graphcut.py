@@ -10,6 +10,7 @@ import pytest
 import scipy.sparse.csgraph
 
 from sfcn_core import graphcut
+from sfcn_core.labels import read_labels
 from sfcn_core.mesh import from_arrays, load_mesh
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
@@ -17,21 +18,10 @@ SOLVERS = {"swap": graphcut.alpha_beta_swap, "expansion": graphcut.alpha_expansi
 
 
 # -- helpers -----------------------------------------------------------------------------------
-def read_psb_labels(path: Path, n_faces: int) -> np.ndarray:
-    lines = [line.strip() for line in path.read_text().splitlines() if line.strip()]
-    labels = np.full(n_faces, -1, dtype=np.int64)
-    names: list[str] = []
-    for name, indices in zip(lines[0::2], lines[1::2]):
-        if name not in names:
-            names.append(name)
-        labels[np.asarray(indices.split(), dtype=np.int64) - 1] = names.index(name)
-    return labels
-
-
 @pytest.fixture(scope="module")
 def human():
     mesh = load_mesh(SAMPLES / "human_9.off")
-    truth = read_psb_labels(SAMPLES / "human_9_labels.txt", mesh.n_faces)
+    truth = read_labels(SAMPLES / "human_9_labels.txt", mesh).labels
     assert (truth >= 0).all() and truth.max() == 7
     return mesh, truth
 
