@@ -46,16 +46,16 @@ The total area is that of the whole mesh, all components together: an object mad
 chair whose legs are separate shells) is smoothed as one object, not each piece at its own scale.
 
 Labels considered: a label is left out of the moves when its probability is below ``SKIP_PROBABILITY``
-(1e-3) on every face. Such a label is never the arg-max (that is >= 1/L), starts on no face, and would cost
-at least -log(1e-3) = 6.9 nats per unit area wherever it went, against at most log(L) for the arg-max, with
-no neighbour of that label to save boundary against: a move to it cannot lower the energy in practice,
-and skipping it removes L-1 swap moves per sweep.
+(1e-3) on every face (a label that is the arg-max somewhere is always kept). Such a label starts on no
+face, would cost at least -log(1e-3) = 6.9 nats per unit area wherever it went, against at most log(L) for
+the arg-max of a normalised row, with no neighbour of that label to save boundary against: a move to it
+cannot lower the energy in practice, and skipping it saves one expansion or L-1 swap moves per sweep.
 
 Defaults (bench/bench_graphcut.py, BENCHMARKS.md "Graph cut"): smoothness 3, chosen by cross-validation
 on PSB shapes with synthetic noisy predictions whose arg-max is 93% right (the best value moves with the
 noise: 1-1.5 at 98%, 5 at 84%; re-choose it with `choose_smoothness` on the network's predictions).
 Alpha-expansion is the default method: on those shapes it reached the same accuracy as swap, a lower
-energy more often than not, in about 0.9x the time; swap is kept as the thesis's algorithm (figure 26).
+energy more often than not, in about 0.8x the time (median time ratio swap / expansion 1.29); swap is kept as the thesis's algorithm (figure 26).
 
 Entry points: `smoothness_costs`, `unary_costs`, `energy`, `alpha_beta_swap` (figure 26),
 `alpha_expansion`, `Refiner` (precomputes once; ``.refine(smoothness)`` for the viewer's slider), `refine`,
