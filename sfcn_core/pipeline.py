@@ -15,7 +15,8 @@ Threads: the forward pass runs with `INFERENCE_THREADS` torch threads (1 unless 
 says otherwise), restored afterwards. At the working resolution (h = 4096..6144) the ops are too small to
 gain from a second thread, and torch's threads spin-wait when other work holds the cores: on the 2-core
 development machine with other jobs running, the forward pass on a 20k-face mesh took 0.09 s with 1 thread
-and 1.2-1.4 s with 2 (bench/bench_segment.py).
+and 1.2-1.4 s with 2; with the cores free, 30 ms with 1 and 19 ms with 2 (bench/bench_segment.py, width 0.5).
+A worst case 14x slower is a bigger risk than a best case 1.6x faster.
 
 Labels of a `Segmentation` are ids into its own ``label_names``: the chosen category's labels of the model,
 in the model's order, with the model's full names ("Human/head" for a joint model).
