@@ -222,6 +222,8 @@ def _add_train(sub) -> None:
     p.add_argument("--augment", type=int, default=1, metavar="N",
                    help="N preparations per shape (work faces +-10%%, +-20%%.., other pyramid seeds), one drawn per epoch")
     p.add_argument("--loss", choices=("area", "uniform"), default="area", help="face weighting of the cross-entropy")
+    p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
+                   help="Adam at lr 1e-3 throughout (the thesis), or from 1e-3 with a cosine decay to 2%% over the epochs")
     p.add_argument("--half", action="store_true", help="store model.safetensors weights as float16")
     p.set_defaults(run=_run_train)
 
@@ -239,7 +241,7 @@ def _run_train(args) -> int:
         work_faces=args.work_faces, folds=args.folds, fold=args.fold, seed=args.seed, resume=args.resume,
         progress=args.progress, sort=not args.no_sort, max_shapes=args.max_shapes, threads=args.threads,
         val_fraction=args.val_fraction, augment=args.augment, loss=args.loss, half=args.half,
-        command="sfcn " + shlex.join(sys.argv[1:]),
+        lr_schedule=args.lr_schedule, command="sfcn " + shlex.join(sys.argv[1:]),
     )
     try:
         result = train(config)

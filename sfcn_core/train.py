@@ -63,7 +63,18 @@ STATE_VERSION = 1
 PROGRESS_MODES = ("bar", "jsonl", "none")
 # settings that must match when resuming (epochs may grow)
 RESUME_KEYS = ("dataset", "categories", "width", "work_faces", "folds", "fold", "seed", "sort", "max_shapes",
-               "val_fraction", "augment", "loss", "lr", "n_neighbours", "levels")
+               "val_fraction", "augment", "loss", "lr", "lr_schedule", "n_neighbours", "levels")
+LR_SCHEDULES = ("cosine", "constant")
+
+
+def epoch_lr(config: "TrainConfig", epoch: int) -> float:
+    """Learning rate of epoch ``epoch`` (0-based): the thesis's 1e-3 throughout ("constant"), or from 1e-3
+    with a cosine decay to 2% over the run ("cosine": the joint model's validation accuracy swings by
+    several points between epochs at a constant rate; the decay settles it). A function of the epoch alone,
+    so --resume stays exact."""
+    if config.lr_schedule == "constant" or config.epochs <= 1:
+        return config.lr
+    return config.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * epoch / config.epochs)))
 
 
 class TrainError(ValueError):
@@ -91,6 +102,7 @@ class TrainConfig:
     augment: int = 1
     loss: str = "area"
     lr: float = 1e-3
+    lr_schedule: str = "constant"
     n_neighbours: int = 8
     levels: int = 10
     half: bool = False
@@ -116,6 +128,8 @@ class TrainConfig:
             raise TrainError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         if self.augment < 1:
             raise TrainError(f"augment must be >= 1, got {self.augment}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise TrainError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if self.loss not in ("area", "uniform"):
             raise TrainError(f"loss must be 'area' or 'uniform', got {self.loss!r}")
         if self.max_shapes is not None and self.max_shapes < 1:
@@ -601,7 +615,8 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
                 "epoch": epoch,
                 "command": config.command,
                 "world_size": dist.world,
-                "optimizer": {"name": "Adam", "lr": config.lr, "betas": [0.9, 0.999]},
+                "optimizer": {"name": "Adam", "lr": config.lr, "betas": [0.9, 0.999],
+                              "lr_schedule": config.lr_schedule},
                 "train_shapes": [_rel(s.mesh_path, config.dataset) for s in train_shapes],
                 "val_shapes": [_rel(s.mesh_path, config.dataset) for s in val_shapes],
                 "test_shapes": [_rel(s.mesh_path, config.dataset) for s in test_shapes],
@@ -621,6 +636,8 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
         mine = [i for i in order if i % dist.world == dist.rank]
         while len(mine) < steps_per_epoch:  # a shorter shard repeats its first shapes
             mine.append(mine[len(mine) % max(len(mine), 1)])
+        for group in optimizer.param_groups:
+            group["lr"] = epoch_lr(config, epoch)
         net.train()
         progress.start_epoch(epoch + 1, steps_per_epoch)
         loss_sum, correct_sum, area_sum = 0.0, 0.0, 0.0

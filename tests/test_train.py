@@ -181,3 +181,15 @@ def test_two_process_ddp_run_yields_a_loadable_model(tiny_dataset, tmp_path):
     assert one.label_names == model.label_names
     assert {k: tuple(v.shape) for k, v in one.net.state_dict().items()} == \
         {k: tuple(v.shape) for k, v in model.net.state_dict().items()}
+
+
+def test_cosine_schedule_starts_at_lr_and_decays_to_two_percent(tmp_path):
+    from sfcn_core.train import TrainConfig, epoch_lr
+
+    cosine = TrainConfig(dataset="d", out=str(tmp_path), epochs=10, lr_schedule="cosine")
+    rates = [epoch_lr(cosine, e) for e in range(10)]
+    assert rates[0] == pytest.approx(1e-3)
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+    assert rates[-1] == pytest.approx(1e-3 * (0.02 + 0.98 * 0.5 * (1 + np.cos(np.pi * 0.9))))
+    constant = TrainConfig(dataset="d", out=str(tmp_path), epochs=10)
+    assert {epoch_lr(constant, e) for e in range(10)} == {1e-3}
