@@ -95,22 +95,30 @@ def truth_columns(label_names: Sequence[str], truth_names: Sequence[str], catego
     return np.array([by_name.get(n, by_name.get(f"{category}/{n}", -1)) for n in truth_names], dtype=np.int64)
 
 
-def evaluate_shape(shape: datasets.Shape, models: Sequence[LoadedModel], smoothness: float | None = None) -> dict:
-    """One shape's row of the report (see the module doc)."""
-    started = time.perf_counter()
-    mesh = load_mesh(shape.mesh_path)
-    truth = read_labels(shape.label_path, mesh)
-    seg = segment(mesh, models, category=shape.category, graphcut=True, smoothness=smoothness)
-    columns = truth_columns(seg.label_names, truth.names, seg.category)
+def accuracy_against(mesh, truth, label_names: Sequence[str], category: str) -> Callable[[np.ndarray], float]:
+    """The area-weighted accuracy of a labelling (F,) in the segmentation's label ids (``label_names``)
+    against ground truth ``truth`` (`labels.Labels`): area of correctly labelled faces over the area of all
+    labelled faces. A ground-truth label the model does not know counts as wrong."""
+    columns = truth_columns(label_names, truth.names, category)
     truth_ids = np.where(truth.labels >= 0, columns[np.maximum(truth.labels, 0)], -1)
     # a ground-truth label unknown to the model is a miss: -2 never equals a prediction, and stays counted
     truth_ids = np.where((truth.labels >= 0) & (truth_ids < 0), -2, truth_ids)
     area = mesh.face_areas * (truth.labels >= 0)
     total = float(area.sum())
 
-    def accuracy(predicted):
+    def accuracy(predicted: np.ndarray) -> float:
         return float(area[predicted == truth_ids].sum() / total) if total > 0 else 0.0
 
+    return accuracy
+
+
+def evaluate_shape(shape: datasets.Shape, models: Sequence[LoadedModel], smoothness: float | None = None) -> dict:
+    """One shape's row of the report (see the module doc)."""
+    started = time.perf_counter()
+    mesh = load_mesh(shape.mesh_path)
+    truth = read_labels(shape.label_path, mesh)
+    seg = segment(mesh, models, category=shape.category, graphcut=True, smoothness=smoothness)
+    accuracy = accuracy_against(mesh, truth, seg.label_names, seg.category)
     return {
         "mesh": str(shape.mesh_path),
         "category": shape.category,

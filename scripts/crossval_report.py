@@ -1,0 +1,124 @@
+"""Cross-validated accuracy of the bundled model's recipe, and the graph-cut smoothness chosen without
+looking at the shapes it is reported on.
+
+Each fold model segments its own held-out shapes once (no graph cut); the graph cut is then run on those
+probabilities for every smoothness in a grid. The smoothness is chosen on the held-out shapes of folds
+{0, 1} and reported on folds {2, 3}, and the other way round, so every "after graph cut" figure comes from a
+smoothness chosen on other shapes. The smoothness chosen on all shapes goes into the bundled model's
+metadata (``--write-model``).
+
+    python scripts/crossval_report.py ../shared/data/psb runs --out runs/crossval.json \
+        [--write-model resources/models/psb19.safetensors]
+
+The JSON has the `sfcn eval` shape ({"mean", "categories", "shapes"}) plus "smoothness": the grid, the mean
+accuracy per grid value, the two choices and the final one.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+GRID = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0)
+
+
+def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[dict]:
+    """Rows for fold ``fold``'s held-out shapes: accuracy per grid value and seconds."""
+    import torch
+
+    torch.set_num_threads(1)
+    from sfcn_core import graphcut
+    from sfcn_core.evaluate import accuracy_against, fold_shapes
+    from sfcn_core.labels import read_labels
+    from sfcn_core.mesh import load_mesh
+    from sfcn_core.models import load_model
+    from sfcn_core.pipeline import segment
+
+    model = load_model(Path(runs) / f"fold{fold}" / "model.safetensors")
+    rows = []
+    for shape in fold_shapes(root, None, folds)[fold]:
+        started = time.perf_counter()
+        mesh = load_mesh(shape.mesh_path)
+        truth = read_labels(shape.label_path, mesh)
+        seg = segment(mesh, [model], category=shape.category, graphcut=False)
+        accuracy = accuracy_against(mesh, truth, seg.label_names, seg.category)
+        refiner = graphcut.Refiner(mesh, seg.probabilities)
+        by_grid = [accuracy(seg.predicted if s == 0 else refiner.refine(s)) for s in grid]
+        rows.append({"mesh": str(shape.mesh_path), "category": shape.category, "faces": int(mesh.n_source_faces),
+                     "fold": fold, "accuracy": accuracy(seg.predicted), "grid_accuracy": by_grid,
+                     "seconds": round(time.perf_counter() - started, 3)})
+    return rows
+
+
+def _choose(rows: list[dict], grid: tuple) -> float:
+    """The grid value with the best mean over categories of the per-category mean accuracy."""
+    cats = sorted({r["category"] for r in rows})
+    per_cat = np.array([np.mean([r["grid_accuracy"] for r in rows if r["category"] == c], axis=0) for c in cats])
+    mean = per_cat.mean(axis=0)
+    return float(grid[int(np.argmax(mean))])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("dataset")
+    parser.add_argument("runs", help="folder with fold0..fold{K-1}/model.safetensors")
+    parser.add_argument("--folds", type=int, default=4)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--write-model", help="store the chosen smoothness in this model file's metadata")
+    args = parser.parse_args()
+    from sfcn_core.atomic import atomic_write_bytes
+    from sfcn_core.evaluate import summarise
+
+    grid = GRID
+    with ProcessPoolExecutor(args.workers) as pool:
+        jobs = [pool.submit(_fold_job, args.dataset, args.runs, k, args.folds, grid) for k in range(args.folds)]
+        rows = [row for job in tqdm(jobs, desc="folds") for row in job.result()]
+
+    halves = [[r for r in rows if r["fold"] % 2 == h] for h in (0, 1)]
+    chosen_on = [_choose(half, grid) for half in halves]
+    for h, half in enumerate(halves):  # each half refined with the value chosen on the other
+        j = grid.index(chosen_on[1 - h])
+        for r in half:
+            r["accuracy_graphcut"] = r["grid_accuracy"][j]
+            r["smoothness"] = grid[j]
+    final = _choose(rows, grid)
+    report = summarise([{k: r[k] for k in ("mesh", "category", "faces", "accuracy", "accuracy_graphcut", "seconds")}
+                        for r in rows])
+    cats = sorted({r["category"] for r in rows})
+    per_cat = np.array([np.mean([r["grid_accuracy"] for r in rows if r["category"] == c], axis=0) for c in cats])
+    report["smoothness"] = {
+        "grid": list(grid),
+        "mean_accuracy_by_grid": [round(float(v), 5) for v in per_cat.mean(axis=0)],
+        "chosen_on_even_folds": chosen_on[0], "chosen_on_odd_folds": chosen_on[1], "final": final,
+        "rule": "chosen on the held-out shapes of one half of the folds, reported on the other half",
+    }
+    atomic_write_bytes(args.out, json.dumps(report, indent=1).encode())
+
+    print(f"{'category':10s} {'shapes':>6s} {'network':>8s} {'+ cut':>8s}")
+    for cat, c in report["categories"].items():
+        print(f"{cat:10s} {c['shapes']:6d} {c['accuracy']:8.4f} {c['accuracy_graphcut']:8.4f}")
+    m = report["mean"]
+    print(f"{'mean':10s} {len(rows):6d} {m['accuracy']:8.4f} {m['accuracy_graphcut']:8.4f}")
+    print("smoothness grid", list(grid), "mean accuracy", report["smoothness"]["mean_accuracy_by_grid"])
+    print(f"chosen: {chosen_on} on the two halves, {final} on all")
+
+    if args.write_model:
+        from sfcn_core.models import load_model, read_header, save_model
+
+        loaded = load_model(args.write_model)
+        meta = dict(loaded.metadata)
+        meta["graphcut"] = {"smoothness": final, "method": "alpha_expansion", "chosen_by": report["smoothness"]["rule"]}
+        tensors, _ = read_header(args.write_model)
+        half = any(t["dtype"] == "F16" for t in tensors.values())  # keep the file's precision
+        save_model(args.write_model, loaded.net, meta, half=half)
+        print(f"wrote smoothness {final} into {args.write_model}")
+
+
+if __name__ == "__main__":
+    main()
