@@ -46,9 +46,10 @@ PREPARE_VERSION = 1  # bump when the simplification or the correspondence change
 AREA_TOLERANCE = 0.05  # the work mesh's total area may differ from the input's by this fraction
 MAX_GAP = 0.08  # no input centroid farther than this fraction of the bbox diagonal from its work triangle
 _AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in order until one passes
-# The pyramid keeps at least one coarsest node per component, i.e. 1024 padded nodes each: a triangle soup
-# of 6,000 pieces gives h = 6.1M and the network runs out of memory. Refuse such meshes with a clear error.
-MIN_NODE_LIMIT = 524_288  # 512 components; the first stage then gathers (h, 9, 95) floats = 1.8 GB
+# A safety net: the pyramid joins separate components by proximity edges, so h stays about 1-2x the face
+# count even for a triangle soup (BENCHMARKS.md, "Graph pyramid"); a pyramid far larger than the mesh would
+# run the network out of memory, so refuse it with a clear error rather than crash.
+MIN_NODE_LIMIT = 524_288  # the first stage then gathers (h, 9, 95) floats = 1.8 GB
 NODES_PER_FACE_LIMIT = 8
 
 
@@ -256,9 +257,9 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     seconds["pyramid"] = time.perf_counter() - t0
     limit = max(MIN_NODE_LIMIT, NODES_PER_FACE_LIMIT * work_mesh.n_faces)
     if pyramid.h > limit:
-        raise MeshError(f"{mesh.path or '<array mesh>'}: {work_mesh.n_components} separate parts give a graph "
-                        f"pyramid of {pyramid.h} nodes (at most {limit}): too fragmented to segment; join or "
-                        "remove the small parts")
+        raise MeshError(f"{mesh.path or '<array mesh>'}: {work_mesh.n_faces} triangles in {work_mesh.n_components} "
+                        f"separate parts give a graph pyramid of {pyramid.h} nodes (at most {limit}): too "
+                        "fragmented to segment; join or remove the small parts")
     report("pyramid", 1.0)
     _check_cancel(cancel)
     return PreparedMesh(mesh=mesh, work_mesh=work_mesh, to_work=to_work, features=features, pyramid=pyramid,

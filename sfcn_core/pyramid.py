@@ -31,6 +31,27 @@ the slots of level 0 gives ``perm (h,)``, ``h = n_coarsest * 2**levels``: the re
 -1 for a fake. Positions ``2p, 2p+1`` of level l-1 are the children of position p of level l, so positions
 ``4j..4j+3`` of stage s-1 (graph level 2s-2) pool into position j of stage s (graph level 2s).
 
+Several components (not in the thesis). Graclus never merges nodes that share no edge, so each connected
+component used to end as its own coarsest node (>= 2**levels = 1024 rows of h each: a 6,000-triangle soup
+gave h = 6.1M) and separate parts (a chair's loose legs) never met in the coarse stages. A mesh of several
+components therefore gets weak proximity edges (`proximity_graph`): each component joined to the closest
+faces of other components (the nearest face centroids), to its PROXIMITY_COMPONENT_K nearest components
+by centroid, and, where that leaves groups apart, each group to its nearest group until all are joined
+(vectorised cKDTree queries; the loop over rounds at least halves the groups each time). They are kept
+apart from the face graph so that real adjacency always wins: at each level the matching runs on the
+real graph exactly as above, and only the nodes it left single are then matched among themselves along
+proximity edges (same matching, same seeded generator); both graphs are coarsened with the same
+clusters. A soup or a mesh cut into hundreds of pieces then gets h of 1-2x F rounded up to 1024, like a
+single component (BENCHMARKS.md). Neighbourhoods: on stage 0 a face keeps its BFS over real adjacency,
+and only the padding of a face with fewer than n reachable faces (a small part, a loose triangle) is
+filled from a BFS over the augmented graph (real plus proximity edges, proximity weights scaled below the
+lightest real edge so each adjacency list visits real edges first): a loose piece then convolves with its
+nearest surroundings instead of zeros, which is information across a gap, not along the surface, but
+better than nothing for a piece too small to have its own context. Stages 1 and later run the BFS on the
+coarsened augmented graph, so the coarse stages see across parts. A single-component mesh has no
+proximity edges and its pyramid is bit-for-bit that of the code before this (tests pin digests);
+PYRAMID_VERSION went to 3 only so that cached pyramids of multi-component meshes are recomputed.
+
 Neighbourhoods (3.2.1, 3.3.1): on graph levels 0, 2, ..., levels-2 (stages s = 0..levels/2-1), the first
 ``n_neighbours`` nodes reached by a breadth-first search from each node, the source excluded, in the order
 of a queue-based BFS whose adjacency lists are sorted by decreasing edge weight, then node index. Entries
@@ -51,7 +72,12 @@ EPS = float(np.finfo(np.float32).eps)
 DEFAULT_LEVELS = 10
 DEFAULT_N_NEIGHBOURS = 8
 AUGMENT_PAIRS = 2  # paths of length 3 and 5; 3 pairs: 1.4x the coarsening time, no gain at 4000 faces
-PYRAMID_VERSION = 2  # bump when the output of build_pyramid changes: old cache entries are then ignored
+PROXIMITY_FACE_K = 8  # nearest face centroids searched for gaps between components
+PROXIMITY_COMPONENT_K = 4  # nearest components (by centroid) joined to each component
+PROXIMITY_DENSE = 1024  # groups of joined components joined by a dense minimum spanning tree at most
+# bump when the output of build_pyramid changes: old cache entries are then ignored (3: proximity edges for
+# meshes of several components; single-component output unchanged)
+PYRAMID_VERSION = 3
 
 
 class PyramidError(ValueError):
@@ -77,6 +103,123 @@ def _symmetric_csr(a, b, w, n) -> scipy.sparse.csr_matrix:
     g = scipy.sparse.coo_matrix((np.r_[w, w], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
     g.sum_duplicates()
     return g
+
+
+# -- proximity edges between components -------------------------------------------------------------
+def proximity_graph(mesh, graph: scipy.sparse.csr_matrix | None = None):
+    """Weak edges joining the connected components of the face graph, for coarsening and padding only.
+
+    graph: the mesh's `face_graph` (computed when None). Returns None for a single component (nothing to
+    join), else an (F, F) symmetric csr whose edges join faces of different components, weight
+    ``s / (s + gap)`` in (0, 1], gap the distance between the two face centroids and s the mean distance
+    from a face centroid to its nearest other face centroid. Edges (at most one per pair of components):
+    1. gap pairs: among the PROXIMITY_FACE_K nearest face centroids of every face, those of another
+       component; per pair of components the closest such pair of faces (where parts nearly touch);
+    2. component neighbours: each component to its PROXIMITY_COMPONENT_K nearest components by centroid
+       (component centroid: the mean of its face centroids), between the faces closest to those centroids;
+    3. connection: while the components are not all joined, each group of joined components is joined
+       to its nearest group (group centroids; a minimum spanning tree over the groups once there are at
+       most PROXIMITY_DENSE of them). Each round at least halves the number of groups.
+    All queries are vectorised cKDTree queries over all faces or all components."""
+    from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+    from scipy.spatial import cKDTree
+
+    graph = face_graph(mesh) if graph is None else graph
+    n_faces = graph.shape[0]
+    n_comp, comp = connected_components(graph, directed=False)
+    if n_comp <= 1:
+        return None
+    comp = comp.astype(np.int64)
+    centroids = np.asarray(mesh.face_centroids, dtype=np.float64)
+    tree = cKDTree(centroids)
+    k = min(PROXIMITY_FACE_K + 1, n_faces)
+    dist, near = tree.query(centroids, k=k)
+    dist, near = dist.reshape(n_faces, k), near.reshape(n_faces, k)
+    scale = float(np.mean(dist[:, 1])) if k > 1 else 0.0
+    source = np.repeat(np.arange(n_faces, dtype=np.int64), k)
+    near, dist = near.reshape(-1).astype(np.int64), dist.reshape(-1)
+    other = comp[source] != comp[near]
+    face_a, face_b, gap = [source[other]], [near[other]], [dist[other]]
+    # component centroids and, for each, the face closest to it
+    size = np.bincount(comp, minlength=n_comp).astype(np.float64)
+    comp_centroid = np.stack([np.bincount(comp, centroids[:, i], n_comp) for i in range(3)], 1)
+    comp_centroid /= size[:, None]
+    to_own = np.linalg.norm(centroids - comp_centroid[comp], axis=1)
+    by_comp = np.lexsort((np.arange(n_faces), to_own, comp))
+    first = np.r_[True, comp[by_comp][1:] != comp[by_comp][:-1]]
+    rep_face = by_comp[first]  # (n_comp,)
+    comp_tree = cKDTree(comp_centroid)
+    k = min(PROXIMITY_COMPONENT_K + 1, n_comp)
+    cdist, cnear = comp_tree.query(comp_centroid, k=k)
+    csource = np.repeat(np.arange(n_comp, dtype=np.int64), k)
+    cnear, cdist = cnear.reshape(-1).astype(np.int64), cdist.reshape(-1)
+    keep = cnear != csource
+    face_a.append(rep_face[csource[keep]])
+    face_b.append(rep_face[cnear[keep]])
+    gap.append(cdist[keep])
+    while True:
+        a, b = np.concatenate(face_a), np.concatenate(face_b)
+        joined = scipy.sparse.coo_matrix((np.ones(a.size), (comp[a], comp[b])), shape=(n_comp, n_comp))
+        n_group, group = connected_components(joined, directed=False)
+        if n_group == 1:
+            break
+        weight = np.bincount(group, size, n_group)
+        g_centroid = np.stack([np.bincount(group, comp_centroid[:, i] * size, n_group)
+                               for i in range(3)], 1) / weight[:, None]
+        to_group = np.linalg.norm(comp_centroid - g_centroid[group], axis=1)
+        by_group = np.lexsort((np.arange(n_comp), to_group, group))
+        rep_comp = by_group[np.r_[True, group[by_group][1:] != group[by_group][:-1]]]  # (n_group,)
+        if n_group <= PROXIMITY_DENSE:
+            gaps = np.linalg.norm(g_centroid[:, None] - g_centroid[None], axis=2)
+            # a zero distance would be no edge for the spanning tree: lift it a little
+            mst = minimum_spanning_tree(np.triu(gaps + 1e-300 + scale, 1)).tocoo()
+            ga, gb, gd = mst.row, mst.col, mst.data - scale
+        else:
+            _, gn = cKDTree(g_centroid).query(g_centroid, k=2)
+            nearest = np.where(gn[:, 0] == np.arange(n_group), gn[:, 1], gn[:, 0])
+            ga, gb = np.arange(n_group), nearest.astype(np.int64)
+            gd = np.linalg.norm(g_centroid[ga] - g_centroid[gb], axis=1)
+        face_a.append(rep_face[rep_comp[ga]])
+        face_b.append(rep_face[rep_comp[gb]])
+        gap.append(np.maximum(gd, 0.0))
+    a, b, gap = np.concatenate(face_a), np.concatenate(face_b), np.concatenate(gap)
+    # one edge per pair of components: the shortest gap (gap pairs come first, so they win ties)
+    ca, cb = np.minimum(comp[a], comp[b]), np.maximum(comp[a], comp[b])
+    order = np.lexsort((np.arange(a.size), gap, cb, ca))
+    pair = (ca * n_comp + cb)[order]
+    best = order[np.r_[True, pair[1:] != pair[:-1]]]
+    a, b, gap = a[best], b[best], gap[best]
+    s = scale if scale > 0 else 1.0
+    return _symmetric_csr(a, b, s / (s + gap), n_faces)
+
+
+def _augmented(graph: scipy.sparse.csr_matrix, proximity: scipy.sparse.csr_matrix) -> scipy.sparse.csr_matrix:
+    """graph + proximity scaled below graph's lightest edge, so breadth-first searches visit real edges
+    first in every adjacency list."""
+    if graph.nnz and proximity.nnz:
+        proximity = proximity * (float(graph.data.min()) / (2.0 * float(proximity.data.max())))
+    return (graph + proximity).tocsr()
+
+
+def fill_neighbourhoods(first: np.ndarray, more: np.ndarray) -> np.ndarray:
+    """Rows of first (m, n) with their -1 padding replaced by the entries of more (m, k) not already in
+    the row, in more's order. Returns (m, n) int64, -1 where both run out."""
+    m, n = first.shape
+    candidates = np.concatenate([first, more], axis=1)
+    valid = candidates >= 0
+    order = np.argsort(np.where(valid, candidates, -1), axis=1, kind="stable")
+    ranked = np.take_along_axis(candidates, order, axis=1)
+    repeat_ranked = np.zeros(candidates.shape, dtype=bool)
+    repeat_ranked[:, 1:] = ranked[:, 1:] == ranked[:, :-1]  # stable: the first occurrence is kept
+    repeat = np.empty_like(repeat_ranked)
+    np.put_along_axis(repeat, order, repeat_ranked, axis=1)
+    keep = valid & ~repeat
+    slot = np.cumsum(keep, axis=1) - 1
+    take = keep & (slot < n)
+    out = np.full((m, n), -1, dtype=np.int64)
+    rows = np.broadcast_to(np.arange(m)[:, None], candidates.shape)
+    out[rows[take], slot[take]] = candidates[take]
+    return out
 
 
 # -- matching and coarsening -----------------------------------------------------------------------
@@ -243,13 +386,18 @@ def contract(graph: scipy.sparse.csr_matrix, mate: np.ndarray):
     _, parent = np.unique(representative, return_inverse=True)
     parent = parent.reshape(-1).astype(np.int64)
     m = int(parent.max()) + 1 if parent.size else 0
+    return parent, contract_to(graph, parent, m)
+
+
+def contract_to(graph: scipy.sparse.csr_matrix, parent: np.ndarray, m: int) -> scipy.sparse.csr_matrix:
+    """The coarse graph (m, m) csr of graph (n, n) under parent (n,): summed weights, self loops dropped."""
     coo = graph.tocoo()
     keep = parent[coo.row] != parent[coo.col]
     coarse = scipy.sparse.coo_matrix(
         (coo.data[keep], (parent[coo.row[keep]], parent[coo.col[keep]])), shape=(m, m)
     ).tocsr()
     coarse.sum_duplicates()
-    return parent, coarse
+    return coarse
 
 
 def coarsen(graph: scipy.sparse.csr_matrix, levels: int, seed: int = 0, matching=None):
@@ -257,15 +405,33 @@ def coarsen(graph: scipy.sparse.csr_matrix, levels: int, seed: int = 0, matching
 
     Returns graphs (levels + 1 csr, graphs[0] is the input) and parents (levels arrays; parents[l] (n_l,)
     maps each node of level l to its cluster in level l + 1)."""
+    graphs, parents, _ = coarsen_with_proximity(graph, None, levels, seed, matching)
+    return graphs, parents
+
+
+def coarsen_with_proximity(graph: scipy.sparse.csr_matrix, proximity, levels: int, seed: int = 0,
+                           matching=None):
+    """`coarsen` with proximity edges: after the matching on ``graph`` (real adjacency), the nodes it left
+    single are matched among themselves along the proximity graph (n, n) csr, so real adjacency always wins;
+    the proximity graph is coarsened with the same clusters. proximity None: exactly `coarsen` (the same
+    random draws). Returns graphs, parents as `coarsen`, and proximities (levels + 1 csr, or None)."""
     matching = graclus_matching if matching is None else matching
     rng = np.random.default_rng(seed)
     graphs, parents = [graph.tocsr()], []
+    proximities = None if proximity is None else [proximity.tocsr()]
     for _ in range(levels):
         mate = matching(graphs[-1], rng)
+        if proximities is not None:
+            single = np.flatnonzero(mate == np.arange(mate.size))
+            near = proximities[-1][single][:, single]
+            if near.nnz:
+                mate[single] = single[matching(near, rng)]
         parent, coarse = contract(graphs[-1], mate)
+        if proximities is not None:
+            proximities.append(contract_to(proximities[-1], parent, coarse.shape[0]))
         parents.append(parent)
         graphs.append(coarse)
-    return graphs, parents
+    return graphs, parents, proximities
 
 
 # -- balanced binary tree --------------------------------------------------------------------------
@@ -353,6 +519,8 @@ class Pyramid:
         neighbours: levels // 2 arrays, stage s: (h / 4**s, n) int64 positions in stage s's order, -1 padding.
         graphs: the coarsened graphs (levels + 1 csr) and parents (levels arrays), or None when loaded
             from arrays.
+        proximities: the coarsened proximity graphs (levels + 1 csr) of a mesh of several components, None
+            for one component or when loaded from arrays.
     """
 
     n_faces: int
@@ -362,6 +530,7 @@ class Pyramid:
     neighbours: list[np.ndarray]
     graphs: list | None = field(default=None, repr=False)
     parents: list | None = field(default=None, repr=False)
+    proximities: list | None = field(default=None, repr=False)
 
     @property
     def h(self) -> int:
@@ -466,14 +635,15 @@ def build_pyramid(mesh, levels: int = DEFAULT_LEVELS, n_neighbours: int = DEFAUL
     """The pyramid of a mesh: face graph, coarsening, permutation, neighbourhoods (see the module doc).
 
     levels: even, >= 2 (the network pools levels // 2 times by 4). Works for any face count (h is then
-    n_coarsest * 2**levels, mostly fakes for tiny meshes), several components (the coarsest level keeps
-    one node or more per component), non-manifold edges and isolated faces."""
+    n_coarsest * 2**levels, mostly fakes for tiny meshes), several components (joined by proximity edges,
+    see the module doc), non-manifold edges and isolated faces."""
     if int(levels) != levels or levels < 2 or levels % 2:
         raise PyramidError(f"levels must be an even integer >= 2, got {levels}")
     if int(n_neighbours) != n_neighbours or n_neighbours < 1:
         raise PyramidError(f"n_neighbours must be a positive integer, got {n_neighbours}")
     levels, n_neighbours = int(levels), int(n_neighbours)
-    graphs, parents = coarsen(face_graph(mesh), levels, seed)
+    graph = face_graph(mesh)
+    graphs, parents, proximities = coarsen_with_proximity(graph, proximity_graph(mesh, graph), levels, seed)
     orders = balanced_orders(parents, graphs[-1].shape[0])
     perm = orders[0]
     inverse = np.empty(mesh.n_faces, dtype=np.int64)
@@ -486,12 +656,17 @@ def build_pyramid(mesh, levels: int = DEFAULT_LEVELS, n_neighbours: int = DEFAUL
         position[-1] = -1  # padding and fakes map to -1
         real = np.flatnonzero(order >= 0)
         position[order[real]] = real
-        nodes = bfs_neighbourhoods(graphs[2 * s], n_neighbours)  # (n_2s, n) level node ids
+        if proximities is None:
+            nodes = bfs_neighbourhoods(graphs[2 * s], n_neighbours)  # (n_2s, n) level node ids
+        else:
+            augmented = bfs_neighbourhoods(_augmented(graphs[2 * s], proximities[2 * s]), n_neighbours)
+            nodes = (fill_neighbourhoods(bfs_neighbourhoods(graphs[0], n_neighbours), augmented)
+                     if s == 0 else augmented)
         stage = np.full((order.size, n_neighbours), -1, dtype=np.int64)
         stage[real] = position[nodes[order[real]]]
         neighbours.append(stage)
     return Pyramid(n_faces=mesh.n_faces, levels=levels, perm=perm, inverse=inverse, neighbours=neighbours,
-                   graphs=graphs, parents=parents)
+                   graphs=graphs, parents=parents, proximities=proximities)
 
 
 def mesh_pyramid(mesh, levels: int = DEFAULT_LEVELS, n_neighbours: int = DEFAULT_N_NEIGHBOURS, seed: int = 0,

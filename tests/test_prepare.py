@@ -178,12 +178,30 @@ def test_cancel_between_stages():
     assert "features" in seen and "pyramid" not in seen
 
 
-def test_too_fragmented_mesh_is_refused():
-    """A soup of 600 separate triangles: every piece keeps a coarsest pyramid node (1024 padded nodes), so
-    h would be 614,400 for 600 faces: refused with a MeshError naming the mesh, not an out-of-memory."""
-    rng = np.random.default_rng(0)
-    corners = rng.normal(size=(600, 1, 3)) + 0.05 * rng.normal(size=(600, 3, 3))
-    mesh = from_arrays(corners.reshape(-1, 3), np.arange(1800).reshape(-1, 3), path="soup.off")
-    assert mesh.n_components == 600
-    with pytest.raises(MeshError, match=r"soup.off: 600 separate parts .* pyramid of \d+ nodes"):
+def triangle_soup(n, seed=0):
+    """n separate triangles scattered in a unit ball: n components."""
+    rng = np.random.default_rng(seed)
+    corners = rng.normal(size=(n, 1, 3)) + 0.05 * rng.normal(size=(n, 3, 3))
+    return from_arrays(corners.reshape(-1, 3), np.arange(3 * n).reshape(-1, 3), path="soup.off")
+
+
+def test_triangle_soup_prepares_with_a_pyramid_about_its_size():
+    """6,000 separate triangles: the pyramid joins the pieces by proximity edges, so h stays a small
+    multiple of F (it was 6.1M nodes, one coarsest node per piece, before)."""
+    mesh = triangle_soup(6000)
+    assert mesh.n_components == 6000
+    with pytest.warns(PreparationWarning, match="soup.off"):  # decimating a soup changes its area
+        prepared = prepare_mesh(mesh, PrepSettings(features=FAST))
+    f = prepared.work_mesh.n_faces
+    assert f == 6000 and prepared.features.shape == (f, N_CHANNELS)
+    assert f <= prepared.pyramid.h <= 4 * (-(-f // 1024) * 1024)
+
+
+def test_too_fragmented_pyramid_is_refused(monkeypatch):
+    """The safety net: a pyramid above the node limit raises a MeshError naming the mesh, not an
+    out-of-memory later (the limit is lowered here: no real mesh reaches it now)."""
+    monkeypatch.setattr(prepare, "MIN_NODE_LIMIT", 0)
+    monkeypatch.setattr(prepare, "NODES_PER_FACE_LIMIT", 1)  # 600 nodes at most: h >= 1024 is refused
+    mesh = triangle_soup(600)
+    with pytest.raises(MeshError, match=r"soup.off: 600 triangles in 600 separate parts .* pyramid of \d+ nodes"):
         prepare_mesh(mesh, PrepSettings(features=FAST))

@@ -308,21 +308,113 @@ def test_several_components_and_an_isolated_face(human):
     assert mesh.n_components == 3
     p = P.build_pyramid(mesh)
     check_invariants(mesh, p)
-    assert p.graphs[-1].shape[0] >= 3
-    # no cluster and no neighbourhood crosses a component
+    assert p.graphs[-1].shape[0] == 1  # the proximity edges join the three parts
     comp = mesh.face_components
+    prox = p.proximities[0].tocoo()
+    assert prox.nnz and np.all(comp[prox.row] != comp[prox.col]), "proximity edges only join components"
+    # a face whose real neighbourhood is full keeps it; the others are filled across the gaps
+    row = p.neighbours[0][p.inverse]  # (F, n) in positions
+    faces = np.where(row >= 0, p.perm[row], -1)
+    real = P.bfs_neighbourhoods(p.graphs[0], 8)
+    full = (real >= 0).all(axis=1)
+    assert full.sum() > 200 and np.array_equal(faces[full], real[full])
+    isolated = 200  # the lone triangle comes after the 200 faces of the first grid
+    assert np.all(faces[isolated] >= 0) and np.all(comp[faces[isolated]] != comp[isolated])
+
+
+def split_into_pieces(mesh, n_pieces, seed=0):
+    """The mesh cut into pieces: faces grouped by their nearest of n_pieces random seed faces, and every
+    group given its own copies of its vertices (same triangles, no shared edge between groups)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    centroids = mesh.face_centroids
+    _, group = cKDTree(centroids[rng.choice(mesh.n_faces, n_pieces, replace=False)]).query(centroids)
+    key = group[:, None] * mesh.n_vertices + mesh.faces  # a vertex per (group, vertex)
+    unique, inverse = np.unique(key.reshape(-1), return_inverse=True)
+    return from_arrays(mesh.vertices[unique % mesh.n_vertices], inverse.reshape(-1, 3))
+
+
+def padded(n):
+    return -(-n // 1024) * 1024
+
+
+@pytest.mark.parametrize("pieces", [40, 600])
+def test_real_mesh_in_many_pieces_keeps_h_near_the_face_count(human, pieces):
+    mesh = split_into_pieces(human, pieces)
+    assert mesh.n_faces == human.n_faces and mesh.n_components >= pieces
+    p = P.build_pyramid(mesh)
+    check_invariants(mesh, p)
+    assert p.h <= 4 * padded(mesh.n_faces)  # one coarsest node per piece would be >= 1024 * pieces
+    assert p.graphs[-1].shape[0] < mesh.n_components / 4
+    joined = p.graphs[0] + p.proximities[0]
+    assert scipy.sparse.csgraph.connected_components(joined, directed=False)[0] == 1
+    comp = mesh.face_components
+    prox = p.proximities[0].tocoo()
+    assert np.all(comp[prox.row] != comp[prox.col])
+    # clusters now cross pieces: the coarse stages see across the cuts
     cluster = np.arange(mesh.n_faces)
     for parent in p.parents:
         cluster = parent[cluster]
-        owners = np.full(cluster.max() + 1, -1)
-        owners[cluster] = comp
-        assert np.array_equal(owners[cluster], comp)
-    row = p.neighbours[0][p.inverse]  # (F, n) in positions
-    faces = np.where(row >= 0, p.perm[row], -1)
-    hit = faces >= 0
-    assert np.all(comp[faces[hit]] == np.broadcast_to(comp[:, None], faces.shape)[hit])
-    isolated = 200  # the lone triangle comes after the 200 faces of the first grid
-    assert np.all(p.neighbours[0][p.inverse[isolated]] == -1)
+    assert np.unique(cluster).size == p.graphs[-1].shape[0] < np.unique(comp).size
+    # real adjacency wins: level 0 keeps every pair of the plain matching, and adds pairs only along
+    # proximity edges between faces that it left single
+    plain_parent = P.coarsen(p.graphs[0], 1, seed=0)[1][0]
+
+    def pairs(parent):
+        by_cluster = np.argsort(parent, kind="stable")
+        same = parent[by_cluster[1:]] == parent[by_cluster[:-1]]
+        return np.stack([by_cluster[:-1][same], by_cluster[1:][same]], axis=1)
+
+    new_pairs, old_pairs = pairs(p.parents[0]), pairs(plain_parent)
+    across = comp[new_pairs[:, 0]] != comp[new_pairs[:, 1]]
+    assert np.array_equal(new_pairs[~across], old_pairs)
+    n = mesh.n_faces
+    assert np.all(np.isin(new_pairs[across] @ [n, 1], prox.row * n + prox.col)), "pairs across join by proximity"
+    # pooling a per-face signal by 4 still equals pooling through the cluster tree
+    signal = np.random.default_rng(1).random(mesh.n_faces) + 0.5
+    pooled = p.permute(signal)
+    orders = orders_of(p)
+    cluster = np.arange(mesh.n_faces)
+    for s in range(1, p.levels // 2 + 1):
+        pooled = pooled.reshape(-1, 4).max(axis=1)
+        cluster = p.parents[2 * s - 1][p.parents[2 * s - 2][cluster]]
+        node_max = np.zeros(p.graphs[2 * s].shape[0])
+        np.maximum.at(node_max, cluster, signal)
+        real = orders[2 * s] >= 0
+        assert np.array_equal(pooled[real], node_max[orders[2 * s][real]]) and np.all(pooled[~real] == 0)
+
+
+def test_triangle_soup_pyramid():
+    rng = np.random.default_rng(0)
+    corners = rng.normal(size=(3000, 1, 3)) + 0.05 * rng.normal(size=(3000, 3, 3))
+    soup = from_arrays(corners.reshape(-1, 3), np.arange(9000).reshape(-1, 3))
+    p = P.build_pyramid(soup)
+    check_invariants(soup, p)
+    assert p.h <= 4 * padded(3000)
+    assert p.graphs[1].shape[0] < 0.6 * 3000, "no real edge: the faces pair up along proximity edges"
+    assert np.all(p.neighbours[0][p.inverse] >= 0), "every face gets neighbours across the gaps"
+
+
+@pytest.mark.parametrize("name, seed, levels, digest", [
+    ("glasses_52", 0, 10, "ce0e23b66a917738b7f8a3a99830e860ee54305d9da19ea0f4cdb1f1c15a9784"),
+    ("glasses_52", 3, 6, "e026875234b4a539d5fdd6cd5e8461f3222d65fad618a11b83217ec9348488e1"),
+    ("octopus_125", 0, 10, "fcaf773868ce5afd959d0433962d6cfc828b12d68f33ea46abbf06e3d295a6c9"),
+])
+def test_single_component_pyramids_unchanged(sample_mesh_path, name, seed, levels, digest):
+    """One-component meshes keep the pyramids of the code before proximity edges (commit 2873cde) bit
+    for bit: the bundled model was trained on them. Digest: sha256 of perm, inverse and the neighbour
+    arrays (to_arrays() keys sorted, the header left out: it holds PYRAMID_VERSION, bumped for the cache)."""
+    import hashlib
+
+    mesh = load_mesh(sample_mesh_path.parent / f"{name}.off")
+    assert mesh.n_components == 1 and P.proximity_graph(mesh) is None
+    p = P.build_pyramid(mesh, levels=levels, seed=seed)
+    assert p.proximities is None
+    arrays = p.to_arrays()
+    data = b"".join(np.ascontiguousarray(arrays[k]).tobytes() for k in sorted(arrays) if k != "header")
+    got = hashlib.sha256(data).hexdigest()
+    assert got == digest
 
 
 def test_non_manifold_edge():
