@@ -1,8 +1,9 @@
 """Graph pyramid figures for BENCHMARKS.md: time of the largest PSB mesh, the share of fake nodes over the
 PSB meshes (as they come and simplified to the working resolution), how close the vectorised matching is to
-the thesis's sequential loop, and time against face count.
+the thesis's sequential loop, time against face count, and h against F for meshes of many components.
 
     .venv/bin/python bench/bench_pyramid.py [--psb ../shared/data/psb] [--sample-every 4] [--timing-only]
+    .venv/bin/python bench/bench_pyramid.py --components-only   # h / F of many-component meshes only
 """
 from __future__ import annotations
 
@@ -78,9 +79,13 @@ def main():
     parser.add_argument("--sample-every", type=int, default=4, help="every k-th mesh for the simplified sample")
     parser.add_argument("--work-faces", type=int, default=4000)
     parser.add_argument("--timing-only", action="store_true", help="sections 1 and 5 only (re-measure times)")
+    parser.add_argument("--components-only", action="store_true", help="the many-components section only")
     args = parser.parse_args()
     paths = sorted(Path(args.psb).glob("*/*.off"))
     print(f"{len(paths)} PSB meshes under {args.psb}")
+    if args.components_only:
+        many_components(args)
+        return
 
     # 1. the largest mesh
     counts = [off_face_count(p) for p in paths]
@@ -102,6 +107,7 @@ def main():
 
     if not args.timing_only:
         shares_and_matching(paths, args)
+        many_components(args)
     timing(largest)
 
 
@@ -205,6 +211,47 @@ def shares_and_matching(paths, args):
           f"augmented {ratios_aug.mean():.3f} (range {ratios_aug.min():.3f}..{ratios_aug.max():.3f}); "
           f"sequential fake share mean {np.mean(seq_share):.3f}")
 
+
+
+def split_into_pieces(mesh, n_pieces, seed=0):
+    """Faces grouped by their nearest of n_pieces random seed faces, each group with its own vertices."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    centroids = mesh.face_centroids
+    _, group = cKDTree(centroids[rng.choice(mesh.n_faces, n_pieces, replace=False)]).query(centroids)
+    unique, inverse = np.unique((group[:, None] * mesh.n_vertices + mesh.faces).reshape(-1), return_inverse=True)
+    return from_arrays(mesh.vertices[unique % mesh.n_vertices], inverse.reshape(-1, 3))
+
+
+def many_components(args):
+    """h / F where the mesh has many connected components (proximity edges join them for coarsening);
+    before them every component kept >= 1 coarsest node, i.e. h >= 1024 * components."""
+    from sfcn_core.prepare import simplify
+
+    print("\n[many components: h / F; h before proximity edges was >= 1024 x components]")
+    rng = np.random.default_rng(0)
+    meshes = []
+    for n in (600, 6000, 20000):
+        corners = rng.normal(size=(n, 1, 3)) + 0.05 * rng.normal(size=(n, 3, 3))
+        meshes.append((f"triangle soup, {n} triangles", from_arrays(corners.reshape(-1, 3),
+                                                                      np.arange(3 * n).reshape(-1, 3))))
+    chair = load_mesh(Path(args.psb) / "Chair" / "101.off")
+    work, _, _ = simplify(chair, args.work_faces)
+    for pieces in (10, 100, 1000):
+        meshes.append((f"Chair/101 at {work.n_faces} f cut into {pieces} pieces", split_into_pieces(work, pieces)))
+    small, _, _ = simplify(chair, 200)
+    copies = [from_arrays(small.vertices + 3.0 * np.array([i % 10, i // 10, 0.0]) * np.ptp(small.vertices, 0),
+                          small.faces) for i in range(50)]
+    offsets = np.cumsum([0] + [c.n_vertices for c in copies[:-1]])
+    meshes.append(("50 copies of Chair/101 at 200 f", from_arrays(
+        np.concatenate([c.vertices for c in copies]), np.concatenate([c.faces + o for c, o in zip(copies, offsets)]))))
+    for name, mesh in meshes:
+        t = timed(lambda: P.build_pyramid(fresh(mesh)), 3)
+        p = P.build_pyramid(mesh)
+        print(f"  {name}: F {mesh.n_faces}, {mesh.n_components} components, h {p.h} = {p.h / mesh.n_faces:.2f} F "
+              f"(floor {math.ceil(mesh.n_faces / 1024) * 1024 / mesh.n_faces:.2f} F), coarsest "
+              f"{p.graphs[-1].shape[0]}, fake share {p.fake_share:.3f}, build_pyramid {t:.3f} s (best of 3)")
 
 
 def timing(largest):
