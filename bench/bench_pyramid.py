@@ -238,6 +238,11 @@ def many_components(args):
                                                                       np.arange(3 * n).reshape(-1, 3))))
     chair = load_mesh(Path(args.psb) / "Chair" / "101.off")
     work, _, _ = simplify(chair, args.work_faces)
+    centres = rng.uniform(size=(2000, 1, 1, 3)) * 1000  # far apart: only the connection rounds join them
+    corners = centres + 0.5 * rng.normal(size=(2000, 5, 1, 3)) + 0.1 * rng.normal(size=(2000, 5, 3, 3))
+    meshes.append(("2,000 far-apart clusters of 5 triangles", from_arrays(corners.reshape(-1, 3),
+                                                                         np.arange(30000).reshape(-1, 3))))
+    meshes.append((f"Chair/101 at {work.n_faces} f, one piece (reference)", work))
     for pieces in (10, 100, 1000):
         meshes.append((f"Chair/101 at {work.n_faces} f cut into {pieces} pieces", split_into_pieces(work, pieces)))
     small, _, _ = simplify(chair, 200)

@@ -118,8 +118,10 @@ def proximity_graph(mesh, graph: scipy.sparse.csr_matrix | None = None):
     2. component neighbours: each component to its PROXIMITY_COMPONENT_K nearest components by centroid
        (component centroid: the mean of its face centroids), between the faces closest to those centroids;
     3. connection: while the components are not all joined, each group of joined components is joined
-       to its nearest group (group centroids; a minimum spanning tree over the groups once there are at
-       most PROXIMITY_DENSE of them). Each round at least halves the number of groups.
+       to its PROXIMITY_COMPONENT_K nearest groups (by group centroid, between the faces closest to the
+       centroids of the components closest to the group centroids), plus a minimum spanning tree over the
+       groups once there are at most PROXIMITY_DENSE of them. Each round at least halves the number of
+       groups; the spanning tree ends the loop.
     All queries are vectorised cKDTree queries over all faces or all components."""
     from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
     from scipy.spatial import cKDTree
@@ -169,16 +171,17 @@ def proximity_graph(mesh, graph: scipy.sparse.csr_matrix | None = None):
         to_group = np.linalg.norm(comp_centroid - g_centroid[group], axis=1)
         by_group = np.lexsort((np.arange(n_comp), to_group, group))
         rep_comp = by_group[np.r_[True, group[by_group][1:] != group[by_group][:-1]]]  # (n_group,)
-        if n_group <= PROXIMITY_DENSE:
+        # each group to its nearest groups (a matching on a tree of groups would leave many single)
+        k = min(PROXIMITY_COMPONENT_K + 1, n_group)
+        _, gn = cKDTree(g_centroid).query(g_centroid, k=k)
+        ga, gb = np.repeat(np.arange(n_group, dtype=np.int64), k), gn.reshape(-1).astype(np.int64)
+        ga, gb = ga[ga != gb], gb[ga != gb]
+        if n_group <= PROXIMITY_DENSE:  # and a spanning tree, which joins them all in this round
             gaps = np.linalg.norm(g_centroid[:, None] - g_centroid[None], axis=2)
-            # a zero distance would be no edge for the spanning tree: lift it a little
+            # a zero distance would be no edge for the spanning tree: lift all a little
             mst = minimum_spanning_tree(np.triu(gaps + 1e-300 + scale, 1)).tocoo()
-            ga, gb, gd = mst.row, mst.col, mst.data - scale
-        else:
-            _, gn = cKDTree(g_centroid).query(g_centroid, k=2)
-            nearest = np.where(gn[:, 0] == np.arange(n_group), gn[:, 1], gn[:, 0])
-            ga, gb = np.arange(n_group), nearest.astype(np.int64)
-            gd = np.linalg.norm(g_centroid[ga] - g_centroid[gb], axis=1)
+            ga, gb = np.r_[ga, mst.row], np.r_[gb, mst.col]
+        gd = np.linalg.norm(g_centroid[ga] - g_centroid[gb], axis=1)
         face_a.append(rep_face[rep_comp[ga]])
         face_b.append(rep_face[rep_comp[gb]])
         gap.append(np.maximum(gd, 0.0))
