@@ -28,7 +28,9 @@ def _settings():
     return QtCore.QSettings("sfcn", "sfcn-viewer")
 
 
-def main(argv=None) -> int:
+def launch(argv=None):
+    """Parse the command line, make the application if needed, show the window and start opening the
+    mesh (and model, labels). Returns the window; `main` then runs the event loop."""
     global last_window
     args = build_parser().parse_args(argv)
     from PySide6 import QtGui, QtWidgets
@@ -46,8 +48,15 @@ def main(argv=None) -> int:
     window.show()
     job = window.open_mesh(args.mesh or SAMPLE, labels_path=args.labels)
     if args.segment and job is not None:
-        job.succeeded.connect(lambda _mesh: window.segment())
-    return app.exec()
+        job.succeeded.connect(lambda _loaded: window.segment())
+    return window
+
+
+def main(argv=None) -> int:
+    window = launch(argv)
+    from PySide6 import QtWidgets
+
+    return QtWidgets.QApplication.instance().exec() if window is not None else 1
 
 
 if __name__ == "__main__":

@@ -53,6 +53,7 @@ def _load_mesh_job(path, progress, cancel):
 
 
 BUNDLED = "<bundled>"  # the picker's entry for all bundled models (the pipeline picks the category)
+NO_MODEL = "<none>"
 
 
 def _load_model_job(path, progress, cancel):
@@ -63,14 +64,15 @@ def _load_model_job(path, progress, cancel):
     return load_models(None if path == BUNDLED else [path])
 
 
-def _segment_job(mesh, models, category, graphcut, smoothness, progress, cancel):
-    """The pipeline's one `segment` (as `sfcn segment` calls it). With no model at all (none bundled, none
-    loaded), only the features stage runs, so the feature fields can still be explored."""
-    if models:
-        from sfcn_core.pipeline import segment
+def _segment_job(mesh, model_paths, category, graphcut, smoothness, progress, cancel):
+    """`sfcn_core.pipeline.segment` (as `sfcn segment` calls it), run in the compute process
+    (`app.compute`); ``model_paths`` None = every bundled model. With no model at all (model_paths
+    NO_MODEL), only the features stage runs, here, so the feature fields can still be explored."""
+    if model_paths != NO_MODEL:
+        from . import compute
 
-        return segment(mesh, models, category=category, graphcut=graphcut, smoothness=smoothness,
-                       progress=progress, cancel=cancel)
+        return compute.segment(compute.shared_client(), mesh, model_paths, category=category, graphcut=graphcut,
+                               smoothness=smoothness, progress=progress, cancel=cancel)
     from sfcn_core.features import mesh_features
 
     start = time.perf_counter()
@@ -170,6 +172,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self._connect()
         self._fill_models()
         self._update_enabled()
+        if self.current_model_path():  # start the compute process while the user looks at the mesh
+            QtCore.QTimer.singleShot(0, self._start_compute)
+
+    def _start_compute(self) -> None:
+        """Start and warm the compute process off the GUI thread (starting a process costs a few hundred ms)."""
+        from . import compute
+
+        client = compute.shared_client()
+        if not client.is_alive() and not self.busy("compute"):
+            self._start("compute", lambda progress, cancel: client.warm_up(), quiet=True)
 
     # -- construction ----------------------------------------------------------------------
     def _action(self, text, slot, shortcut=None, checkable=False, tip=None):
@@ -509,6 +521,7 @@ class MainWindow(QtWidgets.QMainWindow):
         for c in categories:
             combo.addItem(c, c)
         self._update_enabled()
+        self._start_compute()
 
     def set_category(self, category: str | None) -> None:
         combo = self.model_panel.category_combo
@@ -534,7 +547,8 @@ class MainWindow(QtWidgets.QMainWindow):
         mesh = self.document.mesh
         self.model_panel.set_running(True)
         self._segment_started = time.perf_counter()
-        job = self._start("segment", _segment_job, mesh, models, category, graphcut, smoothness,
+        model_paths = NO_MODEL if not path else (None if path == BUNDLED else [path])
+        job = self._start("segment", _segment_job, mesh, model_paths, category, graphcut, smoothness,
                           on_success=lambda result, m=mesh: self._on_segmented(m, result),
                           on_progress=self.model_panel.show_progress, quiet=True)
         if job is None:

@@ -73,9 +73,11 @@ def main(argv=None) -> int:
             app.processEvents(QtCore.QEventLoop.AllEvents, 5)
             time.sleep(0.001)
 
-    spin(lambda: not window.busy())
+    spin(lambda: not window.busy())  # the model is loaded and the compute process is warm, as in use
     window.open_mesh(args.mesh)
     spin(lambda: not window.busy() and window.document.mesh is not None)
+    settle = time.monotonic() + 1.5  # the first render of the new mesh happens here, not in the measurement
+    spin(lambda: time.monotonic() > settle)
     mesh = window.document.mesh
     print(f"mesh: {args.mesh} ({mesh.n_faces:,} faces); model: {window.current_model_path()}")
 
@@ -115,6 +117,8 @@ def main(argv=None) -> int:
         if job.outcome != "succeeded":
             raise SystemExit(f"Segment {job.outcome}: {window.last_error}")
         worst = max(range(len(gaps)), key=gaps.__getitem__)
+        settle = time.monotonic() + 1.0
+        spin(lambda: time.monotonic() > settle)
         return gaps, marks[worst], total, dict(window.stage_seconds)
 
     gaps, where, total, stages = run(rotate=False)

@@ -194,3 +194,48 @@ def test_cancel_a_run(qtbot, window, tmp_path):
     assert w.model_panel.progress.format() == "cancelled"
     assert w.model_panel.segment_button.isEnabled() and not w.model_panel.cancel_button.isEnabled()
     assert not w.last_error
+
+
+def _moved_copy(tmp_path, name="airplane_74", scale=1.001) -> Path:
+    """A sample with new geometry (nothing cached), so a run lasts long enough to interrupt."""
+    from sfcn_core.atomic import atomic_write_bytes
+
+    mesh = load_mesh(SAMPLES / f"{name}.off")
+    vertices = mesh.vertices * scale + 0.01
+    lines = ["OFF", f"{mesh.n_vertices} {mesh.n_faces} 0"]
+    lines += [" ".join(f"{c:.9g}" for c in v) for v in vertices]
+    lines += ["3 " + " ".join(map(str, f)) for f in mesh.faces]
+    path = tmp_path / f"{name}_moved.off"
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    return path
+
+
+def test_compute_process_dying_is_reported_and_the_next_run_works(qtbot, window, tmp_path):
+    import signal
+
+    from app import compute
+
+    w = window
+    w.open_mesh(_moved_copy(tmp_path, "chair_114", scale=0.999))
+    wait_idle(qtbot, w)
+    client = compute.shared_client()
+    job = w.segment()
+    killed = []
+
+    def kill(_stage, _fraction):
+        pid = client.pid()
+        if not killed and pid is not None:
+            killed.append(pid)
+            os.kill(pid, signal.SIGKILL)
+
+    job.progress.connect(kill)
+    wait_idle(qtbot, w)
+    assert killed and job.outcome == "failed"
+    assert "compute process stopped" in w.last_error
+    assert w.document.predicted is None and w.isVisible()
+    w.error_box.close()
+    again = w.segment()
+    wait_idle(qtbot, w)
+    assert again.outcome == "succeeded", w.last_error
+    assert client.pid() not in (None, killed[0])
+    assert w.document.predicted is not None

@@ -271,36 +271,21 @@ def test_features_only_segment_shows_agd(qtbot, sample_window):
 
 
 def test_command_line_opens_mesh_labels_and_model(qtbot, tmp_path, monkeypatch, sample_mesh_path):
-    """`sfcn-viewer MESH --labels FILE --model M` through app.main.main, with a throw-away settings file."""
+    """`sfcn-viewer MESH --labels FILE --model M` through app.main (the event loop is pytest-qt's), with a
+    throw-away settings file."""
     from app import main as app_main
 
     seg = Path(__file__).resolve().parents[2] / "shared" / "data" / "psb_human_seg" / "9.seg"
     model = tmp_path / "not_a_model.safetensors"
     model.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}garbage")
     monkeypatch.setenv(app_main.SETTINGS_ENV, str(tmp_path / "cli_settings.ini"))
-    seen = {}
-
-    def check():
-        w = app_main.last_window
-        if w is None or w.busy() or w.document.mesh is None or w.document.ground_truth is None:
-            return
-        seen["title"] = w.windowTitle()
-        seen["truth"] = w.document.ground_truth.path
-        seen["names"] = list(w.document.ground_truth.names)
-        seen["error"] = w.last_error
-        seen["settings"] = w.settings.fileName()
-        timer.stop()
-        if w.error_box is not None:
-            w.error_box.close()
-        w.close()
-        QtWidgets.QApplication.instance().quit()
-
-    timer = QtCore.QTimer()
-    timer.timeout.connect(check)
-    timer.start(50)
-    QtCore.QTimer.singleShot(60_000, QtWidgets.QApplication.instance().quit)  # never hang the suite
-    assert app_main.main([str(sample_mesh_path), "--labels", str(seg), "--model", str(model)]) == 0
-    assert "human_9.off" in seen["title"]
-    assert seen["truth"] == str(seg) and seen["names"][0] == "segment_0"  # --labels wins over the file beside
-    assert str(model) in seen["error"]  # the broken model file is refused with its name
-    assert seen["settings"] == str(tmp_path / "cli_settings.ini")
+    w = app_main.launch([str(sample_mesh_path), "--labels", str(seg), "--model", str(model)])
+    qtbot.addWidget(w)
+    qtbot.waitUntil(lambda: not w.busy() and w.document.ground_truth is not None, timeout=WAIT_MS)
+    assert "human_9.off" in w.windowTitle()
+    assert w.document.ground_truth.path == str(seg)  # --labels wins over the file beside the mesh
+    assert w.document.ground_truth.names[0] == "segment_0"
+    assert str(model) in w.last_error  # the broken model file is refused with its name
+    assert w.settings.fileName() == str(tmp_path / "cli_settings.ini")
+    assert w.model_panel.model_combo.findData(str(model.resolve())) < 0
+    w.error_box.close()

@@ -1,0 +1,290 @@
+"""Segment and the graph-cut slider in a separate, persistent process.
+
+Why: the pipeline's C extensions (PyMaxflow's cuts, the simplifier) hold the GIL for 100-200 ms at a time
+on a 50,000-face mesh, so a worker *thread* would freeze the GUI thread that long. In a child process the
+GUI's Python never waits for them; the thread that talks to the child only blocks in OS reads.
+
+Messages are one JSON header plus an .npz of arrays (loaded with allow_pickle=False): nothing is pickled
+but the child's start-up. The child keeps the last few segmentations, so the slider's `refine` re-runs
+only the cut where the probabilities already are. If the child dies, the request in flight fails with a
+message and the next request starts a new one.
+"""
+from __future__ import annotations
+
+import io
+import json
+import multiprocessing as mp
+import sys
+import threading
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+
+KEEP_SEGMENTATIONS = 4
+POLL_S = 0.05
+
+
+class ComputeError(ValueError):
+    """The compute process reported an error (the message is the pipeline's) or stopped."""
+
+
+def pack(meta: dict, arrays: dict | None = None) -> bytes:
+    head = json.dumps(meta).encode()
+    body = b""
+    if arrays:
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        body = buffer.getvalue()
+    return len(head).to_bytes(8, "little") + head + body
+
+
+def unpack(data: bytes) -> tuple[dict, dict]:
+    n = int.from_bytes(data[:8], "little")
+    meta = json.loads(data[8:8 + n])
+    arrays = {}
+    if len(data) > 8 + n:
+        with np.load(io.BytesIO(data[8 + n:]), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    return meta, arrays
+
+
+# -- the child ---------------------------------------------------------------------------------------
+def _error_text(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    if not isinstance(exc, (ValueError, OSError)):
+        traceback.print_exc(file=sys.stderr)
+        text = f"{type(exc).__name__}: {text}"
+    return text
+
+
+def serve(conn, cancel_event) -> None:
+    """The child's loop: one request at a time, answers and progress on ``conn``."""
+    import os
+
+    try:  # the GUI process comes first when the cores are busy
+        os.nice(5)
+    except OSError:
+        pass
+    import torch
+
+    torch.set_num_threads(max(1, (os.cpu_count() or 2) - 1))  # leave a core to the GUI thread
+    from sfcn_core.mesh import from_arrays
+    from sfcn_core.pipeline import Cancelled, load_models, segment
+
+    kept: dict[int, object] = {}
+    while True:
+        try:
+            meta, arrays = unpack(conn.recv_bytes())
+        except (EOFError, OSError):
+            return
+        op = meta.get("op")
+        try:
+            if op == "quit":
+                return
+            if op == "ping":  # answered once the imports above are done: the child is ready
+                conn.send_bytes(pack({"kind": "result"}))
+                continue
+            if op == "segment":
+                mesh = from_arrays(arrays["vertices"], arrays["faces"], path=meta["path"],
+                                   source_face=arrays["source_face"], n_source_faces=meta["n_source_faces"])
+                models = load_models(meta["models"])  # None: the bundled ones
+
+                def progress(stage, fraction):
+                    conn.send_bytes(pack({"kind": "progress", "stage": stage, "fraction": fraction}))
+
+                seg = segment(mesh, models, category=meta["category"], graphcut=meta["graphcut"],
+                              smoothness=meta["smoothness"], progress=progress, cancel=cancel_event.is_set)
+                token = meta["token"]
+                kept[token] = seg
+                for old in sorted(kept)[:-KEEP_SEGMENTATIONS]:
+                    del kept[old]
+                out = {"probabilities": seg.probabilities, "predicted": seg.predicted, "features": seg.features}
+                if seg.refined is not None:
+                    out["refined"] = seg.refined
+                conn.send_bytes(pack({
+                    "kind": "result", "token": token, "label_names": list(seg.label_names),
+                    "label_ids": [int(i) for i in seg.label_ids], "category": seg.category,
+                    "category_scores": {k: float(v) for k, v in seg.category_scores.items()},
+                    "seconds": {k: float(v) for k, v in seg.seconds.items()}, "smoothness": float(seg.smoothness),
+                    "warning": seg.warning, "model": seg.model.path,
+                }, out))
+            elif op == "refine":
+                seg = kept.get(meta["token"])
+                if seg is None:
+                    raise ComputeError("this segmentation is no longer held by the compute process: run Segment again")
+                import time
+
+                started = time.perf_counter()
+                labels = seg.refiner.refine(float(meta["smoothness"]))
+                conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
+                                     {"labels": labels}))
+            else:
+                raise ComputeError(f"unknown request {op!r}")
+        except Cancelled:
+            conn.send_bytes(pack({"kind": "cancelled"}))
+        except Exception as exc:  # noqa: BLE001 - reported to the GUI, the child lives on
+            try:
+                conn.send_bytes(pack({"kind": "error", "message": _error_text(exc)}))
+            except (OSError, ValueError):
+                return
+
+
+# -- the GUI side ------------------------------------------------------------------------------------
+class Cancelled(Exception):
+    """The run was cancelled (the job reports it as cancelled, not failed)."""
+
+
+class ComputeClient:
+    """Talks to one child process; `request` may be called from any thread (one request at a time)."""
+
+    def __init__(self):
+        self._ctx = mp.get_context("spawn")  # no fork of a process that holds Qt, VTK and OpenGL
+        self._lock = threading.Lock()
+        self._proc = None
+        self._conn = None
+        self._cancel = None
+        self._token = 0
+
+    def next_token(self) -> int:
+        self._token += 1
+        return self._token
+
+    def start(self) -> None:
+        """Start the child now (it takes a few seconds to import torch), so Segment does not wait later."""
+        with self._lock:
+            self._ensure()
+
+    def warm_up(self, progress=None, cancel=None) -> None:
+        """Start the child if needed and wait until it is ready (for a worker thread)."""
+        self.request({"op": "ping"})
+
+    def is_alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def _ensure(self) -> None:
+        if self._proc is not None and self._proc.is_alive():
+            return
+        parent, child = self._ctx.Pipe()
+        self._cancel = self._ctx.Event()
+        self._proc = self._ctx.Process(target=serve, args=(child, self._cancel), daemon=True, name="sfcn-compute")
+        self._proc.start()
+        child.close()
+        self._conn = parent
+
+    def _stopped(self) -> ComputeError:
+        proc = self._proc
+        self._proc = None
+        code = None
+        if proc is not None:
+            proc.join(1.0)
+            code = proc.exitcode
+        return ComputeError(f"the compute process stopped (exit code {code}); the next run starts a new one")
+
+    def request(self, meta: dict, arrays: dict | None = None, progress=None, cancel=None) -> tuple[dict, dict]:
+        with self._lock:
+            self._ensure()
+            self._cancel.clear()
+            try:
+                self._conn.send_bytes(pack(meta, arrays))
+            except (OSError, ValueError):
+                raise self._stopped() from None
+            while True:
+                if not self._conn.poll(POLL_S):
+                    if cancel is not None and cancel():
+                        self._cancel.set()
+                    if not self._proc.is_alive():
+                        raise self._stopped()
+                    continue
+                try:
+                    reply, out = unpack(self._conn.recv_bytes())
+                except (EOFError, OSError):
+                    raise self._stopped() from None
+                kind = reply.get("kind")
+                if kind == "progress":
+                    if progress is not None:
+                        progress(reply["stage"], reply["fraction"])
+                    continue
+                if kind == "cancelled":
+                    raise Cancelled("cancelled")
+                if kind == "error":
+                    raise ComputeError(reply["message"])
+                return reply, out
+
+    def close(self) -> None:
+        proc, conn = self._proc, self._conn
+        self._proc = None
+        if proc is None:
+            return
+        try:
+            conn.send_bytes(pack({"op": "quit"}))
+        except (OSError, ValueError):
+            pass
+        proc.join(2.0)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(2.0)
+
+    def pid(self) -> int | None:
+        return self._proc.pid if self._proc is not None and self._proc.is_alive() else None
+
+
+@dataclass(eq=False)
+class RemoteRefiner:
+    """`graphcut.Refiner.refine` run where the segmentation lives."""
+
+    client: ComputeClient
+    token: int
+    n_faces: int
+
+    def refine(self, smoothness: float) -> np.ndarray:
+        _, out = self.client.request({"op": "refine", "token": self.token, "smoothness": float(smoothness)})
+        return out["labels"]
+
+
+@dataclass(eq=False)
+class RemoteSegmentation:
+    """What the viewer needs of a `pipeline.Segmentation` (same attribute names)."""
+
+    probabilities: np.ndarray
+    predicted: np.ndarray
+    refined: np.ndarray | None
+    label_names: list[str]
+    label_ids: list[int]
+    category: str
+    category_scores: dict[str, float]
+    features: np.ndarray
+    seconds: dict[str, float]
+    smoothness: float
+    warning: str | None
+    model_path: str | None
+    refiner: RemoteRefiner = field(repr=False, default=None)
+
+
+def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=True, smoothness=None,
+            progress=None, cancel=None) -> RemoteSegmentation:
+    """`sfcn_core.pipeline.segment` in the compute process; ``model_paths`` None = the bundled models."""
+    token = client.next_token()
+    meta = {"op": "segment", "token": token, "path": mesh.path, "n_source_faces": int(mesh.n_source_faces),
+            "models": None if model_paths is None else [str(p) for p in model_paths], "category": category,
+            "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness)}
+    arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "source_face": mesh.source_face}
+    reply, out = client.request(meta, arrays, progress=progress, cancel=cancel)
+    return RemoteSegmentation(
+        probabilities=out["probabilities"], predicted=out["predicted"], refined=out.get("refined"),
+        label_names=reply["label_names"], label_ids=reply["label_ids"], category=reply["category"],
+        category_scores=reply["category_scores"], features=out["features"], seconds=reply["seconds"],
+        smoothness=reply["smoothness"], warning=reply["warning"], model_path=reply["model"],
+        refiner=RemoteRefiner(client, token, int(mesh.n_faces)),
+    )
+
+
+_SHARED: ComputeClient | None = None
+
+
+def shared_client() -> ComputeClient:
+    """The one compute process of this application (all windows share it)."""
+    global _SHARED
+    if _SHARED is None:
+        _SHARED = ComputeClient()
+    return _SHARED
