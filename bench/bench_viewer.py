@@ -51,7 +51,8 @@ def main(argv=None) -> int:
         print("no bundled model: training a tiny one (its accuracy does not matter here)", flush=True)
         subprocess.run([sys.executable, "-m", "sfcn_core.cli", "train", str(PSB), "--categories", "Armadillo",
                         "--max-shapes", "2", "--epochs", "1", "--width", "0.25", "--work-faces", "1000",
-                        "--out", str(model.parent), "--progress", "none"], cwd=ROOT, check=True)
+                        "--out", str(model.parent), "--progress", "none"], cwd=ROOT, check=True,
+                       env={**os.environ, "SFCN_CACHE_DIR": str(Path(cache) / "training_cache")})  # keep the run cold
 
     from PySide6 import QtCore, QtWidgets
 
