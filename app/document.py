@@ -103,13 +103,10 @@ def match_label_ids(truth: np.ndarray, truth_names, model_names, category: str |
     matches them (`sfcn_core.evaluate.truth_columns`: "head" is "Human/head" of a Human shape).
 
     Ground-truth labels the model does not know become ``len(model_names)`` (never equal to a prediction,
-    so they count as wrong, as in `sfcn eval`). Where no name matches at all (a `.seg` file's
-    "segment_<k>"), the file's ids are kept."""
+    so they count as wrong, as in `sfcn eval`; -1 stays unlabelled)."""
     from sfcn_core.evaluate import truth_columns
 
     columns = truth_columns(list(model_names), list(truth_names), category or "")
-    if truth_names and not (columns >= 0).any():
-        return truth.copy()
     columns = np.where(columns >= 0, columns, len(model_names))
     lookup = np.append(columns, -1).astype(np.int64)
     return lookup[np.where(truth >= 0, truth, len(truth_names))]
@@ -323,13 +320,13 @@ class Document(QtCore.QObject):
         if gt is None:
             return
         truth = self.truth_in_model_ids()
-        if self.label_names and truth is not gt.labels and bool((truth == len(self.label_names)).any()):
-            names = tuple(self.label_names) + ("(unknown to the model)",)
-        elif self.label_names:
-            names = tuple(self.label_names)
-        else:
-            names = tuple(gt.names)
-        self.add_quantity(GROUND_TRUTH, truth, CATEGORICAL, label_names=names, emit=False)
+        unknown = bool(self.label_names) and bool((truth == len(self.label_names)).any())
+        if self.label_names and bool(((truth >= 0) & (truth < len(self.label_names))).any()):
+            # shown in the model's ids and colours, so the two views compare colour for colour
+            names = tuple(self.label_names) + (("(unknown to the model)",) if unknown else ())
+            self.add_quantity(GROUND_TRUTH, truth, CATEGORICAL, label_names=names, emit=False)
+        else:  # no name in common (a .seg file, another category): shown as the file has it
+            self.add_quantity(GROUND_TRUTH, gt.labels, CATEGORICAL, label_names=tuple(gt.names), emit=False)
         areas = self.mesh.face_areas
         n_labels = max(len(self.label_names), 1)
         for source, errors_name in ((PREDICTED, ERRORS_PREDICTED), (REFINED, ERRORS_REFINED)):

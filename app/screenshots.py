@@ -61,6 +61,7 @@ def main(argv=None) -> int:
     parser.add_argument("out", type=Path)
     parser.add_argument("--mesh", type=Path, default=ROOT / "resources" / "samples" / "human_9.off")
     parser.add_argument("--model", type=Path, help="model file (default: the bundled models)")
+    parser.add_argument("--category", default="Human", help="the mesh's category ('' = automatic choice)")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("XDG_CACHE_HOME", str(ROOT / ".cache"))
@@ -87,6 +88,8 @@ def main(argv=None) -> int:
     window.open_mesh(args.mesh)
     _wait(app, lambda: not window.busy() and window.document.mesh is not None)
     window.viewport.reset_camera()
+    if args.category:
+        window.set_category(args.category)
     job = window.segment()
     if job is None:
         raise SystemExit(f"could not start Segment: {window.last_error or 'no model'}")

@@ -15,7 +15,7 @@ from PySide6 import QtCore, QtGui, QtWidgets  # noqa: E402
 
 from app import document as doc  # noqa: E402
 from app.window import MainWindow  # noqa: E402
-from sfcn_core.labels import palette, read_labels  # noqa: E402
+from sfcn_core.labels import UNLABELLED_COLOUR, palette, read_labels  # noqa: E402
 from sfcn_core.mesh import load_mesh  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -54,7 +54,7 @@ def sample_window(qtbot, window, sample_mesh_path):
 
 
 def features_window(qtbot, window):
-    """Segment with no model yet gives the features (the pipeline's first stage)."""
+    """Segment: the features (the pipeline's first stage, and all of it where no model exists yet)."""
     window.segment()
     wait_idle(qtbot, window)
     assert window.document.features is not None, window.last_error
@@ -101,7 +101,11 @@ def test_switch_every_quantity(qtbot, sample_window):
         assert mapper.GetScalarVisibility() and mapper.GetArrayName() == f"q:{name}"
         shown = np.asarray(w.viewport.poly.cell_data[f"q:{name}"])
         if q.kind == doc.CATEGORICAL:
-            np.testing.assert_array_equal(shown, palette(len(q.label_names))[q.values])
+            colours = q.colours if q.colours is not None else palette(max(len(q.label_names), 1))
+            expected = np.where((q.values >= 0)[:, None], colours[np.maximum(q.values, 0)], UNLABELLED_COLOUR)
+            np.testing.assert_array_equal(shown, expected)
+            present = [q.label_names[i].split("/")[-1] for i in np.unique(q.values[q.values >= 0])]
+            assert w.viewport.legend_entries() == present
         else:
             np.testing.assert_allclose(shown, q.values)
             np.testing.assert_allclose(mapper.GetScalarRange(), q.colour_range(), rtol=1e-6)
@@ -171,8 +175,9 @@ def test_pick_face_shows_its_histograms(qtbot, sample_window):
     np.testing.assert_array_equal(w.pick_panel.spin_image_map.values, spin_image)
     assert w.pick_panel.shape_context_map.values.shape == (5, 6)
     assert w.pick_panel.spin_image_map.values.shape == (8, 8)
-    truth = w.document.ground_truth
-    assert w.pick_panel.label_text == truth.names[truth.labels[face]]
+    shown = next(w.document.quantities[n] for n in (doc.REFINED, doc.PREDICTED, doc.GROUND_TRUTH)
+                 if n in w.document.quantities)  # the panel names the most refined labelling there is
+    assert w.pick_panel.label_text == shown.label_names[shown.values[face]].split("/")[-1]
     assert f"face {face}" in w.pick_panel.info.text()
     assert w.viewport._highlight is not None
 
