@@ -67,7 +67,7 @@ class Viewport(QtWidgets.QWidget):
         self._arrays: dict[str, np.ndarray] = {}  # cell-array name -> the values it was made from
         self._edges = False
         self._highlight = None
-        self._legend = None
+        self._marker = None
         self._partners: list[Viewport] = []
         self._scalar_bar = vtkScalarBarActor()
         self._scalar_bar.SetNumberOfLabels(5)
@@ -95,8 +95,10 @@ class Viewport(QtWidgets.QWidget):
         self._legend_box.GetEntryTextProperty().SetShadow(False)
         self._legend_box.VisibilityOff()
         self.plotter.renderer.AddViewProp(self._legend_box)
-        self._legend_symbol = pv.PolyData(np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float),
-                                          faces=np.array([4, 0, 1, 2, 3]))
+        # a square centred on the origin inside unused corner points at +-0.5: the legend scales the symbol by
+        # its bounds, so the margin keeps the square off the text
+        square = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+        self._legend_symbol = pv.PolyData(np.vstack([0.35 * square, 0.5 * square]), faces=np.array([4, 0, 1, 2, 3]))
         self._render_timer = QtCore.QTimer(self)
         self._render_timer.setSingleShot(True)
         self._render_timer.setInterval(0)
@@ -116,7 +118,7 @@ class Viewport(QtWidgets.QWidget):
         """Build (or share) the PolyData of ``mesh``; the camera is reset."""
         self.plotter.clear_actors()
         self._legend_box.VisibilityOff()
-        self._highlight = None
+        self._highlight = self._marker = None
         self._arrays = {}
         self.quantity = None
         self.poly = poly if poly is not None else make_polydata(mesh)
@@ -304,7 +306,8 @@ class Viewport(QtWidgets.QWidget):
         """Outline ``face`` (-1: none)."""
         if self._highlight is not None:
             self.plotter.remove_actor(self._highlight, render=False)
-            self._highlight = None
+            self.plotter.remove_actor(self._marker, render=False)
+            self._highlight = self._marker = None
         if face >= 0 and self.poly is not None:
             corners = np.asarray(self.poly.points[self.poly.regular_faces[face]], dtype=np.float64)
             normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
@@ -314,6 +317,10 @@ class Viewport(QtWidgets.QWidget):
             self._highlight = self.plotter.add_mesh(outline, color="#ff2d55", line_width=4, pickable=False,
                                                     render_lines_as_tubes=False, reset_camera=False, name="picked",
                                                     render=False)
+            # a dot at the centroid: a small triangle's outline alone is hard to find on a large mesh
+            self._marker = self.plotter.add_mesh(pv.PolyData(corners.mean(axis=0, keepdims=True)), color="#ff2d55",
+                                                 point_size=11, render_points_as_spheres=True, pickable=False,
+                                                 reset_camera=False, name="picked_marker", render=False)
         self.request_render()
 
     def screenshot(self) -> np.ndarray:
