@@ -318,7 +318,7 @@ class Viewport(QtWidgets.QWidget):
                                                     render_lines_as_tubes=False, reset_camera=False, name="picked",
                                                     render=False)
             # a dot at the centroid: a small triangle's outline alone is hard to find on a large mesh
-            self._marker = self.plotter.add_mesh(pv.PolyData(corners.mean(axis=0, keepdims=True)), color="#ff2d55",
+            self._marker = self.plotter.add_mesh(pv.PolyData(corners.mean(axis=0, keepdims=True)), color="white",
                                                  point_size=11, render_points_as_spheres=True, pickable=False,
                                                  reset_camera=False, name="picked_marker", render=False)
         self.request_render()
