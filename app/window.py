@@ -53,7 +53,6 @@ def _load_mesh_job(path, progress, cancel):
 
 
 BUNDLED = "<bundled>"  # the picker's entry for all bundled models (the pipeline picks the category)
-NO_MODEL = "<none>"
 
 
 def _load_model_job(path, progress, cancel):
@@ -66,20 +65,11 @@ def _load_model_job(path, progress, cancel):
 
 def _segment_job(mesh, model_paths, category, graphcut, smoothness, progress, cancel):
     """`sfcn_core.pipeline.segment` (as `sfcn segment` calls it), run in the compute process
-    (`app.compute`); ``model_paths`` None = every bundled model. With no model at all (model_paths
-    NO_MODEL), only the features stage runs, here, so the feature fields can still be explored."""
-    if model_paths != NO_MODEL:
-        from . import compute
+    (`app.compute`); ``model_paths`` None = every bundled model."""
+    from . import compute
 
-        return compute.segment(compute.shared_client(), mesh, model_paths, category=category, graphcut=graphcut,
-                               smoothness=smoothness, progress=progress, cancel=cancel)
-    from sfcn_core.features import mesh_features
-
-    start = time.perf_counter()
-    progress("features", 0.0)
-    features = mesh_features(mesh)
-    progress("features", 1.0)
-    return {"features": features, "seconds": {"features": time.perf_counter() - start}}
+    return compute.segment(compute.shared_client(), mesh, model_paths, category=category, graphcut=graphcut,
+                           smoothness=smoothness, progress=progress, cancel=cancel)
 
 
 def _refine_job(refiner, smoothness, progress, cancel):
@@ -296,8 +286,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.model_panel.set_running(running)
         if not running and self.model_panel.progress.format() == "starting…":
             self.model_panel.progress.setFormat("idle")
-        self.segment_action.setEnabled(has_mesh and not running)
-        self.model_panel.segment_button.setEnabled(has_mesh and not running)
+        can_run = has_mesh and not running and self.current_model_path() is not None
+        self.segment_action.setEnabled(can_run)
+        self.model_panel.segment_button.setEnabled(can_run)
         self.cancel_action.setEnabled(running)
         labels = self.document.shown_labels() is not None
         self.export_ply_action.setEnabled(labels)
@@ -453,7 +444,7 @@ class MainWindow(QtWidgets.QMainWindow):
             if Path(str(path)).exists() and combo.findData(str(path)) < 0:
                 combo.addItem(f"{Path(str(path)).stem} (loaded)", str(path))
         if combo.count() == 0:
-            combo.addItem("no model yet: features only", None)
+            combo.addItem("no model: load or train one", None)
         combo.blockSignals(False)
         self._on_model_chosen(combo.currentIndex())
 
@@ -533,8 +524,11 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.document.mesh is None or self.busy("segment"):
             return None
         path = self.current_model_path()
-        models = self.models.get(path) if path else None
-        if path and models is None:
+        if not path:
+            self.statusBar().showMessage("no model: load one (File > Load model) or train one (Segment > Train)", 8000)
+            return None
+        models = self.models.get(path)
+        if models is None:
             if self.busy("model"):
                 self.statusBar().showMessage("the model is still loading; try again in a moment", 4000)
             else:
@@ -547,7 +541,7 @@ class MainWindow(QtWidgets.QMainWindow):
         mesh = self.document.mesh
         self.model_panel.set_running(True)
         self._segment_started = time.perf_counter()
-        model_paths = NO_MODEL if not path else (None if path == BUNDLED else [path])
+        model_paths = None if path == BUNDLED else [path]
         job = self._start("segment", _segment_job, mesh, model_paths, category, graphcut, smoothness,
                           on_success=lambda result, m=mesh: self._on_segmented(m, result),
                           on_progress=self.model_panel.show_progress, quiet=True)
@@ -569,26 +563,21 @@ class MainWindow(QtWidgets.QMainWindow):
         self.model_panel.progress.setFormat("done")
         if mesh is not self.document.mesh:  # another mesh was opened meanwhile
             return
-        if isinstance(result, dict):  # no model yet: features only
-            self.document.set_features(np.asarray(result["features"]))
-            self.document.set_current(doc.AGD)
-            seconds = result["seconds"]
-        else:
-            self.refiner = result.refiner
-            self.model_panel.slider.blockSignals(True)
-            self.model_panel.set_smoothness(result.smoothness)
-            self.model_panel.slider.blockSignals(False)
-            self.model_panel._show_smoothness()
-            self.document.set_segmentation(result)
-            self.document.set_current(doc.REFINED if result.refined is not None else doc.PREDICTED)
-            seconds = dict(result.seconds)
-            note = f"segmented as {result.category}"
-            if len(result.category_scores) > 1:
-                note += " (automatic: " + ", ".join(
-                    f"{c} {v:.2f}" for c, v in sorted(result.category_scores.items(), key=lambda cv: -cv[1])[:3]) + ")"
-            if result.warning:
-                note += f"; {result.warning}"
-            self.statusBar().showMessage(note, 15000)
+        self.refiner = result.refiner
+        self.model_panel.slider.blockSignals(True)
+        self.model_panel.set_smoothness(result.smoothness)
+        self.model_panel.slider.blockSignals(False)
+        self.model_panel._show_smoothness()
+        self.document.set_segmentation(result)
+        self.document.set_current(doc.REFINED if result.refined is not None else doc.PREDICTED)
+        seconds = dict(result.seconds)
+        note = f"segmented as {result.category}"
+        if len(result.category_scores) > 1:
+            note += " (automatic: " + ", ".join(
+                f"{c} {v:.2f}" for c, v in sorted(result.category_scores.items(), key=lambda cv: -cv[1])[:3]) + ")"
+        if result.warning:
+            note += f"; {result.warning}"
+        self.statusBar().showMessage(note, 15000)
         self.stage_seconds = {k: float(v) for k, v in seconds.items()}
         self.times_status.setText("  ".join(f"{k} {v:.2f}s" for k, v in self.stage_seconds.items()))
         self._refresh_compare()

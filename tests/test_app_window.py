@@ -54,7 +54,8 @@ def sample_window(qtbot, window, sample_mesh_path):
 
 
 def features_window(qtbot, window):
-    """Segment: the features (the pipeline's first stage, and all of it where no model exists yet)."""
+    """Segment with the bundled model(s): features, probabilities, labels."""
+    assert window.current_model_path(), "no bundled model in resources/models"
     window.segment()
     wait_idle(qtbot, window)
     assert window.document.features is not None, window.last_error
@@ -263,16 +264,6 @@ def test_drop_a_mesh_and_recent_files(qtbot, sample_window):
     assert w.document.ground_truth.path.endswith("glasses_52_labels.txt")
     assert w.recent_files()[:2] == [str(other.resolve()), str((SAMPLES / "human_9.off").resolve())]
     assert [a.toolTip() for a in w.recent_menu.actions()][:2] == w.recent_files()[:2]
-
-
-def test_features_only_segment_shows_agd(qtbot, sample_window):
-    """Segment before any model exists: the features stage runs in the worker and AGD is shown."""
-    w = sample_window
-    if w.current_model_path() is not None:
-        pytest.skip("a model is available: the Segment tests cover the full pipeline")
-    features_window(qtbot, w)
-    assert w.document.current == doc.AGD
-    assert "features" in w.times_status.text()
 
 
 def test_command_line_opens_mesh_labels_and_model(qtbot, tmp_path, monkeypatch, sample_mesh_path):
