@@ -1,0 +1,81 @@
+"""The viewer's model without any window: quantities, accuracy and label matching as `sfcn eval` does it,
+and the compute process's message format."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app import document as doc
+from app.compute import pack, unpack
+from sfcn_core.graphcut import area_accuracy as graphcut_accuracy
+from sfcn_core.labels import read_labels
+from sfcn_core.mesh import load_mesh
+
+
+@pytest.fixture(scope="module")
+def human(sample_mesh_path):
+    mesh = load_mesh(sample_mesh_path)
+    return mesh, read_labels(str(sample_mesh_path).replace(".off", "_labels.txt"), mesh)
+
+
+def test_area_accuracy_and_per_label_figures(human):
+    mesh, truth = human
+    rng = np.random.default_rng(1)
+    predicted = np.where(rng.random(mesh.n_faces) < 0.7, truth.labels, rng.integers(0, len(truth.names), mesh.n_faces))
+    n = len(truth.names)
+    comp = doc.compare(predicted, truth.labels, mesh.face_areas, n)
+    assert comp.accuracy == pytest.approx(graphcut_accuracy(mesh, predicted, truth.labels), abs=1e-12)
+    a = mesh.face_areas
+    for k in range(n):
+        hit = a[(predicted == k) & (truth.labels == k)].sum()
+        assert comp.precision[k] == pytest.approx(hit / a[predicted == k].sum())
+        assert comp.recall[k] == pytest.approx(hit / a[truth.labels == k].sum())
+        assert comp.truth_area[k] == pytest.approx(a[truth.labels == k].sum() / a.sum())
+    # unlabelled faces count for nothing
+    partial = truth.labels.copy()
+    partial[: mesh.n_faces // 2] = -1
+    keep = partial >= 0
+    expected = a[keep & (predicted == partial)].sum() / a[keep].sum()
+    assert doc.area_accuracy(predicted, partial, a) == pytest.approx(expected)
+    with pytest.raises(ValueError, match=r"\(F,\)"):
+        doc.area_accuracy(predicted[:-1], truth.labels, a)
+
+
+def test_labels_matched_by_name_like_sfcn_eval():
+    truth = np.array([0, 1, 2, -1, 1])
+    truth_names = ["head", "torso", "tail"]
+    model_names = ["Human/torso", "Human/head", "Human/hand"]
+    ids = doc.match_label_ids(truth, truth_names, model_names, "Human")
+    np.testing.assert_array_equal(ids, [1, 0, 3, -1, 0])  # "tail" is unknown: id 3 never equals a prediction
+
+
+def test_document_quantities_and_shape_errors(human):
+    mesh, truth = human
+    d = doc.Document()
+    seen = []
+    d.currentChanged.connect(seen.append)
+    d.set_mesh(mesh)
+    d.add_quantity("area", mesh.face_areas, doc.SCALAR)
+    d.set_current("area")
+    assert seen[-1] == "area" and d.quantities["area"].colour_range() == pytest.approx(
+        (mesh.face_areas.min(), mesh.face_areas.max()), rel=1e-6)
+    with pytest.raises(ValueError, match=rf"\({mesh.n_faces},\)"):
+        d.add_quantity("bad", np.zeros(3), doc.SCALAR)
+    with pytest.raises(ValueError, match="kind"):
+        d.add_quantity("bad", mesh.face_areas, "colourful")
+    d.set_ground_truth("gt.txt", truth.labels, truth.names)
+    assert d.shown_labels()[1] == truth.names  # ground truth is what an export writes before any Segment
+    d.set_mesh(mesh)
+    assert d.quantities == {} and d.ground_truth is None and d.current == ""
+
+
+def test_compute_messages_round_trip_without_pickle():
+    arrays = {"a": np.arange(6, dtype=np.int64).reshape(2, 3), "b": np.linspace(0, 1, 5, dtype=np.float32)}
+    meta, out = unpack(pack({"op": "x", "n": [1, 2]}, arrays))
+    assert meta == {"op": "x", "n": [1, 2]}
+    for k in arrays:
+        np.testing.assert_array_equal(out[k], arrays[k])
+        assert out[k].dtype == arrays[k].dtype
+    hostile = pack({"op": "x"}, {"o": np.array([{"evil": 1}], dtype=object)})
+    with pytest.raises(ValueError, match="pickle"):
+        unpack(hostile)
