@@ -180,6 +180,8 @@ def test_pick_face_shows_its_histograms(qtbot, sample_window):
                  if n in w.document.quantities)  # the panel names the most refined labelling there is
     assert w.pick_panel.label_text == shown.label_names[shown.values[face]].split("/")[-1]
     assert f"face {face}" in w.pick_panel.info.text()
+    np.testing.assert_allclose(w.pick_panel.bars.values, w.document.probabilities[face])  # the bar chart
+    assert w.pick_panel.bars.names == [n.split("/")[-1] for n in w.document.label_names]
     assert w.viewport._highlight is not None
 
 
