@@ -286,5 +286,8 @@ def shared_client() -> ComputeClient:
     """The one compute process of this application (all windows share it)."""
     global _SHARED
     if _SHARED is None:
+        import atexit
+
         _SHARED = ComputeClient()
+        atexit.register(_SHARED.close)  # a clean quit for the child, before multiprocessing's own clean-up
     return _SHARED

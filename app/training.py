@@ -124,6 +124,10 @@ class TrainingDialog(QtWidgets.QDialog):
         layout.addWidget(self.status_label)
         layout.addWidget(self.log_view)
         layout.addLayout(buttons)
+        default = ROOT.parent / "shared" / "data" / "psb"  # the development set, where it is beside the project
+        if default.is_dir():
+            self.dataset_edit.setText(str(default))
+            self._fill_categories()
 
     # -- form ------------------------------------------------------------------------------
     def _browse_dataset(self):
