@@ -154,9 +154,14 @@ class TrainingDialog(QtWidgets.QDialog):
 
     def set_categories(self, names) -> None:
         wanted = set(names)
+        first = None
         for i in range(self.category_list.count()):
             item = self.category_list.item(i)
             item.setCheckState(QtCore.Qt.Checked if item.text() in wanted else QtCore.Qt.Unchecked)
+            if first is None and item.text() in wanted:
+                first = item
+        if first is not None:
+            self.category_list.scrollToItem(first)
 
     def categories(self) -> list[str]:
         return [self.category_list.item(i).text() for i in range(self.category_list.count())
