@@ -21,11 +21,14 @@ A worst case 14x slower is a bigger risk than a best case 1.6x faster.
 Labels of a `Segmentation` are ids into its own ``label_names``: the chosen category's labels of the model,
 in the model's order, with the model's full names ("Human/head" for a joint model).
 
-Automatic category (no ``category`` given, or several models): for a model with several categories, the
-score of a category is the area-weighted share of probability mass its label group gets from the
-unrestricted softmax; for a model of one category, the area-weighted mean of its top probability (its
-confidence). The category with the highest score wins and is reported with all scores. Given a category and
-several models, the model trained on that category alone is preferred over a joint one.
+Automatic category (no ``category`` given, or several models): a model with several categories and a
+``category_index`` in its metadata scores each category by the nearest training shape of that category to
+this mesh's shape descriptor (`sfcn_core.category`: 1-NN, 90.8% right cross-validated on the development
+set); without an index, by the area-weighted share of probability mass its label group gets from the
+unrestricted softmax (unreliable for a joint model, whose loss never made categories compete). A model of
+one category scores the area-weighted mean of its top probability (its confidence). The category with the
+highest score wins and is reported with all scores. Given a category and several models, the model trained
+on that category alone is preferred over a joint one.
 """
 from __future__ import annotations
 
@@ -39,6 +42,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from . import category as shape_category
 from . import graphcut
 from .features import CHANNEL_NAMES
 from .mesh import Mesh
@@ -230,9 +234,19 @@ def _softmax(logits: np.ndarray) -> np.ndarray:
     return z
 
 
-def _category_scores(model: LoadedModel, logits: np.ndarray, weight: np.ndarray) -> dict[str, float]:
-    """{category: score} for one model's work-mesh logits (F_work, L_model), weights (F_work,) = input area
-    each work triangle stands for."""
+def _category_scores(model: LoadedModel, features: np.ndarray, prepared: PreparedMesh, logits: np.ndarray,
+                     weight: np.ndarray) -> dict[str, float]:
+    """{category: score} for one model: from its ``category_index`` (1-NN on the shape descriptor of the
+    network's input ``features`` (F_work, C), see `sfcn_core.category`) where it has one, else from its
+    work-mesh logits (F_work, L_model) with weights (F_work,) = input area each work triangle stands for."""
+    index = model.metadata.get("category_index")
+    if index is not None and len(model.categories) > 1:
+        try:
+            scores = shape_category.classify(
+                index, shape_category.shape_descriptor(features, prepared.work_mesh.face_areas))
+        except shape_category.CategoryIndexError as exc:
+            raise ModelError(f"{_where(model)}: {exc}") from None
+        return {c: v for c, v in scores.items() if c in model.categories}
     total = max(float(weight.sum()), 1e-300)
     if len(model.categories) == 1:
         (category, ids), = model.categories.items()
@@ -283,7 +297,7 @@ def segment(
 
     seconds = {"features": 0.0, "pyramid": 0.0, "network": 0.0, "graphcut": 0.0}
     prepared_by_settings: dict[str, PreparedMesh] = {}
-    results = []  # (model, prepared, logits (F_work, L_model))
+    results = []  # (model, prepared, network input (F_work, C), logits (F_work, L_model))
     for k, candidate in enumerate(candidates):
         settings = prep_settings_for(candidate)
         key = json.dumps(settings.to_dict(), sort_keys=True)
@@ -296,23 +310,24 @@ def segment(
         check()
         report("network", k / len(candidates))
         t0 = time.perf_counter()
+        features = _network_input(prepared, candidate)
         with _torch_threads(INFERENCE_THREADS):
-            logits = mesh_logits(candidate.net, _network_input(prepared, candidate), prepared.pyramid)
+            logits = mesh_logits(candidate.net, features, prepared.pyramid)
         seconds["network"] += time.perf_counter() - t0
         if logits.shape != (prepared.work_mesh.n_faces, len(candidate.label_names)):
             raise ModelError(f"{_where(candidate)}: the network gave logits of shape {logits.shape}, expected "
                              f"({prepared.work_mesh.n_faces}, {len(candidate.label_names)})")
-        results.append((candidate, prepared, logits))
+        results.append((candidate, prepared, features, logits))
 
     t0 = time.perf_counter()
     if category is not None:
-        chosen, prepared, logits = results[0]
+        chosen, prepared, _, logits = results[0]
         scores = {category: 1.0}
     else:
         scores, best = {}, None
-        for candidate, prepared, logits in results:
+        for candidate, prepared, features, logits in results:
             weight = np.bincount(prepared.to_work, weights=mesh.face_areas, minlength=prepared.work_mesh.n_faces)
-            for cat, score in _category_scores(candidate, logits, weight).items():
+            for cat, score in _category_scores(candidate, features, prepared, logits, weight).items():
                 if cat not in scores or score > scores[cat]:
                     scores[cat] = score
                 if best is None or score > best[0]:

@@ -360,6 +360,17 @@ def category_means(names_categories: list[str], accuracies: list[float]) -> tupl
     return (float(np.mean(list(means.values()))) if means else None), means
 
 
+def category_index(samples: list[Sample], dist: "Dist") -> dict:
+    """The model's ``category_index`` (`sfcn_core.category`) from the training and validation shapes'
+    descriptors (variant 0, the model's own working resolution), gathered from every rank."""
+    from .category import build_index, shape_descriptor
+
+    mine = [(s.category, shape_descriptor(s.variants[0].features.cpu().numpy(), s.variants[0].areas).tolist())
+            for s in samples]
+    gathered = dist.all_gather_objects(mine)
+    return build_index([d for _, d in gathered], [c for c, _ in gathered])
+
+
 # -- distributed helpers -------------------------------------------------------------------------
 class Dist:
     """The process group when run under torchrun (WORLD_SIZE > 1), else a single process."""
@@ -382,6 +393,24 @@ class Dist:
     @property
     def main(self) -> bool:
         return self.rank == 0
+
+    def all_gather_objects(self, items: list) -> list:
+        """Every rank's list of JSON-able items, concatenated in rank order. Sent as JSON bytes, not with
+        torch's gather_object, which pickles."""
+        if not self.enabled:
+            return list(items)
+        data = torch.tensor(list(json.dumps(items).encode()), dtype=torch.uint8, device=self.device)
+        sizes = [torch.zeros(1, dtype=torch.int64, device=self.device) for _ in range(self.world)]
+        self.dist.all_gather(sizes, torch.tensor([data.numel()], dtype=torch.int64, device=self.device))
+        longest = int(max(int(n) for n in sizes))
+        padded = torch.zeros(longest, dtype=torch.uint8, device=self.device)
+        padded[: data.numel()] = data
+        parts = [torch.zeros(longest, dtype=torch.uint8, device=self.device) for _ in range(self.world)]
+        self.dist.all_gather(parts, padded)
+        out = []
+        for part, n in zip(parts, sizes):
+            out += json.loads(bytes(part[: int(n)].cpu().tolist()).decode())
+        return out
 
     def all_sum(self, values: torch.Tensor) -> torch.Tensor:
         if self.enabled:
@@ -558,6 +587,7 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
     test_samples = prepare_samples(shard(test_shapes), config, categories, label_names, device)
     if not train_samples:
         raise TrainError(f"{config.dataset}: fewer training shapes ({len(train_shapes)}) than processes ({dist.world})")
+    shape_index = category_index(train_samples + val_samples, dist) if len(categories) > 1 else None
 
     # per-channel standardisation over the training faces (variant 0) of all ranks
     c = train_samples[0].variants[0].features.shape[1]
@@ -622,6 +652,7 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
                 "test_shapes": [_rel(s.mesh_path, config.dataset) for s in test_shapes],
             },
             "validation": validation,
+            **({"category_index": shape_index} if shape_index is not None else {}),
         }
 
     val_cats = [s.category for s in val_shapes]

@@ -2,6 +2,8 @@
 choice, graph cut, cancellation, model lookup."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -82,7 +84,24 @@ def test_no_graphcut_and_smoothness(tiny, plier):
     np.testing.assert_array_equal(seg.refiner.refine(50.0), smooth.refined)
 
 
-def test_automatic_category_is_the_largest_label_group(tiny):
+def test_automatic_category_is_the_nearest_training_shape(tiny):
+    """With a category index (sfcn train writes one for a joint model), the category is that of the
+    nearest training shape's descriptor: each training shape gets its own category, with scores from
+    sfcn_core.category.classify."""
+    from sfcn_core.category import classify, shape_descriptor
+
+    assert "category_index" in tiny.metadata
+    for stem, truth in (("human_9", "Human"), ("plier_214", "Plier")):
+        seg = segment(load_mesh(SAMPLES / f"{stem}.off"), tiny, graphcut=False)
+        prepared = seg.prepared
+        expected = classify(tiny.metadata["category_index"],
+                            shape_descriptor(prepared.features, prepared.work_mesh.face_areas))
+        assert seg.category_scores == pytest.approx(expected, abs=1e-9)
+        assert seg.category == truth == max(expected, key=expected.get)
+
+
+def test_automatic_category_without_an_index_is_the_largest_label_group(tiny):
+    tiny = dataclasses.replace(tiny, metadata={k: v for k, v in tiny.metadata.items() if k != "category_index"})
     for stem in ("human_9", "plier_214"):
         mesh = load_mesh(SAMPLES / f"{stem}.off")
         seg = segment(mesh, tiny, graphcut=False)

@@ -173,6 +173,8 @@ def test_two_process_ddp_run_yields_a_loadable_model(tiny_dataset, tmp_path):
     assert sorted(model.categories) == ["Glasses", "Octopus", "Plier"]
     assert sorted(model.metadata["training"]["train_shapes"]) == \
         ["Glasses/52.off", "Glasses/58.off", "Octopus/125.off", "Plier/214.off"]
+    # the category index gathers the shapes of both ranks
+    assert sorted(model.metadata["category_index"]["categories"]) == ["Glasses", "Glasses", "Octopus", "Plier"]
     # the same kind of model as one process gives
     single = tmp_path / "single"
     train(config(tiny_dataset, single, epochs=1))
@@ -193,3 +195,22 @@ def test_cosine_schedule_starts_at_lr_and_decays_to_two_percent(tmp_path):
     assert rates[-1] == pytest.approx(1e-3 * (0.02 + 0.98 * 0.5 * (1 + np.cos(np.pi * 0.9))))
     constant = TrainConfig(dataset="d", out=str(tmp_path), epochs=10)
     assert {epoch_lr(constant, e) for e in range(10)} == {1e-3}
+
+
+def test_a_joint_model_names_the_category_of_its_training_shapes(tiny_dataset, tmp_path):
+    """The category index in the metadata (sfcn_core.category) gives each training shape its own category:
+    its nearest training descriptor is itself."""
+    from sfcn_core.category import classify, shape_descriptor
+
+    out = tmp_path / "joint"
+    train(config(tiny_dataset, out, epochs=1, width=0.125, categories=["Octopus", "Glasses"], work_faces=1000,
+                 val_fraction=0.0))
+    model = load_model(out / "model.safetensors")
+    index = model.metadata["category_index"]
+    assert sorted(index["categories"]) == ["Glasses", "Glasses", "Octopus"]
+    shapes, _, _ = select_shapes(config(tiny_dataset, out, categories=["Octopus", "Glasses"]))
+    for shape in shapes:
+        prepared = prepare_mesh(load_mesh(shape.mesh_path), PrepSettings.from_dict(model.metadata["prep_settings"]))
+        scores = classify(index, shape_descriptor(prepared.features, prepared.work_mesh.face_areas))
+        assert max(scores, key=scores.get) == shape.category
+        assert sum(scores.values()) == pytest.approx(1.0)

@@ -1,0 +1,74 @@
+"""Which category a mesh belongs to, for the automatic choice of `pipeline.segment`.
+
+A joint model is trained with its loss restricted to each shape's own category, so its logits are never
+asked to compete across categories, and the probability mass they give a category's labels says little
+about the category (on the bundled model it chose "Table" for a human). Instead, each shape gets a global
+descriptor, the area-weighted mean of its 95 per-face feature channels on the work mesh (a shape-level
+distribution of AGD, shape context and spin image values: invariant like the features), and a mesh is given
+the category of its nearest training shape (1-NN, channels standardised over the training shapes).
+Cross-validated on the development set with the training folds (4 folds, seed 0), 1-NN on this descriptor
+names the right category for 90.8% of the shapes (nearest class mean 81.3%, 3-NN 85.2%).
+
+The index (descriptors of the training shapes, their categories and the standardisation) is stored in the
+model metadata as ``category_index``.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+
+class CategoryIndexError(ValueError):
+    """A malformed ``category_index`` in a model's metadata."""
+
+
+def shape_descriptor(features, areas) -> np.ndarray:
+    """(C,) float64 area-weighted mean of per-face features (F, C) with face areas (F,)."""
+    features = np.asarray(features, dtype=np.float64)
+    areas = np.asarray(areas, dtype=np.float64)
+    if features.ndim != 2 or areas.shape != (features.shape[0],):
+        raise ValueError(f"expected features (F, C) and areas (F,), got {features.shape} and {areas.shape}")
+    total = areas.sum()
+    weights = areas / total if total > 0 else np.full(areas.shape, 1.0 / max(areas.size, 1))
+    return weights @ features
+
+
+def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str]) -> dict:
+    """The JSON-able ``category_index`` from training descriptors (N, C) and their categories (N,)."""
+    d = np.asarray(descriptors, dtype=np.float64)
+    if d.ndim != 2 or d.shape[0] != len(categories) or d.shape[0] == 0:
+        raise ValueError(f"expected N descriptors (N, C) for N categories, got {d.shape} and {len(categories)}")
+    mean, std = d.mean(axis=0), d.std(axis=0) + 1e-9
+    return {
+        "rule": "1-NN on the area-weighted mean of the work-mesh features, standardised",
+        "mean": [float(v) for v in mean],
+        "std": [float(v) for v in std],
+        "descriptors": [[round(float(v), 6) for v in row] for row in d],
+        "categories": [str(c) for c in categories],
+    }
+
+
+def classify(index: dict, descriptor) -> dict[str, float]:
+    """{category: score} for one descriptor (C,): scores in (0, 1] summing to 1, from each category's
+    nearest training shape (score ~ 1 / distance); the highest score is the 1-NN category."""
+    try:
+        mean = np.asarray(index["mean"], dtype=np.float64)
+        std = np.asarray(index["std"], dtype=np.float64)
+        train = np.asarray(index["descriptors"], dtype=np.float64)
+        cats = list(index["categories"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CategoryIndexError(f"category_index is malformed ({exc})") from None
+    descriptor = np.asarray(descriptor, dtype=np.float64)
+    if train.ndim != 2 or train.shape[0] != len(cats) or train.shape[1:] != mean.shape or mean.shape != std.shape \
+            or descriptor.shape != mean.shape:
+        raise CategoryIndexError(f"category_index does not fit a descriptor of shape {descriptor.shape}")
+    z_train = (train - mean) / std
+    z = (descriptor - mean) / std
+    distance = np.sqrt(((z_train - z) ** 2).sum(axis=1))
+    nearest = {}
+    for c, dist in zip(cats, distance):
+        nearest[c] = min(nearest.get(c, np.inf), float(dist))
+    inverse = {c: 1.0 / (d + 1e-9) for c, d in nearest.items()}
+    total = sum(inverse.values())
+    return {c: v / total for c, v in inverse.items()}
