@@ -2,8 +2,6 @@
 status line, and the jobs (load, model, Segment, graph cut) that run off the GUI thread."""
 from __future__ import annotations
 
-import io
-import os
 import time
 from pathlib import Path
 

@@ -28,7 +28,7 @@ import numpy as np
 
 from . import datasets
 from .labels import read_labels
-from .mesh import Mesh, load_mesh
+from .mesh import load_mesh
 from .models import LoadedModel
 from .pipeline import Cancelled, _find_category, segment, strip_category
 

@@ -176,10 +176,6 @@ class _Distances:
             self.weights = _voronoi_weights(self._rows, vertex_weight)
 
     @property
-    def computes_on_the_fly(self) -> bool:
-        return self._rows is None
-
-    @property
     def n_chunks(self) -> int:
         return -(-self.targets.size // self.step)
 
