@@ -100,16 +100,13 @@ def compare(predicted: np.ndarray, truth: np.ndarray, areas: np.ndarray, n_label
 
 def match_label_ids(truth: np.ndarray, truth_names, model_names, category: str | None = None) -> np.ndarray:
     """Ground-truth ids (F,) re-expressed in the segmentation's label ids, matched by name as `sfcn eval`
-    matches them (`sfcn_core.evaluate.truth_columns`: "head" is "Human/head" of a Human shape).
+    matches them (`sfcn_core.evaluate.truth_ids`: "head" is "Human/head" of a Human shape).
 
     Ground-truth labels the model does not know become ``len(model_names)`` (never equal to a prediction,
     so they count as wrong, as in `sfcn eval`; -1 stays unlabelled)."""
-    from sfcn_core.evaluate import truth_columns
+    from sfcn_core.evaluate import truth_ids
 
-    columns = truth_columns(list(model_names), list(truth_names), category or "")
-    columns = np.where(columns >= 0, columns, len(model_names))
-    lookup = np.append(columns, -1).astype(np.int64)
-    return lookup[np.where(truth >= 0, truth, len(truth_names))]
+    return truth_ids(truth, list(truth_names), list(model_names), category or "")
 
 
 def display_name(name: str) -> str:

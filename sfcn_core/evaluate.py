@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import datasets
+from . import datasets, graphcut
 from .labels import read_labels
 from .mesh import load_mesh
 from .models import LoadedModel
@@ -95,21 +95,22 @@ def truth_columns(label_names: Sequence[str], truth_names: Sequence[str], catego
     return np.array([by_name.get(n, by_name.get(f"{category}/{n}", -1)) for n in truth_names], dtype=np.int64)
 
 
+def truth_ids(truth_labels: np.ndarray, truth_names: Sequence[str], label_names: Sequence[str],
+              category: str) -> np.ndarray:
+    """(F,) int64: ground-truth ids ``truth_labels`` (F,) (-1 = unlabelled) re-expressed in the
+    segmentation's label ids, matched by name (`truth_columns`). A ground-truth label the model does not know
+    becomes ``len(label_names)``: it never equals a prediction, so it counts as wrong and stays labelled."""
+    columns = truth_columns(label_names, truth_names, category)
+    lookup = np.append(np.where(columns >= 0, columns, len(label_names)), -1).astype(np.int64)
+    return lookup[np.where(truth_labels >= 0, truth_labels, len(truth_names))]
+
+
 def accuracy_against(mesh, truth, label_names: Sequence[str], category: str) -> Callable[[np.ndarray], float]:
     """The area-weighted accuracy of a labelling (F,) in the segmentation's label ids (``label_names``)
-    against ground truth ``truth`` (`labels.Labels`): area of correctly labelled faces over the area of all
-    labelled faces. A ground-truth label the model does not know counts as wrong."""
-    columns = truth_columns(label_names, truth.names, category)
-    truth_ids = np.where(truth.labels >= 0, columns[np.maximum(truth.labels, 0)], -1)
-    # a ground-truth label unknown to the model is a miss: -2 never equals a prediction, and stays counted
-    truth_ids = np.where((truth.labels >= 0) & (truth_ids < 0), -2, truth_ids)
-    area = mesh.face_areas * (truth.labels >= 0)
-    total = float(area.sum())
-
-    def accuracy(predicted: np.ndarray) -> float:
-        return float(area[predicted == truth_ids].sum() / total) if total > 0 else 0.0
-
-    return accuracy
+    against ground truth ``truth`` (`labels.Labels`): `graphcut.area_accuracy` (area of correctly labelled
+    faces over the area of all labelled faces) on `truth_ids`, so a label the model does not know is wrong."""
+    ids = truth_ids(truth.labels, truth.names, label_names, category)
+    return lambda predicted: graphcut.area_accuracy(mesh, predicted, ids)
 
 
 def evaluate_shape(shape: datasets.Shape, models: Sequence[LoadedModel], smoothness: float | None = None) -> dict:

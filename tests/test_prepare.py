@@ -9,6 +9,7 @@ import pytest
 
 from sfcn_core import cache, prepare
 from sfcn_core.features import N_CHANNELS, FeatureSettings
+from sfcn_core.graphcut import area_accuracy
 from sfcn_core.labels import find_labels_beside, read_labels
 from sfcn_core.mesh import MeshError, from_arrays, load_mesh
 from sfcn_core.prepare import Cancelled, PreparationWarning, PrepSettings, prepare_mesh, work_labels
@@ -20,11 +21,6 @@ FAST = FeatureSettings(n_targets=64)
 def _labelled(path):
     mesh = load_mesh(path)
     return mesh, read_labels(find_labels_beside(path), mesh).labels
-
-
-def _area_accuracy(mesh, predicted, truth):
-    area = mesh.face_areas * (truth >= 0)
-    return float(area[predicted == truth].sum() / area.sum())
 
 
 def test_settings_round_trip_and_validation():
@@ -79,7 +75,7 @@ def test_label_round_trip_keeps_most_area(name):
     assert on_work.shape == (prepared.work_mesh.n_faces,)
     assert set(np.unique(on_work)) <= set(np.unique(truth))
     back = on_work[prepared.to_work]
-    accuracy = _area_accuracy(mesh, back, truth)
+    accuracy = area_accuracy(mesh, back, truth)
     assert accuracy > 0.97, accuracy
     assert prepare.transfer_accuracy(prepared, truth) == pytest.approx(accuracy)
     # each label keeps most of its own area too (no small part swallowed)
