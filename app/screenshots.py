@@ -34,14 +34,10 @@ def _wait(app, condition, timeout_s=600.0, settle_s=0.3):
 
 
 def _save(widget, path: Path) -> None:
-    from sfcn_core.atomic import atomic_write_bytes
-    from PySide6 import QtCore
+    from .window import save_qimage_png
 
     image = widget.grab().toImage()
-    buffer = QtCore.QBuffer()
-    buffer.open(QtCore.QIODevice.WriteOnly)
-    image.save(buffer, "PNG")
-    atomic_write_bytes(path, bytes(buffer.data()))
+    save_qimage_png(path, image)
     print(f"wrote {path} ({image.width()}x{image.height()})")
 
 

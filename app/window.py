@@ -79,11 +79,15 @@ def _refine_job(refiner, smoothness, progress, cancel):
 
 def atomic_png(path, image: np.ndarray) -> None:
     """Write an (H, W, 3) uint8 image as PNG, atomically."""
-    from sfcn_core.atomic import atomic_write_bytes
-
     image = np.ascontiguousarray(image[..., :3], dtype=np.uint8)
     h, w = image.shape[:2]
-    qimage = QtGui.QImage(image.data, w, h, 3 * w, QtGui.QImage.Format_RGB888)
+    save_qimage_png(path, QtGui.QImage(image.data, w, h, 3 * w, QtGui.QImage.Format_RGB888))
+
+
+def save_qimage_png(path, qimage: QtGui.QImage) -> None:
+    """Write a QImage as PNG, atomically; OSError when Qt cannot encode it."""
+    from sfcn_core.atomic import atomic_write_bytes
+
     buffer = QtCore.QBuffer()
     buffer.open(QtCore.QIODevice.WriteOnly)
     if not qimage.save(buffer, "PNG"):
