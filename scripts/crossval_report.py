@@ -55,6 +55,20 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[
     return rows
 
 
+def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[dict]:
+    """`_fold_job`'s rows, kept in RUNS/crossval_fold<k>.json so an interrupted report resumes."""
+    from sfcn_core.atomic import atomic_write_bytes
+
+    saved = Path(runs) / f"crossval_fold{fold}.json"
+    if saved.exists():
+        data = json.loads(saved.read_text())
+        if data.get("grid") == list(grid):
+            return data["rows"]
+    rows = _fold_job(root, runs, fold, folds, grid)
+    atomic_write_bytes(saved, json.dumps({"grid": list(grid), "rows": rows}).encode())
+    return rows
+
+
 def _choose(rows: list[dict], grid: tuple) -> float:
     """The grid value with the best mean over categories of the per-category mean accuracy."""
     cats = sorted({r["category"] for r in rows})
@@ -71,14 +85,19 @@ def main() -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--write-model", help="store the chosen smoothness in this model file's metadata")
+    parser.add_argument("--only-folds", type=int, nargs="+", help="compute (and keep) these folds' rows only")
     args = parser.parse_args()
     from sfcn_core.atomic import atomic_write_bytes
     from sfcn_core.evaluate import summarise
 
     grid = GRID
+    wanted = args.only_folds if args.only_folds else range(args.folds)
     with ProcessPoolExecutor(args.workers) as pool:
-        jobs = [pool.submit(_fold_job, args.dataset, args.runs, k, args.folds, grid) for k in range(args.folds)]
+        jobs = [pool.submit(_fold_rows, args.dataset, args.runs, k, args.folds, grid) for k in wanted]
         rows = [row for job in tqdm(jobs, desc="folds") for row in job.result()]
+    if args.only_folds:
+        print(f"kept the rows of folds {list(wanted)}")
+        return
 
     halves = [[r for r in rows if r["fold"] % 2 == h] for h in (0, 1)]
     chosen_on = [_choose(half, grid) for half in halves]
