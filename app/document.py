@@ -109,11 +109,6 @@ def match_label_ids(truth: np.ndarray, truth_names, model_names, category: str |
     return truth_ids(truth, list(truth_names), list(model_names), category or "")
 
 
-def display_name(name: str) -> str:
-    """"Human/head" -> "head": a joint model's names carry their category."""
-    return name.split("/", 1)[1] if "/" in name else name
-
-
 @dataclass
 class GroundTruth:
     path: str

@@ -7,6 +7,8 @@ import math
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from sfcn_core.labels import strip_category
+
 from . import document as doc
 
 
@@ -344,7 +346,7 @@ class PickPanel(QtWidgets.QGroupBox):
             q = document.quantities.get(name)
             if q is not None:
                 v = int(q.values[face])
-                text = doc.display_name(q.label_names[v]) if 0 <= v < len(q.label_names) else (
+                text = strip_category(q.label_names[v]) if 0 <= v < len(q.label_names) else (
                     "unlabelled" if v < 0 else str(v))
                 lines.append(f"{name}: <b>{text}</b>")
                 if not self.label_text:
@@ -354,7 +356,7 @@ class PickPanel(QtWidgets.QGroupBox):
             from .viewport import label_colours
 
             names = document.label_names
-            self.bars.set_values([doc.display_name(n) for n in names], document.probabilities[face],
+            self.bars.set_values([strip_category(n) for n in names], document.probabilities[face],
                                  label_colours(len(names)))
         else:
             self.bars.empty_text = "no class probabilities (run Segment)"
@@ -420,7 +422,7 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
         names = document.label_names
         self.table.setRowCount(len(names))
         for i, name in enumerate(names):
-            cells = [doc.display_name(name)] + [("-" if not np.isfinite(v) else f"{100 * v:.1f}%")
+            cells = [strip_category(name)] + [("-" if not np.isfinite(v) else f"{100 * v:.1f}%")
                               for v in (comp.precision[i], comp.recall[i], comp.truth_area[i])]
             for j, text in enumerate(cells):
                 item = QtWidgets.QTableWidgetItem(text)

@@ -14,9 +14,9 @@ from pyvistaqt import QtInteractor
 from vtkmodules.vtkRenderingAnnotation import vtkLegendBoxActor, vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import vtkCellPicker
 
-from sfcn_core.labels import UNLABELLED_COLOUR  # the files' grey for -1
+from sfcn_core.labels import UNLABELLED_COLOUR, strip_category  # the files' grey for -1
 
-from .document import CATEGORICAL, Quantity, display_name
+from .document import CATEGORICAL, Quantity
 
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
 BACKGROUND = ("#3a3f4b", "#1c1e24")
@@ -167,7 +167,7 @@ class Viewport(QtWidgets.QWidget):
             self._scalar_bar.VisibilityOff()
             colours = quantity_colours(q)
             present = np.unique(q.values[q.values >= 0])
-            entries = [(display_name(q.label_names[i]) if i < len(q.label_names) else f"label {i}", colours[i] / 255.0)
+            entries = [(strip_category(q.label_names[i]) if i < len(q.label_names) else f"label {i}", colours[i] / 255.0)
                        for i in present]
             self._set_legend(entries)
         else:

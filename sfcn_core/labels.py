@@ -50,6 +50,15 @@ class Labels:
         return len(self.names)
 
 
+def strip_category(name: str, category: str | None = None) -> str:
+    """"Human/head" -> "head": a joint model's label names carry their category (only the given category's
+    prefix when ``category`` is given)."""
+    if category is not None:
+        prefix = f"{category}/"
+        return name[len(prefix):] if name.startswith(prefix) else name
+    return name.split("/", 1)[1] if "/" in name else name
+
+
 # -- palette ----------------------------------------------------------------------------------------
 # 20 colours chosen to be told apart on a grey-lit surface; label k gets colour k % 20.
 _PALETTE = np.array(

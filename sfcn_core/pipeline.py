@@ -45,6 +45,7 @@ import numpy as np
 from . import category as shape_category
 from . import graphcut
 from .features import CHANNEL_NAMES
+from .labels import strip_category
 from .mesh import Mesh
 from .model import mesh_logits
 from .models import LoadedModel, ModelError, bundled_model_paths, load_model
@@ -182,14 +183,6 @@ def prep_settings_for(model: LoadedModel) -> PrepSettings:
         return PrepSettings.from_dict(data)
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{_where(model)}: bad preparation settings in the metadata ({exc})") from None
-
-
-def strip_category(name: str, category: str | None = None) -> str:
-    """"Human/head" -> "head" (only the given category's prefix when ``category`` is given)."""
-    if category is not None:
-        prefix = f"{category}/"
-        return name[len(prefix):] if name.startswith(prefix) else name
-    return name.split("/", 1)[1] if "/" in name else name
 
 
 def _find_category(model: LoadedModel, category: str) -> str | None:
