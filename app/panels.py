@@ -7,7 +7,7 @@ import math
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from sfcn_core.labels import strip_category
+from sfcn_core.labels import palette, strip_category
 
 from . import document as doc
 
@@ -353,11 +353,9 @@ class PickPanel(QtWidgets.QGroupBox):
                     self.label_text = text
         self.info.setText("<br>".join(lines))
         if document.probabilities is not None:
-            from .viewport import label_colours
-
             names = document.label_names
             self.bars.set_values([strip_category(n) for n in names], document.probabilities[face],
-                                 label_colours(len(names)))
+                                 palette(len(names)))
         else:
             self.bars.empty_text = "no class probabilities (run Segment)"
             self.bars.set_values([], [], np.zeros((0, 3)))

@@ -14,7 +14,7 @@ from pyvistaqt import QtInteractor
 from vtkmodules.vtkRenderingAnnotation import vtkLegendBoxActor, vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import vtkCellPicker
 
-from sfcn_core.labels import UNLABELLED_COLOUR, strip_category  # the files' grey for -1
+from sfcn_core.labels import UNLABELLED_COLOUR, palette, strip_category  # the files' colours, grey for -1
 
 from .document import CATEGORICAL, Quantity
 
@@ -23,19 +23,12 @@ BACKGROUND = ("#3a3f4b", "#1c1e24")
 CLICK_TOLERANCE_PX = 4
 
 
-def label_colours(n: int) -> np.ndarray:
-    """(n, 3) uint8 categorical colours, the same as the files' (`sfcn_core.labels.palette`)."""
-    from sfcn_core.labels import palette
-
-    return np.asarray(palette(max(n, 1)), dtype=np.uint8)[:n]
-
-
 def quantity_colours(q: Quantity) -> np.ndarray:
     """(L, 3) uint8 colours of a categorical quantity's label ids."""
     n = max(len(q.label_names), int(q.values.max()) + 1 if q.values.size else 0, 1)
-    colours = q.colours if q.colours is not None else label_colours(n)
+    colours = q.colours if q.colours is not None else palette(n)
     if colours.shape[0] < n:
-        colours = np.concatenate([colours, label_colours(n)[colours.shape[0]:]])
+        colours = np.concatenate([colours, palette(n)[colours.shape[0]:]])
     return colours
 
 
