@@ -48,7 +48,7 @@ class Shape:
 def read_label_names(label_path) -> list[str]:
     """Label names of a label file without reading its mesh: names in order of first appearance (PSB),
     "segment_<k>" for the ids of a .seg, `comment label` names (or "label_<k>") of a PLY."""
-    from .labels import _numbers, _read_ply_labels
+    from .labels import _is_name_line, _numbers, _read_ply_labels, _seg_ids
 
     path = Path(label_path)
     where = str(path)
@@ -60,14 +60,11 @@ def read_label_names(label_path) -> list[str]:
         return _read_ply_labels(path, where, n)[1]
     text = path.read_text(errors="replace")
     if path.suffix.lower() == ".seg":
-        ids = _numbers(text, where, "the segment ids")
-        one_based = ids.size and not np.any(ids == 0) and ids[ids >= 0].size and ids[ids >= 0].min() == 1
-        n = int(ids.max()) + (0 if one_based else 1) if ids.size else 0
-        return [f"segment_{k}" for k in range(max(n, 0))]
+        return _seg_ids(_numbers(text, where, "the segment ids"))[1]
     names: list[str] = []
     lines = [line.strip() for line in text.splitlines() if line.strip()]
     for name in lines:
-        if name[0] not in "0123456789+-" and name not in names:  # the rule of labels._parse_psb
+        if _is_name_line(name) and name not in names:
             names.append(name)
     return names
 

@@ -127,6 +127,11 @@ def _numbers(text: str, where: str, what: str) -> np.ndarray:
     return values.astype(np.int64)
 
 
+def _is_name_line(line: str) -> bool:
+    """A non-empty stripped line of a PSB label file that names a label (not a line of face indices)."""
+    return line[0] not in "0123456789+-"
+
+
 def _parse_psb(text: str, where: str, n_faces: int) -> tuple[np.ndarray, list[str]]:
     # a line starting with a digit lists faces of the label named last; any other line is a name (a name
     # with no index line after it is a label with no faces)
@@ -136,7 +141,7 @@ def _parse_psb(text: str, where: str, n_faces: int) -> tuple[np.ndarray, list[st
     names: list[str] = []
     index_parts, label_parts = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
     for line in lines:
-        if line[0] not in "0123456789+-":
+        if _is_name_line(line):
             if line not in names:
                 names.append(line)
             current = names.index(line)
@@ -167,6 +172,11 @@ def _parse_seg(text: str, where: str, n_faces: int) -> tuple[np.ndarray, list[st
     values = _numbers(text, where, "the segment ids")
     if values.size != n_faces:
         raise LabelError(f"{where}: has {values.size} face labels, but the mesh has {n_faces} faces")
+    return _seg_ids(values)
+
+
+def _seg_ids(values: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """The .seg rule: (N,) ids as read -> 0-based ids (-1 = unlabelled) and their names "segment_<k>"."""
     labelled = values >= 0
     if labelled.any() and not np.any(values == 0) and values[labelled].min() == 1:
         values = np.where(labelled, values - 1, -1)  # 1-based (COSEG)
