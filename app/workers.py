@@ -15,12 +15,9 @@ import traceback
 from PySide6 import QtCore
 
 
-class Cancelled(Exception):
-    """Raised by `Job.check_cancel` (and by the pipeline's own `Cancelled`) to stop a job."""
-
-
 def _is_cancellation(exc: BaseException) -> bool:
-    return type(exc).__name__ == "Cancelled"  # the pipeline's Cancelled or ours
+    # by name: the pipeline's Cancelled and app.compute's, without importing either here
+    return type(exc).__name__ == "Cancelled"
 
 
 class _Thread(QtCore.QThread):
@@ -95,10 +92,6 @@ class Job(QtCore.QObject):
     # -- worker thread -----------------------------------------------------------------------
     def is_cancelled(self) -> bool:
         return self._cancel_event.is_set()
-
-    def check_cancel(self) -> None:
-        if self._cancel_event.is_set():
-            raise Cancelled(self.name)
 
     def _report(self, stage: str, fraction: float) -> None:
         self.progress.emit(str(stage), float(fraction))
