@@ -23,6 +23,7 @@ import scipy.sparse.csgraph
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from sfcn_core.evaluate import boundary_scores, face_centroid_graph  # noqa: E402
 from sfcn_core import graphcut  # noqa: E402
 from sfcn_core.labels import read_labels  # noqa: E402
 from sfcn_core.mesh import load_mesh  # noqa: E402
@@ -53,13 +54,6 @@ def load_shape(mesh_path: Path, names: list[str]):
 
 
 # -- synthetic predictions ---------------------------------------------------------------------
-def _centroid_graph(mesh) -> scipy.sparse.csr_matrix:
-    a, b = mesh.face_adjacency.T
-    d = np.linalg.norm(mesh.face_centroids[a] - mesh.face_centroids[b], axis=1) + 1e-12
-    n = mesh.n_faces
-    return scipy.sparse.coo_matrix((np.r_[d, d], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
-
-
 def _blur(mesh, values: np.ndarray, radius: float) -> np.ndarray:
     """Diffuse per-face values (F, C) over the face graph to about ``radius`` (random-walk spread)."""
     a, b = mesh.face_adjacency.T
@@ -97,7 +91,7 @@ def corrupt(mesh, truth: np.ndarray, n_labels: int, seed: int, level: float = 1.
         seeds = rng.choice(mesh.n_faces, size=n_patches, replace=False, p=mesh.face_areas / mesh.total_area)
         radius = rng.uniform(0.03, 0.10, size=n_patches) * s
         dist, _, source = scipy.sparse.csgraph.dijkstra(
-            _centroid_graph(mesh), directed=False, indices=seeds, min_only=True, return_predecessors=True,
+            face_centroid_graph(mesh), directed=False, indices=seeds, min_only=True, return_predecessors=True,
             limit=radius.max())
         patch = np.full(mesh.n_faces, -1)
         hit = source >= 0
@@ -123,30 +117,6 @@ def _index_of(values: np.ndarray, queries: np.ndarray) -> np.ndarray:
 
 
 # -- measures ----------------------------------------------------------------------------------
-def boundary_scores(mesh, predicted: np.ndarray, truth: np.ndarray, tolerance: float) -> tuple[float, float]:
-    """(precision, recall) of the predicted boundary, by edge length, within ``tolerance`` (a length).
-
-    Precision: the fraction of the predicted boundary's length (edges between differently labelled faces)
-    that lies within ``tolerance`` of the ground-truth boundary; recall: the same the other way round."""
-    a, b = mesh.face_adjacency.T
-    length = mesh.face_adjacency_edge_length
-    graph = _centroid_graph(mesh)
-
-    def distance_to(boundary):
-        faces = np.unique(np.r_[a[boundary], b[boundary]])
-        if faces.size == 0:
-            return np.full(mesh.n_faces, np.inf)
-        return scipy.sparse.csgraph.dijkstra(graph, directed=False, indices=faces, min_only=True, limit=tolerance)
-
-    pred_edges, true_edges = predicted[a] != predicted[b], truth[a] != truth[b]
-    to_true, to_pred = distance_to(true_edges), distance_to(pred_edges)
-    near_true = np.minimum(to_true[a], to_true[b]) <= tolerance
-    near_pred = np.minimum(to_pred[a], to_pred[b]) <= tolerance
-    precision = length[pred_edges & near_true].sum() / max(length[pred_edges].sum(), 1e-300)
-    recall = length[true_edges & near_pred].sum() / max(length[true_edges].sum(), 1e-300)
-    return float(precision), float(recall)
-
-
 # -- speed -------------------------------------------------------------------------------------
 def run_speed(repeats: int) -> None:
     mesh = load_mesh(SPEED_MESH)

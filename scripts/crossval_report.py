@@ -25,6 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 GRID = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0)
+BOUNDARY_TOLERANCE = 0.02  # of sqrt(total area), as bench/bench_graphcut.py measures boundaries
 
 
 def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[dict]:
@@ -33,7 +34,7 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[
 
     torch.set_num_threads(1)
     from sfcn_core import graphcut
-    from sfcn_core.evaluate import accuracy_against, fold_shapes
+    from sfcn_core.evaluate import accuracy_against, boundary_scores, fold_shapes
     from sfcn_core.labels import read_labels
     from sfcn_core.mesh import load_mesh
     from sfcn_core.models import load_model
@@ -48,9 +49,12 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[
         seg = segment(mesh, [model], category=shape.category, graphcut=False)
         accuracy = accuracy_against(mesh, truth, seg.label_names, seg.category)
         refiner = graphcut.Refiner(mesh, seg.probabilities)
-        by_grid = [accuracy(seg.predicted if s == 0 else refiner.refine(s)) for s in grid]
+        labellings = [seg.predicted if s == 0 else refiner.refine(s) for s in grid]
+        tolerance = BOUNDARY_TOLERANCE * np.sqrt(mesh.total_area)
         rows.append({"mesh": str(shape.mesh_path), "category": shape.category, "faces": int(mesh.n_source_faces),
-                     "fold": fold, "accuracy": accuracy(seg.predicted), "grid_accuracy": by_grid,
+                     "fold": fold, "accuracy": accuracy(seg.predicted),
+                     "grid_accuracy": [accuracy(labels) for labels in labellings],
+                     "grid_boundary": [boundary_scores(mesh, labels, truth.labels, tolerance) for labels in labellings],
                      "seconds": round(time.perf_counter() - started, 3)})
     return rows
 
@@ -62,7 +66,7 @@ def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list
     saved = Path(runs) / f"crossval_fold{fold}.json"
     if saved.exists():
         data = json.loads(saved.read_text())
-        if data.get("grid") == list(grid):
+        if data.get("grid") == list(grid) and all("grid_boundary" in r for r in data["rows"]):
             return data["rows"]
     rows = _fold_job(root, runs, fold, folds, grid)
     atomic_write_bytes(saved, json.dumps({"grid": list(grid), "rows": rows}).encode())
@@ -105,10 +109,19 @@ def main() -> None:
         j = grid.index(chosen_on[1 - h])
         for r in half:
             r["accuracy_graphcut"] = r["grid_accuracy"][j]
+            r["boundary"] = {"precision": r["grid_boundary"][0][0], "recall": r["grid_boundary"][0][1],
+                             "precision_graphcut": r["grid_boundary"][j][0], "recall_graphcut": r["grid_boundary"][j][1]}
             r["smoothness"] = grid[j]
     final = _choose(rows, grid)
     report = summarise([{k: r[k] for k in ("mesh", "category", "faces", "accuracy", "accuracy_graphcut", "seconds")}
                         for r in rows])
+    for shape_row, r in zip(report["shapes"], rows):
+        shape_row["boundary"] = r["boundary"]
+    report["boundary"] = {
+        "rule": f"length of predicted boundary within {BOUNDARY_TOLERANCE} sqrt(area) of the true one (precision), "
+                "and the other way round (recall); mean over shapes",
+        **{k: float(np.mean([r["boundary"][k] for r in rows])) for k in rows[0]["boundary"]},
+    }
     cats = sorted({r["category"] for r in rows})
     per_cat = np.array([np.mean([r["grid_accuracy"] for r in rows if r["category"] == c], axis=0) for c in cats])
     report["smoothness"] = {
@@ -126,6 +139,9 @@ def main() -> None:
     print(f"{'mean':10s} {len(rows):6d} {m['accuracy']:8.4f} {m['accuracy_graphcut']:8.4f}")
     print("smoothness grid", list(grid), "mean accuracy", report["smoothness"]["mean_accuracy_by_grid"])
     print(f"chosen: {chosen_on} on the two halves, {final} on all")
+    b = report["boundary"]
+    print(f"boundary precision {b['precision']:.3f} -> {b['precision_graphcut']:.3f}, "
+          f"recall {b['recall']:.3f} -> {b['recall_graphcut']:.3f} (graph cut)")
 
     if args.write_model:
         from sfcn_core.models import load_model, read_header, save_model

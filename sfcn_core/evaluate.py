@@ -25,6 +25,8 @@ import time
 from typing import Callable, Sequence
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 
 from . import datasets, graphcut
 from .labels import read_labels
@@ -85,6 +87,41 @@ def seen_in_training(shapes: Sequence[datasets.Shape], root, models: Sequence[Lo
     return out
 
 
+# -- boundary measure ----------------------------------------------------------------------------
+def face_centroid_graph(mesh) -> scipy.sparse.csr_matrix:
+    """(F, F) sparse graph of adjacent faces weighted by the distance between their centroids."""
+    a, b = mesh.face_adjacency.T
+    d = np.linalg.norm(mesh.face_centroids[a] - mesh.face_centroids[b], axis=1) + 1e-12
+    n = mesh.n_faces
+    return scipy.sparse.coo_matrix((np.r_[d, d], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
+
+
+def boundary_scores(mesh, predicted: np.ndarray, truth: np.ndarray, tolerance: float) -> tuple[float, float]:
+    """(precision, recall) of the predicted boundary, by edge length, within ``tolerance`` (a length).
+
+    Precision: the fraction of the predicted boundary's length (edges between differently labelled faces)
+    that lies within ``tolerance`` of the ground-truth boundary; recall: the same the other way round."""
+    a, b = mesh.face_adjacency.T
+    length = mesh.face_adjacency_edge_length
+    graph = face_centroid_graph(mesh)
+
+    def distance_to(boundary):
+        faces = np.unique(np.r_[a[boundary], b[boundary]])
+        if faces.size == 0:
+            return np.full(mesh.n_faces, np.inf)
+        return scipy.sparse.csgraph.dijkstra(graph, directed=False, indices=faces, min_only=True, limit=tolerance)
+
+    pred_edges, true_edges = predicted[a] != predicted[b], truth[a] != truth[b]
+    to_true, to_pred = distance_to(true_edges), distance_to(pred_edges)
+    near_true = np.minimum(to_true[a], to_true[b]) <= tolerance
+    near_pred = np.minimum(to_pred[a], to_pred[b]) <= tolerance
+    precision = length[pred_edges & near_true].sum() / max(length[pred_edges].sum(), 1e-300)
+    recall = length[true_edges & near_pred].sum() / max(length[true_edges].sum(), 1e-300)
+    return float(precision), float(recall)
+
+
+
+# -- accuracy --------------------------------------------------------------------------------------
 def truth_columns(label_names: Sequence[str], truth_names: Sequence[str], category: str) -> np.ndarray:
     """(len(truth_names),) int64: for each dataset label id, the segmentation's label id of the same name
     ("Category/name" or "name"), -1 where the model has no such label."""
