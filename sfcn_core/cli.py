@@ -6,6 +6,7 @@ Each subcommand is a pair `_add_<name>(subparsers)` / `_run_<name>(args) -> int`
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 
 
@@ -125,18 +126,24 @@ def _add_segment(sub) -> None:
     p.set_defaults(run=_run_segment)
 
 
-def _segment_with_warnings(mesh, models, **options):
-    """pipeline.segment with its warnings printed as one line each on stderr."""
+@contextlib.contextmanager
+def _warnings_to_stderr():
+    """Warnings raised inside the block, printed once each as one line on stderr when it ends."""
     import warnings
-
-    from .pipeline import segment
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        seg = segment(mesh, models, **options)
-    for w in caught:
-        print(f"sfcn: warning: {w.message}", file=sys.stderr)
-    return seg
+        yield
+    for message in dict.fromkeys(str(w.message) for w in caught):
+        print(f"sfcn: warning: {message}", file=sys.stderr)
+
+
+def _segment_with_warnings(mesh, models, **options):
+    """pipeline.segment with its warnings printed as one line each on stderr."""
+    from .pipeline import segment
+
+    with _warnings_to_stderr():
+        return segment(mesh, models, **options)
 
 
 def _run_segment(args) -> int:
@@ -280,7 +287,6 @@ def _add_eval(sub) -> None:
 
 def _run_eval(args) -> int:
     import json
-    import warnings
 
     from .atomic import atomic_write
     from .datasets import DatasetError
@@ -306,14 +312,11 @@ def _run_eval(args) -> int:
         print(f"[{i}/{n}] {row['category']} {row['mesh']}: accuracy {row['accuracy']:.4f}, with graph cut "
               f"{row['accuracy_graphcut']:.4f} ({row['seconds']:.2f} s)", flush=True)
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    with _warnings_to_stderr():
         if cross:
             report, skipped = cross_validate(folds, models, smoothness=args.smoothness, progress=progress)
         else:
             report, skipped = evaluate(shapes, models, smoothness=args.smoothness, progress=progress)
-    for message in sorted({str(w.message) for w in caught}):
-        print(f"sfcn: warning: {message}", file=sys.stderr)
     if skipped:
         cats = sorted({s.category for s in skipped})
         print(f"sfcn: warning: skipped {len(skipped)} shapes of categories the models lack: {', '.join(cats)}",
