@@ -111,42 +111,45 @@ def main():
     timing(largest)
 
 
-def shares_and_matching(paths, args):
-    # 2. fake share over all PSB meshes, as they come
+def _share_table(meshes):
+    """(names, pyramid fake shares, handshake-only shares, floors, sizes) over (name, mesh) pairs."""
     names, shares, plain, floors, sizes = [], [], [], [], []
-    t0 = time.perf_counter()
-    for path in paths:
-        m = load_mesh(path)
-        names.append(f"{path.parent.name}/{path.stem} ({m.n_faces} f)")
+    for name, m in meshes:
+        names.append(f"{name} ({m.n_faces} f)")
         shares.append(fake_share(m))
         plain.append(fake_share(m, P.handshake_matching))
         floors.append(floor_share(m.n_faces))
         sizes.append(m.n_faces)
+    return names, np.array(shares), np.array(plain), floors, sizes
+
+
+def shares_and_matching(paths, args):
+    # 2. fake share over all PSB meshes, as they come
+    t0 = time.perf_counter()
+    names, shares, plain, floors, sizes = _share_table(
+        (f"{path.parent.name}/{path.stem}", load_mesh(path)) for path in paths)
     print(f"\n[all {len(paths)} PSB meshes as they come, {min(sizes)}..{max(sizes)} faces; "
           f"{time.perf_counter() - t0:.0f} s]")
-    print(f"  fake share, pyramid (handshake + augmenting paths): {describe(np.array(shares), names)}")
-    print(f"  fake share, handshake matching alone:               {describe(np.array(plain), names)}")
+    print(f"  fake share, pyramid (handshake + augmenting paths): {describe(shares, names)}")
+    print(f"  fake share, handshake matching alone:               {describe(plain, names)}")
     print(f"  floor (h = F rounded up to 1024):                   mean {np.mean(floors):.3f}")
 
     # 3. at the working resolution
     from sfcn_core.prepare import simplify
 
-    names, shares, plain, floors, sizes = [], [], [], [], []
-    for path in paths[:: args.sample_every]:
-        m = load_mesh(path)
-        work, _, problem = simplify(m, args.work_faces)
-        if problem is not None:
-            print(f"  (skipped {path.parent.name}/{path.stem}: {problem})")
-            continue
-        names.append(f"{path.parent.name}/{path.stem} ({work.n_faces} f)")
-        shares.append(fake_share(work))
-        plain.append(fake_share(work, P.handshake_matching))
-        floors.append(floor_share(work.n_faces))
-        sizes.append(work.n_faces)
+    def simplified():
+        for path in paths[:: args.sample_every]:
+            work, _, problem = simplify(load_mesh(path), args.work_faces)
+            if problem is not None:
+                print(f"  (skipped {path.parent.name}/{path.stem}: {problem})")
+                continue
+            yield f"{path.parent.name}/{path.stem}", work
+
+    names, shares, plain, floors, sizes = _share_table(simplified())
     print(f"\n[{len(names)} PSB meshes (every {args.sample_every}th) simplified to <= {args.work_faces} faces "
           f"({min(sizes)}..{max(sizes)} faces)]")
-    print(f"  fake share, pyramid:               {describe(np.array(shares), names)}")
-    print(f"  fake share, handshake alone:       {describe(np.array(plain), names)}")
+    print(f"  fake share, pyramid:               {describe(shares, names)}")
+    print(f"  fake share, handshake alone:       {describe(plain, names)}")
     print(f"  floor (h = F rounded up to 1024):  mean {np.mean(floors):.3f}")
 
     # 3b. fake share against the working resolution: h jumps in steps of 1024
