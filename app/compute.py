@@ -107,7 +107,7 @@ def serve(conn, cancel_event) -> None:
                     "label_ids": [int(i) for i in seg.label_ids], "category": seg.category,
                     "category_scores": {k: float(v) for k, v in seg.category_scores.items()},
                     "seconds": {k: float(v) for k, v in seg.seconds.items()}, "smoothness": float(seg.smoothness),
-                    "warning": seg.warning, "model": seg.model.path,
+                    "warning": seg.warning, "model": seg.model.path, "feature_names": list(seg.feature_names),
                 }, out))
             elif op == "refine":
                 seg = kept.get(meta["token"])
@@ -254,6 +254,7 @@ class RemoteSegmentation:
     category: str
     category_scores: dict[str, float]
     features: np.ndarray
+    feature_names: list[str]
     seconds: dict[str, float]
     smoothness: float
     warning: str | None
@@ -273,7 +274,8 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
     return RemoteSegmentation(
         probabilities=out["probabilities"], predicted=out["predicted"], refined=out.get("refined"),
         label_names=reply["label_names"], label_ids=reply["label_ids"], category=reply["category"],
-        category_scores=reply["category_scores"], features=out["features"], seconds=reply["seconds"],
+        category_scores=reply["category_scores"], features=out["features"],
+        feature_names=reply["feature_names"], seconds=reply["seconds"],
         smoothness=reply["smoothness"], warning=reply["warning"], model_path=reply["model"],
         refiner=RemoteRefiner(client, token, int(mesh.n_faces)),
     )

@@ -133,7 +133,7 @@ class Document(QtCore.QObject):
         self.quantities: dict[str, Quantity] = {}
         self.current = ""
         self.picked = -1
-        self.features: np.ndarray | None = None  # (F, 95) float32
+        self.features: np.ndarray | None = None  # (F, C) float32, the 95 thesis channels first
         self.segmentation = None  # sfcn_core.pipeline.Segmentation
         self.probabilities: np.ndarray | None = None  # (F, L)
         self.label_names: list[str] = []
@@ -205,19 +205,22 @@ class Document(QtCore.QObject):
         return [n for n, q in self.quantities.items() if group is None or q.group == group]
 
     # -- features --------------------------------------------------------------------------
-    def set_features(self, features: np.ndarray) -> None:
-        """features: (F, 95) float32 in `sfcn_core.features.CHANNEL_NAMES` order; each channel becomes a
-        scalar quantity (a column view: no copy until it is shown)."""
+    def set_features(self, features: np.ndarray, names=None) -> None:
+        """features: (F, C) float32, channels named by ``names`` (default `sfcn_core.features.CHANNEL_NAMES`,
+        the 95 thesis channels, which always come first); each channel becomes a scalar quantity (a column
+        view: no copy until it is shown)."""
         from sfcn_core.features import CHANNEL_NAMES
 
-        if self.mesh is None or features.shape != (self.mesh.n_faces, len(CHANNEL_NAMES)):
-            raise ValueError(f"features: expected shape ({self.mesh and self.mesh.n_faces}, {len(CHANNEL_NAMES)}), "
-                             f"got {features.shape}")
+        names = CHANNEL_NAMES if names is None else tuple(names)
+        if (self.mesh is None or features.shape != (self.mesh.n_faces, len(names))
+                or names[:len(CHANNEL_NAMES)] != CHANNEL_NAMES):
+            raise ValueError(f"features: expected shape ({self.mesh and self.mesh.n_faces}, {len(names)}) with the "
+                             f"{len(CHANNEL_NAMES)} thesis channels first, got {features.shape}")
         self.features = features
         # histogram bins share one range per descriptor so neighbouring bins compare by colour
         ranges = {"shape_context": (0.0, float(max(features[:, 1:31].max(), 1e-9))),
                   "spin_image": (0.0, float(max(features[:, 31:95].max(), 1e-9)))}
-        for k, name in enumerate(CHANNEL_NAMES):
+        for k, name in enumerate(names):
             clim = ranges.get(name.split("[", 1)[0])
             self.add_quantity(name, features[:, k], SCALAR, clim=clim, group="features", emit=False)
         self.quantitiesChanged.emit()
@@ -236,7 +239,7 @@ class Document(QtCore.QObject):
         self.smoothness = getattr(seg, "smoothness", None) if seg.refined is not None else None
         self.predicted = self._check_per_face(seg.predicted, PREDICTED).astype(np.int64)
         if getattr(seg, "features", None) is not None:
-            self.set_features(np.asarray(seg.features))
+            self.set_features(np.asarray(seg.features), getattr(seg, "feature_names", None))
         names = tuple(self.label_names)
         self.add_quantity(PREDICTED, self.predicted, CATEGORICAL, label_names=names, emit=False)
         self.add_quantity(CONFIDENCE, probs.max(axis=1), SCALAR, clim=(0.0, 1.0), emit=False)

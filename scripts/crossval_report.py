@@ -5,7 +5,8 @@ Each fold model segments its own held-out shapes once (no graph cut); the graph 
 probabilities for every smoothness in a grid. The smoothness is chosen on the held-out shapes of folds
 {0, 1} and reported on folds {2, 3}, and the other way round, so every "after graph cut" figure comes from a
 smoothness chosen on other shapes. The smoothness chosen on all shapes goes into the bundled model's
-metadata (``--write-model``).
+metadata (``--write-model``). With ``--per-category`` each category gets its own smoothness, chosen the
+same way (``graphcut.by_category`` in the metadata); both rules' cross-validated means are printed.
 
     python scripts/crossval_report.py ../shared/data/psb runs --out runs/crossval.json \
         [--write-model resources/models/psb19.safetensors]
@@ -81,6 +82,12 @@ def _choose(rows: list[dict], grid: tuple) -> float:
     return float(grid[int(np.argmax(mean))])
 
 
+def _choose_by_category(rows: list[dict], grid: tuple) -> dict[str, float]:
+    """{category: the grid value with the best mean accuracy over that category's rows} (ties: the
+    smaller value, the first in the grid)."""
+    return {c: _choose([r for r in rows if r["category"] == c], grid) for c in sorted({r["category"] for r in rows})}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("dataset")
@@ -90,6 +97,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--write-model", help="store the chosen smoothness in this model file's metadata")
     parser.add_argument("--only-folds", type=int, nargs="+", help="compute (and keep) these folds' rows only")
+    parser.add_argument("--per-category", action="store_true",
+                        help="choose the smoothness per category (else one for all) and report with that rule")
     args = parser.parse_args()
     from sfcn_core.atomic import atomic_write_bytes
     from sfcn_core.evaluate import summarise
@@ -105,14 +114,26 @@ def main() -> None:
 
     halves = [[r for r in rows if r["fold"] % 2 == h] for h in (0, 1)]
     chosen_on = [_choose(half, grid) for half in halves]
+    by_category_on = [_choose_by_category(half, grid) for half in halves]
+    # both rules scored on the other half: one smoothness for all categories, or one per category
+    rule_scores = {}
+    for rule in ("global", "per_category"):
+        refined = []
+        for h, half in enumerate(halves):
+            for r in half:
+                s = chosen_on[1 - h] if rule == "global" else by_category_on[1 - h][r["category"]]
+                refined.append((r["category"], r["grid_accuracy"][grid.index(s)]))
+        cats = sorted({c for c, _ in refined})
+        rule_scores[rule] = float(np.mean([np.mean([a for c2, a in refined if c2 == c]) for c in cats]))
     for h, half in enumerate(halves):  # each half refined with the value chosen on the other
-        j = grid.index(chosen_on[1 - h])
         for r in half:
+            j = grid.index(by_category_on[1 - h][r["category"]] if args.per_category else chosen_on[1 - h])
             r["accuracy_graphcut"] = r["grid_accuracy"][j]
             r["boundary"] = {"precision": r["grid_boundary"][0][0], "recall": r["grid_boundary"][0][1],
                              "precision_graphcut": r["grid_boundary"][j][0], "recall_graphcut": r["grid_boundary"][j][1]}
             r["smoothness"] = grid[j]
     final = _choose(rows, grid)
+    final_by_category = _choose_by_category(rows, grid)
     report = summarise([{k: r[k] for k in ("mesh", "category", "faces", "accuracy", "accuracy_graphcut", "seconds")}
                         for r in rows])
     for shape_row, r in zip(report["shapes"], rows):
@@ -128,7 +149,12 @@ def main() -> None:
         "grid": list(grid),
         "mean_accuracy_by_grid": [round(float(v), 5) for v in per_cat.mean(axis=0)],
         "chosen_on_even_folds": chosen_on[0], "chosen_on_odd_folds": chosen_on[1], "final": final,
-        "rule": "chosen on the held-out shapes of one half of the folds, reported on the other half",
+        "by_category": args.per_category,
+        "by_category_on_even_folds": by_category_on[0], "by_category_on_odd_folds": by_category_on[1],
+        "final_by_category": final_by_category,
+        "mean_accuracy_graphcut_by_rule": rule_scores,
+        "rule": "chosen on the held-out shapes of one half of the folds, reported on the other half"
+                + (" (one value per category)" if args.per_category else " (one value for all categories)"),
     }
     atomic_write_bytes(args.out, json.dumps(report, indent=1).encode())
 
@@ -138,7 +164,9 @@ def main() -> None:
     m = report["mean"]
     print(f"{'mean':10s} {len(rows):6d} {m['accuracy']:8.4f} {m['accuracy_graphcut']:8.4f}")
     print("smoothness grid", list(grid), "mean accuracy", report["smoothness"]["mean_accuracy_by_grid"])
-    print(f"chosen: {chosen_on} on the two halves, {final} on all")
+    print(f"chosen: {chosen_on} on the two halves, {final} on all; per category on all: {final_by_category}")
+    print("mean accuracy after the cut, each half with the other half's choice: "
+          + ", ".join(f"{k} {v:.4f}" for k, v in rule_scores.items()))
     b = report["boundary"]
     print(f"boundary precision {b['precision']:.3f} -> {b['precision_graphcut']:.3f}, "
           f"recall {b['recall']:.3f} -> {b['recall_graphcut']:.3f} (graph cut)")
@@ -149,6 +177,8 @@ def main() -> None:
         loaded = load_model(args.write_model)
         meta = dict(loaded.metadata)
         meta["graphcut"] = {"smoothness": final, "method": "alpha_expansion", "chosen_by": report["smoothness"]["rule"]}
+        if args.per_category:
+            meta["graphcut"]["by_category"] = final_by_category
         tensors, _ = read_header(args.write_model)
         half = any(t["dtype"] == "F16" for t in tensors.values())  # keep the file's precision
         save_model(args.write_model, loaded.net, meta, half=half)

@@ -12,18 +12,20 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from tqdm import tqdm
 
 
-def _prepare(mesh_path: str, work_faces: int, augment: int) -> float:
+def _prepare(mesh_path: str, work_faces: int, augment: int, extra: list[str]) -> float:
     import torch
 
     torch.set_num_threads(1)
     from sfcn_core.mesh import load_mesh
-    from sfcn_core.prepare import PrepSettings, prepare_mesh
-    from sfcn_core.train import variant_work_faces
+    from sfcn_core.prepare import prepare_mesh
+    from sfcn_core.train import TrainConfig
 
+    config = TrainConfig(dataset="", out="", work_faces=work_faces, extra_features=extra)
+    config.check()
     start = time.perf_counter()
     mesh = load_mesh(mesh_path)
     for k in range(augment):  # the same settings train.prepare_samples uses for variant k
-        prepare_mesh(mesh, PrepSettings(work_faces=variant_work_faces(work_faces, k), seed=k))
+        prepare_mesh(mesh, config.prep_settings(k))
     return time.perf_counter() - start
 
 
@@ -33,12 +35,14 @@ def main() -> None:
     parser.add_argument("--work-faces", type=int, default=4000)
     parser.add_argument("--augment", type=int, default=1)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--extra-features", nargs="+", default=[], choices=("sdf", "curvature"))
     args = parser.parse_args()
     from sfcn_core.datasets import discover
 
     shapes = discover(args.dataset)
     with ProcessPoolExecutor(args.workers) as pool:
-        jobs = [pool.submit(_prepare, str(s.mesh_path), args.work_faces, args.augment) for s in shapes]
+        jobs = [pool.submit(_prepare, str(s.mesh_path), args.work_faces, args.augment, args.extra_features)
+                for s in shapes]
         seconds = [job.result() for job in tqdm(as_completed(jobs), total=len(jobs), desc="prepare")]
     print(f"prepared {len(shapes)} shapes x {args.augment} variants: {sum(seconds):.0f} s of work")
 

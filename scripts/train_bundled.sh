@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Train the bundled joint model over the 19 PSB categories, and the 4 cross-validation fold models its
-# model card reports, two jobs at a time (one per core, one torch thread each). Resumable: re-running
-# continues every unfinished job where it stopped (sfcn train --resume).
+# model card reports, three jobs at a time (one torch thread each: on 2 cores that keeps both busy to the
+# end; each job holds the whole prepared dataset, about 1-2 GB; the longest job first).
+# Resumable: re-running continues every unfinished job where it stopped (sfcn train --resume).
 #
 #   bash scripts/train_bundled.sh [DATASET] [RUNS]
 set -euo pipefail
@@ -9,9 +10,11 @@ cd "$(dirname "$0")/.."
 DATASET=${1:-../shared/data/psb}
 RUNS=${2:-runs}
 PY=.venv/bin/python
-COMMON=(--epochs "${EPOCHS:-32}" --width 0.5 --work-faces 4000 --augment 2 --lr-schedule cosine --threads 1 --seed 0 --half --progress none)
+EXTRA=(--extra-features sdf curvature)
+COMMON=(--epochs "${EPOCHS:-32}" --width 0.75 --work-faces 4000 --augment 2 --lr-schedule cosine --threads 1 --seed 0
+        --half --progress none "${EXTRA[@]}")
 
-$PY scripts/prepare_dataset.py "$DATASET" --work-faces 4000 --augment 2 --workers 2
+$PY scripts/prepare_dataset.py "$DATASET" --work-faces 4000 --augment 2 --workers 2 "${EXTRA[@]}"
 
 job() {  # job NAME [extra args]: train, or resume an interrupted run
   local name=$1; shift
@@ -22,6 +25,18 @@ job() {  # job NAME [extra args]: train, or resume an interrupted run
   $PY -m sfcn_core.cli train "$DATASET" --out "$out" "${COMMON[@]}" "$@" "${resume[@]}" >>"$out/log.txt" 2>&1
 }
 
-job final & job fold0 --folds 4 --fold 0 & wait
-job fold1 --folds 4 --fold 1 & job fold2 --folds 4 --fold 2 & wait
-job fold3 --folds 4 --fold 3
+job final &
+for fold in 0 1 2 3; do
+  # keep three jobs running: start the next fold when one of the running jobs ends
+  if [ "$(jobs -rp | wc -l)" -ge "${PARALLEL:-3}" ]; then wait -n || true; fi
+  job "fold$fold" --folds 4 --fold "$fold" &
+done
+status=0
+for pid in $(jobs -p); do wait "$pid" || status=1; done
+for name in final fold0 fold1 fold2 fold3; do
+  # a run is finished when its state records the last epoch (model.safetensors exists from the first)
+  $PY -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['epoch'] < int(sys.argv[2]))" \
+      "$RUNS/$name/state.json" "${EPOCHS:-32}" 2>/dev/null \
+    || { echo "$RUNS/$name did not finish: see $RUNS/$name/log.txt; re-run this script to resume" >&2; status=1; }
+done
+exit $status

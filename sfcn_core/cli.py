@@ -232,6 +232,8 @@ def _add_train(sub) -> None:
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
                    help="Adam at lr 1e-3 throughout (the thesis), or from 1e-3 with a cosine decay to 2%% over the epochs")
     p.add_argument("--half", action="store_true", help="store model.safetensors weights as float16")
+    p.add_argument("--extra-features", nargs="+", default=[], choices=("sdf", "curvature"), metavar="GROUP",
+                   help="input channels after the thesis's 95: sdf (shape diameter), curvature (mean, Gaussian)")
     p.set_defaults(run=_run_train)
 
 
@@ -248,7 +250,7 @@ def _run_train(args) -> int:
         work_faces=args.work_faces, folds=args.folds, fold=args.fold, seed=args.seed, resume=args.resume,
         progress=args.progress, sort=not args.no_sort, max_shapes=args.max_shapes, threads=args.threads,
         val_fraction=args.val_fraction, augment=args.augment, loss=args.loss, half=args.half,
-        lr_schedule=args.lr_schedule, command="sfcn " + shlex.join(sys.argv[1:]),
+        lr_schedule=args.lr_schedule, extra_features=args.extra_features, command="sfcn " + shlex.join(sys.argv[1:]),
     )
     try:
         result = train(config)

@@ -90,17 +90,35 @@ class FeatureSettings:
 
     n_targets: int | None = DEFAULT_N_TARGETS
     seed: int = 0
+    extra: tuple[str, ...] = ()  # groups of `sfcn_core.shape_features` appended after the 95 channels
 
     def __post_init__(self):
         if self.n_targets is not None and int(self.n_targets) < 1:
             raise ValueError(f"n_targets must be None (exact) or >= 1, got {self.n_targets}")
+        from .shape_features import check_groups
+
+        object.__setattr__(self, "extra", check_groups(self.extra))
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        d["extra"] = list(self.extra)
+        return d
 
     @classmethod
     def from_dict(cls, data: dict) -> "FeatureSettings":
         return cls(**{f.name: data[f.name] for f in dataclasses.fields(cls) if f.name in data})
+
+    @property
+    def base(self) -> "FeatureSettings":
+        """These settings without the extra groups: what the 95 thesis channels depend on."""
+        return dataclasses.replace(self, extra=())
+
+
+def channel_names(settings: FeatureSettings = FeatureSettings()) -> tuple[str, ...]:
+    """Names of the channels `mesh_features` returns for these settings: the 95, then the extra groups'."""
+    from .shape_features import channel_names as extra_names
+
+    return CHANNEL_NAMES + extra_names(settings.extra)
 
 
 # -- targets ------------------------------------------------------------------------------------
@@ -335,39 +353,55 @@ def _exact_too_large(mesh: Mesh, used: np.ndarray) -> bool:
 
 
 def _cache_key(mesh: Mesh, settings: FeatureSettings) -> str:
-    return cache.make_key("features", FEATURE_VERSION, mesh.content_hash, settings.to_dict())
+    data = settings.base.to_dict()
+    del data["extra"]  # the key of the 95 channels is what it was before extra groups existed
+    return cache.make_key("features", FEATURE_VERSION, mesh.content_hash, data)
+
+
+def _cached(kind: str, key: str, n_faces: int, n_channels: int, use_cache: bool, compute) -> np.ndarray:
+    """compute() -> (F, C) float32 through the disk cache; an entry of the wrong shape, type or with
+    non-finite values is recomputed and replaced."""
+    if use_cache:
+        entry = cache.load(kind, key)
+        got = None if entry is None else entry.get("features")
+        if (
+            got is not None
+            and got.shape == (n_faces, n_channels)
+            and got.dtype == np.float32
+            and np.all(np.isfinite(got))
+        ):
+            return got
+    features = compute()
+    if use_cache:
+        cache.save(kind, key, {"features": features})
+    return features
 
 
 def mesh_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), use_cache: bool = True,
                   progress=None) -> np.ndarray:
-    """`compute_features` through the disk cache: ``features  # (F, 95) float32``. An entry of the wrong
-    shape, type or with non-finite values is recomputed and replaced. ``progress`` as in `compute_features`
-    (called with 1.0 on a cache hit)."""
-    key = _cache_key(mesh, settings)
-    if use_cache:
-        entry = cache.load("features", key)
-        if entry is not None:
-            got = entry.get("features")
-            if (
-                got is not None
-                and got.shape == (mesh.n_faces, N_CHANNELS)
-                and got.dtype == np.float32
-                and np.all(np.isfinite(got))
-            ):
-                if progress is not None:
-                    progress(1.0)
-                return got
-    features = compute_features(mesh, settings, progress)
-    if use_cache:
-        cache.save("features", key, {"features": features})
+    """`compute_features` through the disk cache, then the extra groups (cached apart):
+    ``features  # (F, len(channel_names(settings))) float32``, the 95 thesis channels first. ``progress``
+    as in `compute_features` (called with 1.0 when everything came from the cache)."""
+    from .shape_features import EXTRA_VERSION, compute_extra
+
+    features = _cached("features", _cache_key(mesh, settings), mesh.n_faces, N_CHANNELS, use_cache,
+                       lambda: compute_features(mesh, settings.base, progress))
+    if settings.extra:
+        n_extra = len(channel_names(settings)) - N_CHANNELS
+        key = cache.make_key("extra_features", EXTRA_VERSION, mesh.content_hash, list(settings.extra))
+        extra = _cached("extra_features", key, mesh.n_faces, n_extra, use_cache,
+                        lambda: compute_extra(mesh, settings.extra))
+        features = np.concatenate([features, extra], axis=1)
+    if progress is not None:
+        progress(1.0)
     return features
 
 
 # -- field API for the viewer -------------------------------------------------------------------
 def _check_features(features: np.ndarray) -> np.ndarray:
     features = np.asarray(features)
-    if features.ndim != 2 or features.shape[1] != N_CHANNELS:
-        raise ValueError(f"features must have shape (F, {N_CHANNELS}), got {features.shape}")
+    if features.ndim != 2 or features.shape[1] < N_CHANNELS:
+        raise ValueError(f"features must have shape (F, C) with the {N_CHANNELS} thesis channels first, got {features.shape}")
     return features
 
 
@@ -394,20 +428,23 @@ def face_histograms(features: np.ndarray, face: int) -> tuple[np.ndarray, np.nda
 
 
 # -- files --------------------------------------------------------------------------------------
-def save_features_npz(path, mesh: Mesh, features: np.ndarray) -> None:
-    """Write ``features`` (F, 95) of ``mesh`` as .npz, atomically: ``features`` (n_source_faces, 95) float32
-    in the file's face order (`Mesh.to_source_faces`) and ``channels`` (95,) fixed-width unicode names; no
-    object arrays, so it loads with ``allow_pickle=False``."""
+def save_features_npz(path, mesh: Mesh, features: np.ndarray, names=CHANNEL_NAMES) -> None:
+    """Write ``features`` (F, C) of ``mesh`` as .npz, atomically: ``features`` (n_source_faces, C) float32
+    in the file's face order (`Mesh.to_source_faces`) and ``channels`` (C,) fixed-width unicode names
+    (``names``); no object arrays, so it loads with ``allow_pickle=False``."""
     import io
 
     from .atomic import atomic_write_bytes
 
     features = _check_features(features)
+    names = tuple(names)
+    if len(names) != features.shape[1]:
+        raise ValueError(f"{len(names)} channel names for {features.shape[1]} channels")
     buf = io.BytesIO()
     np.savez(
         buf,
         features=np.ascontiguousarray(mesh.to_source_faces(features), dtype=np.float32),
-        channels=np.array(CHANNEL_NAMES, dtype=f"<U{max(map(len, CHANNEL_NAMES))}"),
+        channels=np.array(names, dtype=f"<U{max(map(len, names))}"),
     )
     atomic_write_bytes(path, buf.getvalue())
 
@@ -423,9 +460,10 @@ def features_file_job(mesh_path: str, settings: dict, out_path: str | None, use_
     start = time.perf_counter()
     try:
         mesh = load_mesh(mesh_path)
-        feats = mesh_features(mesh, FeatureSettings.from_dict(settings), use_cache=use_cache)
+        feature_settings = FeatureSettings.from_dict(settings)
+        feats = mesh_features(mesh, feature_settings, use_cache=use_cache)
         if out_path is not None:
-            save_features_npz(out_path, mesh, feats)
+            save_features_npz(out_path, mesh, feats, channel_names(feature_settings))
     except MeshError as exc:
         return mesh_path, 0, time.perf_counter() - start, str(exc)
     except OSError as exc:

@@ -18,6 +18,7 @@ Metadata (version `MODEL_VERSION`):
   feature_settings, pyramid_settings, work_faces: the same, split out for readers
   training          {dataset, shapes, split, epochs, seed, command, ...}
   validation        {accuracy, categories: {category: accuracy}, ...}
+  graphcut          optional {smoothness, by_category: {category: smoothness}, method, chosen_by}
   code_version      sfcn_core.__version__ (+ git commit where known)
 """
 from __future__ import annotations

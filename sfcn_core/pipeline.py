@@ -9,7 +9,7 @@ reported through ``progress(stage, fraction)``, with ``cancel()`` checked betwee
             them itself), logits restricted to the chosen category's labels, softmax, unpermuted, then
             carried to every triangle of the input mesh through ``to_work``,
   graphcut  `graphcut.Refiner` on the input mesh, smoothness from the argument, else the model's
-            metadata ``graphcut.smoothness``, else `graphcut.DEFAULT_SMOOTHNESS`.
+            metadata for the category (`model_smoothness`), else `graphcut.DEFAULT_SMOOTHNESS`.
 
 Threads: the forward pass runs with `INFERENCE_THREADS` torch threads (1 unless ``$SFCN_INFERENCE_THREADS``
 says otherwise), restored afterwards. At the working resolution (h = 4096..6144) the ops are too small to
@@ -44,14 +44,14 @@ import numpy as np
 
 from . import category as shape_category
 from . import graphcut
-from .features import CHANNEL_NAMES
+from .features import channel_names
 from .labels import strip_category
 from .mesh import Mesh
 from .model import mesh_logits
 from .models import LoadedModel, ModelError, bundled_model_paths, load_model
 from .prepare import Cancelled, PreparedMesh, PrepSettings, prepare_mesh
 
-__all__ = ["Cancelled", "Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for",
+__all__ = ["Cancelled", "Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for", "model_smoothness",
            "model_for_category", "strip_category"]
 
 STAGES = ("features", "pyramid", "network", "graphcut")
@@ -78,7 +78,8 @@ class Segmentation:
     refined: (F,) int64 after the graph cut, or None when it was not run; label_names: [L] str;
     label_ids: [L] the model's label ids of those columns; category: the category used;
     category_scores: {category: score} of the automatic choice ({category: 1.0} when it was given);
-    features: (F, 95) float32 work-mesh features carried to the input triangles; seconds: {features,
+    features: (F, C) float32 work-mesh features carried to the input triangles, named by feature_names
+    (the 95 thesis channels, then any extra groups the model reads); seconds: {features,
     pyramid, network, graphcut, total}; smoothness: the graph cut's weight; model: the model used;
     prepared: the `PreparedMesh`; warning: the preparation's warning or None."""
 
@@ -99,8 +100,12 @@ class Segmentation:
     _features: np.ndarray | None = field(default=None, repr=False)
 
     @property
+    def feature_names(self) -> tuple[str, ...]:
+        return channel_names(self.prepared.settings.features)
+
+    @property
     def features(self) -> np.ndarray:
-        """(F, 95) float32 the work mesh's features carried to every input triangle (made on first use:
+        """(F, C) float32 the work mesh's features carried to every input triangle (made on first use:
         328 MB for an 860k-face mesh)."""
         if self._features is None:
             p = self.prepared
@@ -185,6 +190,20 @@ def prep_settings_for(model: LoadedModel) -> PrepSettings:
         raise ModelError(f"{_where(model)}: bad preparation settings in the metadata ({exc})") from None
 
 
+def model_smoothness(model: LoadedModel, category: str) -> float:
+    """The graph-cut smoothness the model's metadata gives for ``category``: ``graphcut.by_category``
+    where it names the category, else ``graphcut.smoothness``, else `graphcut.DEFAULT_SMOOTHNESS`."""
+    settings = model.metadata.get("graphcut", {})
+    value = settings.get("by_category", {}).get(category, settings.get("smoothness", graphcut.DEFAULT_SMOOTHNESS))
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not value >= 0:
+        raise ModelError(f"{_where(model)}: bad graph-cut smoothness {value!r} for {category} in the metadata")
+    return value
+
+
 def _find_category(model: LoadedModel, category: str) -> str | None:
     if category in model.categories:
         return category
@@ -205,15 +224,17 @@ def model_for_category(models: Sequence[LoadedModel], category: str) -> tuple[Lo
 
 
 def _network_input(prepared: PreparedMesh, model: LoadedModel) -> np.ndarray:
-    """The (F_work, C) array the model was trained on: the 95 features, or the subset its metadata names."""
+    """The (F_work, C) array the model was trained on: the prepared features, or the subset its metadata
+    names."""
+    names = channel_names(prepared.settings.features)
     channels = model.metadata.get("input_channels")
     n_in = model.net.in_channels
-    if channels is None or list(channels) == list(CHANNEL_NAMES):
+    if channels is None or list(channels) == list(names):
         if n_in != prepared.features.shape[1]:
             raise ModelError(f"{_where(model)}: the network takes {n_in} channels, the features have "
                              f"{prepared.features.shape[1]}")
         return prepared.features
-    index = {name: k for k, name in enumerate(CHANNEL_NAMES)}
+    index = {name: k for k, name in enumerate(names)}
     unknown = [c for c in channels if c not in index]
     if unknown:
         raise ModelError(f"{_where(model)}: input channels {unknown[:3]} are not computed by this version")
@@ -335,7 +356,7 @@ def segment(
     check()
 
     if smoothness is None:
-        smoothness = chosen.metadata.get("graphcut", {}).get("smoothness", gc.DEFAULT_SMOOTHNESS)
+        smoothness = model_smoothness(chosen, category)
     refined, refiner = None, None
     if graphcut:
         report("graphcut", 0.0)

@@ -37,7 +37,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import cache
-from .features import N_CHANNELS, FeatureSettings, mesh_features
+from .features import FeatureSettings, channel_names, mesh_features
 from .mesh import Mesh, MeshError, from_arrays
 from .pyramid import Pyramid, mesh_pyramid
 
@@ -111,7 +111,8 @@ class PreparedMesh:
     """A mesh ready for the network.
 
     mesh: the input mesh (F triangles); work_mesh: what features and pyramid were computed on (F_work);
-    to_work: (F,) int64 work triangle standing for each input triangle; features: (F_work, 95) float32;
+    to_work: (F,) int64 work triangle standing for each input triangle; features: (F_work, C) float32
+    (`features.channel_names(settings.features)`: the 95, then any extra groups);
     pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh; warning: why a mesh
     that needed simplifying was used as it is (else None); seconds: {"simplify", "features", "pyramid"}."""
 
@@ -246,8 +247,9 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     t0 = time.perf_counter()
     features = mesh_features(work_mesh, settings.features, use_cache=use_cache)
     seconds["features"] = time.perf_counter() - t0
-    if features.shape != (work_mesh.n_faces, N_CHANNELS):
-        raise ValueError(f"features must be ({work_mesh.n_faces}, {N_CHANNELS}), got {features.shape}")
+    n_channels = len(channel_names(settings.features))
+    if features.shape != (work_mesh.n_faces, n_channels):
+        raise ValueError(f"features must be ({work_mesh.n_faces}, {n_channels}), got {features.shape}")
     report("features", 1.0)
     _check_cancel(cancel)
     report("pyramid", 0.0)

@@ -56,14 +56,16 @@ import torch
 
 from . import datasets
 from .atomic import atomic_write_bytes
+from .features import FeatureSettings, channel_names
 from .model import SFCN
 from .models import ModelError, load_model, save_model
+from .prepare import PrepSettings
 
 STATE_VERSION = 1
 PROGRESS_MODES = ("bar", "jsonl", "none")
 # settings that must match when resuming (epochs may grow)
 RESUME_KEYS = ("dataset", "categories", "width", "work_faces", "folds", "fold", "seed", "sort", "max_shapes",
-               "val_fraction", "augment", "loss", "lr", "lr_schedule", "n_neighbours", "levels")
+               "val_fraction", "augment", "loss", "lr", "lr_schedule", "n_neighbours", "levels", "extra_features")
 LR_SCHEDULES = ("cosine", "constant")
 
 
@@ -106,6 +108,7 @@ class TrainConfig:
     n_neighbours: int = 8
     levels: int = 10
     half: bool = False
+    extra_features: list[str] = field(default_factory=list)  # `shape_features` groups after the 95 channels
     command: str = ""
     pyramid_seeds: int | None = None  # the former name of ``augment`` (callers written before it); None = unused
 
@@ -134,6 +137,16 @@ class TrainConfig:
             raise TrainError(f"loss must be 'area' or 'uniform', got {self.loss!r}")
         if self.max_shapes is not None and self.max_shapes < 1:
             raise TrainError(f"max_shapes must be >= 1, got {self.max_shapes}")
+        try:
+            self.extra_features = list(FeatureSettings(extra=tuple(self.extra_features)).extra)
+        except ValueError as exc:
+            raise TrainError(str(exc)) from None
+
+    def prep_settings(self, k: int = 0) -> "PrepSettings":
+        """The preparation of augmentation variant k (variant 0: the model's own, stored in its metadata)."""
+        return PrepSettings(work_faces=variant_work_faces(self.work_faces, k), levels=self.levels,
+                            n_neighbours=self.n_neighbours, seed=k,
+                            features=FeatureSettings(extra=tuple(self.extra_features)))
 
     def settings(self) -> dict:
         d = asdict(self)
@@ -275,7 +288,7 @@ def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: 
     earlier one are dropped."""
     from .labels import read_labels
     from .mesh import load_mesh
-    from .prepare import PrepSettings, prepare_mesh, work_labels
+    from .prepare import prepare_mesh, work_labels
 
     index = {name: i for i, name in enumerate(label_names)}
     samples = []
@@ -291,9 +304,7 @@ def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: 
                 to_local[i] = ids.index(gid)
         variants, seen = [], set()
         for k in range(config.augment if n_variants is None else n_variants):
-            settings = PrepSettings(work_faces=variant_work_faces(config.work_faces, k), levels=config.levels,
-                                    n_neighbours=config.n_neighbours, seed=k)
-            prepared = prepare_mesh(mesh, settings)
+            prepared = prepare_mesh(mesh, config.prep_settings(k))
             if prepared.work_mesh.content_hash in seen and k > 0:
                 continue
             seen.add(prepared.work_mesh.content_hash)
@@ -626,15 +637,12 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
     steps_per_epoch = math.ceil(len(train_shapes) / dist.world)
 
     def metadata(epoch: int, validation: dict) -> dict:
-        from .features import CHANNEL_NAMES
-        from .prepare import PrepSettings
-
-        prep = PrepSettings(work_faces=config.work_faces, levels=config.levels, n_neighbours=config.n_neighbours)
+        prep = config.prep_settings(0)
         return {
             "label_names": label_names,
             "label_colours": colours,
             "categories": categories,
-            "input_channels": list(CHANNEL_NAMES)[:c],
+            "input_channels": list(channel_names(prep.features)),
             "prep_settings": prep.to_dict(),
             "feature_settings": prep.features.to_dict(),
             "pyramid_settings": {"levels": config.levels, "n_neighbours": config.n_neighbours, "seed": 0},

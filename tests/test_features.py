@@ -255,7 +255,7 @@ def test_face_field_and_histograms(octopus_exact):
     for bad in ("AGD", "shape_context[30]", "spin_image[-1]", "curvature"):
         with pytest.raises(ValueError, match="unknown feature field"):
             face_field(f, bad)
-    with pytest.raises(ValueError, match=r"\(F, 95\)"):
+    with pytest.raises(ValueError, match="the 95 thesis channels first"):
         face_field(f[:, :94], "agd")
     with pytest.raises(ValueError, match="out of range"):
         face_histograms(f, f.shape[0])

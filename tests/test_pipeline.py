@@ -171,3 +171,41 @@ def test_model_lookup_and_prep_settings(tmp_path, tiny):
             pipeline.load_default_models()
     with pytest.raises(models.ModelError, match="no such model file"):
         pipeline.load_models([tmp_path / "missing.safetensors"])
+
+
+def test_smoothness_per_category_from_the_metadata(tmp_path, plier):
+    model = _random_model(tmp_path / "m.safetensors", ["Cup/body", "Cup/handle", "Plier/a", "Plier/b"],
+                          {"Cup": [0, 1], "Plier": [2, 3]})
+    meta = dict(model.metadata, graphcut={"smoothness": 2.0, "by_category": {"Plier": 7.5}})
+    models.save_model(tmp_path / "m2.safetensors", model.net, meta)
+    model = models.load_model(tmp_path / "m2.safetensors")
+    assert pipeline.model_smoothness(model, "Plier") == 7.5
+    assert pipeline.model_smoothness(model, "Cup") == 2.0
+    seg = segment(plier, model, category="Plier")
+    assert seg.smoothness == 7.5
+    np.testing.assert_array_equal(seg.refined, graphcut.refine(plier, seg.probabilities, 7.5))
+    bad = dict(meta, graphcut={"smoothness": 2.0, "by_category": {"Plier": "lots"}})
+    models.save_model(tmp_path / "bad.safetensors", model.net, bad)
+    with pytest.raises(models.ModelError, match="bad graph-cut smoothness .* Plier"):
+        segment(plier, models.load_model(tmp_path / "bad.safetensors"), category="Plier")
+
+
+def test_model_with_extra_channels_gets_them_at_inference(tmp_path, plier):
+    from sfcn_core.features import FeatureSettings, channel_names
+
+    settings = PrepSettings(work_faces=1000, features=FeatureSettings(extra=("sdf", "curvature")))
+    names = channel_names(settings.features)
+    torch.manual_seed(0)
+    net = SFCN(len(names), 2, 8, width=0.0625)
+    meta = {"label_names": ["Plier/a", "Plier/b"], "label_colours": labels.palette(2).tolist(),
+            "categories": {"Plier": [0, 1]}, "prep_settings": settings.to_dict(), "input_channels": list(names)}
+    models.save_model(tmp_path / "extra.safetensors", net, meta)
+    model = models.load_model(tmp_path / "extra.safetensors")
+    seg = segment(plier, model, category="Plier", graphcut=False)
+    assert seg.feature_names == names and seg.features.shape == (plier.n_faces, N_CHANNELS + 6)
+    prepared = prepare_mesh(plier, settings)
+    np.testing.assert_array_equal(seg.prepared.features, prepared.features)
+    # the same network on the same input gives the same probabilities
+    logits = mesh_logits(model.net, prepared.features, prepared.pyramid)
+    expected = torch.softmax(torch.as_tensor(logits, dtype=torch.float64), dim=1).numpy()[prepared.to_work]
+    np.testing.assert_allclose(seg.probabilities, expected, atol=1e-5)

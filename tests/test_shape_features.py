@@ -1,0 +1,147 @@
+"""Tests for sfcn_core.shape_features (shape diameter, curvature) and the extra groups in the feature
+settings: known values on analytic shapes, the ray caster against brute force, invariance, orientation,
+and the cached `mesh_features` path with extra channels."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from sfcn_core import shape_features
+from sfcn_core.features import CHANNEL_NAMES, N_CHANNELS, FeatureSettings, channel_names, mesh_features
+from sfcn_core.mesh import from_arrays, load_mesh
+from sfcn_core.shape_features import (
+    EXTRA_CHANNELS,
+    compute_extra,
+    curvature_channels,
+    ray_cast,
+    shape_diameter,
+)
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+
+
+@pytest.fixture(scope="module")
+def octopus():
+    return load_mesh(SAMPLES / "octopus_125.off")  # 2,682 faces
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    s = trimesh.creation.icosphere(3, radius=2.0)
+    return from_arrays(s.vertices, s.faces)
+
+
+def _brute_force(origins, directions, triangles):
+    """The first hit of every ray against every triangle, one ray at a time (the reference)."""
+    out = np.full(len(origins), np.inf)
+    v0, e1, e2 = triangles[:, 0], triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]
+    for r, (o, d) in enumerate(zip(origins, directions)):
+        p = np.cross(d, e2)
+        det = np.einsum("ij,ij->i", e1, p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = o - v0
+            u = np.einsum("ij,ij->i", s, p) / det
+            q = np.cross(s, e1)
+            v = q @ d / det
+            t = np.einsum("ij,ij->i", e2, q) / det
+        ok = (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9) & np.isfinite(t)
+        if ok.any():
+            out[r] = t[ok].min()
+    return out
+
+
+def test_ray_cast_matches_brute_force_on_a_real_mesh(octopus):
+    rng = np.random.default_rng(1)
+    lo, hi = octopus.vertices.min(axis=0), octopus.vertices.max(axis=0)
+    origins = rng.uniform(lo, hi, size=(300, 3))
+    # aimed near random face centroids, so most rays hit and some graze past
+    aim = octopus.face_centroids[rng.integers(0, octopus.n_faces, 300)] + rng.normal(0, 0.01, (300, 3))
+    directions = aim - origins
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    got = ray_cast(origins, directions, octopus.triangles)
+    want = _brute_force(origins, directions, octopus.triangles)
+    assert 150 < np.isfinite(want).sum() < 300  # the test means something: most rays hit, not all
+    np.testing.assert_array_equal(np.isfinite(got), np.isfinite(want))
+    np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], rtol=1e-9, atol=1e-12)
+
+
+def test_sphere_diameter_is_the_chord_of_the_cone(sphere):
+    # the inward normal crosses the whole sphere (4); the 30-degree rays make chords of 4 cos 30 = 3.46;
+    # the median of 1 + 4 rays is a cone ray
+    d = shape_diameter(sphere)
+    assert np.all(np.isfinite(d))
+    np.testing.assert_allclose(d, 4 * np.cos(np.deg2rad(30)), rtol=0.02)
+
+
+def test_inward_facing_mesh_gives_the_same_diameter(sphere):
+    # reversing the corners turns each triangle's frame (its first edge), so the cone rays' azimuths move
+    # and the chords differ a little; a normal left pointing inward would send the rays outward: no hits
+    flipped = from_arrays(sphere.vertices, sphere.faces[:, ::-1])
+    d = shape_diameter(flipped)
+    assert np.all(np.isfinite(d))
+    np.testing.assert_allclose(d, shape_diameter(sphere), rtol=0.01)
+
+
+@pytest.mark.parametrize("thickness", [1.0, 2.0])
+def test_diameter_of_a_bar_is_its_thickness(thickness):
+    # the long sides of a 6 x t x t bar: the rays cross it, the cone rays slanted by 30 degrees
+    box = trimesh.creation.box(extents=(6.0, thickness, thickness)).subdivide().subdivide()
+    mesh = from_arrays(box.vertices, box.faces)
+    sdf = shape_diameter(mesh)
+    long_side = (np.abs(mesh.face_normals[:, 0]) < 0.5) & (np.abs(mesh.face_centroids[:, 0]) < 2.0)
+    assert np.median(sdf[long_side]) == pytest.approx(thickness / np.cos(np.deg2rad(30)), rel=0.05)
+
+
+def test_sphere_curvature_is_positive_and_uniform(sphere):
+    c = curvature_channels(sphere)
+    mean, gauss = c[:, 0], c[:, 1]
+    # H = 1/r = 0.5; scaled by sqrt(area) = sqrt(16 pi) r-free: H sqrt(A) = sqrt(4 pi) = 3.545
+    np.testing.assert_allclose(mean, np.log1p(np.sqrt(4 * np.pi)), rtol=0.03)
+    # K A = 4 pi (Gauss-Bonnet), the same for every sphere
+    np.testing.assert_allclose(gauss, np.log1p(4 * np.pi), rtol=0.03)
+    assert c[:, 2:].std(axis=0).max() < c[:, :2].std(axis=0).max() + 1e-12  # smoothing only evens out
+
+
+def test_extra_channels_are_invariant_to_rotation_translation_and_scale(octopus):
+    q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))
+    moved = from_arrays(octopus.vertices @ q.T * 3.7 + np.array([1.0, -2.0, 0.5]), octopus.faces)
+    a = compute_extra(octopus, ("sdf", "curvature"))
+    b = compute_extra(moved, ("sdf", "curvature"))
+    assert a.shape == (octopus.n_faces, 6) and a.dtype == np.float32
+    assert a.std(axis=0).min() > 1e-3  # not constant
+    np.testing.assert_allclose(a, b, atol=1e-3)
+
+
+def test_unknown_group_is_refused():
+    with pytest.raises(ValueError, match="unknown extra feature group 'colour'"):
+        FeatureSettings(extra=("colour",))
+
+
+def test_settings_round_trip_and_channel_names():
+    settings = FeatureSettings(extra=("curvature", "sdf"))  # put in the canonical order
+    assert settings.extra == ("sdf", "curvature")
+    assert FeatureSettings.from_dict(settings.to_dict()) == settings
+    names = channel_names(settings)
+    assert names[:N_CHANNELS] == CHANNEL_NAMES
+    assert names[N_CHANNELS:] == EXTRA_CHANNELS["sdf"] + EXTRA_CHANNELS["curvature"]
+    # models written before the extra groups existed have no "extra" key
+    assert FeatureSettings.from_dict({"n_targets": 256, "seed": 0}).extra == ()
+
+
+def test_mesh_features_appends_the_extra_channels_and_caches_them(octopus, tmp_path, monkeypatch):
+    monkeypatch.setenv("SFCN_CACHE_DIR", str(tmp_path))
+    base = mesh_features(octopus)
+    settings = FeatureSettings(extra=("sdf", "curvature"))
+    full = mesh_features(octopus, settings)
+    assert full.shape == (octopus.n_faces, N_CHANNELS + 6)
+    np.testing.assert_array_equal(full[:, :N_CHANNELS], base)
+    np.testing.assert_allclose(full[:, N_CHANNELS:], compute_extra(octopus, settings.extra), rtol=1e-6)
+    assert len(list((tmp_path / "extra_features").glob("*.npz"))) == 1
+    calls = []
+    monkeypatch.setattr(shape_features, "compute_extra", lambda *a: calls.append(a))
+    again = mesh_features(octopus, settings)  # from the cache: compute_extra is not called
+    assert calls == []
+    np.testing.assert_array_equal(again, full)
