@@ -14,19 +14,25 @@ class UserError(Exception):
     """A problem with the user's input: printed as one line, exit status 2."""
 
 
+EXTRA_GROUPS = ("sdf", "curvature")  # sfcn_core.shape_features.EXTRA_CHANNELS, without importing numpy here
+
+
 # -- features ----------------------------------------------------------------------------------
 def _add_features(sub) -> None:
     p = sub.add_parser(
         "features",
         help="compute per-face features (AGD, shape context, spin image)",
-        description="Compute the 95 per-face feature channels of meshes into the shared cache, and write them "
-        "as .npz (features (faces, 95) float32 in the file's face order, channels (95,) names) with -o.",
+        description="Compute the 95 per-face feature channels of meshes (and any --extra groups after them) "
+        "into the shared cache, and write them as .npz (features (faces, C) float32 in the file's face order, "
+        "channels (C,) names) with -o.",
     )
     p.add_argument("paths", nargs="+", metavar="PATH", help="mesh files or folders (searched recursively)")
     p.add_argument("-o", "--out", help="OUT.npz for one mesh, else a folder for <relative path>.npz files")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default 1)")
     p.add_argument("--exact", action="store_true", help="every vertex as a target (slow; the reference)")
     p.add_argument("--targets", type=int, default=None, help="sampled target vertices (default: the library's)")
+    p.add_argument("--extra", nargs="+", default=[], choices=EXTRA_GROUPS, metavar="GROUP",
+                   help="channels after the 95: sdf (shape diameter), curvature (mean, Gaussian)")
     p.set_defaults(run=_run_features)
 
 
@@ -43,7 +49,8 @@ def _run_features(args) -> int:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
     if args.targets is not None and args.targets < 1:
         raise UserError(f"--targets must be at least 1, got {args.targets}")
-    settings = FeatureSettings(n_targets=None if args.exact else (args.targets or DEFAULT_N_TARGETS)).to_dict()
+    settings = FeatureSettings(n_targets=None if args.exact else (args.targets or DEFAULT_N_TARGETS),
+                               extra=tuple(args.extra)).to_dict()
 
     jobs: list[tuple[Path, Path]] = []  # (mesh file, its name relative to the output folder)
     for given in map(Path, args.paths):
@@ -232,7 +239,7 @@ def _add_train(sub) -> None:
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
                    help="Adam at lr 1e-3 throughout (the thesis), or from 1e-3 with a cosine decay to 2%% over the epochs")
     p.add_argument("--half", action="store_true", help="store model.safetensors weights as float16")
-    p.add_argument("--extra-features", nargs="+", default=[], choices=("sdf", "curvature"), metavar="GROUP",
+    p.add_argument("--extra-features", nargs="+", default=[], choices=EXTRA_GROUPS, metavar="GROUP",
                    help="input channels after the thesis's 95: sdf (shape diameter), curvature (mean, Gaussian)")
     p.set_defaults(run=_run_train)
 

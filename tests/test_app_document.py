@@ -69,6 +69,25 @@ def test_document_quantities_and_shape_errors(human):
     assert d.quantities == {} and d.ground_truth is None and d.current == ""
 
 
+def test_features_become_quantities_with_their_names(human):
+    from sfcn_core.features import FeatureSettings, channel_names, mesh_features
+
+    mesh, _ = human
+    settings = FeatureSettings(extra=("sdf",))
+    names = channel_names(settings)
+    features = mesh_features(mesh, settings)
+    d = doc.Document()
+    d.set_mesh(mesh)
+    d.set_features(features, names)
+    assert d.names("features") == list(names)
+    np.testing.assert_array_equal(d.quantities["sdf_log"].values, features[:, names.index("sdf_log")])
+    # the 95 thesis channels must come first, and the names must match the columns
+    with pytest.raises(ValueError, match="thesis channels first"):
+        d.set_features(features, names[::-1])
+    with pytest.raises(ValueError, match="thesis channels first"):
+        d.set_features(features[:, :96], names)
+
+
 def test_compute_messages_round_trip_without_pickle():
     arrays = {"a": np.arange(6, dtype=np.int64).reshape(2, 3), "b": np.linspace(0, 1, 5, dtype=np.float32)}
     meta, out = unpack(pack({"op": "x", "n": [1, 2]}, arrays))

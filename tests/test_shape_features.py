@@ -145,3 +145,17 @@ def test_mesh_features_appends_the_extra_channels_and_caches_them(octopus, tmp_p
     again = mesh_features(octopus, settings)  # from the cache: compute_extra is not called
     assert calls == []
     np.testing.assert_array_equal(again, full)
+
+
+def test_cli_features_with_extra_groups_writes_their_channels(tmp_path, octopus, monkeypatch):
+    from sfcn_core.cli import EXTRA_GROUPS, main
+
+    monkeypatch.setenv("SFCN_CACHE_DIR", str(tmp_path / "cache"))
+    assert set(EXTRA_GROUPS) == set(EXTRA_CHANNELS)  # the command line offers every group there is
+    out = tmp_path / "octopus.npz"
+    assert main(["features", str(SAMPLES / "octopus_125.off"), "-o", str(out), "--extra", "curvature"]) == 0
+    with np.load(out, allow_pickle=False) as data:
+        feats, names = data["features"], list(data["channels"])
+    assert names == list(CHANNEL_NAMES) + list(EXTRA_CHANNELS["curvature"])
+    assert feats.shape == (octopus.n_faces, N_CHANNELS + 4)
+    np.testing.assert_allclose(feats[:, N_CHANNELS:], compute_extra(octopus, ("curvature",)), rtol=1e-6)
