@@ -189,12 +189,6 @@ class Document(QtCore.QObject):
                 self.currentChanged.emit(name)
         return q
 
-    def remove_quantity(self, name: str) -> None:
-        if self.quantities.pop(name, None) is not None:
-            self.quantitiesChanged.emit()
-            if name == self.current:
-                self.set_current("")
-
     def set_current(self, name: str) -> None:
         if name and name not in self.quantities:
             raise KeyError(f"no quantity named {name!r}")
