@@ -4,9 +4,10 @@
    (eval, no gradient) and one training step (forward + backward) of an SFCN of the given width are timed
    (median of 5 after a warm-up).
 2. `sfcn segment` on the same mesh as a user runs it (a new process, a cold cache), with a model file of the
-   given width (random weights: the cost does not depend on them), per stage from its --json output.
+   given width (random weights: the cost does not depend on them), or the given ``--model`` (e.g. the
+   bundled one, with its own width and input channels), per stage from its --json output.
 
-    .venv/bin/python bench/bench_segment.py [--width 0.5] [--threads N]
+    .venv/bin/python bench/bench_segment.py [--width 0.5] [--threads N] [--model resources/models/psb19.safetensors]
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ def main() -> None:
     parser.add_argument("--width", type=float, default=0.5)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--mesh", default=str(MESH))
+    parser.add_argument("--model", help="model file for the `sfcn segment` runs (default: random weights)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["SFCN_CACHE_DIR"] = str(Path(tmp) / "cache")
@@ -82,6 +84,11 @@ def main() -> None:
         models.save_model(model_path, net, {"label_names": names, "label_colours": labels.palette(8).tolist(),
                                             "categories": {"Human": list(range(8))},
                                             "prep_settings": PrepSettings().to_dict()})
+        if args.model:
+            model_path = Path(args.model).resolve()
+            meta = models.load_model(model_path).metadata
+            print(f"sfcn segment with {args.model}: width {meta['architecture']['width']}, "
+                  f"{len(meta['input_channels'])} input channels")
         env = dict(os.environ, SFCN_CACHE_DIR=str(Path(tmp) / "cold"))
         for run in ("cold cache", "warm cache"):
             t0 = time.perf_counter()
