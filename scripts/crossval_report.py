@@ -12,7 +12,9 @@ same way (``graphcut.by_category`` in the metadata); both rules' cross-validated
         [--write-model resources/models/psb19.safetensors]
 
 The JSON has the `sfcn eval` shape ({"mean", "categories", "shapes"}) plus "smoothness": the grid, the mean
-accuracy per grid value, the two choices and the final one.
+accuracy per grid value, the two choices and the final one; "boundary" (precision and recall); and
+"category_detection": how often the automatic category choice, made with the fold model's own index, names
+the shape's category.
 """
 from __future__ import annotations
 
@@ -34,12 +36,12 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[
     import torch
 
     torch.set_num_threads(1)
-    from sfcn_core import graphcut
+    from sfcn_core import category, graphcut
     from sfcn_core.evaluate import accuracy_against, boundary_scores, fold_shapes
     from sfcn_core.labels import read_labels
     from sfcn_core.mesh import load_mesh
     from sfcn_core.models import load_model
-    from sfcn_core.pipeline import segment
+    from sfcn_core.pipeline import _network_input, segment
 
     model = load_model(Path(runs) / f"fold{fold}" / "model.safetensors")
     rows = []
@@ -48,12 +50,15 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[
         mesh = load_mesh(shape.mesh_path)
         truth = read_labels(shape.label_path, mesh)
         seg = segment(mesh, [model], category=shape.category, graphcut=False)
+        # the automatic category choice, as `segment` makes it without a category, from this fold's index
+        scores = category.classify(model.metadata["category_index"], category.shape_descriptor(
+            _network_input(seg.prepared, model), seg.prepared.work_mesh.face_areas))
         accuracy = accuracy_against(mesh, truth, seg.label_names, seg.category)
         refiner = graphcut.Refiner(mesh, seg.probabilities)
         labellings = [seg.predicted if s == 0 else refiner.refine(s) for s in grid]
         tolerance = BOUNDARY_TOLERANCE * np.sqrt(mesh.total_area)
         rows.append({"mesh": str(shape.mesh_path), "category": shape.category, "faces": int(mesh.n_source_faces),
-                     "fold": fold, "accuracy": accuracy(seg.predicted),
+                     "fold": fold, "accuracy": accuracy(seg.predicted), "detected_category": max(scores, key=scores.get),
                      "grid_accuracy": [accuracy(labels) for labels in labellings],
                      "grid_boundary": [boundary_scores(mesh, labels, truth.labels, tolerance) for labels in labellings],
                      "seconds": round(time.perf_counter() - started, 3)})
@@ -67,7 +72,7 @@ def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list
     saved = Path(runs) / f"crossval_fold{fold}.json"
     if saved.exists():
         data = json.loads(saved.read_text())
-        if data.get("grid") == list(grid) and all("grid_boundary" in r for r in data["rows"]):
+        if data.get("grid") == list(grid) and all("grid_boundary" in r and "detected_category" in r for r in data["rows"]):
             return data["rows"]
     rows = _fold_job(root, runs, fold, folds, grid)
     atomic_write_bytes(saved, json.dumps({"grid": list(grid), "rows": rows}).encode())
@@ -138,6 +143,7 @@ def main() -> None:
                         for r in rows])
     for shape_row, r in zip(report["shapes"], rows):
         shape_row["boundary"] = r["boundary"]
+        shape_row["detected_category"] = r["detected_category"]
     report["boundary"] = {
         "rule": f"length of predicted boundary within {BOUNDARY_TOLERANCE} sqrt(area) of the true one (precision), "
                 "and the other way round (recall); mean over shapes",
@@ -156,6 +162,10 @@ def main() -> None:
         "rule": "chosen on the held-out shapes of one half of the folds, reported on the other half"
                 + (" (one value per category)" if args.per_category else " (one value for all categories)"),
     }
+    report["category_detection"] = {
+        "rule": "1-NN on the area-weighted mean work-mesh input features, index of the fold model's training shapes",
+        "accuracy": float(np.mean([r["detected_category"] == r["category"] for r in rows])),
+    }
     atomic_write_bytes(args.out, json.dumps(report, indent=1).encode())
 
     print(f"{'category':10s} {'shapes':>6s} {'network':>8s} {'+ cut':>8s}")
@@ -167,6 +177,7 @@ def main() -> None:
     print(f"chosen: {chosen_on} on the two halves, {final} on all; per category on all: {final_by_category}")
     print("mean accuracy after the cut, each half with the other half's choice: "
           + ", ".join(f"{k} {v:.4f}" for k, v in rule_scores.items()))
+    print(f"automatic category right for {report['category_detection']['accuracy']:.3f} of the shapes")
     b = report["boundary"]
     print(f"boundary precision {b['precision']:.3f} -> {b['precision_graphcut']:.3f}, "
           f"recall {b['recall']:.3f} -> {b['recall_graphcut']:.3f} (graph cut)")

@@ -128,12 +128,15 @@ def ray_cast(origins: np.ndarray, directions: np.ndarray, triangles: np.ndarray)
         for lo, hi in reversed(levels):
             inside = node < len(lo)  # children of a padded parent
             ray, node = ray[inside], node[inside]
-            o, iv = origins[ray], inv[ray]
-            t1 = (lo[node] - o) * iv
-            t2 = (hi[node] - o) * iv
-            t_near = np.minimum(t1, t2).max(axis=1)
-            t_far = np.maximum(t1, t2).min(axis=1)
-            keep = t_far >= np.maximum(t_near, 0.0)
+            # the slab test one axis at a time: reductions over a length-3 axis are slow in numpy
+            t_near, t_far = np.zeros(ray.size), np.full(ray.size, np.inf)
+            for axis in range(3):
+                o, iv = origins[ray, axis], inv[ray, axis]
+                t1 = (lo[node, axis] - o) * iv
+                t2 = (hi[node, axis] - o) * iv
+                np.maximum(t_near, np.minimum(t1, t2), out=t_near)
+                np.minimum(t_far, np.maximum(t1, t2), out=t_far)
+            keep = t_far >= t_near
             ray = np.repeat(ray[keep], _BRANCH)
             node = (node[keep, None] * _BRANCH + np.arange(_BRANCH)).reshape(-1)
         real = node < n_tri  # the last leaf is padded
@@ -154,7 +157,11 @@ def ray_cast(origins: np.ndarray, directions: np.ndarray, triangles: np.ndarray)
             v = (dx * qx + dy * qy + dz * qz) * inv_det
             t = (bx * qx + by * qy + bz * qz) * inv_det
             hit = (u >= 0) & (v >= 0) & (u + v <= 1) & (t > eps) & np.isfinite(t)
-        np.minimum.at(out, ray[hit], t[hit])
+        ray, t = ray[hit], t[hit]
+        if ray.size:
+            # pairs stay grouped by ray (repeat and masks keep the order): one reduceat per run
+            starts = np.flatnonzero(np.r_[True, ray[1:] != ray[:-1]])
+            out[ray[starts]] = np.minimum.reduceat(t, starts)
     return out
 
 
