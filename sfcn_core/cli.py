@@ -126,7 +126,8 @@ def _add_segment(sub) -> None:
                    help="model file (.safetensors); repeat for several (default: the bundled models)")
     p.add_argument("--category", metavar="C", help="the mesh's category (default: chosen automatically)")
     p.add_argument("--no-graphcut", action="store_true", help="skip the graph-cut refinement")
-    p.add_argument("--smoothness", type=float, metavar="S", help="graph-cut smoothness (default: the model's)")
+    p.add_argument("--smoothness", type=float, metavar="S",
+                   help="graph-cut smoothness (default: the model's value for the category)")
     p.add_argument("-o", "--out", required=True, metavar="OUT.ply", help="the labelled PLY to write")
     p.add_argument("--json", action="store_true",
                    help='print one JSON object: {"faces", "category", "label_names", "labels", "seconds"}')
@@ -290,7 +291,8 @@ def _add_eval(sub) -> None:
                    "held-out shapes with the i-th --model (give K models, fold 0 first)")
     p.add_argument("--fold", type=int, metavar="I", help="the held-out fold (0..K-1), as in sfcn train")
     p.add_argument("--seed", type=int, default=0, help="the folds' seed (as in sfcn train; default 0)")
-    p.add_argument("--smoothness", type=float, metavar="S", help="graph-cut smoothness (default: the model's)")
+    p.add_argument("--smoothness", type=float, metavar="S",
+                   help="graph-cut smoothness (default: the model's value for the category)")
     p.set_defaults(run=_run_eval)
 
 
