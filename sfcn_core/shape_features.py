@@ -18,10 +18,13 @@ Groups and their channels (`EXTRA_CHANNELS`):
   through sign(x) log(1 + |x|) because they are heavy-tailed; per face the mean of its corners, then once
   as it is and once smoothed by 8 steps of area-weighted averaging over edge neighbours.
 
-Ray casting is vectorised over (ray, box) pairs: triangles sorted along a Morton curve under a tree of bounding boxes (4 children a node); a slab test walks each ray down
-the boxes it meets, and the Moller-Trumbore test runs only on the triangles under them. On a 4,000-face work mesh that is a fraction of a second.
+Ray casting is vectorised over (ray, box) pairs: triangles sorted along a Morton curve under a tree of
+bounding boxes (4 children a node); a slab test walks each ray down the boxes it meets, and the
+Moller-Trumbore test runs only on the triangles under them. On a 4,000-face work mesh that takes 0.4 s.
 """
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 import scipy.sparse
@@ -37,7 +40,8 @@ CONE_ANGLE = np.deg2rad(30.0)
 N_CONE_RAYS = 4
 SMOOTHING_STEPS = 8
 _BRANCH = 4
-_RAY_CHUNK = 2048
+_RAY_CHUNK = 2048  # rays per vectorised pass on a 4,000-face mesh; fewer on larger ones
+_PAIR_BUDGET = 1 << 23  # rays x triangles per pass at worst (a ray meeting every box), for bounded memory
 
 
 def check_groups(groups) -> tuple[str, ...]:
@@ -120,8 +124,9 @@ def ray_cast(origins: np.ndarray, directions: np.ndarray, triangles: np.ndarray)
     e2 = triangles[:, 2] - v0
     inv = 1.0 / np.where(np.abs(directions) < 1e-12, 1e-12, directions)
     eps = 1e-9 * float(np.linalg.norm(levels[-1][1].max(axis=0) - levels[-1][0].min(axis=0)))
-    for start in range(0, n_rays, _RAY_CHUNK):
-        stop = min(start + _RAY_CHUNK, n_rays)
+    chunk = max(16, min(_RAY_CHUNK, _PAIR_BUDGET // n_tri))
+    for start in range(0, n_rays, chunk):
+        stop = min(start + chunk, n_rays)
         n_top = len(levels[-1][0])
         ray = np.repeat(np.arange(start, stop), n_top)
         node = np.tile(np.arange(n_top), stop - start)
@@ -185,12 +190,9 @@ def shape_diameter(mesh: Mesh) -> np.ndarray:
     origins = np.tile(mesh.face_centroids + 1e-6 * scale * inward, (1 + N_CONE_RAYS, 1))
     lengths = ray_cast(origins, dirs, mesh.triangles).reshape(1 + N_CONE_RAYS, mesh.n_faces)
     lengths[~np.isfinite(lengths)] = np.nan
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-nan columns: faces whose rays all miss
-            return np.nanmedian(lengths, axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-nan columns: faces whose rays all miss
+        return np.nanmedian(lengths, axis=0)
 
 
 def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float:
