@@ -12,6 +12,14 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 PSB = SHARED_DATA / "psb"
 
 
+def pytest_sessionstart(session):
+    """Stop at once, with one clear line, when the development data is not beside the repository: many
+    tests read it (some directly by path), and without it the run fails in confusing ways, or worse."""
+    if not PSB.is_dir() or not (SHARED_DATA / "psb_human_seg").is_dir():
+        pytest.exit(f"development data not found at {SHARED_DATA}: the tests need ../shared/data "
+                    "(CI and developers have it beside the repository)", returncode=2)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _isolated_cache(tmp_path_factory):
     """Tests never read or write the user's cache."""
