@@ -30,12 +30,14 @@ def _prepare(mesh_path: str, work_faces: int, augment: int, extra: list[str]) ->
 
 
 def main() -> None:
+    from sfcn_core.shape_features import EXTRA_CHANNELS
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("dataset")
     parser.add_argument("--work-faces", type=int, default=4000)
     parser.add_argument("--augment", type=int, default=1)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--extra-features", nargs="+", default=[], choices=("sdf", "curvature"))
+    parser.add_argument("--extra-features", nargs="+", default=[], choices=tuple(EXTRA_CHANNELS))
     args = parser.parse_args()
     from sfcn_core.datasets import discover
 

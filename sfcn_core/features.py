@@ -61,7 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse.csgraph
 
-from . import cache
+from . import cache, shape_features
 from .mesh import Mesh
 
 FEATURE_VERSION = 1  # bump when any definition below changes: it is part of the cache key
@@ -95,9 +95,7 @@ class FeatureSettings:
     def __post_init__(self):
         if self.n_targets is not None and int(self.n_targets) < 1:
             raise ValueError(f"n_targets must be None (exact) or >= 1, got {self.n_targets}")
-        from .shape_features import check_groups
-
-        object.__setattr__(self, "extra", check_groups(self.extra))
+        object.__setattr__(self, "extra", shape_features.check_groups(self.extra))
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -108,17 +106,10 @@ class FeatureSettings:
     def from_dict(cls, data: dict) -> "FeatureSettings":
         return cls(**{f.name: data[f.name] for f in dataclasses.fields(cls) if f.name in data})
 
-    @property
-    def base(self) -> "FeatureSettings":
-        """These settings without the extra groups: what the 95 thesis channels depend on."""
-        return dataclasses.replace(self, extra=())
-
 
 def channel_names(settings: FeatureSettings = FeatureSettings()) -> tuple[str, ...]:
     """Names of the channels `mesh_features` returns for these settings: the 95, then the extra groups'."""
-    from .shape_features import channel_names as extra_names
-
-    return CHANNEL_NAMES + extra_names(settings.extra)
+    return CHANNEL_NAMES + shape_features.channel_names(settings.extra)
 
 
 # -- targets ------------------------------------------------------------------------------------
@@ -353,8 +344,8 @@ def _exact_too_large(mesh: Mesh, used: np.ndarray) -> bool:
 
 
 def _cache_key(mesh: Mesh, settings: FeatureSettings) -> str:
-    data = settings.base.to_dict()
-    del data["extra"]  # the key of the 95 channels is what it was before extra groups existed
+    # only what the 95 channels depend on: their key is what it was before extra groups existed
+    data = {"n_targets": settings.n_targets, "seed": settings.seed}
     return cache.make_key("features", FEATURE_VERSION, mesh.content_hash, data)
 
 
@@ -382,15 +373,13 @@ def mesh_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), use
     """`compute_features` through the disk cache, then the extra groups (cached apart):
     ``features  # (F, len(channel_names(settings))) float32``, the 95 thesis channels first. ``progress``
     as in `compute_features` (called with 1.0 when everything came from the cache)."""
-    from .shape_features import EXTRA_VERSION, compute_extra
-
     features = _cached("features", _cache_key(mesh, settings), mesh.n_faces, N_CHANNELS, use_cache,
-                       lambda: compute_features(mesh, settings.base, progress))
+                       lambda: compute_features(mesh, settings, progress))
     if settings.extra:
         n_extra = len(channel_names(settings)) - N_CHANNELS
-        key = cache.make_key("extra_features", EXTRA_VERSION, mesh.content_hash, list(settings.extra))
+        key = cache.make_key("extra_features", shape_features.EXTRA_VERSION, mesh.content_hash, list(settings.extra))
         extra = _cached("extra_features", key, mesh.n_faces, n_extra, use_cache,
-                        lambda: compute_extra(mesh, settings.extra))
+                        lambda: shape_features.compute_extra(mesh, settings.extra))
         features = np.concatenate([features, extra], axis=1)
     if progress is not None:
         progress(1.0)
