@@ -9,7 +9,10 @@ metadata (``--write-model``). With ``--per-category`` each category gets its own
 same way (``graphcut.by_category`` in the metadata); both rules' cross-validated means are printed.
 
     python scripts/crossval_report.py ../shared/data/psb runs --out runs/crossval.json \
-        [--write-model resources/models/psb19.safetensors]
+        [--members 0 1] [--write-model resources/models/psb19.safetensors]
+
+With ``--members 0 1`` each fold's model is the ensemble (`models.combine_models`) of the runs
+fold<k> (init seed 0) and fold<k>-s1 (init seed 1), as scripts/train_bundled.sh names them.
 
 The JSON has the `sfcn eval` shape ({"mean", "categories", "shapes"}) plus "smoothness": the grid, the mean
 accuracy per grid value, the two choices and the final one; "boundary" (precision and recall); and
@@ -31,7 +34,22 @@ GRID = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0)
 BOUNDARY_TOLERANCE = 0.02  # of sqrt(total area), as bench/bench_graphcut.py measures boundaries
 
 
-def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[dict]:
+def _run_name(run: str, member: int) -> str:
+    """The folder scripts/train_bundled.sh trains ensemble member ``member`` of ``run`` in."""
+    return run if member == 0 else f"{run}-s{member}"
+
+
+def _fold_model(runs: str, fold: int, members: tuple):
+    from sfcn_core.models import LoadedModel, combine_models, load_model
+
+    loaded = [load_model(Path(runs) / _run_name(f"fold{fold}", m) / "model.safetensors") for m in members]
+    if len(loaded) == 1:
+        return loaded[0]
+    net, meta = combine_models(loaded)
+    return LoadedModel(net=net, metadata=meta, path=loaded[0].path)
+
+
+def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple) -> list[dict]:
     """Rows for fold ``fold``'s held-out shapes: accuracy per grid value and seconds."""
     import torch
 
@@ -40,10 +58,9 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[
     from sfcn_core.evaluate import accuracy_against, boundary_scores, fold_shapes
     from sfcn_core.labels import read_labels
     from sfcn_core.mesh import load_mesh
-    from sfcn_core.models import load_model
     from sfcn_core.pipeline import _network_input, segment
 
-    model = load_model(Path(runs) / f"fold{fold}" / "model.safetensors")
+    model = _fold_model(runs, fold, members)
     rows = []
     for shape in fold_shapes(root, None, folds)[fold]:
         started = time.perf_counter()
@@ -65,16 +82,17 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[
     return rows
 
 
-def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple) -> list[dict]:
-    """`_fold_job`'s rows, kept in RUNS/crossval_fold<k>.json so an interrupted report resumes."""
+def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple) -> list[dict]:
+    """`_fold_job`'s rows, kept in RUNS/crossval_fold<k>[-members..].json so an interrupted report resumes."""
     from sfcn_core.atomic import atomic_write_bytes
 
-    saved = Path(runs) / f"crossval_fold{fold}.json"
+    tag = "" if tuple(members) == (0,) else "-members" + "".join(str(m) for m in members)
+    saved = Path(runs) / f"crossval_fold{fold}{tag}.json"
     if saved.exists():
         data = json.loads(saved.read_text())
         if data.get("grid") == list(grid) and all("grid_boundary" in r and "detected_category" in r for r in data["rows"]):
             return data["rows"]
-    rows = _fold_job(root, runs, fold, folds, grid)
+    rows = _fold_job(root, runs, fold, folds, grid, members)
     atomic_write_bytes(saved, json.dumps({"grid": list(grid), "rows": rows}).encode())
     return rows
 
@@ -100,6 +118,8 @@ def main() -> None:
     parser.add_argument("--folds", type=int, default=4)
     parser.add_argument("--out", required=True)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--members", type=int, nargs="+", default=[0],
+                        help="init seeds of the ensemble members (default: 0, the single model)")
     parser.add_argument("--write-model", help="store the chosen smoothness in this model file's metadata")
     parser.add_argument("--only-folds", type=int, nargs="+", help="compute (and keep) these folds' rows only")
     parser.add_argument("--per-category", action="store_true",
@@ -111,7 +131,7 @@ def main() -> None:
     grid = GRID
     wanted = args.only_folds if args.only_folds else range(args.folds)
     with ProcessPoolExecutor(args.workers) as pool:
-        jobs = [pool.submit(_fold_rows, args.dataset, args.runs, k, args.folds, grid) for k in wanted]
+        jobs = [pool.submit(_fold_rows, args.dataset, args.runs, k, args.folds, grid, tuple(args.members)) for k in wanted]
         rows = [row for job in tqdm(jobs, desc="folds") for row in job.result()]
     if args.only_folds:
         print(f"kept the rows of folds {list(wanted)}")

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Train the bundled joint model over the 19 PSB categories, and the 4 cross-validation fold models its
-# model card reports, three jobs at a time (one torch thread each: on 2 cores that keeps both busy to the
+# model card reports, once per ensemble member (init seeds 0 and 1: the same shapes, another initialisation
+# and shuffling; the member of init seed 0 keeps the plain names final, fold0..), three jobs at a time (one torch thread each: on 2 cores that keeps both busy to the
 # end; each job holds the whole prepared dataset, about 1-2 GB; the longest job first).
 # Resumable: re-running continues every unfinished job where it stopped (sfcn train --resume).
 #
@@ -16,27 +17,37 @@ COMMON=(--epochs "${EPOCHS:-32}" --width 0.75 --work-faces 4000 --augment 2 --lr
 
 $PY scripts/prepare_dataset.py "$DATASET" --work-faces 4000 --augment 2 --workers 2 "${EXTRA[@]}"
 
+finished() {  # finished NAME: its state records the last epoch (model.safetensors exists from the first)
+  $PY -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['epoch'] < int(sys.argv[2]))" \
+      "$RUNS/$1/state.json" "${EPOCHS:-32}" 2>/dev/null
+}
+
 job() {  # job NAME [extra args]: train, or resume an interrupted run
   local name=$1; shift
   local out="$RUNS/$name"
   local resume=()
+  finished "$name" && return 0
   [ -f "$out/state.json" ] && resume=(--resume)
   mkdir -p "$out"
   $PY -m sfcn_core.cli train "$DATASET" --out "$out" "${COMMON[@]}" "$@" "${resume[@]}" >>"$out/log.txt" 2>&1
 }
 
-job final &
-for fold in 0 1 2 3; do
-  # keep three jobs running: start the next fold when one of the running jobs ends
-  if [ "$(jobs -rp | wc -l)" -ge "${PARALLEL:-3}" ]; then wait -n || true; fi
-  job "fold$fold" --folds 4 --fold "$fold" &
+MEMBERS=${MEMBERS:-0 1}
+names=()
+for member in $MEMBERS; do
+  suffix=""; [ "$member" != 0 ] && suffix="-s$member"
+  for run in final fold0 fold1 fold2 fold3; do
+    # keep three jobs running: start the next one when one of the running jobs ends
+    if [ "$(jobs -rp | wc -l)" -ge "${PARALLEL:-3}" ]; then wait -n || true; fi
+    if [ "$run" = final ]; then job "final$suffix" --init-seed "$member" &
+    else job "$run$suffix" --folds 4 --fold "${run#fold}" --init-seed "$member" &
+    fi
+    names+=("$run$suffix")
+  done
 done
 status=0
 for pid in $(jobs -p); do wait "$pid" || status=1; done
-for name in final fold0 fold1 fold2 fold3; do
-  # a run is finished when its state records the last epoch (model.safetensors exists from the first)
-  $PY -c "import json, sys; sys.exit(json.load(open(sys.argv[1]))['epoch'] < int(sys.argv[2]))" \
-      "$RUNS/$name/state.json" "${EPOCHS:-32}" 2>/dev/null \
-    || { echo "$RUNS/$name did not finish: see $RUNS/$name/log.txt; re-run this script to resume" >&2; status=1; }
+for name in "${names[@]}"; do
+  finished "$name" || { echo "$RUNS/$name did not finish: see $RUNS/$name/log.txt; re-run this script to resume" >&2; status=1; }
 done
 exit $status

@@ -1,4 +1,4 @@
-"""The `sfcn` command line: features, segment, train, eval, demo.
+"""The `sfcn` command line: features, segment, train, ensemble, eval, demo.
 
 Each subcommand is a pair `_add_<name>(subparsers)` / `_run_<name>(args) -> int`. Errors the user can fix
 (a bad mesh, model or label file) are printed as one line on stderr and exit with status 2; no traceback.
@@ -225,7 +225,10 @@ def _add_train(sub) -> None:
     p.add_argument("--work-faces", type=int, default=4000, help="simplify training meshes to this many triangles")
     p.add_argument("--folds", type=int, help="k-fold cross-validation: number of folds")
     p.add_argument("--fold", type=int, help="the held-out fold (0..K-1), evaluated each epoch as test accuracy")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="the folds' and validation split's seed")
+    p.add_argument("--init-seed", type=int, metavar="S",
+                   help="seed of the initialisation, shuffling and dropout (default: --seed); runs that differ "
+                        "only in it are ensemble members")
     p.add_argument("--resume", action="store_true", help="continue the run in DIR where it stopped")
     p.add_argument("--progress", choices=("bar", "jsonl", "none"), default="bar",
                    help="jsonl: one JSON object per step and epoch on stdout")
@@ -255,7 +258,8 @@ def _run_train(args) -> int:
 
     config = TrainConfig(
         dataset=args.dataset, out=args.out, categories=args.categories, epochs=args.epochs, width=args.width,
-        work_faces=args.work_faces, folds=args.folds, fold=args.fold, seed=args.seed, resume=args.resume,
+        work_faces=args.work_faces, folds=args.folds, fold=args.fold, seed=args.seed, init_seed=args.init_seed,
+        resume=args.resume,
         progress=args.progress, sort=not args.no_sort, max_shapes=args.max_shapes, threads=args.threads,
         val_fraction=args.val_fraction, augment=args.augment, loss=args.loss, half=args.half,
         lr_schedule=args.lr_schedule, extra_features=args.extra_features, command="sfcn " + shlex.join(sys.argv[1:]),
@@ -269,6 +273,33 @@ def _run_train(args) -> int:
         acc = best.get("val_accuracy")
         print(f"model: {result['model']} (epoch {best.get('epoch')}, validation accuracy "
               f"{'-' if acc is None else f'{acc:.4f}'})")
+    return 0
+
+
+# -- ensemble ----------------------------------------------------------------------------------
+def _add_ensemble(sub) -> None:
+    p = sub.add_parser(
+        "ensemble",
+        help="combine models trained on the same data with other --init-seed into one model file",
+        description="One model file whose network averages the members' logits. The members must share "
+        "architecture, labels, categories, input channels, preparation and standardisation (runs of "
+        "sfcn train that differ only in --init-seed); the metadata is the first member's, with each "
+        "member's training and validation under 'ensemble'.",
+    )
+    p.add_argument("models", nargs="+", metavar="MODEL", help="member model files (.safetensors), 2 or more")
+    p.add_argument("-o", "--out", required=True, metavar="OUT", help="the ensemble's model file (.safetensors)")
+    p.add_argument("--half", action="store_true", help="store the weights as float16")
+    p.set_defaults(run=_run_ensemble)
+
+
+def _run_ensemble(args) -> int:
+    from .models import combine_models, load_model, save_model
+
+    if len(args.models) < 2:
+        raise UserError(f"an ensemble needs at least 2 models, got {len(args.models)}")
+    net, meta = combine_models([load_model(path) for path in args.models])
+    save_model(args.out, net, meta, half=args.half)
+    print(f"wrote {args.out}: {len(args.models)} members, {len(meta['label_names'])} labels")
     return 0
 
 
@@ -450,7 +481,7 @@ def _run_demo(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sfcn", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_features, _add_segment, _add_train, _add_eval, _add_demo):
+    for add in (_add_features, _add_segment, _add_train, _add_ensemble, _add_eval, _add_demo):
         add(sub)
     return parser
 

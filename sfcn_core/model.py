@@ -23,6 +23,10 @@ max-pool over real nodes, and the up path never mixes nodes; so real outputs do 
 
 Input standardisation (per-channel mean and std of the training set) is part of the module, as buffers
 ``input_mean`` / ``input_std``, so callers feed the raw features.
+
+`SFCNEnsemble` holds several SFCNs of one architecture trained on the same shapes from other seeds and
+averages their logits (after the caller's restriction to a category's labels and softmax, a renormalised
+product of the members' distributions); it is used wherever an SFCN is, for inference.
 """
 from __future__ import annotations
 
@@ -235,6 +239,35 @@ class SFCN(nn.Module):
         return self.out(y)
 
 
+class SFCNEnsemble(nn.Module):
+    """SFCNEnsemble([SFCN, ...]): members of one architecture; forward as `SFCN.forward`, giving the mean of
+    the members' logits (B, h, n_labels). Inference only: members run in eval mode like one network."""
+
+    def __init__(self, members: list[SFCN]):
+        super().__init__()
+        if len(members) < 2:
+            raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
+        first = members[0].architecture()
+        for k, m in enumerate(members[1:], 1):
+            if m.architecture() != first:
+                raise ValueError(f"ensemble member {k} has architecture {m.architecture()}, member 0 has {first}")
+        self.members = nn.ModuleList(members)
+
+    def __getattr__(self, name):
+        # the members' common attributes (in_channels, n_labels, width, input_mean, ...) are the ensemble's
+        if name in ("in_channels", "n_labels", "n_neighbours", "width", "dropout_p", "channels", "sort_neighbours",
+                    "input_mean", "input_std"):
+            return getattr(self.members[0], name)
+        return super().__getattr__(name)
+
+    def architecture(self) -> dict:
+        """The members' constructor arguments plus ``members``: their number."""
+        return {**self.members[0].architecture(), "members": len(self.members)}
+
+    def forward(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None) -> torch.Tensor:
+        return torch.stack([m(x, neighbours, real) for m in self.members]).mean(dim=0)
+
+
 def pyramid_tensors(pyramid, device=None) -> tuple[list[torch.Tensor], torch.Tensor]:
     """A `sfcn_core.pyramid.Pyramid`'s neighbour lists as LongTensors and its real-node mask (h,) bool."""
     neighbours = [torch.as_tensor(np.asarray(nb, dtype=np.int64), device=device) for nb in pyramid.neighbours]
@@ -242,7 +275,7 @@ def pyramid_tensors(pyramid, device=None) -> tuple[list[torch.Tensor], torch.Ten
     return neighbours, real
 
 
-def mesh_logits(net: SFCN, features: np.ndarray, pyramid, device=None) -> np.ndarray:
+def mesh_logits(net: SFCN | SFCNEnsemble, features: np.ndarray, pyramid, device=None) -> np.ndarray:
     """Network logits for one prepared mesh: features (F, C) of the mesh the pyramid was built on ->
     (F, L) float32, in the mesh's face order (eval mode, no gradient)."""
     features = np.asarray(features, dtype=np.float32)

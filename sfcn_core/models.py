@@ -8,7 +8,8 @@ tensors by safetensors, so a hostile file can at worst be refused.
 Metadata (version `MODEL_VERSION`):
   format            "sfcn-model"
   version           int
-  architecture      {in_channels, n_labels, n_neighbours, width, sort_neighbours, dropout}: SFCN(**...)
+  architecture      {in_channels, n_labels, n_neighbours, width, sort_neighbours, dropout}: SFCN(**...);
+                    with ``members: N`` (N >= 2) an `SFCNEnsemble` of N such SFCNs (tensors "members.k.*")
   label_names       [L] str, "Category/label" for joint models (index = label id)
   label_colours     [L] [r, g, b] in 0..255
   categories        {category: [label ids]}: the labels the model may give a mesh of that category
@@ -19,6 +20,7 @@ Metadata (version `MODEL_VERSION`):
   training          {dataset, shapes, split, epochs, seed, command, ...}
   validation        {accuracy, categories: {category: accuracy}, ...}
   graphcut          optional {smoothness, by_category: {category: smoothness}, method, chosen_by}
+  ensemble          an ensemble's members: [{training, validation}] of each (`combine_models`)
   code_version      sfcn_core.__version__ (+ git commit where known)
 """
 from __future__ import annotations
@@ -32,12 +34,13 @@ import numpy as np
 import torch
 
 from .atomic import atomic_write_bytes
-from .model import SFCN
+from .model import SFCN, SFCNEnsemble
 
 MODEL_FORMAT = "sfcn-model"
 MODEL_VERSION = 1
 REQUIRED_KEYS = ("format", "version", "architecture", "label_names", "label_colours", "categories")
 ARCHITECTURE_KEYS = ("in_channels", "n_labels", "n_neighbours", "width", "sort_neighbours", "dropout")
+MAX_MEMBERS = 16
 MAX_HEADER_BYTES = 100_000_000
 BUNDLED_DIR = Path(__file__).resolve().parents[1] / "resources" / "models"
 
@@ -48,9 +51,10 @@ class ModelError(ValueError):
 
 @dataclass
 class LoadedModel:
-    """A network ready for inference (eval mode, float32) and the metadata it was saved with."""
+    """A network (an SFCN or an `SFCNEnsemble`) ready for inference (eval mode, float32) and the metadata
+    it was saved with."""
 
-    net: SFCN
+    net: SFCN | SFCNEnsemble
     metadata: dict
     path: str | None = None
     label_names: list[str] = field(init=False)
@@ -77,7 +81,7 @@ def encode_metadata(metadata: dict) -> dict[str, str]:
     return {str(k): json.dumps(v, sort_keys=True) for k, v in metadata.items()}
 
 
-def save_model(path, net: SFCN, metadata: dict, half: bool = False) -> None:
+def save_model(path, net: SFCN | SFCNEnsemble, metadata: dict, half: bool = False) -> None:
     """Write ``net``'s weights and ``metadata`` to ``path`` (safetensors), atomically.
 
     ``metadata`` needs at least label_names, label_colours and categories; format, version and
@@ -98,7 +102,7 @@ def save_model(path, net: SFCN, metadata: dict, half: bool = False) -> None:
     tensors = {}
     for name, tensor in net.state_dict().items():
         tensor = tensor.detach().cpu()
-        if name in ("input_mean", "input_std"):  # keep the standardisation exact
+        if name.rsplit(".", 1)[-1] in ("input_mean", "input_std"):  # keep the standardisation exact
             tensors[name] = tensor.float().contiguous()
         else:
             tensors[name] = tensor.to(dtype).contiguous()
@@ -166,6 +170,9 @@ def _check_metadata(meta: dict, where: str) -> None:
         raise ModelError(f"{where}: architecture width must be in (0, 16], got {arch['width']!r}")
     if not isinstance(arch["dropout"], (int, float)) or not 0 <= arch["dropout"] < 1:
         raise ModelError(f"{where}: architecture dropout must be in [0, 1), got {arch['dropout']!r}")
+    members = arch.get("members", 1)
+    if not isinstance(members, int) or isinstance(members, bool) or not 1 <= members <= MAX_MEMBERS:
+        raise ModelError(f"{where}: architecture members must be an integer in 1..{MAX_MEMBERS}, got {members!r}")
     n_labels = arch["n_labels"]
     names = meta["label_names"]
     if not isinstance(names, list) or len(names) != n_labels or not all(isinstance(s, str) and s for s in names):
@@ -204,7 +211,9 @@ def load_model(path, device=None) -> LoadedModel:
     header, meta = read_header(path)
     _check_metadata(meta, where)
     try:
-        net = SFCN(**{k: meta["architecture"][k] for k in ARCHITECTURE_KEYS})
+        members = [SFCN(**{k: meta["architecture"][k] for k in ARCHITECTURE_KEYS})
+                   for _ in range(meta["architecture"].get("members", 1))]
+        net = members[0] if len(members) == 1 else SFCNEnsemble(members)
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{where}: cannot build the architecture {meta['architecture']!r} ({exc})") from None
     expected = net.state_dict()
@@ -228,16 +237,49 @@ def load_model(path, device=None) -> LoadedModel:
     for name, tensor in tensors.items():
         if not torch.isfinite(tensor).all():
             raise ModelError(f"{where}: tensor {name} has NaN or infinite values")
-    if (tensors["input_std"] <= 0).any():
-        raise ModelError(f"{where}: input_std has non-positive values")
+    for name, tensor in tensors.items():
+        if name.rsplit(".", 1)[-1] == "input_std" and (tensor <= 0).any():
+            raise ModelError(f"{where}: {name} has non-positive values")
     net.load_state_dict({k: v.float() for k, v in tensors.items()})
-    for key in ("input_mean", "input_std"):
-        if key in meta and not np.allclose(meta[key], tensors[key].numpy(), rtol=1e-5, atol=1e-7):
-            raise ModelError(f"{where}: metadata {key} disagrees with the tensor {key}")
+    for name, tensor in tensors.items():
+        key = name.rsplit(".", 1)[-1]
+        if key in ("input_mean", "input_std") and key in meta \
+                and not np.allclose(meta[key], tensor.numpy(), rtol=1e-5, atol=1e-7):
+            raise ModelError(f"{where}: metadata {key} disagrees with the tensor {name}")
     net.eval()
     if device is not None:
         net.to(device)
     return LoadedModel(net=net, metadata=meta, path=where)
+
+
+# metadata that must agree for models to be members of one ensemble (the architecture apart from members)
+ENSEMBLE_KEYS = ("label_names", "categories", "input_channels", "prep_settings", "input_mean", "input_std")
+
+
+def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
+    """An ensemble of ``models`` (2 or more, single networks of one architecture, labels, categories, input
+    channels, preparation and standardisation: runs that differ only in their seed) and its metadata for
+    `save_model`: the first model's, with ``ensemble`` listing each member's training and validation
+    (their ``validation`` is no figure of the ensemble, so the top-level one is dropped). Raises
+    ModelError naming the model that does not fit."""
+    if len(models) < 2:
+        raise ModelError(f"an ensemble needs at least 2 models, got {len(models)}")
+    first = models[0]
+    for m in models:
+        if isinstance(m.net, SFCNEnsemble):
+            raise ModelError(f"{m.path or '<model>'}: is an ensemble already; combine its members' files instead")
+    for m in models[1:]:
+        where = m.path or "<model>"
+        if m.net.architecture() != first.net.architecture():
+            raise ModelError(f"{where}: architecture {m.net.architecture()} differs from {first.path}'s "
+                             f"{first.net.architecture()}")
+        for key in ENSEMBLE_KEYS:
+            if m.metadata.get(key) != first.metadata.get(key):
+                raise ModelError(f"{where}: its {key} differs from {first.path}'s (members must be runs on the same data)")
+    meta = {k: v for k, v in first.metadata.items() if k not in ("validation", "ensemble", "code_version")}
+    meta["ensemble"] = [{"path": Path(m.path).name if m.path else None, "training": m.metadata.get("training"),
+                         "validation": m.metadata.get("validation")} for m in models]
+    return SFCNEnsemble([m.net for m in models]), meta
 
 
 def _code_version() -> str:

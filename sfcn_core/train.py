@@ -25,9 +25,11 @@ area-weighted accuracy) unless ``loss="uniform"``. One mesh per step (each has i
 (lr 1e-3, betas 0.9/0.999). Inputs are standardised per channel with the training set's mean and std
 (stored in the network's buffers and the metadata).
 
-Reproducibility: the network is initialised from ``torch.manual_seed(seed)``; epoch e shuffles with
-``numpy.random.default_rng([seed, e])`` and seeds dropout with ``torch.manual_seed(seed, e, rank)``, so an
-epoch's result depends only on the state at its start, and ``--resume`` continues exactly (same threads).
+Reproducibility: ``seed`` fixes the folds and the validation split; the network is initialised from
+``torch.manual_seed(s)``, epoch e shuffles with ``numpy.random.default_rng([s, e])`` and seeds dropout with
+``torch.manual_seed(s, e, rank)``, where s is ``init_seed`` (default: ``seed``), so an epoch's result depends
+only on the state at its start, and ``--resume`` continues exactly (same threads). Runs that differ only in
+``init_seed`` train on the same shapes: they are members of one ensemble (`pipeline` averages them).
 
 Files in ``out`` (all written atomically, rank 0 only):
   model.safetensors      the best checkpoint (by validation accuracy; the last epoch without validation)
@@ -65,7 +67,7 @@ STATE_VERSION = 1
 PROGRESS_MODES = ("bar", "jsonl", "none")
 # settings that must match when resuming (epochs may grow)
 RESUME_KEYS = ("dataset", "categories", "width", "work_faces", "folds", "fold", "seed", "sort", "max_shapes",
-               "val_fraction", "augment", "loss", "lr", "lr_schedule", "n_neighbours", "levels", "extra_features")
+               "val_fraction", "augment", "loss", "lr", "lr_schedule", "n_neighbours", "levels", "extra_features", "init_seed")
 LR_SCHEDULES = ("cosine", "constant")
 
 
@@ -95,6 +97,7 @@ class TrainConfig:
     folds: int | None = None
     fold: int | None = None
     seed: int = 0
+    init_seed: int | None = None  # initialisation, shuffling and dropout; None: ``seed``
     resume: bool = False
     progress: str = "bar"
     sort: bool = True
@@ -113,6 +116,8 @@ class TrainConfig:
     pyramid_seeds: int | None = None  # the former name of ``augment`` (callers written before it); None = unused
 
     def __post_init__(self):
+        if self.init_seed == self.seed:  # one description of one run (and runs from before init_seed resume)
+            self.init_seed = None
         if self.pyramid_seeds is not None:
             self.augment, self.pyramid_seeds = int(self.pyramid_seeds), None
 
@@ -612,7 +617,8 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
     mean = sums[:c] / sums[-1]
     std = (sums[c:2 * c] / sums[-1] - mean.square()).clamp(min=0).sqrt()
 
-    torch.manual_seed(config.seed)
+    run_seed = config.seed if config.init_seed is None else config.init_seed
+    torch.manual_seed(run_seed)
     net = SFCN(c, len(label_names), config.n_neighbours, width=config.width, sort_neighbours=config.sort)
     net.set_standardisation(mean.numpy(), std.numpy())
     net.to(device)
@@ -667,8 +673,8 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
     test_cats = [s.category for s in test_shapes]
     for epoch in range(start_epoch, config.epochs):
         t_epoch = time.perf_counter()
-        rng = np.random.default_rng([config.seed, epoch])
-        _seed_torch(config.seed, epoch, dist.rank)
+        rng = np.random.default_rng([run_seed, epoch])
+        _seed_torch(run_seed, epoch, dist.rank)
         # the same draw on every rank, then each takes its part: ranks stay in step with any world size
         order = [int(i) for i in rng.permutation(len(train_shapes))]
         variant_choice = rng.integers(0, 1 << 30, size=len(train_shapes))

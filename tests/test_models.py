@@ -9,11 +9,12 @@ import pytest
 import torch
 from safetensors.torch import load_file, save
 
-from sfcn_core.model import SFCN
+from sfcn_core.model import SFCN, SFCNEnsemble
 from sfcn_core.models import (
     MODEL_VERSION,
     ModelError,
     bundled_model_paths,
+    combine_models,
     encode_metadata,
     load_model,
     read_header,
@@ -195,3 +196,99 @@ def test_bundled_model_paths_lists_safetensors_files():
     for p in paths:
         loaded = load_model(p)
         assert loaded.metadata["categories"]
+
+
+# -- ensembles -------------------------------------------------------------------------------------
+def _member(seed: int) -> SFCN:
+    torch.manual_seed(seed)
+    net = SFCN(95, 3, 8, width=0.125)
+    net.set_standardisation(np.linspace(0, 1, 95), np.linspace(0.5, 2, 95))
+    return net
+
+
+def _inputs():
+    g = torch.Generator().manual_seed(1)
+    neighbours = [torch.randint(-1, 1024 // 4**s, (1024 // 4**s, 8), generator=g) for s in range(5)]
+    return torch.rand(1, 1024, 95, generator=g), neighbours, torch.rand(1024, generator=g) > 0.1
+
+
+def test_ensemble_file_averages_its_members_logits(tmp_path):
+    paths = []
+    for seed in (0, 1):
+        paths.append(tmp_path / f"m{seed}.safetensors")
+        save_model(paths[-1], _member(seed), {**metadata(), "validation": {"accuracy": 0.5 + seed / 10}})
+    members = [load_model(p) for p in paths]
+    net, meta = combine_models(members)
+    save_model(tmp_path / "ens.safetensors", net, meta)
+    loaded = load_model(tmp_path / "ens.safetensors")
+    assert isinstance(loaded.net, SFCNEnsemble) and loaded.metadata["architecture"]["members"] == 2
+    assert loaded.net.in_channels == 95 and loaded.label_names == members[0].label_names
+    # each member's training and validation are kept; the members' validation is no figure of the ensemble
+    assert [m["validation"]["accuracy"] for m in loaded.metadata["ensemble"]] == [0.5, 0.6]
+    assert "validation" not in loaded.metadata
+    x, neighbours, real = _inputs()
+    with torch.no_grad():
+        one, two = (m.net(x, neighbours, real) for m in members)
+        both = loaded.net(x, neighbours, real)
+    assert not torch.allclose(one, two)  # the members differ, so the mean is a real test
+    torch.testing.assert_close(both, (one + two) / 2)
+
+
+def test_combine_refuses_models_of_other_data(tmp_path):
+    a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
+    save_model(a, _member(0), metadata())
+    other = metadata()
+    other["label_names"] = ["Cup/body", "Cup/handle", "Cup/part2"]
+    save_model(b, _member(1), other)
+    with pytest.raises(ModelError, match=r"b\.safetensors: its label_names differs"):
+        combine_models([load_model(a), load_model(b)])
+    wide = SFCN(95, 3, 8, width=0.25)
+    save_model(b, wide, metadata())
+    with pytest.raises(ModelError, match="architecture"):
+        combine_models([load_model(a), load_model(b)])
+    with pytest.raises(ModelError, match="at least 2"):
+        combine_models([load_model(a)])
+
+
+@pytest.mark.parametrize("members", [0, 1.5, True, 99])
+def test_refuses_a_bad_member_count(tmp_path, model_path, members):
+    tensors = load_file(str(model_path))
+    _, meta = read_header(model_path)
+    meta["architecture"]["members"] = members
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(save(tensors, metadata=encode_metadata(meta)))
+    with pytest.raises(ModelError, match="architecture members must be an integer"):
+        load_model(bad)
+
+
+def test_refuses_an_ensemble_file_missing_a_member(tmp_path):
+    net, meta = combine_models([load_model(_saved(tmp_path, s)) for s in (0, 1)])
+    path = tmp_path / "ens.safetensors"
+    save_model(path, net, meta)
+    tensors = {k: v for k, v in load_file(str(path)).items() if not k.startswith("members.1.")}
+    _, header_meta = read_header(path)
+    path.write_bytes(save(tensors, metadata=encode_metadata(header_meta)))
+    with pytest.raises(ModelError, match=r"tensors do not match the architecture \(missing \['members\.1\."):
+        load_model(path)
+
+
+def _saved(tmp_path, seed):
+    path = tmp_path / f"member{seed}.safetensors"
+    save_model(path, _member(seed), metadata())
+    return path
+
+
+def test_cli_ensemble_writes_a_loadable_file_and_refuses_in_one_line(tmp_path, capsys):
+    from sfcn_core import cli
+
+    a, b, out = _saved(tmp_path, 0), _saved(tmp_path, 1), tmp_path / "ens.safetensors"
+    assert cli.main(["ensemble", str(a), str(b), "-o", str(out), "--half"]) == 0
+    loaded = load_model(out)
+    assert loaded.net.architecture()["members"] == 2 and read_header(out)[0]["members.1.out.weight"]["dtype"] == "F16"
+    capsys.readouterr()
+    assert cli.main(["ensemble", str(a), str(tmp_path / "missing.safetensors"), "-o", str(tmp_path / "x.safetensors")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "missing.safetensors: no such model file" in err
+    assert not (tmp_path / "x.safetensors").exists()
+    assert cli.main(["ensemble", str(out), str(a), "-o", str(tmp_path / "x.safetensors")]) == 2
+    assert "is an ensemble already" in capsys.readouterr().err

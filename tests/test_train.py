@@ -16,7 +16,7 @@ from safetensors.torch import load_file
 from sfcn_core import cli
 from sfcn_core.mesh import load_mesh
 from sfcn_core.model import mesh_logits
-from sfcn_core.models import load_model
+from sfcn_core.models import combine_models, load_model
 from sfcn_core.prepare import PrepSettings, prepare_mesh, work_labels
 from sfcn_core.labels import read_labels
 from sfcn_core.train import TrainConfig, TrainError, label_space, select_shapes, train
@@ -141,6 +141,22 @@ def test_folds_hold_out_a_test_part(tiny_dataset, tmp_path):
     assert not {str(s.mesh_path) for s in test} & {str(s.mesh_path) for s in train_shapes}
     tests = [str(s.mesh_path) for i in range(3) for s in select_shapes(config(tiny_dataset, tmp_path, folds=3, fold=i))[2]]
     assert len(tests) == len(set(tests)) == 4
+
+
+def test_init_seed_makes_an_ensemble_member_of_the_same_split(tiny_dataset, tmp_path):
+    runs = {}
+    for name, init_seed in (("plain", None), ("same", 0), ("other", 1)):
+        train(config(tiny_dataset, tmp_path / name, epochs=1, folds=2, fold=0, val_fraction=0.3, init_seed=init_seed))
+        runs[name] = load_model(tmp_path / name / "model.safetensors")
+    split = lambda m: {k: m.metadata["training"][k] for k in ("train_shapes", "val_shapes", "test_shapes")}  # noqa: E731
+    assert split(runs["other"]) == split(runs["plain"]) and runs["other"].metadata["training"]["init_seed"] == 1
+    weights = {name: load_file(str(tmp_path / name / "model.safetensors")) for name in runs}
+    # --init-seed equal to --seed is the plain run, bit for bit; another init seed trains other weights
+    assert all(torch.equal(weights["same"][k], weights["plain"][k]) for k in weights["plain"])
+    assert not torch.equal(weights["other"]["out.weight"], weights["plain"]["out.weight"])
+    assert runs["same"].metadata["training"]["init_seed"] is None
+    net, meta = combine_models([runs["plain"], runs["other"]])
+    assert len(meta["ensemble"]) == 2 and net.architecture()["members"] == 2
 
 
 def test_cli_reports_user_errors_in_one_line(tiny_dataset, tmp_path, capsys):
