@@ -49,7 +49,7 @@ def _fold_model(runs: str, fold: int, members: tuple):
     return LoadedModel(net=net, metadata=meta, path=loaded[0].path)
 
 
-def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple) -> list[dict]:
+def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple, variants: int) -> list[dict]:
     """Rows for fold ``fold``'s held-out shapes: accuracy per grid value and seconds."""
     import torch
 
@@ -66,7 +66,7 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members:
         started = time.perf_counter()
         mesh = load_mesh(shape.mesh_path)
         truth = read_labels(shape.label_path, mesh)
-        seg = segment(mesh, [model], category=shape.category, graphcut=False)
+        seg = segment(mesh, [model], category=shape.category, graphcut=False, variants=variants)
         # the automatic category choice, as `segment` makes it without a category, from this fold's index
         scores = category.classify(model.metadata["category_index"], category.shape_descriptor(
             _network_input(seg.prepared, model), seg.prepared.work_mesh.face_areas))
@@ -82,17 +82,19 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members:
     return rows
 
 
-def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple) -> list[dict]:
-    """`_fold_job`'s rows, kept in RUNS/crossval_fold<k>[-members..].json so an interrupted report resumes."""
+def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple, variants: int) -> list[dict]:
+    """`_fold_job`'s rows, kept in RUNS/crossval_fold<k>[-members..][-variants<n>].json so an interrupted
+    report resumes."""
     from sfcn_core.atomic import atomic_write_bytes
 
     tag = "" if tuple(members) == (0,) else "-members" + "".join(str(m) for m in members)
+    tag += "" if variants == 1 else f"-variants{variants}"
     saved = Path(runs) / f"crossval_fold{fold}{tag}.json"
     if saved.exists():
         data = json.loads(saved.read_text())
         if data.get("grid") == list(grid) and all("grid_boundary" in r and "detected_category" in r for r in data["rows"]):
             return data["rows"]
-    rows = _fold_job(root, runs, fold, folds, grid, members)
+    rows = _fold_job(root, runs, fold, folds, grid, members, variants)
     atomic_write_bytes(saved, json.dumps({"grid": list(grid), "rows": rows}).encode())
     return rows
 
@@ -120,6 +122,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--members", type=int, nargs="+", default=[0],
                         help="init seeds of the ensemble members (default: 0, the single model)")
+    parser.add_argument("--variants", type=int, default=1,
+                        help="preparation variants averaged at inference (pipeline.segment's variants)")
     parser.add_argument("--write-model", help="store the chosen smoothness in this model file's metadata")
     parser.add_argument("--only-folds", type=int, nargs="+", help="compute (and keep) these folds' rows only")
     parser.add_argument("--per-category", action="store_true",
@@ -131,7 +135,8 @@ def main() -> None:
     grid = GRID
     wanted = args.only_folds if args.only_folds else range(args.folds)
     with ProcessPoolExecutor(args.workers) as pool:
-        jobs = [pool.submit(_fold_rows, args.dataset, args.runs, k, args.folds, grid, tuple(args.members)) for k in wanted]
+        jobs = [pool.submit(_fold_rows, args.dataset, args.runs, k, args.folds, grid, tuple(args.members), args.variants)
+                for k in wanted]
         rows = [row for job in tqdm(jobs, desc="folds") for row in job.result()]
     if args.only_folds:
         print(f"kept the rows of folds {list(wanted)}")

@@ -49,7 +49,7 @@ from .labels import strip_category
 from .mesh import Mesh
 from .model import mesh_logits
 from .models import LoadedModel, ModelError, bundled_model_paths, load_model
-from .prepare import Cancelled, PreparedMesh, PrepSettings, prepare_mesh
+from .prepare import Cancelled, PreparedMesh, PrepSettings, prepare_mesh, variant_settings
 
 __all__ = ["Cancelled", "Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for", "model_smoothness",
            "model_for_category", "strip_category"]
@@ -279,8 +279,13 @@ def segment(
     smoothness: float | None = None,
     progress: Callable[[str, float], None] | None = None,
     cancel: Callable[[], bool] | None = None,
+    variants: int = 1,
 ) -> Segmentation:
     """Segment ``mesh`` with ``model`` (one `LoadedModel` or several; see the module doc for the choice).
+
+    ``variants`` > 1 averages the chosen model's category logits, carried to the input triangles, over
+    preparation variants 0..variants-1 (`prepare.variant_settings`: other work-mesh sizes and pyramids,
+    as training's augmentation draws them) before the softmax.
 
     Returns a `Segmentation`; raises `Cancelled` when ``cancel()`` is true at a check, `ModelError` for a
     model that does not fit (unknown category, wrong channels)."""
@@ -293,6 +298,8 @@ def segment(
         raise ModelError("no model given")
     if smoothness is not None and not (float(smoothness) >= 0):
         raise ValueError(f"smoothness must be >= 0, got {smoothness}")
+    if int(variants) != variants or variants < 1:
+        raise ValueError(f"variants must be an integer >= 1, got {variants}")
     started = time.perf_counter()
 
     def report(stage: str, fraction: float) -> None:
@@ -348,8 +355,25 @@ def segment(
                     best = (score, cat, candidate, prepared, logits)
         _, category, chosen, prepared, logits = best
     label_ids = list(chosen.categories[category])
-    work_probabilities = _softmax(logits[:, label_ids].astype(np.float64)).astype(np.float32)
-    probabilities = np.ascontiguousarray(work_probabilities[prepared.to_work])
+    if variants == 1:
+        work_probabilities = _softmax(logits[:, label_ids].astype(np.float64)).astype(np.float32)
+        probabilities = np.ascontiguousarray(work_probabilities[prepared.to_work])
+    else:
+        seconds["network"] += time.perf_counter() - t0
+        summed = logits[:, label_ids].astype(np.float64)[prepared.to_work]  # (F, L)
+        for k in range(1, variants):
+            report("network", k / variants)
+            variant = prepare_mesh(mesh, variant_settings(prep_settings_for(chosen), k), cancel=cancel)
+            seconds["features"] += variant.seconds["simplify"] + variant.seconds["features"]
+            seconds["pyramid"] += variant.seconds["pyramid"]
+            check()
+            t0 = time.perf_counter()
+            with _torch_threads(INFERENCE_THREADS):
+                variant_logits = mesh_logits(chosen.net, _network_input(variant, chosen), variant.pyramid)
+            summed += variant_logits[:, label_ids][variant.to_work]
+            seconds["network"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        probabilities = _softmax(summed / variants).astype(np.float32)
     predicted = probabilities.argmax(axis=1).astype(np.int64)
     seconds["network"] += time.perf_counter() - t0
     report("network", 1.0)

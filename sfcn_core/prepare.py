@@ -53,6 +53,14 @@ MIN_NODE_LIMIT = 524_288  # the first stage then gathers (h, 9, 95) floats = 1.8
 NODES_PER_FACE_LIMIT = 8
 
 
+def variant_work_faces(work_faces: int | None, k: int) -> int | None:
+    """Working resolution of preparation variant k: k = 0 is ``work_faces``; then +10%, -10%, +20%, ..."""
+    if work_faces is None or k == 0:
+        return work_faces
+    step = (k + 1) // 2
+    return int(round(work_faces * (1 + 0.1 * step * (1 if k % 2 else -1))))
+
+
 class Cancelled(Exception):
     """Raised when the caller's ``cancel()`` returned True at a check between or inside stages."""
 
@@ -104,6 +112,15 @@ class PrepSettings:
                 raise ValueError("preparation settings: 'features' must be a JSON object")
             values["features"] = FeatureSettings.from_dict(values["features"])
         return cls(**values)
+
+
+def variant_settings(settings: PrepSettings, k: int) -> PrepSettings:
+    """Preparation variant k of ``settings`` (k = 0: ``settings`` itself): `variant_work_faces` triangles
+    and pyramid seed k, i.e. another simplification and coarsening of the same mesh. Training draws one of
+    variants 0..augment-1 per shape and epoch; inference may average over them (`pipeline.segment`)."""
+    if k == 0:
+        return settings
+    return dataclasses.replace(settings, work_faces=variant_work_faces(settings.work_faces, k), seed=k)
 
 
 @dataclass(frozen=True, eq=False)

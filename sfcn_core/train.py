@@ -9,8 +9,8 @@ validation and model.safetensors is the last epoch.
 
 Every shape is prepared once through `prepare.prepare_mesh` (work mesh, features, pyramid: all cached).
 Augmentation (``augment`` > 1): variant k of a shape is prepared at another working resolution
-(`variant_work_faces`: +10%, -10%, +20%, ...) with pyramid seed k, i.e. another triangulation, another
-coarsening and other neighbourhoods; each epoch a training shape uses one of its variants, validation
+(`prepare.variant_settings`: +10%, -10%, +20%, ...) with pyramid seed k, i.e. another triangulation,
+another coarsening and other neighbourhoods; each epoch a training shape uses one of its variants, validation
 always variant 0 (the model's own settings). Pyramid seeds alone change nothing measurable: on PSB the
 seeded coarsening only breaks exact ties, and Human/1's pyramids for seeds 0 and 1 were identical. Labels
 go to the work mesh through `prepare.work_labels`.
@@ -61,7 +61,7 @@ from .atomic import atomic_write_bytes
 from .features import FeatureSettings, channel_names
 from .model import SFCN
 from .models import ModelError, load_model, save_model
-from .prepare import PrepSettings
+from .prepare import PrepSettings, variant_settings
 
 STATE_VERSION = 1
 PROGRESS_MODES = ("bar", "jsonl", "none")
@@ -149,9 +149,9 @@ class TrainConfig:
 
     def prep_settings(self, k: int = 0) -> "PrepSettings":
         """The preparation of augmentation variant k (variant 0: the model's own, stored in its metadata)."""
-        return PrepSettings(work_faces=variant_work_faces(self.work_faces, k), levels=self.levels,
-                            n_neighbours=self.n_neighbours, seed=k,
-                            features=FeatureSettings(extra=tuple(self.extra_features)))
+        return variant_settings(PrepSettings(work_faces=self.work_faces, levels=self.levels,
+                                             n_neighbours=self.n_neighbours, seed=0,
+                                             features=FeatureSettings(extra=tuple(self.extra_features))), k)
 
     def settings(self) -> dict:
         d = asdict(self)
@@ -236,14 +236,6 @@ def label_space(shapes) -> tuple[list[str], dict[str, list[int]], list[list[int]
     return label_names, categories, colours
 
 
-def variant_work_faces(work_faces: int | None, k: int) -> int | None:
-    """Working resolution of augmentation variant k: k = 0 is ``work_faces``; then +10%, -10%, +20%, ..."""
-    if work_faces is None or k == 0:
-        return work_faces
-    step = (k + 1) // 2
-    return int(round(work_faces * (1 + 0.1 * step * (1 if k % 2 else -1))))
-
-
 @dataclass
 class Variant:
     """One preparation of a shape: work-mesh features (F_work, C), its pyramid, targets (F_work,) (index into
@@ -289,8 +281,8 @@ class Sample:
 def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: list[str], device, log=None,
                     n_variants: int | None = None) -> list[Sample]:
     """Prepare (cached) and load every shape: ``n_variants`` (default ``config.augment``) preparations
-    (`variant_work_faces`, pyramid seed k), work-mesh labels; variants that give the same work mesh as an
-    earlier one are dropped."""
+    (`prepare.variant_settings`: work faces and pyramid seed k), work-mesh labels; variants that give the
+    same work mesh as an earlier one are dropped."""
     from .labels import read_labels
     from .mesh import load_mesh
     from .prepare import prepare_mesh, work_labels

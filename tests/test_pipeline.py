@@ -27,6 +27,27 @@ def plier():
     return load_mesh(SAMPLES / "plier_214.off")  # 7,604 faces: simplified to the model's 2,000
 
 
+def test_variants_average_the_logits_of_other_preparations(tiny, plier):
+    from sfcn_core.prepare import variant_settings
+
+    ids = tiny.categories["Plier"]
+    one = segment(plier, tiny, category="Plier", graphcut=False)
+    two = segment(plier, tiny, category="Plier", graphcut=False, variants=2)
+    settings = pipeline.prep_settings_for(tiny)
+    other = prepare_mesh(plier, variant_settings(settings, 1))
+    assert other.work_mesh.n_faces != one.prepared.work_mesh.n_faces  # another work mesh: a real second view
+    carried = [mesh_logits(tiny.net, p.features, p.pyramid)[:, ids].astype(np.float64)[p.to_work]
+               for p in (one.prepared, other)]
+    mean = (carried[0] + carried[1]) / 2
+    expected = np.exp(mean - mean.max(axis=1, keepdims=True))
+    expected /= expected.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(two.probabilities, expected, atol=1e-5)
+    assert (two.predicted != one.predicted).any()  # the second view changes some faces
+    assert two.prepared.work_mesh.n_faces == one.prepared.work_mesh.n_faces  # features shown: variant 0
+    with pytest.raises(ValueError, match="variants must be an integer >= 1"):
+        segment(plier, tiny, category="Plier", variants=0)
+
+
 def _random_model(path, label_names, categories, seed=0):
     torch.manual_seed(seed)
     net = SFCN(N_CHANNELS, len(label_names), 8, width=0.0625)
