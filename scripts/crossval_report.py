@@ -215,10 +215,11 @@ def main() -> None:
         meta["graphcut"] = {"smoothness": final, "method": "alpha_expansion", "chosen_by": report["smoothness"]["rule"]}
         if args.per_category:
             meta["graphcut"]["by_category"] = final_by_category
+        meta["inference"] = {"variants": args.variants, "chosen_by": "cross-validation (scripts/crossval_report.py)"}
         tensors, _ = read_header(args.write_model)
         half = any(t["dtype"] == "F16" for t in tensors.values())  # keep the file's precision
         save_model(args.write_model, loaded.net, meta, half=half)
-        print(f"wrote smoothness {final} into {args.write_model}")
+        print(f"wrote smoothness {final} and variants {args.variants} into {args.write_model}")
 
 
 if __name__ == "__main__":

@@ -128,6 +128,9 @@ def _add_segment(sub) -> None:
     p.add_argument("--no-graphcut", action="store_true", help="skip the graph-cut refinement")
     p.add_argument("--smoothness", type=float, metavar="S",
                    help="graph-cut smoothness (default: the model's value for the category)")
+    p.add_argument("--variants", type=int, metavar="N",
+                   help="average the network over N preparations of the mesh (other work-mesh sizes; "
+                        "default: the model's)")
     p.add_argument("-o", "--out", required=True, metavar="OUT.ply", help="the labelled PLY to write")
     p.add_argument("--json", action="store_true",
                    help='print one JSON object: {"faces", "category", "label_names", "labels", "seconds"}')
@@ -167,6 +170,8 @@ def _run_segment(args) -> int:
         raise UserError(f"{out}: is a folder, not a file")
     if args.smoothness is not None and not args.smoothness >= 0:
         raise UserError(f"--smoothness must be >= 0, got {args.smoothness}")
+    if args.variants is not None and args.variants < 1:
+        raise UserError(f"--variants must be >= 1, got {args.variants}")
     from .labels import write_labelled_ply
     from .mesh import load_mesh
 
@@ -176,7 +181,7 @@ def _run_segment(args) -> int:
     models = load_models(args.model)
     load_seconds = time.perf_counter() - started
     seg = _segment_with_warnings(mesh, models, category=args.category, graphcut=not args.no_graphcut,
-                                 smoothness=args.smoothness)
+                                 smoothness=args.smoothness, variants=args.variants)
     try:
         write_labelled_ply(out, mesh, seg.labels, seg.label_names)
     except OSError as exc:
@@ -202,7 +207,8 @@ def _run_segment(args) -> int:
         print(f"category: {seg.category}")
     print("labels: " + ", ".join(f"{name} {n}" for name, n in counts.items()))
     cut = "off" if args.no_graphcut else f"smoothness {seg.smoothness:g}"
-    print(f"graph cut: {cut}; model: {seg.model.path}")
+    views = "" if seg.variants == 1 else f" ({seg.variants} preparations averaged)"
+    print(f"graph cut: {cut}; model: {seg.model.path}{views}")
     print("seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in seconds.items()))
     print(f"wrote {out}")
     return 0

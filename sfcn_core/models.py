@@ -20,6 +20,7 @@ Metadata (version `MODEL_VERSION`):
   training          {dataset, shapes, split, epochs, seed, command, ...}
   validation        {accuracy, categories: {category: accuracy}, ...}
   graphcut          optional {smoothness, by_category: {category: smoothness}, method, chosen_by}
+  inference         optional {variants: N}: preparations `pipeline.segment` averages by default
   ensemble          an ensemble's members: [{training, validation}] of each (`combine_models`)
   code_version      sfcn_core.__version__ (+ git commit where known)
 """

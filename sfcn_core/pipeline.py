@@ -7,7 +7,11 @@ reported through ``progress(stage, fraction)``, with ``cancel()`` checked betwee
   pyramid   the work mesh's graph pyramid,
   network   one forward pass (eval mode, no gradient) on the permuted features (the model standardises
             them itself), logits restricted to the chosen category's labels, softmax, unpermuted, then
-            carried to every triangle of the input mesh through ``to_work``,
+            carried to every triangle of the input mesh through ``to_work``; with ``variants`` N > 1
+            (default: the model's ``inference.variants``, `model_variants`) also on preparation variants
+            1..N-1 (other work-mesh sizes and pyramids, as training's augmentation), the category logits
+            carried to the input triangles averaged before the softmax (test-time augmentation; the
+            variants' preparation counts as features and pyramid time),
   graphcut  `graphcut.Refiner` on the input mesh, smoothness from the argument, else the model's
             metadata for the category (`model_smoothness`), else `graphcut.DEFAULT_SMOOTHNESS`.
 
@@ -51,10 +55,11 @@ from .model import mesh_logits
 from .models import LoadedModel, ModelError, bundled_model_paths, load_model
 from .prepare import Cancelled, PreparedMesh, PrepSettings, prepare_mesh, variant_settings
 
-__all__ = ["Cancelled", "Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for", "model_smoothness",
-           "model_for_category", "strip_category"]
+__all__ = ["Cancelled", "Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for",
+           "model_smoothness", "model_variants", "model_for_category", "strip_category"]
 
 STAGES = ("features", "pyramid", "network", "graphcut")
+MAX_VARIANTS = 8
 INFERENCE_THREADS = max(1, int(os.environ.get("SFCN_INFERENCE_THREADS", "1") or 1))
 
 
@@ -75,7 +80,8 @@ class Segmentation:
     """The result of `segment` for a mesh of F triangles and the L labels of the chosen category.
 
     probabilities: (F, L) float32 softmax over the category's labels; predicted: (F,) int64 arg-max;
-    refined: (F,) int64 after the graph cut, or None when it was not run; label_names: [L] str;
+    refined: (F,) int64 after the graph cut, or None when it was not run; variants: the number of
+    preparations averaged; label_names: [L] str;
     label_ids: [L] the model's label ids of those columns; category: the category used;
     category_scores: {category: score} of the automatic choice ({category: 1.0} when it was given);
     features: (F, C) float32 work-mesh features carried to the input triangles, named by feature_names
@@ -96,6 +102,7 @@ class Segmentation:
     model: LoadedModel
     prepared: PreparedMesh
     warning: str | None = None
+    variants: int = 1
     _refiner: graphcut.Refiner | None = field(default=None, repr=False)
     _features: np.ndarray | None = field(default=None, repr=False)
 
@@ -204,6 +211,15 @@ def model_smoothness(model: LoadedModel, category: str) -> float:
     return value
 
 
+def model_variants(model: LoadedModel) -> int:
+    """How many preparation variants `segment` averages for this model by default: the metadata's
+    ``inference.variants`` (chosen by cross-validation, scripts/crossval_report.py), else 1."""
+    value = model.metadata.get("inference", {}).get("variants", 1)
+    if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= MAX_VARIANTS:
+        raise ModelError(f"{_where(model)}: bad inference variants {value!r} in the metadata (expected 1..{MAX_VARIANTS})")
+    return value
+
+
 def _find_category(model: LoadedModel, category: str) -> str | None:
     if category in model.categories:
         return category
@@ -279,13 +295,13 @@ def segment(
     smoothness: float | None = None,
     progress: Callable[[str, float], None] | None = None,
     cancel: Callable[[], bool] | None = None,
-    variants: int = 1,
+    variants: int | None = None,
 ) -> Segmentation:
     """Segment ``mesh`` with ``model`` (one `LoadedModel` or several; see the module doc for the choice).
 
     ``variants`` > 1 averages the chosen model's category logits, carried to the input triangles, over
     preparation variants 0..variants-1 (`prepare.variant_settings`: other work-mesh sizes and pyramids,
-    as training's augmentation draws them) before the softmax.
+    as training's augmentation draws them) before the softmax; None: the model's `model_variants`.
 
     Returns a `Segmentation`; raises `Cancelled` when ``cancel()`` is true at a check, `ModelError` for a
     model that does not fit (unknown category, wrong channels)."""
@@ -298,7 +314,7 @@ def segment(
         raise ModelError("no model given")
     if smoothness is not None and not (float(smoothness) >= 0):
         raise ValueError(f"smoothness must be >= 0, got {smoothness}")
-    if int(variants) != variants or variants < 1:
+    if variants is not None and (int(variants) != variants or variants < 1):
         raise ValueError(f"variants must be an integer >= 1, got {variants}")
     started = time.perf_counter()
 
@@ -355,6 +371,8 @@ def segment(
                     best = (score, cat, candidate, prepared, logits)
         _, category, chosen, prepared, logits = best
     label_ids = list(chosen.categories[category])
+    if variants is None:
+        variants = model_variants(chosen)
     if variants == 1:
         work_probabilities = _softmax(logits[:, label_ids].astype(np.float64)).astype(np.float32)
         probabilities = np.ascontiguousarray(work_probabilities[prepared.to_work])
@@ -396,5 +414,5 @@ def segment(
         mesh=mesh, probabilities=probabilities, predicted=predicted, refined=refined,
         label_names=[chosen.label_names[i] for i in label_ids], label_ids=label_ids, category=category,
         category_scores=scores, seconds=seconds, smoothness=float(smoothness), model=chosen,
-        prepared=prepared, warning=prepared.warning, _refiner=refiner,
+        prepared=prepared, warning=prepared.warning, variants=int(variants), _refiner=refiner,
     )

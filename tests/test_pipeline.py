@@ -46,6 +46,16 @@ def test_variants_average_the_logits_of_other_preparations(tiny, plier):
     assert two.prepared.work_mesh.n_faces == one.prepared.work_mesh.n_faces  # features shown: variant 0
     with pytest.raises(ValueError, match="variants must be an integer >= 1"):
         segment(plier, tiny, category="Plier", variants=0)
+    assert one.variants == 1 and two.variants == 2
+    # the model's metadata gives the default; an explicit argument wins
+    stored = models.LoadedModel(net=tiny.net, metadata={**tiny.metadata, "inference": {"variants": 2}}, path="m")
+    by_default = segment(plier, stored, category="Plier", graphcut=False)
+    assert by_default.variants == 2
+    np.testing.assert_array_equal(by_default.probabilities, two.probabilities)
+    assert segment(plier, stored, category="Plier", graphcut=False, variants=1).variants == 1
+    bad = models.LoadedModel(net=tiny.net, metadata={**tiny.metadata, "inference": {"variants": "2"}}, path="m")
+    with pytest.raises(models.ModelError, match="m: bad inference variants '2'"):
+        segment(plier, bad, category="Plier")
 
 
 def _random_model(path, label_names, categories, seed=0):
