@@ -2,7 +2,8 @@
 
 1. For work_faces in {2000, 4000, 8000, none}: a 20,192-face PSB mesh (Human/6) is prepared; the forward pass
    (eval, no gradient) and one training step (forward + backward) of an SFCN of the given width are timed
-   (median of 5 after a warm-up).
+   (median of 5 after a warm-up); with ``--model``, that model's network (an ensemble: all its members)
+   on its own input channels, forward pass only.
 2. `sfcn segment` on the same mesh as a user runs it (a new process, a cold cache), with a model file of the
    given width (random weights: the cost does not depend on them), or the given ``--model`` (e.g. the
    bundled one, with its own width and input channels), per stage from its --json output.
@@ -12,6 +13,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import subprocess
@@ -57,13 +59,27 @@ def main() -> None:
         from sfcn_core.features import N_CHANNELS
         from sfcn_core.mesh import load_mesh
         from sfcn_core.model import SFCN, mesh_logits, pyramid_tensors
+        from sfcn_core.pipeline import _network_input, prep_settings_for
         from sfcn_core.prepare import PrepSettings, prepare_mesh
 
         mesh = load_mesh(args.mesh)
-        print(f"{args.mesh}: {mesh.n_faces} faces; SFCN width {args.width}, torch threads {torch.get_num_threads()}")
         torch.manual_seed(0)
         net = SFCN(N_CHANNELS, 8, 8, width=args.width)
+        loaded = models.load_model(args.model) if args.model else None
+        if loaded is not None:
+            print(f"{args.mesh}: {mesh.n_faces} faces; {args.model}: {loaded.net.architecture()}, "
+                  f"torch threads {torch.get_num_threads()}")
+        else:
+            print(f"{args.mesh}: {mesh.n_faces} faces; SFCN width {args.width}, torch threads {torch.get_num_threads()}")
         for work_faces in (2000, 4000, 8000, None):
+            if loaded is not None:
+                prepared = prepare_mesh(mesh, dataclasses.replace(prep_settings_for(loaded), work_faces=work_faces))
+                features = _network_input(prepared, loaded)
+                forward = median_time(lambda: mesh_logits(loaded.net, features, prepared.pyramid))
+                print(f"work_faces {str(work_faces):>5}: work mesh {prepared.work_mesh.n_faces:6d} faces, h "
+                      f"{prepared.pyramid.h:6d}; prepare (cold) {sum(prepared.seconds.values()):.2f} s; forward "
+                      f"{forward[0] * 1e3:.0f} ms (cpu {forward[1] * 1e3:.0f})")
+                continue
             prepared = prepare_mesh(mesh, PrepSettings(work_faces=work_faces))
             forward = median_time(lambda: mesh_logits(net, prepared.features, prepared.pyramid))
             neighbours, real = pyramid_tensors(prepared.pyramid)
@@ -84,11 +100,12 @@ def main() -> None:
         models.save_model(model_path, net, {"label_names": names, "label_colours": labels.palette(8).tolist(),
                                             "categories": {"Human": list(range(8))},
                                             "prep_settings": PrepSettings().to_dict()})
-        if args.model:
+        if loaded is not None:
             model_path = Path(args.model).resolve()
-            meta = models.load_model(model_path).metadata
+            meta = loaded.metadata
             print(f"sfcn segment with {args.model}: width {meta['architecture']['width']}, "
-                  f"{len(meta['input_channels'])} input channels")
+                  f"{meta['architecture'].get('members', 1)} member(s), {len(meta['input_channels'])} input "
+                  f"channels, {meta.get('inference', {}).get('variants', 1)} preparation(s) averaged")
         env = dict(os.environ, SFCN_CACHE_DIR=str(Path(tmp) / "cold"))
         for run in ("cold cache", "warm cache"):
             t0 = time.perf_counter()

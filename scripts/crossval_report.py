@@ -12,7 +12,8 @@ same way (``graphcut.by_category`` in the metadata); both rules' cross-validated
         [--members 0 1] [--write-model resources/models/psb19.safetensors]
 
 With ``--members 0 1`` each fold's model is the ensemble (`models.combine_models`) of the runs
-fold<k> (init seed 0) and fold<k>-s1 (init seed 1), as scripts/train_bundled.sh names them.
+fold<k> (init seed 0) and fold<k>-s1 (init seed 1), as scripts/train_bundled.sh names them (a member M
+is the run fold<k>-s<M>).
 
 The JSON has the `sfcn eval` shape ({"mean", "categories", "shapes"}) plus "smoothness": the grid, the mean
 accuracy per grid value, the two choices and the final one; "boundary" (precision and recall); and
@@ -34,9 +35,10 @@ GRID = (0.0, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0)
 BOUNDARY_TOLERANCE = 0.02  # of sqrt(total area), as bench/bench_graphcut.py measures boundaries
 
 
-def _run_name(run: str, member: int) -> str:
-    """The folder scripts/train_bundled.sh trains ensemble member ``member`` of ``run`` in."""
-    return run if member == 0 else f"{run}-s{member}"
+def _run_name(run: str, member: str) -> str:
+    """The folder scripts/train_bundled.sh trains ensemble member ``member`` of ``run`` in: ``run`` for
+    member "0", else ``run``-s<member> (e.g. fold2-s1)."""
+    return run if member == "0" else f"{run}-s{member}"
 
 
 def _fold_model(runs: str, fold: int, members: tuple):
@@ -87,7 +89,7 @@ def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple, members
     report resumes."""
     from sfcn_core.atomic import atomic_write_bytes
 
-    tag = "" if tuple(members) == (0,) else "-members" + "".join(str(m) for m in members)
+    tag = "" if tuple(members) == ("0",) else "-members" + "".join(members)
     tag += "" if variants == 1 else f"-variants{variants}"
     saved = Path(runs) / f"crossval_fold{fold}{tag}.json"
     if saved.exists():
@@ -120,8 +122,9 @@ def main() -> None:
     parser.add_argument("--folds", type=int, default=4)
     parser.add_argument("--out", required=True)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--members", type=int, nargs="+", default=[0],
-                        help="init seeds of the ensemble members (default: 0, the single model)")
+    parser.add_argument("--members", nargs="+", default=["0"],
+                        help="the ensemble members: 0 for the runs fold<k>, M for fold<k>-s<M> (default: 0, "
+                             "the single model)")
     parser.add_argument("--variants", type=int, default=1,
                         help="preparation variants averaged at inference (pipeline.segment's variants)")
     parser.add_argument("--write-model", help="store the chosen smoothness in this model file's metadata")

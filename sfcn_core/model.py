@@ -24,8 +24,8 @@ max-pool over real nodes, and the up path never mixes nodes; so real outputs do 
 Input standardisation (per-channel mean and std of the training set) is part of the module, as buffers
 ``input_mean`` / ``input_std``, so callers feed the raw features.
 
-`SFCNEnsemble` holds several SFCNs of one architecture trained on the same shapes from other seeds and
-averages their logits (after the caller's restriction to a category's labels and softmax, a renormalised
+`SFCNEnsemble` holds several SFCNs (the same inputs and labels; widths may differ) trained on the same
+shapes from other seeds and averages their logits (after the caller's restriction to a category's labels and softmax, a renormalised
 product of the members' distributions); it is used wherever an SFCN is, for inference.
 """
 from __future__ import annotations
@@ -240,17 +240,19 @@ class SFCN(nn.Module):
 
 
 class SFCNEnsemble(nn.Module):
-    """SFCNEnsemble([SFCN, ...]): members of one architecture; forward as `SFCN.forward`, giving the mean of
-    the members' logits (B, h, n_labels). Inference only: members run in eval mode like one network."""
+    """SFCNEnsemble([SFCN, ...]): members of one architecture apart from their widths; forward as
+    `SFCN.forward`, giving the mean of the members' logits (B, h, n_labels). Inference only: members run in
+    eval mode like one network."""
 
     def __init__(self, members: list[SFCN]):
         super().__init__()
         if len(members) < 2:
             raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
-        first = members[0].architecture()
+        first = {k: v for k, v in members[0].architecture().items() if k != "width"}
         for k, m in enumerate(members[1:], 1):
-            if m.architecture() != first:
-                raise ValueError(f"ensemble member {k} has architecture {m.architecture()}, member 0 has {first}")
+            other = {key: v for key, v in m.architecture().items() if key != "width"}
+            if other != first:
+                raise ValueError(f"ensemble member {k} has architecture {other}, member 0 has {first} (widths may differ)")
         self.members = nn.ModuleList(members)
 
     def __getattr__(self, name):
@@ -261,8 +263,9 @@ class SFCNEnsemble(nn.Module):
         return super().__getattr__(name)
 
     def architecture(self) -> dict:
-        """The members' constructor arguments plus ``members``: their number."""
-        return {**self.members[0].architecture(), "members": len(self.members)}
+        """Member 0's constructor arguments plus ``members`` (their number) and ``member_widths``."""
+        return {**self.members[0].architecture(), "members": len(self.members),
+                "member_widths": [m.width for m in self.members]}
 
     def forward(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None) -> torch.Tensor:
         return torch.stack([m(x, neighbours, real) for m in self.members]).mean(dim=0)

@@ -9,7 +9,8 @@ Metadata (version `MODEL_VERSION`):
   format            "sfcn-model"
   version           int
   architecture      {in_channels, n_labels, n_neighbours, width, sort_neighbours, dropout}: SFCN(**...);
-                    with ``members: N`` (N >= 2) an `SFCNEnsemble` of N such SFCNs (tensors "members.k.*")
+                    with ``members: N`` (N >= 2) and ``member_widths: [N]`` an `SFCNEnsemble` of N such SFCNs
+                    of those widths (tensors "members.k.*")
   label_names       [L] str, "Category/label" for joint models (index = label id)
   label_colours     [L] [r, g, b] in 0..255
   categories        {category: [label ids]}: the labels the model may give a mesh of that category
@@ -174,6 +175,10 @@ def _check_metadata(meta: dict, where: str) -> None:
     members = arch.get("members", 1)
     if not isinstance(members, int) or isinstance(members, bool) or not 1 <= members <= MAX_MEMBERS:
         raise ModelError(f"{where}: architecture members must be an integer in 1..{MAX_MEMBERS}, got {members!r}")
+    widths = arch.get("member_widths", [arch["width"]] * members)
+    if not isinstance(widths, list) or len(widths) != members or not all(
+            isinstance(w, (int, float)) and not isinstance(w, bool) and 0 < w <= 16 for w in widths):
+        raise ModelError(f"{where}: architecture member_widths must be {members} widths in (0, 16], got {widths!r:.200}")
     n_labels = arch["n_labels"]
     names = meta["label_names"]
     if not isinstance(names, list) or len(names) != n_labels or not all(isinstance(s, str) and s for s in names):
@@ -212,8 +217,9 @@ def load_model(path, device=None) -> LoadedModel:
     header, meta = read_header(path)
     _check_metadata(meta, where)
     try:
-        members = [SFCN(**{k: meta["architecture"][k] for k in ARCHITECTURE_KEYS})
-                   for _ in range(meta["architecture"].get("members", 1))]
+        arch = meta["architecture"]
+        widths = arch.get("member_widths", [arch["width"]] * arch.get("members", 1))
+        members = [SFCN(**{**{k: arch[k] for k in ARCHITECTURE_KEYS}, "width": w}) for w in widths]
         net = members[0] if len(members) == 1 else SFCNEnsemble(members)
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{where}: cannot build the architecture {meta['architecture']!r} ({exc})") from None
@@ -258,8 +264,9 @@ ENSEMBLE_KEYS = ("label_names", "categories", "input_channels", "prep_settings",
 
 
 def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
-    """An ensemble of ``models`` (2 or more, single networks of one architecture, labels, categories, input
-    channels, preparation and standardisation: runs that differ only in their seed) and its metadata for
+    """An ensemble of ``models`` (2 or more single networks of one architecture apart from the width, and
+    of the same labels, categories, input channels, preparation and standardisation: runs on the same data
+    that differ in their seed, or also in width) and its metadata for
     `save_model`: the first model's, with ``ensemble`` listing each member's training and validation
     (their ``validation`` is no figure of the ensemble, so the top-level one is dropped). Raises
     ModelError naming the model that does not fit."""
@@ -269,11 +276,14 @@ def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
     for m in models:
         if isinstance(m.net, SFCNEnsemble):
             raise ModelError(f"{m.path or '<model>'}: is an ensemble already; combine its members' files instead")
+    def shape(m):
+        return {k: v for k, v in m.net.architecture().items() if k != "width"}
+
     for m in models[1:]:
         where = m.path or "<model>"
-        if m.net.architecture() != first.net.architecture():
+        if shape(m) != shape(first):
             raise ModelError(f"{where}: architecture {m.net.architecture()} differs from {first.path}'s "
-                             f"{first.net.architecture()}")
+                             f"{first.net.architecture()} (only the width may)")
         for key in ENSEMBLE_KEYS:
             if m.metadata.get(key) != first.metadata.get(key):
                 raise ModelError(f"{where}: its {key} differs from {first.path}'s (members must be runs on the same data)")

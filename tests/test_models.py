@@ -199,9 +199,9 @@ def test_bundled_model_paths_lists_safetensors_files():
 
 
 # -- ensembles -------------------------------------------------------------------------------------
-def _member(seed: int) -> SFCN:
+def _member(seed: int, width: float = 0.125) -> SFCN:
     torch.manual_seed(seed)
-    net = SFCN(95, 3, 8, width=0.125)
+    net = SFCN(95, 3, 8, width=width)
     net.set_standardisation(np.linspace(0, 1, 95), np.linspace(0.5, 2, 95))
     return net
 
@@ -234,6 +234,22 @@ def test_ensemble_file_averages_its_members_logits(tmp_path):
     torch.testing.assert_close(both, (one + two) / 2)
 
 
+def test_members_may_differ_in_width(tmp_path):
+    a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
+    save_model(a, _member(0), metadata())
+    save_model(b, _member(1, width=0.25), metadata())
+    members = [load_model(a), load_model(b)]
+    net, meta = combine_models(members)
+    save_model(tmp_path / "ens.safetensors", net, meta)
+    loaded = load_model(tmp_path / "ens.safetensors")
+    assert loaded.metadata["architecture"]["member_widths"] == [0.125, 0.25]
+    assert [m.width for m in loaded.net.members] == [0.125, 0.25]
+    x, neighbours, real = _inputs()
+    with torch.no_grad():
+        expected = (members[0].net(x, neighbours, real) + members[1].net(x, neighbours, real)) / 2
+        torch.testing.assert_close(loaded.net(x, neighbours, real), expected)
+
+
 def test_combine_refuses_models_of_other_data(tmp_path):
     a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
     save_model(a, _member(0), metadata())
@@ -242,22 +258,31 @@ def test_combine_refuses_models_of_other_data(tmp_path):
     save_model(b, _member(1), other)
     with pytest.raises(ModelError, match=r"b\.safetensors: its label_names differs"):
         combine_models([load_model(a), load_model(b)])
-    wide = SFCN(95, 3, 8, width=0.25)
-    save_model(b, wide, metadata())
-    with pytest.raises(ModelError, match="architecture"):
+    other_neighbours = SFCN(95, 3, 4, width=0.125)
+    other_neighbours.set_standardisation(np.linspace(0, 1, 95), np.linspace(0.5, 2, 95))
+    save_model(b, other_neighbours, metadata())
+    with pytest.raises(ModelError, match=r"architecture .* \(only the width may\)"):
         combine_models([load_model(a), load_model(b)])
     with pytest.raises(ModelError, match="at least 2"):
         combine_models([load_model(a)])
 
 
-@pytest.mark.parametrize("members", [0, 1.5, True, 99])
-def test_refuses_a_bad_member_count(tmp_path, model_path, members):
+@pytest.mark.parametrize("change, message", [
+    ({"members": 0}, "architecture members must be an integer"),
+    ({"members": 1.5}, "architecture members must be an integer"),
+    ({"members": True}, "architecture members must be an integer"),
+    ({"members": 99}, "architecture members must be an integer"),
+    ({"members": 2, "member_widths": [0.125]}, "member_widths must be 2 widths"),
+    ({"members": 2, "member_widths": [0.125, -1]}, "member_widths must be 2 widths"),
+    ({"members": 2, "member_widths": "0.125"}, "member_widths must be 2 widths"),
+])
+def test_refuses_a_bad_member_count(tmp_path, model_path, change, message):
     tensors = load_file(str(model_path))
     _, meta = read_header(model_path)
-    meta["architecture"]["members"] = members
+    meta["architecture"].update(change)
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(save(tensors, metadata=encode_metadata(meta)))
-    with pytest.raises(ModelError, match="architecture members must be an integer"):
+    with pytest.raises(ModelError, match=message):
         load_model(bad)
 
 
