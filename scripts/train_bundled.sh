@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Train the bundled joint model over the 19 PSB categories, and the 4 cross-validation fold models its
-# model card reports, once per ensemble member (init seeds 0 and 1: the same shapes, another initialisation
-# and shuffling; the member of init seed 0 keeps the plain names final, fold0..), three jobs at a time (one torch thread each: on 2 cores that keeps both busy to the
-# end; each job holds the whole prepared dataset, about 1-2 GB; the longest job first).
+# model card reports, once per ensemble member (init seeds 0 and 1: the same shapes, folds and validation
+# split, another initialisation and shuffling; member 0's runs are named final, fold0.., member 1's
+# final-s1, fold0-s1..), three jobs at a time (one torch thread each: on 2 cores that keeps both busy to the
+# end; each job holds the whole prepared dataset, about 1-2 GB; the longest job first). Then combine the
+# members with `sfcn ensemble` and score them with scripts/crossval_report.py (resources/models/README.md).
 # Resumable: re-running continues every unfinished job where it stopped (sfcn train --resume).
 #
 #   bash scripts/train_bundled.sh [DATASET] [RUNS]
