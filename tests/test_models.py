@@ -276,7 +276,7 @@ def test_combine_refuses_models_of_other_data(tmp_path):
     ({"members": 2, "member_widths": [0.125, -1]}, "member_widths must be 2 widths"),
     ({"members": 2, "member_widths": "0.125"}, "member_widths must be 2 widths"),
 ])
-def test_refuses_a_bad_member_count(tmp_path, model_path, change, message):
+def test_refuses_bad_member_settings(tmp_path, model_path, change, message):
     tensors = load_file(str(model_path))
     _, meta = read_header(model_path)
     meta["architecture"].update(change)
