@@ -288,8 +288,8 @@ def _add_ensemble(sub) -> None:
         "ensemble",
         help="combine models trained on the same data with other --init-seed into one model file",
         description="One model file whose network averages the members' logits. The members must share "
-        "architecture, labels, categories, input channels, preparation and standardisation (runs of "
-        "sfcn train that differ only in --init-seed); the metadata is the first member's, with each "
+        "architecture (apart from the width), labels, categories, input channels, preparation and "
+        "standardisation (runs of sfcn train on the same data that differ in --init-seed); the metadata is the first member's, with each "
         "member's training and validation under 'ensemble'.",
     )
     p.add_argument("models", nargs="+", metavar="MODEL", help="member model files (.safetensors), 2 or more")
@@ -301,8 +301,6 @@ def _add_ensemble(sub) -> None:
 def _run_ensemble(args) -> int:
     from .models import combine_models, load_model, save_model
 
-    if len(args.models) < 2:
-        raise UserError(f"an ensemble needs at least 2 models, got {len(args.models)}")
     net, meta = combine_models([load_model(path) for path in args.models])
     save_model(args.out, net, meta, half=args.half)
     print(f"wrote {args.out}: {len(args.models)} members, {len(meta['label_names'])} labels")

@@ -25,8 +25,9 @@ Input standardisation (per-channel mean and std of the training set) is part of 
 ``input_mean`` / ``input_std``, so callers feed the raw features.
 
 `SFCNEnsemble` holds several SFCNs (the same inputs and labels; widths may differ) trained on the same
-shapes from other seeds and averages their logits (after the caller's restriction to a category's labels and softmax, a renormalised
-product of the members' distributions); it is used wherever an SFCN is, for inference.
+shapes from other seeds and averages their logits (after the caller's restriction to a category's labels
+and softmax, a renormalised product of the members' distributions); it is used wherever an SFCN is, for
+inference.
 """
 from __future__ import annotations
 
@@ -252,7 +253,8 @@ class SFCNEnsemble(nn.Module):
         for k, m in enumerate(members[1:], 1):
             other = {key: v for key, v in m.architecture().items() if key != "width"}
             if other != first:
-                raise ValueError(f"ensemble member {k} has architecture {other}, member 0 has {first} (widths may differ)")
+                raise ValueError(f"architecture {m.architecture()} differs from member 0's {members[0].architecture()} "
+                                 "(only the width may)")
         self.members = nn.ModuleList(members)
 
     def __getattr__(self, name):

@@ -152,6 +152,11 @@ def read_header(path) -> tuple[dict, dict]:
     return header, meta
 
 
+def _member_widths(arch: dict) -> list:
+    """The width of each member: ``member_widths``, else ``width`` for each of ``members`` (default 1)."""
+    return arch.get("member_widths", [arch["width"]] * arch.get("members", 1))
+
+
 def _check_metadata(meta: dict, where: str) -> None:
     missing = [k for k in REQUIRED_KEYS if k not in meta]
     if missing:
@@ -175,7 +180,7 @@ def _check_metadata(meta: dict, where: str) -> None:
     members = arch.get("members", 1)
     if not isinstance(members, int) or isinstance(members, bool) or not 1 <= members <= MAX_MEMBERS:
         raise ModelError(f"{where}: architecture members must be an integer in 1..{MAX_MEMBERS}, got {members!r}")
-    widths = arch.get("member_widths", [arch["width"]] * members)
+    widths = _member_widths(arch)
     if not isinstance(widths, list) or len(widths) != members or not all(
             isinstance(w, (int, float)) and not isinstance(w, bool) and 0 < w <= 16 for w in widths):
         raise ModelError(f"{where}: architecture member_widths must be {members} widths in (0, 16], got {widths!r:.200}")
@@ -218,8 +223,7 @@ def load_model(path, device=None) -> LoadedModel:
     _check_metadata(meta, where)
     try:
         arch = meta["architecture"]
-        widths = arch.get("member_widths", [arch["width"]] * arch.get("members", 1))
-        members = [SFCN(**{**{k: arch[k] for k in ARCHITECTURE_KEYS}, "width": w}) for w in widths]
+        members = [SFCN(**{**{k: arch[k] for k in ARCHITECTURE_KEYS}, "width": w}) for w in _member_widths(arch)]
         net = members[0] if len(members) == 1 else SFCNEnsemble(members)
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{where}: cannot build the architecture {meta['architecture']!r} ({exc})") from None
@@ -276,14 +280,12 @@ def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
     for m in models:
         if isinstance(m.net, SFCNEnsemble):
             raise ModelError(f"{m.path or '<model>'}: is an ensemble already; combine its members' files instead")
-    def shape(m):
-        return {k: v for k, v in m.net.architecture().items() if k != "width"}
-
     for m in models[1:]:
         where = m.path or "<model>"
-        if shape(m) != shape(first):
-            raise ModelError(f"{where}: architecture {m.net.architecture()} differs from {first.path}'s "
-                             f"{first.net.architecture()} (only the width may)")
+        try:
+            SFCNEnsemble([first.net, m.net])  # the architecture check, with this file named
+        except ValueError as exc:
+            raise ModelError(f"{where}: {exc}") from None
         for key in ENSEMBLE_KEYS:
             if m.metadata.get(key) != first.metadata.get(key):
                 raise ModelError(f"{where}: its {key} differs from {first.path}'s (members must be runs on the same data)")
