@@ -73,7 +73,7 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members:
         scores = category.classify(model.metadata["category_index"], category.shape_descriptor(
             _network_input(seg.prepared, model), seg.prepared.work_mesh.face_areas))
         accuracy = accuracy_against(mesh, truth, seg.label_names, seg.category)
-        refiner = graphcut.Refiner(mesh, seg.probabilities)
+        refiner = seg.refiner
         labellings = [seg.predicted if s == 0 else refiner.refine(s) for s in grid]
         tolerance = BOUNDARY_TOLERANCE * np.sqrt(mesh.total_area)
         rows.append({"mesh": str(shape.mesh_path), "category": shape.category, "faces": int(mesh.n_source_faces),

@@ -306,6 +306,70 @@ def from_arrays(vertices, faces, path: str | None = None, source_face=None, n_so
     )
 
 
+def orient_faces(mesh: Mesh) -> Mesh:
+    """``mesh`` with every triangle wound like its neighbours and every closed part's normals outward.
+
+    The features (shape context angles and spin images are taken about the face normal) and the graph
+    cut's convex/concave test read the winding, and files from the wild often mix windings or come inside
+    out (clockwise OBJ and STL exports): on an inside-out PSB Human every face was mislabelled. A patch
+    is a set of triangles joined through manifold edges (edges of exactly two triangles; a non-manifold
+    edge never decides). Within a patch the winding of its lowest-numbered triangle spreads (two
+    triangles that run along their shared edge in the same direction disagree); then a patch whose
+    volume about its own centroid is negative is flipped whole (exact for a closed patch, the sign of
+    "normals point away from the middle" for an open one). A patch that cannot be oriented (a Moebius
+    strip) keeps the winding it has. Triangle order and the vertices are unchanged, so per-triangle
+    values stay valid; a flipped triangle (a, b, c) becomes (c, b, a), so a file written reversed comes
+    back exactly.
+
+    Returns ``mesh`` itself when no triangle changes (a consistent, outward mesh keeps its cache keys)."""
+    faces = mesh.faces
+    n = mesh.n_faces
+    sides = faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)  # (3F, 2) directed sides
+    _, side_edge = mesh._face_edges
+    on_edge = np.bincount(side_edge, minlength=int(side_edge.max()) + 1)
+    manifold = on_edge[side_edge] == 2
+    order = np.argsort(side_edge[manifold], kind="stable")
+    side_ids = np.flatnonzero(manifold)[order].reshape(-1, 2)  # (M, 2) the two sides of each manifold edge
+    f, g = side_ids[:, 0] // 3, side_ids[:, 1] // 3
+    same_direction = sides[side_ids[:, 0], 0] == sides[side_ids[:, 1], 0]  # (M,) one of f, g is flipped
+    keep = f != g
+    f, g, same_direction = f[keep], g[keep], same_direction[keep]
+    # two nodes per triangle (t: as wound, t + F: flipped); a consistent pair joins (f, g) and (f', g'),
+    # an inconsistent one (f, g') and (f', g)
+    a = np.r_[f, f + n]
+    b = np.r_[np.where(same_direction, g + n, g), np.where(same_direction, g, g + n)]
+    graph = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(2 * n, 2 * n))
+    _, node_label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    # orientation is decided per patch: triangles joined through manifold edges
+    n_comp, component = scipy.sparse.csgraph.connected_components(
+        scipy.sparse.coo_matrix((np.ones(f.size), (f, g)), shape=(n, n)), directed=False)
+    root = np.full(n_comp, n, dtype=np.int64)
+    np.minimum.at(root, component, np.arange(n))
+    root_label = node_label[root[component]]  # (F,) the class of each triangle's patch root, as wound
+    flip = node_label[n:] == root_label
+    orientable = np.ones(n_comp, dtype=bool)
+    orientable[component[node_label[:n] == node_label[n:]]] = False
+    flip &= orientable[component]
+
+    area = mesh.face_areas
+    patch_area = np.bincount(component, area, minlength=n_comp)
+    weighted = area[:, None] * mesh.face_centroids
+    centre = np.stack([np.bincount(component, weighted[:, k], minlength=n_comp) for k in range(3)], axis=1)
+    centre /= np.maximum(patch_area, 1e-300)[:, None]
+    rel = mesh.triangles - centre[component][:, None, :]
+    signed = np.einsum("ij,ij->i", rel[:, 0], np.cross(rel[:, 1], rel[:, 2])) * np.where(flip, -1.0, 1.0)
+    volume = np.bincount(component, signed, minlength=n_comp)
+    # a flat patch has no inside: rounding must not flip it
+    inside_out = orientable & (volume < -1e-9 * patch_area ** 1.5)
+    flip ^= inside_out[component]
+    if not flip.any():
+        return mesh
+    new_faces = faces.copy()
+    new_faces[flip] = faces[flip][:, ::-1]
+    return Mesh(vertices=mesh.vertices, faces=new_faces, source_face=mesh.source_face,
+                n_source_faces=mesh.n_source_faces, path=mesh.path)
+
+
 def _merge_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Merge vertices with identical coordinates (STL and glTF store each triangle's corners apart);
     faces keep their order."""

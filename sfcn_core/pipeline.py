@@ -128,7 +128,7 @@ class Segmentation:
     def refiner(self) -> graphcut.Refiner:
         """The graph cut precomputed for these probabilities (built on first use when graphcut was off)."""
         if self._refiner is None:
-            self._refiner = graphcut.Refiner(self.mesh, self.probabilities)
+            self._refiner = graphcut.Refiner(self.prepared.mesh, self.probabilities)
         return self._refiner
 
     def label_counts(self, per_source_face: bool = True) -> dict[str, int]:
@@ -403,7 +403,7 @@ def segment(
     if graphcut:
         report("graphcut", 0.0)
         t0 = time.perf_counter()
-        refiner = gc.Refiner(mesh, probabilities)
+        refiner = gc.Refiner(prepared.mesh, probabilities)  # oriented: the cut tells convex from concave
         check()
         refined = refiner.refine(float(smoothness))
         seconds["graphcut"] = time.perf_counter() - t0

@@ -11,7 +11,7 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sfcn_core.mesh import MeshError, from_arrays, load_mesh
+from sfcn_core.mesh import MeshError, from_arrays, load_mesh, orient_faces
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
 SAMPLE_NAMES = ["human_9", "octopus_125", "glasses_52", "chair_114", "airplane_74", "plier_214"]
@@ -296,6 +296,86 @@ def test_holes_and_several_components(tmp_path, octopus):
     _, per_edge = np.unique(sides, axis=0, return_counts=True)
     assert (per_edge == 1).sum() == 3 * (~keep).sum()  # each hole's three sides are boundary edges
     assert mesh.face_adjacency.shape[0] == (per_edge == 2).sum()
+
+
+# -- orientation ------------------------------------------------------------------------------
+def _signed_volume(mesh):
+    tri = mesh.triangles
+    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+
+
+def _mixed_windings(faces, share, seed):
+    """faces with a random ``share`` of rows reversed (c, b, a), as a careless exporter writes them."""
+    flip = np.random.default_rng(seed).random(len(faces)) < share
+    out = faces.copy()
+    out[flip] = faces[flip][:, ::-1]
+    return out, flip
+
+
+@pytest.mark.parametrize("name", ["octopus_125", "chair_114"])
+def test_orient_faces_restores_mixed_and_inside_out_windings(name):
+    mesh = load_mesh(SAMPLES / f"{name}.off")
+    assert _signed_volume(mesh) > 0 and orient_faces(mesh) is mesh  # consistent and outward: untouched
+    mixed, flip = _mixed_windings(mesh.faces, 0.3, seed=1)
+    for faces in (mixed, mesh.faces[:, ::-1]):
+        broken = from_arrays(mesh.vertices, faces)
+        fixed = orient_faces(broken)
+        np.testing.assert_array_equal(fixed.faces, mesh.faces)
+        np.testing.assert_array_equal(fixed.source_face, broken.source_face)
+    assert 0.2 < flip.mean() < 0.4
+
+
+def test_orient_faces_on_open_meshes_and_separate_parts(octopus):
+    """Holes (open patches, no volume to go by) and a second part that is inside out on its own."""
+    keep = np.ones(octopus.n_faces, dtype=bool)
+    keep[np.arange(0, octopus.n_faces, 53)] = False
+    holed = octopus.faces[keep]
+    second = load_mesh(SAMPLES / "glasses_52.off")
+    vertices = np.r_[octopus.vertices, second.vertices + (10, 0, 0)]
+    truth = np.r_[holed, second.faces + octopus.n_vertices]
+    mixed, _ = _mixed_windings(holed, 0.3, seed=2)
+    broken = from_arrays(vertices, np.r_[mixed, second.faces[:, ::-1] + octopus.n_vertices])
+    fixed = orient_faces(broken)
+    np.testing.assert_array_equal(fixed.faces, truth)
+    assert fixed.n_components == broken.n_components
+
+
+def test_orient_faces_leaves_what_it_cannot_orient():
+    """A Moebius strip has no consistent winding: it is returned as it is; a flat sheet has no inside:
+    either winding stays."""
+    n = 24
+    angle = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = []
+    for t in angle:
+        for s in (-0.3, 0.3):
+            r = 1 + s * np.cos(t / 2)
+            ring.append((r * np.cos(t), r * np.sin(t), s * np.sin(t / 2)))
+    faces = []
+    for i in range(n):
+        a, b = 2 * i, 2 * i + 1
+        c, d = (2 * (i + 1)) % (2 * n), (2 * (i + 1) + 1) % (2 * n)
+        if i == n - 1:  # the half twist: the strip's edges swap
+            c, d = d, c
+        faces += [(a, b, d), (a, d, c)]
+    moebius = from_arrays(np.array(ring), np.array(faces))
+    assert orient_faces(moebius) is moebius
+    twisted, _ = _mixed_windings(moebius.faces, 0.3, seed=3)
+    twisted = from_arrays(moebius.vertices, twisted)
+    assert orient_faces(twisted) is twisted  # not made "consistent" somewhere else either
+    untwisted = np.array(faces)
+    untwisted[-2:] = [(2 * n - 2, 2 * n - 1, 1), (2 * n - 2, 1, 0)]  # the same strip closed without the twist
+    ring_mixed, _ = _mixed_windings(untwisted, 0.3, seed=3)
+    band = orient_faces(from_arrays(np.array(ring), ring_mixed)).faces  # orientable: one winding throughout
+    assert (band == untwisted).all() or (band == untwisted[:, ::-1]).all()
+    grid = np.array([(x, y, 0.0) for y in range(3) for x in range(3)], dtype=float)
+    sheet = np.array([(0, 1, 4), (0, 4, 3), (1, 2, 5), (1, 5, 4), (3, 4, 7), (3, 7, 6), (4, 5, 8), (4, 8, 7)])
+    for faces in (sheet, sheet[:, ::-1]):
+        flat = from_arrays(grid, faces)
+        assert orient_faces(flat) is flat
+    mixed = sheet.copy()
+    mixed[[1, 6]] = sheet[[1, 6]][:, ::-1]
+    fixed = orient_faces(from_arrays(grid, mixed))
+    np.testing.assert_array_equal(fixed.faces, sheet)  # made consistent with its first triangle
 
 
 def test_face_adjacency_geometry(octopus):

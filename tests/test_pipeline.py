@@ -115,6 +115,26 @@ def test_no_graphcut_and_smoothness(tiny, plier):
     np.testing.assert_array_equal(seg.refiner.refine(50.0), smooth.refined)
 
 
+def test_windings_from_elsewhere_give_the_same_segmentation(tiny, plier):
+    """An inside-out file, or one with mixed windings, is segmented as the file it came from: features
+    and the graph cut's convex/concave test read the orientation (`mesh.orient_faces`)."""
+    from sfcn_core.mesh import from_arrays
+
+    reference = segment(plier, tiny, category="Plier")
+    mixed = plier.faces.copy()
+    flip = np.random.default_rng(4).random(plier.n_faces) < 0.3
+    mixed[flip] = plier.faces[flip][:, ::-1]
+    for faces in (plier.faces[:, ::-1], mixed):
+        other = from_arrays(plier.vertices, faces)
+        seg = segment(other, tiny, category="Plier")
+        assert seg.mesh is other  # the result is about the user's mesh, their windings untouched
+        np.testing.assert_array_equal(seg.probabilities, reference.probabilities)
+        np.testing.assert_array_equal(seg.refined, reference.refined)
+        np.testing.assert_array_equal(seg.refiner.refine(8.0), reference.refiner.refine(8.0))
+    convex = from_arrays(plier.vertices, plier.faces[:, ::-1]).face_adjacency_convex
+    assert (convex != plier.face_adjacency_convex).mean() > 0.5  # what the cut would read unoriented
+
+
 def test_automatic_category_is_the_nearest_training_shape(tiny):
     """With a category index (sfcn train writes one for a joint model), the category is that of the
     nearest training shape's descriptor: each training shape gets its own category, with scores from
