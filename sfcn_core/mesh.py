@@ -306,6 +306,30 @@ def from_arrays(vertices, faces, path: str | None = None, source_face=None, n_so
     )
 
 
+def merge_coincident_vertices(mesh: Mesh) -> Mesh:
+    """``mesh`` with vertices of identical coordinates made one, so triangles that touch share edges.
+
+    Exporters split vertices along UV seams and for flat shading, and some write triangle soups: the split
+    surface falls apart into pieces whose geodesics stop at the seams (one seam across a PSB Human took it
+    from 0.93 to 0.57; eight seams gave it another category). Triangle order and ``source_face`` are
+    unchanged. Returns ``mesh`` itself when no two vertices the triangles use coincide (all 304 PSB
+    meshes)."""
+    used = np.unique(mesh.faces)
+    positions = mesh.vertices[used]
+    _, first, inverse = np.unique(positions, axis=0, return_index=True, return_inverse=True)
+    if first.size == used.size:
+        return mesh
+    # the kept vertices stay in file order (the decimator's result depends on it): a file whose seams
+    # were appended as copies comes back exactly
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    remap = np.zeros(mesh.n_vertices, dtype=np.int64)
+    remap[used] = rank[inverse.reshape(-1)]
+    return Mesh(vertices=positions[first[order]], faces=remap[mesh.faces], source_face=mesh.source_face,
+                n_source_faces=mesh.n_source_faces, path=mesh.path)
+
+
 def orient_faces(mesh: Mesh) -> Mesh:
     """``mesh`` with every triangle wound like its neighbours and every closed part's normals outward.
 

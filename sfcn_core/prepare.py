@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 
 from . import cache
 from .features import FeatureSettings, channel_names, mesh_features
-from .mesh import Mesh, MeshError, from_arrays, orient_faces
+from .mesh import Mesh, MeshError, from_arrays, merge_coincident_vertices, orient_faces
 from .pyramid import Pyramid, mesh_pyramid
 
 DEFAULT_WORK_FACES = 4000
@@ -127,8 +127,9 @@ def variant_settings(settings: PrepSettings, k: int) -> PrepSettings:
 class PreparedMesh:
     """A mesh ready for the network.
 
-    mesh: the input mesh (F triangles), oriented (`mesh.orient_faces`: the same object when it already
-    was; triangle order is the input's); work_mesh: what features and pyramid were computed on (F_work);
+    mesh: the input mesh (F triangles) with split vertices joined and triangles oriented
+    (`mesh.merge_coincident_vertices`, `mesh.orient_faces`: the input itself when neither changes
+    anything; triangle order is always the input's); work_mesh: what features and pyramid were computed on (F_work);
     to_work: (F,) int64 work triangle standing for each input triangle; features: (F_work, C) float32
     (`features.channel_names(settings.features)`: the 95, then any extra groups);
     pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh; warning: why a mesh
@@ -239,8 +240,8 @@ def _check_cancel(cancel) -> None:
 
 def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=None, cancel=None,
                  use_cache: bool = True) -> PreparedMesh:
-    """Orient (`mesh.orient_faces`), simplify (when needed), then features and pyramid of the work mesh,
-    all through the cache.
+    """Join split vertices and orient (`mesh.merge_coincident_vertices`, `mesh.orient_faces`), simplify
+    (when needed), then features and pyramid of the work mesh, all through the cache.
 
     progress(stage, fraction) is called with stage "features" (simplification counts as part of it) and
     "pyramid"; cancel() is checked before and after each step and raises `Cancelled` when True."""
@@ -255,7 +256,7 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     _check_cancel(cancel)
     report("features", 0.0)
     t0 = time.perf_counter()
-    mesh = orient_faces(mesh)
+    mesh = orient_faces(merge_coincident_vertices(mesh))
     work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
     seconds["simplify"] = time.perf_counter() - t0
     warning = None

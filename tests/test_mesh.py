@@ -11,7 +11,7 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sfcn_core.mesh import MeshError, from_arrays, load_mesh, orient_faces
+from sfcn_core.mesh import MeshError, from_arrays, load_mesh, merge_coincident_vertices, orient_faces
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
 SAMPLE_NAMES = ["human_9", "octopus_125", "glasses_52", "chair_114", "airplane_74", "plier_214"]
@@ -296,6 +296,30 @@ def test_holes_and_several_components(tmp_path, octopus):
     _, per_edge = np.unique(sides, axis=0, return_counts=True)
     assert (per_edge == 1).sum() == 3 * (~keep).sum()  # each hole's three sides are boundary edges
     assert mesh.face_adjacency.shape[0] == (per_edge == 2).sum()
+
+
+# -- split vertices ---------------------------------------------------------------------------
+def _position_triangles(mesh):
+    return mesh.vertices[mesh.faces]  # (F, 3, 3): what the triangles are, whatever the vertex numbering
+
+
+@pytest.mark.parametrize("kind", ["seams", "soup"])
+def test_split_vertices_are_joined_again(octopus, kind):
+    assert merge_coincident_vertices(octopus) is octopus
+    if kind == "seams":  # three slabs, each with its own copies of the vertices (as UV seams split them)
+        slab = np.digitize(octopus.face_centroids[:, 1], np.quantile(octopus.face_centroids[:, 1], [0.3, 0.6]))
+        vertices = np.tile(octopus.vertices, (3, 1))
+        faces = octopus.faces + slab[:, None] * octopus.n_vertices
+    else:  # every triangle its own three corners
+        vertices = octopus.vertices[octopus.faces.reshape(-1)]
+        faces = np.arange(3 * octopus.n_faces).reshape(-1, 3)
+    split = from_arrays(vertices, faces, source_face=octopus.source_face[::-1].copy())
+    assert split.n_components > octopus.n_components and split.face_adjacency.shape[0] < octopus.face_adjacency.shape[0]
+    joined = merge_coincident_vertices(split)
+    assert joined.n_vertices == octopus.n_vertices and joined.n_components == octopus.n_components
+    assert joined.face_adjacency.shape[0] == octopus.face_adjacency.shape[0]
+    np.testing.assert_array_equal(_position_triangles(joined), _position_triangles(octopus))
+    np.testing.assert_array_equal(joined.source_face, split.source_face)
 
 
 # -- orientation ------------------------------------------------------------------------------

@@ -135,6 +135,19 @@ def test_windings_from_elsewhere_give_the_same_segmentation(tiny, plier):
     assert (convex != plier.face_adjacency_convex).mean() > 0.5  # what the cut would read unoriented
 
 
+def test_split_vertices_give_the_same_segmentation(tiny, plier):
+    """A file whose vertices are split (seams, a triangle soup) is segmented as the joined surface
+    (`mesh.merge_coincident_vertices`): unjoined, its geodesics would stop at every seam."""
+    from sfcn_core.mesh import from_arrays
+
+    reference = segment(plier, tiny, category="Plier")
+    soup = from_arrays(plier.vertices[plier.faces.reshape(-1)], np.arange(3 * plier.n_faces).reshape(-1, 3))
+    seg = segment(soup, tiny, category="Plier")
+    agree = graphcut.area_accuracy(plier, seg.labels, reference.labels)
+    assert agree > 0.97, agree
+    assert seg.mesh is soup and seg.prepared.mesh.n_components == plier.n_components
+
+
 def test_automatic_category_is_the_nearest_training_shape(tiny):
     """With a category index (sfcn train writes one for a joint model), the category is that of the
     nearest training shape's descriptor: each training shape gets its own category, with scores from
