@@ -88,16 +88,18 @@ def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple, members
     """`_fold_job`'s rows, kept in RUNS/crossval_fold<k>[-members..][-variants<n>].json so an interrupted
     report resumes."""
     from sfcn_core.atomic import atomic_write_bytes
+    from sfcn_core.prepare import PREPARE_VERSION
 
     tag = "" if tuple(members) == ("0",) else "-members" + "".join(members)
     tag += "" if variants == 1 else f"-variants{variants}"
     saved = Path(runs) / f"crossval_fold{fold}{tag}.json"
-    if saved.exists():
+    if saved.exists():  # rows of an older preparation are computed again
         data = json.loads(saved.read_text())
-        if data.get("grid") == list(grid) and all("grid_boundary" in r and "detected_category" in r for r in data["rows"]):
+        if (data.get("grid") == list(grid) and data.get("prepare_version", 1) == PREPARE_VERSION
+                and all("grid_boundary" in r and "detected_category" in r for r in data["rows"])):
             return data["rows"]
     rows = _fold_job(root, runs, fold, folds, grid, members, variants)
-    atomic_write_bytes(saved, json.dumps({"grid": list(grid), "rows": rows}).encode())
+    atomic_write_bytes(saved, json.dumps({"grid": list(grid), "prepare_version": PREPARE_VERSION, "rows": rows}).encode())
     return rows
 
 

@@ -19,6 +19,7 @@ import scipy.sparse
 import scipy.sparse.csgraph
 
 MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")
+PLACEMENT_AREA = 2.7  # total area `normalise_placement` scales to: the PSB meshes' median (0.46..12.5)
 
 
 class MeshError(ValueError):
@@ -304,6 +305,30 @@ def from_arrays(vertices, faces, path: str | None = None, source_face=None, n_so
         n_source_faces=int(n_source_faces),
         path=str(path) if path is not None else None,
     )
+
+
+def normalise_placement(mesh: Mesh) -> Mesh:
+    """``mesh`` moved to its area-weighted centroid and scaled to a total area of `PLACEMENT_AREA`.
+
+    The features are invariant to placement and scale by definition, but the decimator is not (its
+    collapse thresholds are absolute squared distances, and it loses digits far from the origin), nor is
+    ray casting far from the origin: PSB Human/6 scaled by 1000 went from 0.93 to 0.90 after the cut,
+    moved by 5,000 units to 0.85. In this frame the preparation depends on the shape and its orientation
+    alone. (A turned mesh can still be decimated in another order, ties on flat regions going another way:
+    another tessellation of the same shape, as a preparation variant is; the features themselves are
+    invariant to rotation.) `PLACEMENT_AREA` is the PSB meshes' median, so the scale the development set
+    was decimated at before this frame existed. Triangles are unchanged. Returns ``mesh`` itself when it
+    is already there (to within 1e-12)."""
+    area = mesh.face_areas
+    total = float(area.sum())
+    if not total > 0:
+        return mesh  # all triangles degenerate: nothing to measure the scale by
+    centre = (area[:, None] * mesh.face_centroids).sum(axis=0) / total
+    scale = np.sqrt(PLACEMENT_AREA / total)
+    if abs(scale - 1.0) < 1e-12 and np.abs(centre).max() < 1e-12 * np.sqrt(PLACEMENT_AREA):
+        return mesh
+    return Mesh(vertices=(mesh.vertices - centre) * scale, faces=mesh.faces, source_face=mesh.source_face,
+                n_source_faces=mesh.n_source_faces, path=mesh.path)
 
 
 def merge_coincident_vertices(mesh: Mesh) -> Mesh:

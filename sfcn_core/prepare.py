@@ -38,11 +38,12 @@ from scipy.spatial import cKDTree
 
 from . import cache
 from .features import FeatureSettings, channel_names, mesh_features
-from .mesh import Mesh, MeshError, from_arrays, merge_coincident_vertices, orient_faces
+from .mesh import Mesh, MeshError, from_arrays, merge_coincident_vertices, normalise_placement, orient_faces
 from .pyramid import Pyramid, mesh_pyramid
 
 DEFAULT_WORK_FACES = 4000
-PREPARE_VERSION = 1  # bump when the simplification or the correspondence changes: it keys the cache
+PREPARE_VERSION = 2  # bump when the simplification or the correspondence changes: it keys the cache
+# (2: meshes are simplified in `mesh.normalise_placement`'s frame)
 AREA_TOLERANCE = 0.05  # the work mesh's total area may differ from the input's by this fraction
 MAX_GAP = 0.08  # no input centroid farther than this fraction of the bbox diagonal from its work triangle
 _AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in order until one passes
@@ -127,9 +128,9 @@ def variant_settings(settings: PrepSettings, k: int) -> PrepSettings:
 class PreparedMesh:
     """A mesh ready for the network.
 
-    mesh: the input mesh (F triangles) with split vertices joined and triangles oriented
-    (`mesh.merge_coincident_vertices`, `mesh.orient_faces`: the input itself when neither changes
-    anything; triangle order is always the input's); work_mesh: what features and pyramid were computed on (F_work);
+    mesh: the input mesh (F triangles) with split vertices joined, triangles oriented and the whole
+    centred and scaled (`mesh.merge_coincident_vertices`, `mesh.orient_faces`,
+    `mesh.normalise_placement`); triangle order is always the input's, coordinates are not; work_mesh: what features and pyramid were computed on (F_work);
     to_work: (F,) int64 work triangle standing for each input triangle; features: (F_work, C) float32
     (`features.channel_names(settings.features)`: the 95, then any extra groups);
     pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh; warning: why a mesh
@@ -240,8 +241,9 @@ def _check_cancel(cancel) -> None:
 
 def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=None, cancel=None,
                  use_cache: bool = True) -> PreparedMesh:
-    """Join split vertices and orient (`mesh.merge_coincident_vertices`, `mesh.orient_faces`), simplify
-    (when needed), then features and pyramid of the work mesh, all through the cache.
+    """Join split vertices, orient and place (`mesh.merge_coincident_vertices`, `mesh.orient_faces`,
+    `mesh.normalise_placement`), simplify (when needed), then features and pyramid of the work mesh, all
+    through the cache.
 
     progress(stage, fraction) is called with stage "features" (simplification counts as part of it) and
     "pyramid"; cancel() is checked before and after each step and raises `Cancelled` when True."""
@@ -256,7 +258,7 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     _check_cancel(cancel)
     report("features", 0.0)
     t0 = time.perf_counter()
-    mesh = orient_faces(merge_coincident_vertices(mesh))
+    mesh = normalise_placement(orient_faces(merge_coincident_vertices(mesh)))
     work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
     seconds["simplify"] = time.perf_counter() - t0
     warning = None

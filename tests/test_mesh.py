@@ -11,7 +11,8 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sfcn_core.mesh import MeshError, from_arrays, load_mesh, merge_coincident_vertices, orient_faces
+from sfcn_core.mesh import (MeshError, from_arrays, load_mesh, merge_coincident_vertices, normalise_placement,
+                            orient_faces)
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
 SAMPLE_NAMES = ["human_9", "octopus_125", "glasses_52", "chair_114", "airplane_74", "plier_214"]
@@ -296,6 +297,24 @@ def test_holes_and_several_components(tmp_path, octopus):
     _, per_edge = np.unique(sides, axis=0, return_counts=True)
     assert (per_edge == 1).sum() == 3 * (~keep).sum()  # each hole's three sides are boundary edges
     assert mesh.face_adjacency.shape[0] == (per_edge == 2).sum()
+
+
+# -- placement --------------------------------------------------------------------------------
+def test_normalise_placement_gives_a_fixed_area_about_the_centroid(octopus):
+    from sfcn_core.mesh import PLACEMENT_AREA
+
+    moved = from_arrays(octopus.vertices * 250.0 + (1e4, -3e3, 7.0), octopus.faces)
+    placed = normalise_placement(moved)
+    assert placed.total_area == pytest.approx(PLACEMENT_AREA, rel=1e-12)
+    centroid = (placed.face_areas[:, None] * placed.face_centroids).sum(axis=0)
+    np.testing.assert_allclose(centroid, 0.0, atol=1e-12)
+    np.testing.assert_array_equal(placed.faces, moved.faces)
+    # the same shape: every length scaled by one factor
+    ratio = placed.edge_lengths / moved.edge_lengths
+    np.testing.assert_allclose(ratio, np.sqrt(PLACEMENT_AREA / moved.total_area), rtol=1e-9)
+    assert normalise_placement(placed) is placed
+    flat = from_arrays(np.zeros((3, 3)), np.array([[0, 1, 2]]))
+    assert normalise_placement(flat) is flat  # no area to scale by
 
 
 # -- split vertices ---------------------------------------------------------------------------

@@ -135,6 +135,19 @@ def test_windings_from_elsewhere_give_the_same_segmentation(tiny, plier):
     assert (convex != plier.face_adjacency_convex).mean() > 0.5  # what the cut would read unoriented
 
 
+def test_placement_and_scale_do_not_change_the_segmentation(tiny, plier):
+    """The same shape moved far from the origin, or scaled by 1000 or 1/1000, gives the same segmentation
+    (`mesh.normalise_placement`: the decimator and the ray caster are not invariant themselves; before
+    it a PSB Human scaled by 1000 lost 3 points)."""
+    from sfcn_core.mesh import from_arrays
+
+    reference = segment(plier, tiny, category="Plier")
+    for vertices in (plier.vertices * 1000.0, plier.vertices * 1e-3, plier.vertices + 5000.0):
+        seg = segment(from_arrays(vertices, plier.faces), tiny, category="Plier")
+        np.testing.assert_allclose(seg.probabilities, reference.probabilities, atol=1e-5)
+        np.testing.assert_array_equal(seg.refined, reference.refined)
+
+
 def test_split_vertices_give_the_same_segmentation(tiny, plier):
     """A file whose vertices are split (seams, a triangle soup) is segmented as the joined surface
     (`mesh.merge_coincident_vertices`): unjoined, its geodesics would stop at every seam."""
