@@ -5,7 +5,12 @@ simplified by quadric decimation (`fast_simplification`, compiled) before featur
 are carried back to every triangle of the user's mesh through ``to_work``. This keeps the pyramid's receptive
 fields comparable across meshes of 2k..200k faces (the thesis's "same triangulation granularity"
 limitation, section 6) and bounds training and inference cost. Meshes at or below ``work_faces`` are used as
-they are (``to_work`` is then the identity).
+they are (``to_work`` is then the identity), except meshes under half of it: those are first split by
+midpoint subdivision (each triangle into 4, the surface unchanged) until they reach half, then decimated
+like any other. A 1,500-triangle PSB Human went from 0.67 to 0.86 after the graph cut (a 1,000-triangle
+FourLeg 0.69 -> 0.86, Hand 0.79 -> 0.89; bench/bench_robustness.py): on a coarse mesh every pyramid level
+covers more of the surface than the network learnt to read. No PSB mesh is that small (the smallest has
+2,682 triangles).
 
 Correspondence: ``to_work[t]`` is the work triangle whose centroid is nearest the centroid of input triangle
 ``t`` (a k-d tree over work centroids). Labels go the other way by an area-weighted vote of the input
@@ -177,16 +182,35 @@ def _check_simplified(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray) -> str |
     return None
 
 
+def subdivide(mesh: Mesh) -> Mesh:
+    """Midpoint subdivision: each triangle (a, b, c) into 4, with one new vertex on each edge (shared by the
+    triangles on it, so the result is as connected as the input) and the same winding; (4F, 3) faces."""
+    edges, side_edge = mesh._face_edges
+    midpoint = mesh.n_vertices + side_edge.reshape(-1, 3)  # (F, 3) the vertex on sides ab, bc, ca
+    a, b, c = mesh.faces.T
+    ab, bc, ca = midpoint.T
+    faces = np.concatenate([np.c_[a, ab, ca], np.c_[ab, b, bc], np.c_[ca, bc, c], np.c_[ab, bc, ca]])
+    vertices = np.r_[mesh.vertices, mesh.vertices[edges].mean(axis=1)]
+    return Mesh(vertices=vertices, faces=faces, source_face=np.tile(mesh.source_face, 4),
+                n_source_faces=mesh.n_source_faces, path=mesh.path)
+
+
 def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]:
-    """Decimate ``mesh`` to about ``work_faces`` triangles.
+    """Bring ``mesh`` to about ``work_faces`` triangles: decimate a larger one; subdivide one under half of
+    ``work_faces`` (`subdivide`, repeated) until it is at least half, then decimate what is above.
 
     Returns (work_mesh, to_work (F,) int64, problem): ``problem`` is None on success; otherwise it says why
     decimation failed and work_mesh is ``mesh`` itself with the identity map."""
     import fast_simplification
 
     identity = np.arange(mesh.n_faces, dtype=np.int64)
-    if mesh.n_faces <= work_faces:
+    if work_faces // 2 <= mesh.n_faces <= work_faces:
         return mesh, identity, None
+    source = mesh
+    while mesh.n_faces < work_faces // 2:
+        mesh = subdivide(mesh)
+    if mesh.n_faces <= work_faces:
+        return mesh, nearest_work_faces(source, mesh), None
     problem = None
     for agg in _AGGRESSIVENESS:
         try:
@@ -203,19 +227,20 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
         except Exception as exc:  # the compiled decimator and from_arrays each raise their own kinds
             problem = f"decimation failed ({type(exc).__name__}: {exc})"
             continue
-        to_work = nearest_work_faces(mesh, work_mesh)
-        problem = _check_simplified(mesh, work_mesh, to_work)
+        to_work = nearest_work_faces(source, work_mesh)
+        problem = _check_simplified(source, work_mesh, to_work)
         if problem is None:
             return work_mesh, to_work, None
-    return mesh, identity, problem
+    return source, identity, problem
 
 
 def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) -> tuple[Mesh, np.ndarray, str | None]:
     """`simplify` through the disk cache (kind "work_mesh", keyed by the content hash and work_faces).
     A failed simplification is not cached (it is fast to find again and warns each time)."""
     identity = np.arange(mesh.n_faces, dtype=np.int64)
-    if work_faces is None or mesh.n_faces <= work_faces:
+    if work_faces is None or work_faces // 2 <= mesh.n_faces <= work_faces:
         return mesh, identity, None
+    # no version bump for subdividing: meshes under work_faces / 2 had no cache entry before
     key = cache.make_key("work_mesh", PREPARE_VERSION, mesh.content_hash, int(work_faces))
     if use_cache:
         entry = cache.load("work_mesh", key)
@@ -282,7 +307,7 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     seconds["pyramid"] = time.perf_counter() - t0
     limit = max(MIN_NODE_LIMIT, NODES_PER_FACE_LIMIT * work_mesh.n_faces)
     if pyramid.h > limit:
-        raise MeshError(f"{mesh.path or '<array mesh>'}: {work_mesh.n_faces} triangles in {work_mesh.n_components} "
+        raise MeshError(f"{mesh.path or '<array mesh>'}: {mesh.n_faces} triangles in {work_mesh.n_components} "
                         f"separate parts give a graph pyramid of {pyramid.h} nodes (at most {limit}): too "
                         "fragmented to segment; join or remove the small parts")
     report("pyramid", 1.0)

@@ -47,9 +47,11 @@ def test_prepare_simplifies_and_maps_every_triangle():
     assert prepared.to_work.min() >= 0 and prepared.to_work.max() < work.n_faces
     assert prepared.features.shape == (work.n_faces, N_CHANNELS) and prepared.features.dtype == np.float32
     assert prepared.pyramid.n_faces == work.n_faces and prepared.pyramid.h % 4**5 == 0
-    assert abs(work.total_area / mesh.total_area - 1) < prepare.AREA_TOLERANCE
+    placed = prepared.mesh  # the input in the frame the work mesh lives in (mesh.normalise_placement)
+    np.testing.assert_array_equal(placed.faces, mesh.faces)
+    assert abs(work.total_area / placed.total_area - 1) < prepare.AREA_TOLERANCE
     # every input triangle lies near the triangle standing for it: within a few work-triangle sizes
-    gap = np.linalg.norm(mesh.face_centroids - work.face_centroids[prepared.to_work], axis=1)
+    gap = np.linalg.norm(placed.face_centroids - work.face_centroids[prepared.to_work], axis=1)
     assert gap.max() < 4 * np.sqrt(work.face_areas.max() * 2)
     # almost every work triangle stands for some input triangle
     assert np.unique(prepared.to_work).size > 0.9 * work.n_faces
@@ -58,12 +60,33 @@ def test_prepare_simplifies_and_maps_every_triangle():
 
 
 def test_small_mesh_is_used_as_it_is():
-    mesh = load_mesh(SAMPLES / "octopus_125.off")  # 2,682 faces
+    mesh = load_mesh(SAMPLES / "octopus_125.off")  # 2,682 faces: between half of work_faces and work_faces
     prepared = prepare_mesh(mesh, PrepSettings(work_faces=4000, features=FAST))
-    assert not prepared.simplified and prepared.work_mesh is mesh
+    assert not prepared.simplified and prepared.work_mesh is prepared.mesh
+    np.testing.assert_array_equal(prepared.work_mesh.faces, mesh.faces)
     np.testing.assert_array_equal(prepared.to_work, np.arange(mesh.n_faces))
     labels = np.arange(mesh.n_faces) % 5
     np.testing.assert_array_equal(work_labels(prepared, labels), labels)
+
+
+def test_coarse_mesh_is_subdivided_to_the_working_resolution():
+    """Under half of work_faces a mesh is split (each triangle into 4, the same surface) until it is at
+    least half, then decimated when above: the network reads about work_faces triangles whatever came in."""
+    mesh, truth = _labelled(SAMPLES / "octopus_125.off")  # 2,682 faces
+    split = prepare.subdivide(mesh)
+    assert split.n_faces == 4 * mesh.n_faces and split.n_components == mesh.n_components
+    assert split.total_area == pytest.approx(mesh.total_area, rel=1e-12)
+    # connected as the input: every edge split in two, and 3 new edges inside each triangle
+    assert split.face_adjacency.shape[0] == 2 * mesh.face_adjacency.shape[0] + 3 * mesh.n_faces
+    # each triangle's four children: same winding (normals agree), the middle one at the same centroid
+    parent = np.tile(np.arange(mesh.n_faces), 4)
+    assert np.all(np.einsum("ij,ij->i", split.face_normals, mesh.face_normals[parent]) > 0.999)
+    np.testing.assert_allclose(split.face_centroids[3 * mesh.n_faces:], mesh.face_centroids, atol=1e-12)
+    for work_faces, expected in ((6000, range(5400, 6601)), (20000, range(10728, 10729))):
+        prepared = prepare_mesh(mesh, PrepSettings(work_faces=work_faces, features=FAST))
+        assert prepared.simplified and prepared.work_mesh.n_faces in expected, prepared.work_mesh.n_faces
+        assert abs(prepared.work_mesh.total_area / prepared.mesh.total_area - 1) < prepare.AREA_TOLERANCE
+        assert prepare.transfer_accuracy(prepared, truth) > 0.99
 
 
 @pytest.mark.parametrize("name", ["airplane_74", "chair_114", "human_9", "plier_214"])
@@ -130,7 +153,7 @@ def test_lost_part_is_caught_and_falls_back(psb_root, monkeypatch):
     settings = PrepSettings(work_faces=4000, features=FAST)
     with pytest.warns(PreparationWarning, match="348.off.*surface area"):
         prepared = prepare_mesh(mesh, settings)
-    assert not prepared.simplified and prepared.work_mesh is mesh
+    assert not prepared.simplified and prepared.work_mesh is prepared.mesh
     assert "surface area" in prepared.warning
     np.testing.assert_array_equal(prepared.to_work, np.arange(mesh.n_faces))
     # the default retries a gentler setting and keeps the part
@@ -139,7 +162,7 @@ def test_lost_part_is_caught_and_falls_back(psb_root, monkeypatch):
         warnings.simplefilter("error", PreparationWarning)
         prepared = prepare_mesh(mesh, settings)
     assert prepared.simplified and prepared.work_mesh.n_faces < mesh.n_faces
-    assert abs(prepared.work_mesh.total_area / mesh.total_area - 1) < prepare.AREA_TOLERANCE
+    assert abs(prepared.work_mesh.total_area / prepared.mesh.total_area - 1) < prepare.AREA_TOLERANCE
 
 
 def test_work_mesh_is_cached():

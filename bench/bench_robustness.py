@@ -1,0 +1,127 @@
+"""Accuracy on meshes "from elsewhere": PSB shapes changed the ways real files differ from the benchmark's.
+
+For each shape, `pipeline.segment` (automatic category, as a user runs it) on the file as it is and on
+copies that are inside out, have 30% of their windings reversed, are split along one or eight seams (each
+piece its own vertices, as UV seams and flat-shading exports split them) or into a triangle soup, scaled by
+1000 or 1/1000, moved 5,000 units away, turned, given vertex noise, holes, half their triangles subdivided
+(T-junction cracks along the border) or decimated to 1,500 triangles. Prints the area-weighted accuracy
+after the graph cut against the shape's ground truth (carried to the changed triangles), or the wrong
+category chosen. The bundled model trained on these shapes, so compare each row with the "as is" row,
+not with cross-validated figures.
+
+    .venv/bin/python bench/bench_robustness.py [--model M] [--shapes Human/6 Chair/115 ...]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sfcn_core import graphcut  # noqa: E402
+from sfcn_core.evaluate import truth_ids  # noqa: E402
+from sfcn_core.labels import read_labels  # noqa: E402
+from sfcn_core.mesh import from_arrays, load_mesh  # noqa: E402
+from sfcn_core.pipeline import load_default_models, load_models, segment  # noqa: E402
+
+SHAPES = ("Human/6", "Chair/115", "Vase/362", "FourLeg/390")
+
+
+def _reversed(faces, share, seed):
+    out = faces.copy()
+    flip = np.random.default_rng(seed).random(len(faces)) < share
+    out[flip] = faces[flip][:, ::-1]
+    return out
+
+
+def _split(mesh, piece):
+    """Each piece (F,) int its own copy of the vertices."""
+    return np.tile(mesh.vertices, (int(piece.max()) + 1, 1)), mesh.faces + piece[:, None] * mesh.n_vertices
+
+
+def _subdivide_half(mesh):
+    """Midpoint-subdivide the triangles right of the median centroid: (vertices, faces, parent (F',))."""
+    v, f = mesh.vertices, mesh.faces
+    chosen = mesh.face_centroids[:, 0] > np.median(mesh.face_centroids[:, 0])
+    a, b, c = f[chosen].T
+    n, k = len(v), int(chosen.sum())
+    ab, bc, ca = n + np.arange(k), n + k + np.arange(k), n + 2 * k + np.arange(k)
+    vertices = np.r_[v, (v[a] + v[b]) / 2, (v[b] + v[c]) / 2, (v[c] + v[a]) / 2]
+    faces = np.r_[f[~chosen], np.c_[a, ab, ca], np.c_[ab, b, bc], np.c_[ca, bc, c], np.c_[ab, bc, ca]]
+    parent = np.r_[np.flatnonzero(~chosen), np.tile(np.flatnonzero(chosen), 4)]
+    return vertices, faces, parent
+
+
+def variants(mesh):
+    """(name, vertices, faces, parent (F',): the original triangle each triangle's label comes from)."""
+    import fast_simplification
+    from scipy.spatial.transform import Rotation
+
+    v, f = mesh.vertices, mesh.faces
+    every = np.arange(mesh.n_faces)
+    diag = float(np.linalg.norm(np.ptp(v, axis=0)))
+    rng = np.random.default_rng(0)
+    yield "as is", v, f, every
+    yield "inside out", v, f[:, ::-1], every
+    yield "30% windings reversed", v, _reversed(f, 0.3, 1), every
+    c = mesh.face_centroids
+    yield "one seam", *_split(mesh, (c[:, 0] > np.median(c[:, 0])).astype(int)), every
+    yield "eight seams", *_split(mesh, np.digitize(c[:, 1], np.quantile(c[:, 1], np.linspace(0, 1, 9)[1:-1]))), every
+    yield "triangle soup", v[f.reshape(-1)], np.arange(3 * mesh.n_faces).reshape(-1, 3), every
+    yield "scaled x1000", v * 1000.0, f, every
+    yield "scaled x1/1000", v * 1e-3, f, every
+    yield "moved 5,000 units", v + 5000.0, f, every
+    yield "turned", v @ Rotation.random(random_state=1).as_matrix().T, f, every
+    yield "noise 0.1% of the diagonal", v + rng.normal(0, 1e-3 * diag, v.shape), f, every
+    yield "noise 0.3% of the diagonal", v + rng.normal(0, 3e-3 * diag, v.shape), f, every
+    keep = np.flatnonzero(rng.random(mesh.n_faces) > 0.05)
+    yield "5% of triangles removed", v, f[keep], keep
+    yield "half subdivided (cracks)", *_subdivide_half(mesh)
+    points, low = fast_simplification.simplify(v, f, target_reduction=1 - 1500 / mesh.n_faces)
+    low_mesh = from_arrays(points, low)
+    _, nearest = cKDTree(c).query(low_mesh.face_centroids)
+    yield "decimated to 1,500 triangles", points, low, nearest
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "psb"))
+    parser.add_argument("--model", nargs="+", help="model files (default: the bundled models)")
+    parser.add_argument("--shapes", nargs="+", default=list(SHAPES), help="Category/id of PSB shapes")
+    args = parser.parse_args()
+    models = load_models(args.model) if args.model else load_default_models()
+    warnings.simplefilter("ignore")
+    table = {}
+    for name in args.shapes:
+        category = name.split("/")[0]
+        path = Path(args.data) / f"{name}.off"
+        mesh = load_mesh(path)
+        truth = read_labels(path.with_name(path.stem + "_labels.txt"), mesh)
+        for variant, vertices, faces, parent in variants(mesh):
+            changed = from_arrays(vertices, faces)
+            t0 = time.perf_counter()
+            seg = segment(changed, models)
+            seconds = time.perf_counter() - t0
+            if seg.category != category:
+                cell = f"{seg.category}!"
+            else:
+                ids = truth_ids(truth.labels[parent], truth.names, seg.label_names, seg.category)
+                cell = f"{graphcut.area_accuracy(changed, seg.labels, ids):.3f}"
+            table.setdefault(variant, {})[name] = cell
+            print(f"{name:12s} {variant:30s} {cell:>10s}  {seconds:5.2f} s", flush=True)
+    print()
+    print("| file | " + " | ".join(args.shapes) + " |")
+    print("|---|" + "---|" * len(args.shapes))
+    for variant, row in table.items():
+        print(f"| {variant} | " + " | ".join(row[s] for s in args.shapes) + " |")
+
+
+if __name__ == "__main__":
+    main()
