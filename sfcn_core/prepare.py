@@ -7,7 +7,7 @@ fields comparable across meshes of 2k..200k faces (the thesis's "same triangulat
 limitation, section 6) and bounds training and inference cost. Meshes at or below ``work_faces`` are used as
 they are (``to_work`` is then the identity), except meshes under half of it: those are first split by
 midpoint subdivision (each triangle into 4, the surface unchanged) until they reach half, then decimated
-like any other. A 1,500-triangle PSB Human went from 0.67 to 0.86 after the graph cut (a 1,000-triangle
+like any other. A 1,500-triangle PSB Human went from 0.67 to 0.91 after the graph cut (a 1,000-triangle
 FourLeg 0.69 -> 0.86, Hand 0.79 -> 0.89; bench/bench_robustness.py): on a coarse mesh every pyramid level
 covers more of the surface than the network learnt to read. No PSB mesh is that small (the smallest has
 2,682 triangles).
