@@ -72,7 +72,8 @@ class Cancelled(Exception):
 
 
 class PreparationWarning(UserWarning):
-    """Simplification was skipped for a mesh that needed it (the message names the mesh and why)."""
+    """What the preparation found wrong with a mesh: split vertices it joined, windings it reversed, or a
+    simplification it had to skip (the message names the mesh and what)."""
 
 
 @dataclass(frozen=True)
@@ -135,11 +136,13 @@ class PreparedMesh:
 
     mesh: the input mesh (F triangles) with split vertices joined, triangles oriented and the whole
     centred and scaled (`mesh.merge_coincident_vertices`, `mesh.orient_faces`,
-    `mesh.normalise_placement`); triangle order is always the input's, coordinates are not; work_mesh: what features and pyramid were computed on (F_work);
+    `mesh.normalise_placement`); triangle order is always the input's, coordinates are not; work_mesh:
+    what features and pyramid were computed on (F_work);
     to_work: (F,) int64 work triangle standing for each input triangle; features: (F_work, C) float32
     (`features.channel_names(settings.features)`: the 95, then any extra groups);
-    pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh; warning: why a mesh
-    that needed simplifying was used as it is (else None); seconds: {"simplify", "features", "pyramid"}."""
+    pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh; warning: what was
+    joined or reversed, and why a mesh that needed simplifying was used as it is, in one line (else
+    None); seconds: {"simplify", "features", "pyramid"}."""
 
     mesh: Mesh
     work_mesh: Mesh
@@ -283,12 +286,23 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     _check_cancel(cancel)
     report("features", 0.0)
     t0 = time.perf_counter()
-    mesh = normalise_placement(orient_faces(merge_coincident_vertices(mesh)))
+    where = mesh.path or "<array mesh>"
+    notes = []
+    joined = merge_coincident_vertices(mesh)
+    if joined is not mesh:
+        n_joined = np.unique(mesh.faces).size - joined.n_vertices
+        notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
+    oriented = orient_faces(joined)
+    if oriented is not joined:
+        n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
+        notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
+    mesh = normalise_placement(oriented)
     work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
     seconds["simplify"] = time.perf_counter() - t0
-    warning = None
     if problem is not None:
-        warning = f"{mesh.path or '<array mesh>'}: using all {mesh.n_faces} triangles unsimplified: {problem}"
+        notes.append(f"using all {mesh.n_faces} triangles unsimplified: {problem}")
+    warning = f"{where}: {'; '.join(notes)}" if notes else None
+    if warning is not None:
         warnings.warn(warning, PreparationWarning, stacklevel=2)
     _check_cancel(cancel)
     report("features", 0.1)

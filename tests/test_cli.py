@@ -62,6 +62,28 @@ def test_segment_json_and_labelled_ply(tmp_path, model_path):
     np.testing.assert_array_equal(face_labels, seg.refined)
 
 
+def test_segment_says_what_it_repaired_and_labels_the_file_as_the_original(tmp_path, model_path):
+    """An inside-out copy of a sample, as an exporter that reverses windings writes it: one warning line
+    on stderr says what was reversed; the labels are those of the original file."""
+    import trimesh
+
+    from sfcn_core.mesh import load_mesh
+
+    original = load_mesh(SAMPLES / "plier_214.off")
+    flipped = tmp_path / "inside_out.ply"
+    trimesh.Trimesh(original.vertices, original.faces[:, ::-1], process=False).export(flipped)
+    out = tmp_path / "out.ply"
+    done = sfcn("segment", flipped, "--model", model_path, "--category", "Plier", "-o", out, "--json")
+    assert done.returncode == 0, done.stderr
+    assert done.stderr.strip() == (f"sfcn: warning: {flipped}: reversed 7,604 of 7,604 triangles to one "
+                                   "outward winding")
+    json.loads(done.stdout)
+    loaded, face_labels, _ = _ply_labels(out)
+    np.testing.assert_array_equal(loaded.faces, original.faces[:, ::-1])  # the user's windings, kept
+    seg = pipeline.segment(original, pipeline.load_models([model_path]), category="Plier")
+    np.testing.assert_array_equal(face_labels, seg.refined)
+
+
 def test_segment_text_output_chooses_the_category(tmp_path, model_path):
     out = tmp_path / "human.ply"
     done = sfcn("segment", SAMPLES / "human_9.off", "--model", model_path, "--no-graphcut", "-o", out)

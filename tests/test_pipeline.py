@@ -14,7 +14,7 @@ from sfcn_core.features import N_CHANNELS
 from sfcn_core.mesh import load_mesh
 from sfcn_core.model import SFCN, mesh_logits
 from sfcn_core.pipeline import Cancelled, segment
-from sfcn_core.prepare import PrepSettings, prepare_mesh
+from sfcn_core.prepare import PreparationWarning, PrepSettings, prepare_mesh
 
 
 @pytest.fixture(scope="module")
@@ -124,10 +124,12 @@ def test_windings_from_elsewhere_give_the_same_segmentation(tiny, plier):
     mixed = plier.faces.copy()
     flip = np.random.default_rng(4).random(plier.n_faces) < 0.3
     mixed[flip] = plier.faces[flip][:, ::-1]
-    for faces in (plier.faces[:, ::-1], mixed):
-        other = from_arrays(plier.vertices, faces)
-        seg = segment(other, tiny, category="Plier")
+    for faces, n_reversed in ((plier.faces[:, ::-1], plier.n_faces), (mixed, int(flip.sum()))):
+        other = from_arrays(plier.vertices, faces, path="reversed.ply")
+        with pytest.warns(PreparationWarning, match=f"reversed.ply: reversed {n_reversed:,} of 7,604 triangles"):
+            seg = segment(other, tiny, category="Plier")
         assert seg.mesh is other  # the result is about the user's mesh, their windings untouched
+        assert "reversed" in seg.warning
         np.testing.assert_array_equal(seg.probabilities, reference.probabilities)
         np.testing.assert_array_equal(seg.refined, reference.refined)
         np.testing.assert_array_equal(seg.refiner.refine(8.0), reference.refiner.refine(8.0))
@@ -155,7 +157,9 @@ def test_split_vertices_give_the_same_segmentation(tiny, plier):
 
     reference = segment(plier, tiny, category="Plier")
     soup = from_arrays(plier.vertices[plier.faces.reshape(-1)], np.arange(3 * plier.n_faces).reshape(-1, 3))
-    seg = segment(soup, tiny, category="Plier")
+    n_duplicates = 3 * plier.n_faces - np.unique(plier.faces).size
+    with pytest.warns(PreparationWarning, match=f"<array mesh>: joined {n_duplicates:,} duplicate vertices"):
+        seg = segment(soup, tiny, category="Plier")
     agree = graphcut.area_accuracy(plier, seg.labels, reference.labels)
     assert agree > 0.97, agree
     assert seg.mesh is soup and seg.prepared.mesh.n_components == plier.n_components
