@@ -239,3 +239,27 @@ def test_compute_process_dying_is_reported_and_the_next_run_works(qtbot, window,
     assert again.outcome == "succeeded", w.last_error
     assert client.pid() not in (None, killed[0])
     assert w.document.predicted is not None
+
+
+def test_an_inside_out_file_is_segmented_as_the_original_and_the_status_says_so(qtbot, window, tmp_path, tiny_model):
+    """The window shows what the preparation repaired, and the labels are the original file's (here: the
+    command line's on the sample itself)."""
+    from sfcn_core.atomic import atomic_write_bytes
+
+    w = window
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    lines = ["OFF", f"{mesh.n_vertices} {mesh.n_faces} 0"]
+    lines += [" ".join(repr(float(c)) for c in v) for v in mesh.vertices]
+    lines += ["3 " + " ".join(map(str, f[::-1])) for f in mesh.faces]
+    path = tmp_path / "human_inside_out.off"
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    w.open_mesh(path)
+    wait_idle(qtbot, w)
+    job = w.segment()
+    wait_idle(qtbot, w)
+    assert job.outcome == "succeeded", w.last_error
+    message = w.statusBar().currentMessage()
+    assert f"reversed {mesh.n_faces:,} of {mesh.n_faces:,} triangles to one outward winding" in message, message
+    out = tmp_path / "original.ply"
+    sfcn("segment", SAMPLES / "human_9.off", "--model", tiny_model, "--category", w.document.category, "-o", out)
+    np.testing.assert_array_equal(w.document.refined, read_labels(out, mesh).labels)
