@@ -381,7 +381,8 @@ def segment(
         summed = logits[:, label_ids].astype(np.float64)[prepared.to_work]  # (F, L)
         for k in range(1, variants):
             report("network", k / variants)
-            variant = prepare_mesh(mesh, variant_settings(prep_settings_for(chosen), k), cancel=cancel)
+            # from the mesh already joined, oriented and placed: not repaired (and warned about) again
+            variant = prepare_mesh(prepared.mesh, variant_settings(prep_settings_for(chosen), k), cancel=cancel)
             seconds["features"] += variant.seconds["simplify"] + variant.seconds["features"]
             seconds["pyramid"] += variant.seconds["pyramid"]
             check()

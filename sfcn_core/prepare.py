@@ -198,6 +198,11 @@ def subdivide(mesh: Mesh) -> Mesh:
                 n_source_faces=mesh.n_source_faces, path=mesh.path)
 
 
+def _used_as_is(n_faces: int, work_faces: int | None) -> bool:
+    """Whether a mesh of ``n_faces`` triangles is its own work mesh: no work_faces, or from half of it to it."""
+    return work_faces is None or work_faces // 2 <= n_faces <= work_faces
+
+
 def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]:
     """Bring ``mesh`` to about ``work_faces`` triangles: decimate a larger one; subdivide one under half of
     ``work_faces`` (`subdivide`, repeated) until it is at least half, then decimate what is above.
@@ -207,7 +212,7 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     import fast_simplification
 
     identity = np.arange(mesh.n_faces, dtype=np.int64)
-    if work_faces // 2 <= mesh.n_faces <= work_faces:
+    if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
     source = mesh
     while mesh.n_faces < work_faces // 2:
@@ -241,7 +246,7 @@ def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) ->
     """`simplify` through the disk cache (kind "work_mesh", keyed by the content hash and work_faces).
     A failed simplification is not cached (it is fast to find again and warns each time)."""
     identity = np.arange(mesh.n_faces, dtype=np.int64)
-    if work_faces is None or work_faces // 2 <= mesh.n_faces <= work_faces:
+    if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
     # no version bump for subdividing: meshes under work_faces / 2 had no cache entry before
     key = cache.make_key("work_mesh", PREPARE_VERSION, mesh.content_hash, int(work_faces))
@@ -321,7 +326,7 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     seconds["pyramid"] = time.perf_counter() - t0
     limit = max(MIN_NODE_LIMIT, NODES_PER_FACE_LIMIT * work_mesh.n_faces)
     if pyramid.h > limit:
-        raise MeshError(f"{mesh.path or '<array mesh>'}: {mesh.n_faces} triangles in {work_mesh.n_components} "
+        raise MeshError(f"{where}: {mesh.n_faces} triangles in {work_mesh.n_components} "
                         f"separate parts give a graph pyramid of {pyramid.h} nodes (at most {limit}): too "
                         "fragmented to segment; join or remove the small parts")
     report("pyramid", 1.0)
