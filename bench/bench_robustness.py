@@ -3,13 +3,16 @@
 For each shape, `pipeline.segment` (automatic category, as a user runs it) on the file as it is and on
 copies that are inside out, have 30% of their windings reversed, are split along one or eight seams (each
 piece its own vertices, as UV seams and flat-shading exports split them) or into a triangle soup, scaled by
-1000 or 1/1000, moved 5,000 units away, turned, given vertex noise, holes, half their triangles subdivided
+1000 or 1/1000, moved 5,000 units away, turned, given vertex noise (0.1 to 0.6% of the diagonal), holes, half their triangles subdivided
 (T-junction cracks along the border) or decimated to 1,500 triangles. Prints the area-weighted accuracy
 after the graph cut against the shape's ground truth (carried to the changed triangles), or the wrong
 category chosen. The bundled model trained on these shapes, so compare each row with the "as is" row,
 not with cross-validated figures.
 
-    .venv/bin/python bench/bench_robustness.py [--model M] [--shapes Human/6 Chair/115 ...]
+    .venv/bin/python bench/bench_robustness.py [--model M] [--shapes Human/6 Chair/115 ...] [--noise-check]
+
+``--noise-check`` first counts the dataset's meshes that `prepare.denoise` would smooth (it should be
+none: the bundled models were trained and scored on them as they are).
 """
 from __future__ import annotations
 
@@ -21,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
+from tqdm import tqdm
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -28,7 +32,8 @@ sys.path.insert(0, str(ROOT))
 from sfcn_core import graphcut  # noqa: E402
 from sfcn_core.evaluate import truth_ids  # noqa: E402
 from sfcn_core.labels import read_labels  # noqa: E402
-from sfcn_core.mesh import from_arrays, load_mesh  # noqa: E402
+from sfcn_core.mesh import (from_arrays, is_noisy, load_mesh, merge_coincident_vertices,  # noqa: E402
+                            normalise_placement, orient_faces)
 from sfcn_core.pipeline import load_default_models, load_models, segment  # noqa: E402
 
 SHAPES = ("Human/6", "Chair/115", "Vase/362", "FourLeg/390")
@@ -81,6 +86,9 @@ def variants(mesh):
     yield "turned", v @ Rotation.random(random_state=1).as_matrix().T, f, every
     yield "noise 0.1% of the diagonal", v + rng.normal(0, 1e-3 * diag, v.shape), f, every
     yield "noise 0.3% of the diagonal", v + rng.normal(0, 3e-3 * diag, v.shape), f, every
+    more_noise = np.random.default_rng(2)  # its own generator: the rows below draw as before it was added
+    yield "noise 0.2% of the diagonal", v + more_noise.normal(0, 2e-3 * diag, v.shape), f, every
+    yield "noise 0.6% of the diagonal", v + more_noise.normal(0, 6e-3 * diag, v.shape), f, every
     keep = np.flatnonzero(rng.random(mesh.n_faces) > 0.05)
     yield "5% of triangles removed", v, f[keep], keep
     yield "half subdivided (cracks)", *_subdivide_half(mesh)
@@ -95,7 +103,16 @@ def main() -> None:
     parser.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "psb"))
     parser.add_argument("--model", nargs="+", help="model files (default: the bundled models)")
     parser.add_argument("--shapes", nargs="+", default=list(SHAPES), help="Category/id of PSB shapes")
+    parser.add_argument("--noise-check", action="store_true",
+                        help="also count the dataset's meshes that the preparation would smooth as noisy")
     args = parser.parse_args()
+    if args.noise_check:
+        from sfcn_core import datasets
+
+        shapes = datasets.discover(args.data)
+        noisy = [str(s.mesh_path) for s in tqdm(shapes, desc="noise check")
+                 if is_noisy(normalise_placement(orient_faces(merge_coincident_vertices(load_mesh(s.mesh_path)))))]
+        print(f"meshes the preparation smooths as noisy: {len(noisy)} of {len(shapes)} {noisy}")
     models = load_models(args.model) if args.model else load_default_models()
     warnings.simplefilter("ignore")
     table = {}

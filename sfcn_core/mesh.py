@@ -20,6 +20,11 @@ import scipy.sparse.csgraph
 
 MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")
 PLACEMENT_AREA = 2.7  # total area `normalise_placement` scales to: the PSB meshes' median (0.46..12.5)
+# `is_noisy`: the 304 PSB meshes, and each decimated to 1,500 triangles, have offset correlations 0.20..1.0
+# and median angles up to 15.9 and 31.5 degrees; with Gaussian vertex noise of 0.3% of the diagonal, 298 of
+# the 304 fall below both thresholds (BENCHMARKS.md, "Meshes from elsewhere")
+NOISE_CORRELATION = 0.1
+NOISE_ANGLE = 15.0  # degrees
 
 
 class MeshError(ValueError):
@@ -328,6 +333,77 @@ def normalise_placement(mesh: Mesh) -> Mesh:
     if abs(scale - 1.0) < 1e-12 and np.abs(centre).max() < 1e-12 * np.sqrt(PLACEMENT_AREA):
         return mesh
     return Mesh(vertices=(mesh.vertices - centre) * scale, faces=mesh.faces, source_face=mesh.source_face,
+                n_source_faces=mesh.n_source_faces, path=mesh.path)
+
+
+def _umbrella(mesh: Mesh) -> scipy.sparse.csr_matrix:
+    """(V, V) the mean over each vertex's neighbours (rows sum to 1; a vertex on no edge has a zero row)."""
+    e = mesh.edges
+    e = e[e[:, 0] != e[:, 1]]
+    n = mesh.n_vertices
+    adjacency = scipy.sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                                        shape=(n, n)).tocsr()
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    return (scipy.sparse.diags(1.0 / np.maximum(degree, 1.0)) @ adjacency).tocsr()
+
+
+def offset_correlation(mesh: Mesh) -> float:
+    """How much neighbouring vertices agree on the way the surface bends, in [-1, 1], for a connected mesh
+    (split vertices joined, windings oriented).
+
+    The correlation, over the vertices, of each vertex's umbrella offset along its normal (the mean of its
+    neighbours minus itself) with the mean of its neighbours' offsets. A smooth surface bends the same way
+    over a neighbourhood, so neighbouring offsets agree (the PSB meshes: 0.93 median, 0.2 at the least,
+    fine or decimated to 1,500 triangles); independent noise on each vertex pushes a vertex and its
+    neighbours' mean apart in opposite directions, so they disagree (below 0 with noise of 0.2% of the
+    diagonal). A flat mesh, or one too small to tell, gives 1."""
+    if mesh.n_faces < 2:
+        return 1.0
+    umbrella = _umbrella(mesh)
+    corner_vertex = mesh.faces.reshape(-1)
+    corner_cross = np.repeat(mesh._face_cross, 3, axis=0)
+    vertex_normals = np.stack([np.bincount(corner_vertex, corner_cross[:, k], minlength=mesh.n_vertices)
+                               for k in range(3)], axis=1)  # (V, 3) area-weighted
+    vertex_normals /= np.maximum(np.linalg.norm(vertex_normals, axis=1), 1e-300)[:, None]
+    offsets = np.einsum("ij,ij->i", umbrella @ mesh.vertices - mesh.vertices, vertex_normals)
+    used = np.bincount(corner_vertex, minlength=mesh.n_vertices) > 0
+    a, b = offsets[used], (umbrella @ offsets)[used]
+    if a.std() == 0 or b.std() == 0:
+        return 1.0
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def median_normal_angle(mesh: Mesh) -> float:
+    """The median angle in degrees between the normals of triangles that share an edge (0 for none)."""
+    angles = mesh.face_adjacency_angle
+    return float(np.degrees(np.median(angles))) if angles.size else 0.0
+
+
+def is_noisy(mesh: Mesh) -> bool:
+    """Whether the vertices carry noise (a raw scan, a jittered export): neighbouring offsets disagree
+    (`offset_correlation` below `NOISE_CORRELATION`) and the surface is rough (`median_normal_angle` above
+    `NOISE_ANGLE`). The angle alone cannot tell noise from a coarse mesh (a PSB Human decimated to 800
+    triangles has 27 degrees), nor the correlation alone noise from a flat CAD part's few creases. The
+    features read the triangles' normals: noise of 0.3% of the diagonal took 3 of 4 PSB shapes to another
+    category."""
+    return offset_correlation(mesh) < NOISE_CORRELATION and median_normal_angle(mesh) > NOISE_ANGLE
+
+
+def taubin_smooth(mesh: Mesh, steps: int, shrink: float = 0.5, inflate: float = -0.53) -> Mesh:
+    """``mesh`` after ``steps`` Taubin lambda|mu steps (Taubin 1995) with the umbrella operator: each step
+    moves every vertex ``shrink`` of the way to its neighbours' mean, then ``inflate`` (< 0) of the way,
+    i.e. back out, so noise is removed without the shrinking of plain Laplacian smoothing. Triangles,
+    ``source_face`` and ``path`` are unchanged."""
+    if steps < 0 or int(steps) != steps:
+        raise ValueError(f"steps must be an integer >= 0, got {steps}")
+    umbrella = _umbrella(mesh)
+    vertices = mesh.vertices.copy()
+    for _ in range(int(steps)):
+        vertices += shrink * (umbrella @ vertices - vertices)
+        vertices += inflate * (umbrella @ vertices - vertices)
+    if not steps:
+        return mesh
+    return Mesh(vertices=vertices, faces=mesh.faces, source_face=mesh.source_face,
                 n_source_faces=mesh.n_source_faces, path=mesh.path)
 
 

@@ -30,6 +30,10 @@ farther than 8% of the bounding-box diagonal from its work triangle, which catch
 output that fails is retried with less aggressive settings; when all fail, or decimation raises, the
 original mesh is used and a `PreparationWarning` says why. On PSB, 2 of 297 meshes above 4000 faces
 (Bearing/348, 349) lost a part at the default aggressiveness and pass on the retry.
+
+Repairs before simplification, each reported in the one `PreparationWarning` line: split vertices are
+joined, windings oriented, vertex noise (a raw scan) smoothed by `denoise`, and the mesh placed in a fixed
+frame (`mesh.normalise_placement`). None of them changes a PSB mesh.
 """
 from __future__ import annotations
 
@@ -43,7 +47,8 @@ from scipy.spatial import cKDTree
 
 from . import cache
 from .features import FeatureSettings, channel_names, mesh_features
-from .mesh import Mesh, MeshError, from_arrays, merge_coincident_vertices, normalise_placement, orient_faces
+from .mesh import (Mesh, MeshError, from_arrays, is_noisy, median_normal_angle, merge_coincident_vertices,
+                   normalise_placement, offset_correlation, orient_faces, taubin_smooth)
 from .pyramid import Pyramid, mesh_pyramid
 
 DEFAULT_WORK_FACES = 4000
@@ -57,6 +62,10 @@ _AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in ord
 # run the network out of memory, so refuse it with a clear error rather than crash.
 MIN_NODE_LIMIT = 524_288  # the first stage then gathers (h, 9, 95) floats = 1.8 GB
 NODES_PER_FACE_LIMIT = 8
+# `denoise`: Taubin steps in blocks of SMOOTHING_BLOCK until neighbouring offsets agree as on a clean mesh
+SMOOTHING_BLOCK = 5
+SMOOTHING_MAX_STEPS = 40
+SMOOTHED_CORRELATION = 0.85  # PSB meshes: median 0.93; 0.3%-noise copies reach it after 10 steps
 
 
 def variant_work_faces(work_faces: int | None, k: int) -> int | None:
@@ -267,6 +276,28 @@ def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) ->
 
 
 # -- the preparation -------------------------------------------------------------------------------
+def denoise(mesh: Mesh) -> tuple[Mesh, str | None]:
+    """``mesh`` with its vertex noise smoothed away when `mesh.is_noisy` says it has some, and what was done
+    (None when nothing was).
+
+    Taubin steps (`mesh.taubin_smooth`) in blocks of `SMOOTHING_BLOCK` until the offsets of neighbouring
+    vertices agree (`mesh.offset_correlation` >= `SMOOTHED_CORRELATION`), at most
+    `SMOOTHING_MAX_STEPS`. With noise of 0.3% of the diagonal on four PSB shapes this took 10 steps and
+    brought the accuracy back to within 2.5 points of the clean file's (three of the four had another
+    category before; BENCHMARKS.md). No PSB mesh is noisy by the rule, so the development set and the
+    bundled models see no change."""
+    if not is_noisy(mesh):
+        return mesh, None
+    steps, smoothed = 0, mesh
+    while steps < SMOOTHING_MAX_STEPS:
+        smoothed = taubin_smooth(smoothed, SMOOTHING_BLOCK)
+        steps += SMOOTHING_BLOCK
+        if offset_correlation(smoothed) >= SMOOTHED_CORRELATION:
+            break
+    return smoothed, (f"smoothed vertex noise with {steps} Taubin steps (median angle between neighbouring "
+                      f"triangles {median_normal_angle(mesh):.0f} -> {median_normal_angle(smoothed):.0f} degrees)")
+
+
 def _check_cancel(cancel) -> None:
     if cancel is not None and cancel():
         raise Cancelled("cancelled")
@@ -274,8 +305,8 @@ def _check_cancel(cancel) -> None:
 
 def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=None, cancel=None,
                  use_cache: bool = True) -> PreparedMesh:
-    """Join split vertices, orient and place (`mesh.merge_coincident_vertices`, `mesh.orient_faces`,
-    `mesh.normalise_placement`), simplify (when needed), then features and pyramid of the work mesh, all
+    """Join split vertices, orient, smooth away vertex noise and place (`mesh.merge_coincident_vertices`,
+    `mesh.orient_faces`, `denoise`, `mesh.normalise_placement`), simplify (when needed), then features and pyramid of the work mesh, all
     through the cache.
 
     progress(stage, fraction) is called with stage "features" (simplification counts as part of it) and
@@ -302,6 +333,11 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
         n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
         notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
     mesh = normalise_placement(oriented)
+    # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
+    smoothed, smoothing = denoise(mesh)
+    if smoothing is not None:
+        notes.append(smoothing)
+        mesh = normalise_placement(smoothed)  # smoothing changes the area a noisy surface had
     work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
     seconds["simplify"] = time.perf_counter() - t0
     if problem is not None:

@@ -11,8 +11,9 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sfcn_core.mesh import (MeshError, from_arrays, load_mesh, merge_coincident_vertices, normalise_placement,
-                            orient_faces)
+from sfcn_core.mesh import (MeshError, from_arrays, is_noisy, load_mesh, median_normal_angle,
+                            merge_coincident_vertices, normalise_placement, offset_correlation, orient_faces,
+                            taubin_smooth)
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
 SAMPLE_NAMES = ["human_9", "octopus_125", "glasses_52", "chair_114", "airplane_74", "plier_214"]
@@ -419,6 +420,58 @@ def test_orient_faces_leaves_what_it_cannot_orient():
     mixed[[1, 6]] = sheet[[1, 6]][:, ::-1]
     fixed = orient_faces(from_arrays(grid, mixed))
     np.testing.assert_array_equal(fixed.faces, sheet)  # made consistent with its first triangle
+
+
+def _with_noise(mesh, share_of_diagonal, seed=0):
+    diagonal = np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    noise = np.random.default_rng(seed).normal(0, share_of_diagonal * diagonal, mesh.vertices.shape)
+    return from_arrays(mesh.vertices + noise, mesh.faces), noise
+
+
+def _volume(mesh):
+    t = mesh.triangles
+    return np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6
+
+
+@pytest.mark.parametrize("name", ["human_9", "chair_114", "airplane_74", "plier_214"])
+def test_vertex_noise_is_found_and_smoothed_away(name):
+    mesh = load_mesh(SAMPLES / f"{name}.off")
+    assert not is_noisy(mesh)
+    noisy, noise = _with_noise(mesh, 3e-3)
+    assert is_noisy(noisy)
+    assert offset_correlation(noisy) < 0 < 0.7 < offset_correlation(mesh)
+    smoothed = taubin_smooth(noisy, 10)
+    assert np.array_equal(smoothed.faces, mesh.faces) and smoothed.path == noisy.path
+    assert not is_noisy(smoothed) and offset_correlation(smoothed) > 0.85
+    assert median_normal_angle(smoothed) < 0.5 * median_normal_angle(noisy)
+    # back towards the clean surface, and without the shrinking of plain Laplacian smoothing
+    back = np.linalg.norm(smoothed.vertices - mesh.vertices, axis=1).mean()
+    assert back < 0.8 * np.linalg.norm(noise, axis=1).mean()
+    assert abs(_volume(smoothed) / _volume(mesh) - 1) < 0.02
+
+
+@pytest.mark.parametrize("name,faces", [("Bust/309", None), ("Bearing/341", None), ("Bust/302", 1500),
+                                        ("Human/6", 800)])
+def test_rough_coarse_and_cad_meshes_are_not_called_noisy(psb_root, name, faces):
+    """The PSB meshes nearest the rule's thresholds: the roughest (Bust/309, median angle 16 degrees), the
+    one whose neighbouring offsets agree least (Bearing/341, a CAD part), and decimated copies whose angles
+    reach those of noise (Human/6 at 800 triangles: 27 degrees)."""
+    import fast_simplification
+
+    mesh = load_mesh(psb_root / f"{name}.off")
+    if faces is not None:
+        points, triangles = fast_simplification.simplify(mesh.vertices, mesh.faces,
+                                                         target_reduction=1 - faces / mesh.n_faces)
+        mesh = from_arrays(points, triangles)
+    assert not is_noisy(mesh)
+
+
+def test_taubin_smooth_arguments(octopus):
+    assert taubin_smooth(octopus, 0) is octopus
+    with pytest.raises(ValueError, match="steps"):
+        taubin_smooth(octopus, -1)
+    flat = from_arrays([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], [[0, 1, 2], [1, 3, 2]])
+    assert offset_correlation(flat) == 1.0 and median_normal_angle(flat) == 0.0 and not is_noisy(flat)
 
 
 def test_face_adjacency_geometry(octopus):

@@ -290,3 +290,37 @@ def test_model_with_extra_channels_gets_them_at_inference(tmp_path, plier):
     logits = mesh_logits(model.net, prepared.features, prepared.pyramid)
     expected = torch.softmax(torch.as_tensor(logits, dtype=torch.float64), dim=1).numpy()[prepared.to_work]
     np.testing.assert_allclose(seg.probabilities, expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["human_9", "chair_114", "plier_214"])
+def test_noisy_scan_is_smoothed_and_segmented_like_the_clean_file(name, monkeypatch):
+    """Vertex noise of 0.3% of the diagonal (a raw scan) with the bundled model and the automatic category:
+    the preparation smooths it (`prepare.denoise`) and says so; the category is the clean file's and the
+    accuracy within 7 points of it. Unsmoothed, the same file gets another category (Chair, Plier) or loses
+    7 points (Human)."""
+    from sfcn_core.evaluate import truth_ids
+    from sfcn_core.mesh import from_arrays
+
+    bundled = pipeline.load_default_models()
+    path = SAMPLES / f"{name}.off"
+    clean = load_mesh(path)
+    truth = labels.read_labels(labels.find_labels_beside(path), clean)
+    diagonal = np.linalg.norm(np.ptp(clean.vertices, axis=0))
+    noise = np.random.default_rng(0).normal(0, 3e-3 * diagonal, clean.vertices.shape)
+    noisy = from_arrays(clean.vertices + noise, clean.faces, path="scan.ply")
+
+    def accuracy(seg, mesh):
+        return graphcut.area_accuracy(mesh, seg.labels, truth_ids(truth.labels, truth.names, seg.label_names,
+                                                                 seg.category))
+
+    reference = segment(clean, bundled)
+    assert reference.warning is None
+    with pytest.warns(PreparationWarning, match=r"scan.ply: smoothed vertex noise with \d+ Taubin steps"):
+        seg = segment(noisy, bundled)
+    assert seg.category == reference.category
+    assert accuracy(seg, noisy) > accuracy(reference, clean) - 0.07
+    assert np.array_equal(seg.prepared.mesh.faces, noisy.faces)  # only the vertices moved
+
+    monkeypatch.setattr("sfcn_core.prepare.denoise", lambda mesh: (mesh, None))
+    unsmoothed = segment(noisy, bundled)
+    assert unsmoothed.category != reference.category or accuracy(unsmoothed, noisy) < accuracy(seg, noisy) - 0.04
