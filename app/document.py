@@ -65,21 +65,15 @@ class Comparison:
     truth_area: np.ndarray  # (L,) fraction of the labelled area per ground-truth label
 
 
-def area_accuracy(predicted: np.ndarray, truth: np.ndarray, areas: np.ndarray) -> float:
-    """Area of correctly labelled faces over the area of faces that have a ground-truth label.
+def compare(predicted: np.ndarray, truth: np.ndarray, mesh, n_labels: int) -> Comparison:
+    """Area-weighted accuracy (`sfcn_core.graphcut.area_accuracy`, the rule `sfcn eval` scores by; nan when
+    no face has a ground-truth label) and per-label precision and recall; predicted, truth: (F,) label ids
+    of the `Mesh` ``mesh``'s triangles (-1 in truth = unlabelled)."""
+    from sfcn_core.graphcut import area_accuracy
 
-    predicted, truth: (F,) int label ids in one id space (-1 in truth = unlabelled); areas: (F,)."""
-    if predicted.shape != truth.shape or truth.shape != areas.shape:
-        raise ValueError(f"expected three (F,) arrays, got {predicted.shape}, {truth.shape}, {areas.shape}")
-    labelled = truth >= 0
-    total = float(areas[labelled].sum())
-    if total <= 0:
-        return float("nan")
-    return float(areas[labelled & (predicted == truth)].sum() / total)
-
-
-def compare(predicted: np.ndarray, truth: np.ndarray, areas: np.ndarray, n_labels: int) -> Comparison:
-    """Area-weighted accuracy and per-label precision and recall; predicted, truth, areas: (F,)."""
+    if predicted.shape != (mesh.n_faces,) or truth.shape != (mesh.n_faces,):
+        raise ValueError(f"expected (F,) labels with F = {mesh.n_faces}, got {predicted.shape} and {truth.shape}")
+    areas = mesh.face_areas
     labelled = truth >= 0
     p, t, a = predicted[labelled], truth[labelled], areas[labelled]
     valid_p = (p >= 0) & (p < n_labels)
@@ -91,7 +85,7 @@ def compare(predicted: np.ndarray, truth: np.ndarray, areas: np.ndarray, n_label
         recall = np.where(truth_area > 0, hit / truth_area, np.nan)
     total = a.sum()
     return Comparison(
-        accuracy=area_accuracy(predicted, truth, areas),
+        accuracy=area_accuracy(mesh, predicted, truth) if labelled.any() else float("nan"),
         precision=precision,
         recall=recall,
         truth_area=truth_area / total if total > 0 else truth_area,
@@ -316,7 +310,6 @@ class Document(QtCore.QObject):
             self.add_quantity(GROUND_TRUTH, truth, CATEGORICAL, label_names=names, emit=False)
         else:  # no name in common (a .seg file, another category): shown as the file has it
             self.add_quantity(GROUND_TRUTH, gt.labels, CATEGORICAL, label_names=tuple(gt.names), emit=False)
-        areas = self.mesh.face_areas
         n_labels = max(len(self.label_names), 1)
         for source, errors_name in ((PREDICTED, ERRORS_PREDICTED), (REFINED, ERRORS_REFINED)):
             labels = self.predicted if source == PREDICTED else self.refined
@@ -325,7 +318,7 @@ class Document(QtCore.QObject):
                 continue
             wrong = np.where(truth >= 0, (labels != truth).astype(np.int64), -1)
             self.add_quantity(errors_name, wrong, CATEGORICAL, label_names=ERROR_NAMES, colours=ERROR_COLOURS, emit=False)
-            self.comparison[source] = compare(labels, truth, areas, n_labels)
+            self.comparison[source] = compare(labels, truth, self.mesh, n_labels)
         if emit:
             self.quantitiesChanged.emit()
             self.comparisonChanged.emit()

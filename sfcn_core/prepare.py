@@ -415,8 +415,9 @@ def to_input_faces(prepared: PreparedMesh, work_values: np.ndarray) -> np.ndarra
 def transfer_accuracy(prepared: PreparedMesh, labels: np.ndarray) -> float:
     """Area-weighted fraction of the input's labelled area that keeps its label through the round trip
     labels -> work mesh -> input triangles (1.0 when the mesh was not simplified)."""
+    from .graphcut import area_accuracy
+
     labels = np.asarray(labels, dtype=np.int64)
-    back = to_input_faces(prepared, work_labels(prepared, labels))
-    area = prepared.mesh.face_areas * (labels >= 0)
-    total = area.sum()
-    return float((area * (back == labels)).sum() / total) if total > 0 else 1.0
+    if not (labels >= 0).any():
+        return 1.0  # nothing labelled, nothing lost
+    return area_accuracy(prepared.mesh, to_input_faces(prepared, work_labels(prepared, labels)), labels)

@@ -23,7 +23,7 @@ def test_area_accuracy_and_per_label_figures(human):
     rng = np.random.default_rng(1)
     predicted = np.where(rng.random(mesh.n_faces) < 0.7, truth.labels, rng.integers(0, len(truth.names), mesh.n_faces))
     n = len(truth.names)
-    comp = doc.compare(predicted, truth.labels, mesh.face_areas, n)
+    comp = doc.compare(predicted, truth.labels, mesh, n)
     assert comp.accuracy == pytest.approx(graphcut_accuracy(mesh, predicted, truth.labels), abs=1e-12)
     a = mesh.face_areas
     for k in range(n):
@@ -36,9 +36,10 @@ def test_area_accuracy_and_per_label_figures(human):
     partial[: mesh.n_faces // 2] = -1
     keep = partial >= 0
     expected = a[keep & (predicted == partial)].sum() / a[keep].sum()
-    assert doc.area_accuracy(predicted, partial, a) == pytest.approx(expected)
+    assert doc.compare(predicted, partial, mesh, n).accuracy == pytest.approx(expected)
+    assert np.isnan(doc.compare(predicted, np.full(mesh.n_faces, -1), mesh, n).accuracy)  # shown as "-"
     with pytest.raises(ValueError, match=r"\(F,\)"):
-        doc.area_accuracy(predicted[:-1], truth.labels, a)
+        doc.compare(predicted[:-1], truth.labels[:-1], mesh, n)
 
 
 def test_labels_matched_by_name_like_sfcn_eval():
