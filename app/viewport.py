@@ -21,6 +21,7 @@ from .document import CATEGORICAL, Quantity
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
 BACKGROUND = ("#3a3f4b", "#1c1e24")
 CLICK_TOLERANCE_PX = 4
+LEGEND_ENTRY_PX = 22  # height of one legend entry in pixels: text about as large as the panel's
 
 
 def quantity_colours(q: Quantity) -> np.ndarray:
@@ -88,6 +89,8 @@ class Viewport(QtWidgets.QWidget):
         self._legend_box.GetEntryTextProperty().SetShadow(False)
         self._legend_box.VisibilityOff()
         self.plotter.renderer.AddViewProp(self._legend_box)
+        self._legend_chars = 0
+        self.plotter.renderer.AddObserver("StartEvent", self._place_legend)
         # a square centred on the origin inside unused corner points at +-0.5: the legend scales the symbol by
         # its bounds, so the margin keeps the square off the text
         square = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
@@ -182,12 +185,26 @@ class Viewport(QtWidgets.QWidget):
         box.SetNumberOfEntries(len(entries))
         for i, (text, colour) in enumerate(entries):
             box.SetEntry(i, self._legend_symbol, str(text), tuple(float(c) for c in colour))
-        height = min(0.045 * len(entries), 0.6)
-        box.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        box.GetPositionCoordinate().SetValue(0.015, 0.985 - height)
-        box.GetPosition2Coordinate().SetCoordinateSystemToNormalizedViewport()
-        box.GetPosition2Coordinate().SetValue(0.17, height)
+        self._legend_chars = max((len(str(text)) for text, _ in entries), default=0)
+        self._place_legend()
         box.SetVisibility(bool(entries))
+
+    def _place_legend(self, *_) -> None:
+        """Keep the legend's entries LEGEND_ENTRY_PX tall in the top-left corner, whatever the view's size
+        (the box scales its text to fit, so a box sized in viewport fractions gave 37-pixel text on a large
+        view and 12-pixel text side by side). Runs at the start of every render, resizes included."""
+        box = self._legend_box
+        n = box.GetNumberOfEntries()
+        width_px, height_px = self.plotter.renderer.GetSize()
+        if not n or width_px < 2 or height_px < 2:
+            return
+        entries_px = min(LEGEND_ENTRY_PX * n, 0.6 * height_px)
+        box_width_px = min(LEGEND_ENTRY_PX * (1.5 + 0.55 * self._legend_chars), 0.45 * width_px)
+        height, width = entries_px / height_px, box_width_px / width_px
+        box.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+        box.GetPositionCoordinate().SetValue(8 / width_px, 1 - 8 / height_px - height)
+        box.GetPosition2Coordinate().SetCoordinateSystemToNormalizedViewport()
+        box.GetPosition2Coordinate().SetValue(width, height)
 
     def legend_entries(self) -> list[str]:
         """The legend's label names as shown (empty when there is no legend)."""

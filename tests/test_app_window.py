@@ -253,6 +253,40 @@ def test_side_by_side_shares_one_camera(qtbot, sample_window):
     assert not left.isVisible()
 
 
+def _legend_pixels(viewport):
+    """(x0, y0, x1, y1) of the legend box in display pixels, after a render."""
+    viewport.render()
+    box, renderer = viewport._legend_box, viewport.plotter.renderer
+    x0, y0 = box.GetPositionCoordinate().GetComputedDisplayValue(renderer)
+    x1, y1 = box.GetPosition2Coordinate().GetComputedDisplayValue(renderer)
+    return x0, y0, x1, y1
+
+
+def test_legend_keeps_its_size_in_pixels(qtbot, sample_window):
+    """The ground truth's 8 labels: entries LEGEND_ENTRY_PX tall in the top-left corner of the view, the
+    same in a large window, a small one and side by side (the box scales its text to the box; it was sized
+    in fractions of the view, so its text grew and shrank with the window)."""
+    from app.viewport import LEGEND_ENTRY_PX
+
+    w = sample_window
+    assert w.document.current == doc.GROUND_TRUTH and len(w.viewport.legend_entries()) == 8
+    sizes = []
+    for width, height, side in ((790, 580, False), (560, 420, False), (790, 580, True)):
+        w.resize(width, height)
+        w.set_side_by_side(side)
+        qtbot.wait(50)
+        for view in [w.viewport] + ([w.compare_viewport] if side else []):
+            x0, y0, x1, y1 = _legend_pixels(view)
+            _, view_height = view.plotter.renderer.GetSize()
+            assert y1 - y0 == pytest.approx(8 * LEGEND_ENTRY_PX, abs=2)
+            assert x0 == pytest.approx(8, abs=2) and view_height - y1 == pytest.approx(8, abs=2)
+            sizes.append(x1 - x0)
+    # as wide as the longest name needs ("lowerleg": 8 characters), narrower only where the view is narrow
+    assert sizes[0] == pytest.approx(LEGEND_ENTRY_PX * (1.5 + 0.55 * 8), abs=2)
+    assert all(size <= sizes[0] + 1 for size in sizes)
+    w.set_side_by_side(False)
+
+
 def test_drop_a_mesh_and_recent_files(qtbot, sample_window):
     w = sample_window
     other = SAMPLES / "glasses_52.off"
