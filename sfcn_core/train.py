@@ -61,7 +61,7 @@ from .atomic import atomic_write_bytes
 from .features import FeatureSettings, channel_names
 from .model import SFCN
 from .models import ModelError, load_model, save_model
-from .prepare import PrepSettings, variant_settings
+from .prepare import PREPARE_VERSION, PrepSettings, variant_settings
 
 STATE_VERSION = 1
 PROGRESS_MODES = ("bar", "jsonl", "none")
@@ -651,6 +651,7 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
                 "epoch": epoch,
                 "command": config.command,
                 "world_size": dist.world,
+                "prepare_version": PREPARE_VERSION,  # the preparation the work meshes came from
                 "optimizer": {"name": "Adam", "lr": config.lr, "betas": [0.9, 0.999],
                               "lr_schedule": config.lr_schedule},
                 "train_shapes": [_rel(s.mesh_path, config.dataset) for s in train_shapes],

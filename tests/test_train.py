@@ -17,7 +17,7 @@ from sfcn_core import cli
 from sfcn_core.mesh import load_mesh
 from sfcn_core.model import mesh_logits
 from sfcn_core.models import combine_models, load_model
-from sfcn_core.prepare import PrepSettings, prepare_mesh, work_labels
+from sfcn_core.prepare import PREPARE_VERSION, PrepSettings, prepare_mesh, work_labels
 from sfcn_core.labels import read_labels
 from sfcn_core.train import TrainConfig, TrainError, label_space, select_shapes, train
 
@@ -186,6 +186,7 @@ def test_two_process_ddp_run_yields_a_loadable_model(tiny_dataset, tmp_path):
     assert lines[-1]["event"] == "done"
     model = load_model(out / "model.safetensors")
     assert model.metadata["training"]["world_size"] == 2
+    assert model.metadata["training"]["prepare_version"] == PREPARE_VERSION
     assert sorted(model.categories) == ["Glasses", "Octopus", "Plier"]
     assert sorted(model.metadata["training"]["train_shapes"]) == \
         ["Glasses/52.off", "Glasses/58.off", "Octopus/125.off", "Plier/214.off"]
