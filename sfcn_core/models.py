@@ -22,7 +22,8 @@ Metadata (version `MODEL_VERSION`):
   validation        {accuracy, categories: {category: accuracy}, ...}
   graphcut          optional {smoothness, by_category: {category: smoothness}, method, chosen_by}
   inference         optional {variants: N}: preparations `pipeline.segment` averages by default
-  ensemble          an ensemble's members: [{training, validation}] of each (`combine_models`)
+  ensemble          an ensemble's members: [{training, validation, input_mean, input_std}] of each
+                    (`combine_models`; the top-level input_mean/std are member 0's)
   code_version      sfcn_core.__version__ (+ git commit where known)
 """
 from __future__ import annotations
@@ -254,8 +255,14 @@ def load_model(path, device=None) -> LoadedModel:
     net.load_state_dict({k: v.float() for k, v in tensors.items()})
     for name, tensor in tensors.items():
         key = name.rsplit(".", 1)[-1]
-        if key in ("input_mean", "input_std") and key in meta \
-                and not np.allclose(meta[key], tensor.numpy(), rtol=1e-5, atol=1e-7):
+        if key not in ("input_mean", "input_std"):
+            continue
+        stated = meta.get(key)  # a single network's, or an ensemble's member 0's
+        if name.startswith("members.") and isinstance(meta.get("ensemble"), list):
+            k = int(name.split(".")[1])
+            member = meta["ensemble"][k] if k < len(meta["ensemble"]) else {}
+            stated = member.get(key, stated) if isinstance(member, dict) else stated  # older files: one for all
+        if stated is not None and not np.allclose(stated, tensor.numpy(), rtol=1e-5, atol=1e-7):
             raise ModelError(f"{where}: metadata {key} disagrees with the tensor {name}")
     net.eval()
     if device is not None:
@@ -264,7 +271,9 @@ def load_model(path, device=None) -> LoadedModel:
 
 
 # metadata that must agree for models to be members of one ensemble (the architecture apart from members)
-ENSEMBLE_KEYS = ("label_names", "categories", "input_channels", "prep_settings", "input_mean", "input_std")
+ENSEMBLE_KEYS = ("label_names", "categories", "input_channels", "prep_settings")
+# not the standardisation: each member standardises its input with its own training set's statistics
+# (members trained on two preparations of the same shapes differ in them), kept per member in ``ensemble``
 
 
 def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
@@ -291,7 +300,9 @@ def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
                 raise ModelError(f"{where}: its {key} differs from {first.path}'s (members must be runs on the same data)")
     meta = {k: v for k, v in first.metadata.items() if k not in ("validation", "ensemble", "code_version")}
     meta["ensemble"] = [{"path": Path(m.path).name if m.path else None, "training": m.metadata.get("training"),
-                         "validation": m.metadata.get("validation")} for m in models]
+                         "validation": m.metadata.get("validation"),
+                         "input_mean": [float(v) for v in m.net.input_mean.tolist()],
+                         "input_std": [float(v) for v in m.net.input_std.tolist()]} for m in models]
     return SFCNEnsemble([m.net for m in models]), meta
 
 

@@ -250,6 +250,34 @@ def test_members_may_differ_in_width(tmp_path):
         torch.testing.assert_close(loaded.net(x, neighbours, real), expected)
 
 
+def test_members_keep_their_own_standardisation(tmp_path):
+    """Members trained on two preparations of the same shapes have different input statistics: each
+    standardises with its own, in memory and after the file round trip; a member's statistics edited in
+    the metadata are refused."""
+    a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
+    save_model(a, _member(0), metadata())
+    other = _member(1)
+    other.set_standardisation(np.linspace(0.2, 1.3, 95), np.linspace(0.4, 2.5, 95))
+    save_model(b, other, metadata())
+    members = [load_model(a), load_model(b)]
+    net, meta = combine_models(members)
+    path = tmp_path / "ens.safetensors"
+    save_model(path, net, meta)
+    loaded = load_model(path)
+    np.testing.assert_allclose(loaded.metadata["ensemble"][1]["input_mean"], np.linspace(0.2, 1.3, 95), rtol=1e-6)
+    torch.testing.assert_close(loaded.net.members[1].input_std, other.input_std)
+    x, neighbours, real = _inputs()
+    with torch.no_grad():
+        expected = (members[0].net(x, neighbours, real) + members[1].net(x, neighbours, real)) / 2
+        torch.testing.assert_close(loaded.net(x, neighbours, real), expected)
+    tensors = load_file(str(path))
+    _, header_meta = read_header(path)
+    header_meta["ensemble"][1]["input_mean"] = header_meta["ensemble"][0]["input_mean"]
+    path.write_bytes(save(tensors, metadata=encode_metadata(header_meta)))
+    with pytest.raises(ModelError, match=r"metadata input_mean disagrees with the tensor members\.1\.input_mean"):
+        load_model(path)
+
+
 def test_combine_refuses_models_of_other_data(tmp_path):
     a, b = tmp_path / "a.safetensors", tmp_path / "b.safetensors"
     save_model(a, _member(0), metadata())
