@@ -337,12 +337,10 @@ def normalise_placement(mesh: Mesh) -> Mesh:
 
 
 def _umbrella(mesh: Mesh) -> scipy.sparse.csr_matrix:
-    """(V, V) the mean over each vertex's neighbours (rows sum to 1; a vertex on no edge has a zero row)."""
-    e = mesh.edges
-    e = e[e[:, 0] != e[:, 1]]
-    n = mesh.n_vertices
-    adjacency = scipy.sparse.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
-                                        shape=(n, n)).tocsr()
+    """(V, V) the mean over each vertex's neighbours (rows sum to 1; a vertex on no edge has a zero row):
+    `Mesh.vertex_graph`'s pattern, row-normalised."""
+    adjacency = mesh.vertex_graph.copy()
+    adjacency.data[:] = 1.0
     degree = np.asarray(adjacency.sum(axis=1)).ravel()
     return (scipy.sparse.diags(1.0 / np.maximum(degree, 1.0)) @ adjacency).tocsr()
 
@@ -383,7 +381,9 @@ def is_noisy(mesh: Mesh) -> bool:
     """Whether the vertices carry noise (a raw scan, a jittered export): neighbouring offsets disagree
     (`offset_correlation` below `NOISE_CORRELATION`) and the surface is rough (`median_normal_angle` above
     `NOISE_ANGLE`). The angle alone cannot tell noise from a coarse mesh (a PSB Human decimated to 800
-    triangles has 27 degrees), nor the correlation alone noise from a flat CAD part's few creases. The
+    triangles has 27 degrees); the angle test keeps nearly flat parts, where few offsets are non-zero and
+    the correlation is least reliable, out of the rule (the PSB mesh of lowest correlation, 0.22, is a CAD
+    part, Bearing/341, with a median angle of 0). The
     features read the triangles' normals: noise of 0.3% of the diagonal took 3 of 4 PSB shapes to another
     category."""
     return offset_correlation(mesh) < NOISE_CORRELATION and median_normal_angle(mesh) > NOISE_ANGLE
@@ -396,13 +396,13 @@ def taubin_smooth(mesh: Mesh, steps: int, shrink: float = 0.5, inflate: float = 
     ``source_face`` and ``path`` are unchanged."""
     if steps < 0 or int(steps) != steps:
         raise ValueError(f"steps must be an integer >= 0, got {steps}")
+    if not steps:
+        return mesh
     umbrella = _umbrella(mesh)
     vertices = mesh.vertices.copy()
     for _ in range(int(steps)):
         vertices += shrink * (umbrella @ vertices - vertices)
         vertices += inflate * (umbrella @ vertices - vertices)
-    if not steps:
-        return mesh
     return Mesh(vertices=vertices, faces=mesh.faces, source_face=mesh.source_face,
                 n_source_faces=mesh.n_source_faces, path=mesh.path)
 

@@ -32,8 +32,8 @@ original mesh is used and a `PreparationWarning` says why. On PSB, 2 of 297 mesh
 (Bearing/348, 349) lost a part at the default aggressiveness and pass on the retry.
 
 Repairs before simplification, each reported in the one `PreparationWarning` line: split vertices are
-joined, windings oriented, vertex noise (a raw scan) smoothed by `denoise`, and the mesh placed in a fixed
-frame (`mesh.normalise_placement`). None of them changes a PSB mesh.
+joined, windings oriented, the mesh placed in a fixed frame (`mesh.normalise_placement`), and vertex noise (a
+raw scan) smoothed by `denoise` (then placed again). None of them changes a PSB mesh.
 """
 from __future__ import annotations
 
@@ -81,8 +81,8 @@ class Cancelled(Exception):
 
 
 class PreparationWarning(UserWarning):
-    """What the preparation found wrong with a mesh: split vertices it joined, windings it reversed, or a
-    simplification it had to skip (the message names the mesh and what)."""
+    """What the preparation found wrong with a mesh: split vertices it joined, windings it reversed, vertex
+    noise it smoothed, or a simplification it had to skip (the message names the mesh and what)."""
 
 
 @dataclass(frozen=True)
@@ -143,14 +143,14 @@ def variant_settings(settings: PrepSettings, k: int) -> PrepSettings:
 class PreparedMesh:
     """A mesh ready for the network.
 
-    mesh: the input mesh (F triangles) with split vertices joined, triangles oriented and the whole
-    centred and scaled (`mesh.merge_coincident_vertices`, `mesh.orient_faces`,
-    `mesh.normalise_placement`); triangle order is always the input's, coordinates are not; work_mesh:
+    mesh: the input mesh (F triangles) with split vertices joined, triangles oriented, the whole centred
+    and scaled, and vertex noise smoothed (`mesh.merge_coincident_vertices`, `mesh.orient_faces`,
+    `mesh.normalise_placement`, `denoise`); triangle order is always the input's, coordinates are not; work_mesh:
     what features and pyramid were computed on (F_work);
     to_work: (F,) int64 work triangle standing for each input triangle; features: (F_work, C) float32
     (`features.channel_names(settings.features)`: the 95, then any extra groups);
     pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh; warning: what was
-    joined or reversed, and why a mesh that needed simplifying was used as it is, in one line (else
+    joined, reversed or smoothed, and why a mesh that needed simplifying was used as it is, in one line (else
     None); seconds: {"simplify", "features", "pyramid"}."""
 
     mesh: Mesh
@@ -305,9 +305,9 @@ def _check_cancel(cancel) -> None:
 
 def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=None, cancel=None,
                  use_cache: bool = True) -> PreparedMesh:
-    """Join split vertices, orient, smooth away vertex noise and place (`mesh.merge_coincident_vertices`,
-    `mesh.orient_faces`, `denoise`, `mesh.normalise_placement`), simplify (when needed), then features and pyramid of the work mesh, all
-    through the cache.
+    """Join split vertices, orient, place, and smooth away vertex noise (`mesh.merge_coincident_vertices`,
+    `mesh.orient_faces`, `mesh.normalise_placement`, `denoise`, then placed again), simplify (when needed),
+    then features and pyramid of the work mesh, all through the cache.
 
     progress(stage, fraction) is called with stage "features" (simplification counts as part of it) and
     "pyramid"; cancel() is checked before and after each step and raises `Cancelled` when True."""
