@@ -13,7 +13,8 @@ cd "$(dirname "$0")/.."
 DATASET=${1:-../shared/data/psb}
 RUNS=${2:-runs}
 PY=.venv/bin/python
-EXTRA=(--extra-features sdf curvature)
+read -r -a EXTRA_GROUPS <<< "${EXTRA_FEATURES:-sdf curvature}"
+EXTRA=(--extra-features "${EXTRA_GROUPS[@]}")
 COMMON=(--epochs "${EPOCHS:-32}" --width 0.75 --work-faces 4000 --augment 2 --lr-schedule cosine --threads 1 --seed 0
         --half --progress none "${EXTRA[@]}")
 

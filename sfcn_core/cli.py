@@ -14,7 +14,7 @@ class UserError(Exception):
     """A problem with the user's input: printed as one line, exit status 2."""
 
 
-EXTRA_GROUPS = ("sdf", "curvature")  # sfcn_core.shape_features.EXTRA_CHANNELS, without importing numpy here
+EXTRA_GROUPS = ("sdf", "curvature", "hks")  # sfcn_core.shape_features.EXTRA_CHANNELS, without importing numpy here
 
 
 # -- features ----------------------------------------------------------------------------------

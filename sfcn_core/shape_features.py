@@ -1,4 +1,5 @@
-"""Optional per-face channels beyond the thesis's 95: shape diameter and curvature (`FeatureSettings.extra`).
+"""Optional per-face channels beyond the thesis's 95: shape diameter, curvature and the heat kernel
+signature (`FeatureSettings.extra`).
 
 The thesis's features are all about where the rest of the surface lies (geodesic distances, directions);
 none says how thick the part under a face is or how the surface bends there, which is what tells a limb
@@ -17,6 +18,14 @@ Groups and their channels (`EXTRA_CHANNELS`):
   sqrt(total area), and Gaussian curvature (angle defect over vertex area) times the total area, each put
   through sign(x) log(1 + |x|) because they are heavy-tailed; per face the mean of its corners, then once
   as it is and once smoothed by 8 steps of area-weighted averaging over edge neighbours.
+* ``hks`` (Sun, Ovsjanikov & Guibas 2009, heat kernel signature): how much of a unit of heat put at a point
+  is still there after time t, at 16 times from small (the point's own neighbourhood: tips, ridges) to
+  large (which end of the shape it is on). It is intrinsic, so it tells a finger from a palm or a leg from
+  a torso whatever the pose, and it adds that multi-scale view to the AGD's one global number. Computed on
+  the mesh scaled to total area 1 from the 64 lowest eigenpairs of the cotangent Laplacian (lumped vertex
+  areas as the mass), normalised by the heat trace at each time (so on a sphere every point is 1) and
+  logged; per face the mean of its corners. Channels ``hks[0..15]`` at times `HKS_TIMES`, the smallest
+  about the time the 64th eigenvector decays in.
 
 Ray casting is vectorised over (ray, box) pairs: triangles sorted along a Morton curve under a tree of
 bounding boxes (4 children a node); a slab test walks each ray down the boxes it meets, and the
@@ -27,18 +36,23 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse
+import scipy.sparse.linalg
 
 from .mesh import Mesh
 
 EXTRA_CHANNELS = {
     "sdf": ("sdf_log", "sdf_scaled"),
     "curvature": ("mean_curvature", "gaussian_curvature", "mean_curvature_smooth", "gaussian_curvature_smooth"),
+    "hks": tuple(f"hks[{k}]" for k in range(16)),
 }
 EXTRA_VERSION = 1  # bump when a definition here changes: it keys the cache
 CONE_ANGLE = np.deg2rad(30.0)
 N_CONE_RAYS = 4
 SMOOTHING_STEPS = 8
+HKS_TIMES = np.logspace(-2.0, -0.2, 16)  # on the mesh scaled to total area 1
+HKS_EIGENPAIRS = 64
 _BRANCH = 4
 _RAY_CHUNK = 2048  # rays per vectorised pass on a 4,000-face mesh; fewer on larger ones
 _PAIR_BUDGET = 1 << 23  # rays x triangles per pass at worst (a ray meeting every box), for bounded memory
@@ -60,8 +74,9 @@ def channel_names(groups) -> tuple[str, ...]:
 def compute_extra(mesh: Mesh, groups) -> np.ndarray:
     """``extra  # (F, C_extra) float32`` in `channel_names(groups)` order."""
     columns = []
+    compute = {"sdf": shape_diameter_channels, "curvature": curvature_channels, "hks": heat_kernel_signature}
     for group in check_groups(groups):
-        columns.append(shape_diameter_channels(mesh) if group == "sdf" else curvature_channels(mesh))
+        columns.append(compute[group](mesh))
     if not columns:
         return np.zeros((mesh.n_faces, 0), np.float32)
     out = np.concatenate(columns, axis=1).astype(np.float32)
@@ -229,13 +244,14 @@ def _corner_angles(tri: np.ndarray) -> np.ndarray:
     return angles
 
 
-def curvature_channels(mesh: Mesh) -> np.ndarray:
-    """(F, 4): mean and Gaussian curvature per face, raw and smoothed (see the module docstring)."""
-    n_v, faces, tri = mesh.n_vertices, mesh.faces, mesh.triangles
-    angles = _corner_angles(tri)
-    area_v = np.bincount(faces.reshape(-1), np.repeat(mesh.face_areas / 3.0, 3), minlength=n_v)
-    area_v = np.maximum(area_v, 1e-300)
-    # cotangent Laplacian: edge (i, j) opposite corner k gets cot(angle_k) / 2
+def _vertex_areas(mesh: Mesh) -> np.ndarray:
+    """(V,) a third of the area of the triangles around each vertex (the lumped mass)."""
+    return np.bincount(mesh.faces.reshape(-1), np.repeat(mesh.face_areas / 3.0, 3), minlength=mesh.n_vertices)
+
+
+def _cotan_weights(mesh: Mesh, angles: np.ndarray) -> scipy.sparse.csr_matrix:
+    """(V, V) symmetric cotangent weights: edge (i, j) gets cot of each angle opposite it, over 2."""
+    faces, n_v = mesh.faces, mesh.n_vertices
     with np.errstate(divide="ignore"):
         cot = 1.0 / np.tan(np.clip(angles, 1e-6, np.pi - 1e-6))
     rows, cols, vals = [], [], []
@@ -244,8 +260,16 @@ def curvature_channels(mesh: Mesh) -> np.ndarray:
         rows += [i, j]
         cols += [j, i]
         vals += [0.5 * cot[:, k]] * 2
-    weights = scipy.sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                                      shape=(n_v, n_v)).tocsr()
+    return scipy.sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                   shape=(n_v, n_v)).tocsr()
+
+
+def curvature_channels(mesh: Mesh) -> np.ndarray:
+    """(F, 4): mean and Gaussian curvature per face, raw and smoothed (see the module docstring)."""
+    n_v, faces = mesh.n_vertices, mesh.faces
+    angles = _corner_angles(mesh.triangles)
+    area_v = np.maximum(_vertex_areas(mesh), 1e-300)
+    weights = _cotan_weights(mesh, angles)
     laplace = weights @ mesh.vertices - np.asarray(weights.sum(axis=1)) * mesh.vertices  # (V, 3)
     normals = outward_face_normals(mesh)
     vertex_normal = np.zeros((n_v, 3))
@@ -268,3 +292,34 @@ def curvature_channels(mesh: Mesh) -> np.ndarray:
     for _ in range(SMOOTHING_STEPS):
         smooth = (adjacency @ (smooth * area[:, None])) / norm[:, None]
     return np.concatenate([per_face, smooth], axis=1)
+
+
+def laplace_eigenpairs(mesh: Mesh, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k lowest eigenpairs of the cotangent Laplacian on the mesh scaled to total area 1, with the
+    lumped vertex areas as the mass: ``eigenvalues  # (k,)`` ascending, ``eigenvectors  # (V, k)``
+    orthonormal in that mass. k is capped at V - 1."""
+    n_v = mesh.n_vertices
+    # cotangent weights do not change with scale; the mass does, so area 1 is the vertex areas over the total
+    weights = _cotan_weights(mesh, _corner_angles(mesh.triangles))
+    stiffness = scipy.sparse.diags(np.asarray(weights.sum(axis=1)).ravel()) - weights  # (V, V), PSD
+    mass = np.maximum(_vertex_areas(mesh) / max(mesh.total_area, 1e-300), 1e-12 / max(n_v, 1))
+    k = min(k, n_v - 1)
+    if n_v <= 4 * k:
+        # small meshes: dense and exact (ARPACK wants k well below V)
+        inv_sqrt = 1.0 / np.sqrt(mass)
+        lam, psi = scipy.linalg.eigh(stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :])
+        return lam[:k], psi[:, :k] * inv_sqrt[:, None]
+    # shift-invert just below 0: the factorised matrix is positive definite and the lowest pairs come first
+    lam, phi = scipy.sparse.linalg.eigsh(stiffness.tocsc(), k=k, M=scipy.sparse.diags(mass).tocsc(),
+                                         sigma=-1e-3, which="LM")
+    order = np.argsort(lam)
+    return lam[order], phi[:, order]
+
+
+def heat_kernel_signature(mesh: Mesh) -> np.ndarray:
+    """(F, 16): log of the heat-trace-normalised heat kernel signature at `HKS_TIMES`, per face the mean
+    of its corners (see the module docstring)."""
+    lam, phi = laplace_eigenpairs(mesh, HKS_EIGENPAIRS)
+    decay = np.exp(-np.outer(np.maximum(lam, 0.0), HKS_TIMES))  # (k, T)
+    hks = (phi ** 2) @ decay / decay.sum(axis=0)  # (V, T); 1 everywhere on a sphere
+    return np.log(np.maximum(hks, 1e-12))[mesh.faces].mean(axis=1)

@@ -1,4 +1,4 @@
-"""Tests for sfcn_core.shape_features (shape diameter, curvature) and the extra groups in the feature
+"""Tests for sfcn_core.shape_features (shape diameter, curvature, heat kernel signature) and the extra groups in the feature
 settings: known values on analytic shapes, the ray caster against brute force, invariance, orientation,
 and the cached `mesh_features` path with extra channels."""
 from __future__ import annotations
@@ -16,6 +16,8 @@ from sfcn_core.shape_features import (
     EXTRA_CHANNELS,
     compute_extra,
     curvature_channels,
+    heat_kernel_signature,
+    laplace_eigenpairs,
     ray_cast,
     shape_diameter,
 )
@@ -108,11 +110,46 @@ def test_sphere_curvature_is_positive_and_uniform(sphere):
 def test_extra_channels_are_invariant_to_rotation_translation_and_scale(octopus):
     q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))
     moved = from_arrays(octopus.vertices @ q.T * 3.7 + np.array([1.0, -2.0, 0.5]), octopus.faces)
-    a = compute_extra(octopus, ("sdf", "curvature"))
-    b = compute_extra(moved, ("sdf", "curvature"))
-    assert a.shape == (octopus.n_faces, 6) and a.dtype == np.float32
+    a = compute_extra(octopus, ("sdf", "curvature", "hks"))
+    b = compute_extra(moved, ("sdf", "curvature", "hks"))
+    assert a.shape == (octopus.n_faces, 22) and a.dtype == np.float32
     assert a.std(axis=0).min() > 1e-3  # not constant
     np.testing.assert_allclose(a, b, atol=1e-3)
+
+
+def test_laplace_eigenvalues_of_a_sphere_are_the_spherical_harmonics(sphere):
+    lam, phi = laplace_eigenpairs(sphere, 16)
+    # on the unit-area sphere (r^2 = 1/(4 pi)) the eigenvalues are l (l + 1) 4 pi, with multiplicity 2l + 1
+    assert abs(lam[0]) < 1e-8
+    np.testing.assert_allclose(lam[1:4], 2 * 4 * np.pi, rtol=0.01)
+    np.testing.assert_allclose(lam[4:9], 6 * 4 * np.pi, rtol=0.02)
+    np.testing.assert_allclose(lam[9:16], 12 * 4 * np.pi, rtol=0.03)
+    mass = np.bincount(sphere.faces.reshape(-1), np.repeat(sphere.face_areas / 3, 3)) / sphere.total_area
+    np.testing.assert_allclose(phi.T @ (phi * mass[:, None]), np.eye(16), atol=1e-8)
+
+
+def test_laplace_eigenpairs_sparse_solver_matches_the_dense_one(octopus):
+    # 64 pairs of 1,343 vertices go to the shift-invert solver, 400 to the dense one
+    sparse_lam, sparse_phi = laplace_eigenpairs(octopus, 64)
+    dense_lam, dense_phi = laplace_eigenpairs(octopus, 400)
+    np.testing.assert_allclose(sparse_lam[1:], dense_lam[1:64], rtol=1e-6)
+    # the eigenvectors agree up to sign where the eigenvalue is simple
+    simple = np.r_[True, np.diff(dense_lam[:64]) > 1e-3 * dense_lam[1:64]] & np.r_[np.diff(dense_lam[:65]) > 1e-3 * dense_lam[1:65]]
+    overlap = np.abs(np.einsum("vk,vk->k", sparse_phi, dense_phi[:, :64]) /
+                     (np.linalg.norm(sparse_phi, axis=0) * np.linalg.norm(dense_phi[:, :64], axis=0)))
+    assert simple.sum() > 40
+    np.testing.assert_allclose(overlap[simple], 1.0, atol=1e-4)
+
+
+def test_heat_kernel_signature_is_one_on_a_sphere_and_tracks_the_extremities(sphere, octopus):
+    # every point of a sphere is alike: the heat-trace-normalised HKS is 1, its log 0, at every time
+    assert np.abs(heat_kernel_signature(sphere)).max() < 0.02
+    hks = heat_kernel_signature(octopus)
+    assert hks.shape == (octopus.n_faces, 16)
+    # heat stays longest at the ends of the tentacles, where the average geodesic distance is largest too
+    agd = mesh_features(octopus, use_cache=False)[:, 0]
+    assert np.corrcoef(hks[:, -1], agd)[0, 1] > 0.9
+    assert hks[:, -1].std() > 0.1  # the sphere's spread is below 0.003
 
 
 def test_unknown_group_is_refused():
