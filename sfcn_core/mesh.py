@@ -495,15 +495,6 @@ def orient_faces(mesh: Mesh) -> Mesh:
                 n_source_faces=mesh.n_source_faces, path=mesh.path)
 
 
-def _merge_vertices(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Merge vertices with identical coordinates (STL and glTF store each triangle's corners apart);
-    faces keep their order."""
-    unique, inverse = np.unique(vertices, axis=0, return_inverse=True)
-    if unique.shape[0] == vertices.shape[0]:
-        return vertices, faces
-    return unique, inverse.reshape(-1)[faces]
-
-
 # -- text tokens ------------------------------------------------------------------------------
 # The text formats (OFF, ASCII PLY, OBJ) are parsed with numpy over the file's bytes: token boundaries and
 # line numbers come from array operations and numbers from one np.fromstring call, so loading never loops
@@ -934,9 +925,6 @@ def _read_with_trimesh(path: Path, where: str, suffix: str):
         raise MeshError(f"{where}: cannot read the file as {suffix[1:].upper()} ({type(exc).__name__}: {exc})") from None
     if faces.size == 0:
         raise MeshError(f"{where}: the file has no faces")
-    if faces.ndim == 2 and faces.shape[1] == 3 and np.all(np.isfinite(vertices)) and vertices.size:
-        if faces.min() >= 0 and faces.max() < vertices.shape[0]:
-            vertices, faces = _merge_vertices(vertices, faces.astype(np.int64))
     return vertices, faces
 
 
@@ -948,8 +936,9 @@ def load_mesh(path) -> Mesh:
 
     OFF, PLY and OBJ polygons are fan-triangulated around their first corner and `source_face` maps each
     triangle to its face in the file; every face of the file is kept, degenerate or duplicated ones too.
-    STL, GLB and glTF are read by trimesh and their coincident vertices merged (STL stores each
-    triangle's corners apart), so triangles that touch share edges.
+    STL, GLB and glTF are read by trimesh and their coincident vertices merged
+    (`merge_coincident_vertices`: STL stores each triangle's corners apart), so triangles that touch share
+    edges.
 
     Raises `MeshError` naming the file for anything unreadable: missing, empty, unsupported suffix, not a
     mesh, no faces, NaN/inf coordinates, indices out of range."""
@@ -971,7 +960,7 @@ def load_mesh(path) -> Mesh:
         raise MeshError(f"{where}: the file is empty")
     if suffix not in _POLYGON_READERS:
         vertices, faces = _read_with_trimesh(path, where, suffix)
-        return from_arrays(vertices, faces, path=where)
+        return merge_coincident_vertices(from_arrays(vertices, faces, path=where))
     with np.errstate(over="ignore", invalid="ignore"):  # out-of-range numbers become inf/NaN, caught below
         vertices, corners, first, sizes = _POLYGON_READERS[suffix](data, where)
     corners = _as_indices(np.asarray(corners), where, "the face corners")
