@@ -36,18 +36,41 @@ Graphics (SIGGRAPH) 29(3), 2010.</p>
 
 
 # -- the functions the jobs run (worker thread; no Qt) --------------------------------------------------
-def _load_mesh_job(path, progress, cancel):
+def _load_mesh_job(path, labels_path, progress, cancel):
+    """(mesh, polydata, ground truth): the ground truth is ``labels_path`` or the label file found beside
+    the mesh, read as (path, `Labels`), or (path, the reason it cannot be used), or None when there is none."""
+    from sfcn_core.labels import find_labels_beside
     from sfcn_core.mesh import load_mesh
 
     progress("loading", 0.0)
     mesh = load_mesh(path)
-    progress("loading", 0.7)
+    progress("loading", 0.6)
     _ = mesh.n_components, mesh.face_areas  # derived here, not on the GUI thread
     from .viewport import make_polydata
 
     poly = make_polydata(mesh)
+    progress("loading", 0.9)
+    if labels_path is None:
+        found = find_labels_beside(mesh.path)
+        labels_path = str(found) if found else None
+    truth = None if labels_path is None else _read_ground_truth(labels_path, mesh)
     progress("loading", 1.0)
-    return mesh, poly
+    return mesh, poly, truth
+
+
+def _read_ground_truth(path, mesh):
+    """(path, `Labels`) or (path, the message saying why the file cannot be used for ``mesh``)."""
+    from sfcn_core.labels import read_labels
+
+    try:
+        return str(path), read_labels(path, mesh)
+    except (ValueError, OSError) as exc:
+        return str(path), str(exc)
+
+
+def _ground_truth_job(path, mesh, progress, cancel):
+    progress("ground truth", 0.0)
+    return mesh, _read_ground_truth(path, mesh)
 
 
 BUNDLED = "<bundled>"  # the picker's entry for all bundled models (the pipeline picks the category)
@@ -118,7 +141,6 @@ class MainWindow(QtWidgets.QMainWindow):
         self._refine_pending = False
         self._show_refined_next = False
         self._slider_moved = False
-        self._pending_labels_path: str | None = None
         self.stage_seconds: dict[str, float] = {}
 
         # views: the ground-truth view (left, made on first use) and the main view
@@ -321,33 +343,23 @@ class MainWindow(QtWidgets.QMainWindow):
     def open_mesh(self, path, labels_path=None) -> Job | None:
         """Load ``path`` off the GUI thread; on failure the loader's message is shown and the old mesh stays."""
         path = str(path)
-        self._pending_labels_path = str(labels_path) if labels_path else None
         self.statusBar().showMessage(f"loading {path}…")
-        job = self._start("load", _load_mesh_job, path, on_success=self._on_mesh_loaded, quiet=True)
+        job = self._start("load", _load_mesh_job, path, str(labels_path) if labels_path else None,
+                          on_success=self._on_mesh_loaded, quiet=True)
         if job is not None:
             job.failed.connect(lambda message: self.show_error("Cannot open the mesh", message))
         return job
 
     def _on_mesh_loaded(self, loaded) -> None:
-        mesh, self._loaded_poly = loaded
+        mesh, self._loaded_poly, truth = loaded
         self.cancel_segment()
         self.refiner = None
         self.document.set_mesh(mesh)
         self._loaded_poly = None
         self._add_recent(mesh.path)
         self.statusBar().showMessage(f"opened {mesh.path}", 5000)
-        labels_path = self._pending_labels_path
-        self._pending_labels_path = None
-        if labels_path is None:
-            try:
-                from sfcn_core.labels import find_labels_beside
-
-                found = find_labels_beside(mesh.path)
-                labels_path = str(found) if found else None
-            except ImportError:
-                labels_path = None
-        if labels_path:
-            self.load_ground_truth(labels_path)
+        if truth is not None:
+            self._apply_ground_truth(truth)
         self.meshLoaded.emit(mesh.path)
 
     def _on_mesh_changed(self) -> None:
@@ -415,13 +427,24 @@ class MainWindow(QtWidgets.QMainWindow):
         if path:
             self.load_ground_truth(path)
 
-    def load_ground_truth(self, path) -> bool:
-        from sfcn_core.labels import read_labels
+    def load_ground_truth(self, path) -> Job | None:
+        """Read a label file for the open mesh off the GUI thread, then show it; a file that does not fit
+        shows why and the ground truth shown before stays."""
+        job = self._start("ground truth", _ground_truth_job, str(path), self.document.mesh, quiet=True,
+                          on_success=self._on_ground_truth_read)
+        if job is not None:
+            job.failed.connect(lambda message: self.show_error("Cannot load the ground truth", message))
+        return job
 
-        try:
-            labels = read_labels(path, self.document.mesh)
-        except (ValueError, OSError) as exc:
-            self.show_error("Cannot load the ground truth", str(exc))
+    def _on_ground_truth_read(self, read) -> None:
+        mesh, truth = read
+        if mesh is self.document.mesh:  # else another mesh was opened meanwhile
+            self._apply_ground_truth(truth)
+
+    def _apply_ground_truth(self, truth) -> bool:
+        path, labels = truth
+        if isinstance(labels, str):
+            self.show_error("Cannot load the ground truth", labels)
             return False
         self.document.set_ground_truth(str(path), labels.labels, labels.names)
         if not self.document.current:

@@ -231,8 +231,10 @@ def test_bad_ground_truth_file_is_refused(qtbot, sample_window, tmp_path):
     w = sample_window
     bad = tmp_path / "bad.seg"
     bad.write_text("0\n1\n")  # two lines for thousands of faces
-    assert not w.load_ground_truth(bad)
-    assert str(bad) in w.last_error
+    job = w.load_ground_truth(bad)  # read off the GUI thread
+    qtbot.waitUntil(lambda: w.error_box is not None and w.error_box.isVisible(), timeout=WAIT_MS)
+    assert job.outcome == "succeeded"  # the read ran; the file was refused when shown
+    assert str(bad) in w.last_error and "2" in w.last_error
     assert w.document.ground_truth.path.endswith("human_9_labels.txt")
     w.error_box.close()
 
