@@ -248,6 +248,10 @@ def _add_train(sub) -> None:
     p.add_argument("--loss", choices=("area", "uniform"), default="area", help="face weighting of the cross-entropy")
     p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant",
                    help="Adam at lr 1e-3 throughout (the thesis), or from 1e-3 with a cosine decay to 2%% over the epochs")
+    p.add_argument("--weight-decay", type=float, default=0.0, metavar="W",
+                   help="decoupled weight decay (AdamW) W; 0 (default) is plain Adam, as the thesis")
+    p.add_argument("--dropout", type=float, default=0.4, metavar="P",
+                   help="dropout between the two 1x1 layers (default 0.4, as the thesis)")
     p.add_argument("--half", action="store_true", help="store model.safetensors weights as float16")
     p.add_argument("--extra-features", nargs="+", default=[], choices=EXTRA_GROUPS, metavar="GROUP",
                    help="input channels after the thesis's 95: sdf (shape diameter), curvature (mean, Gaussian)")
@@ -268,7 +272,8 @@ def _run_train(args) -> int:
         resume=args.resume,
         progress=args.progress, sort=not args.no_sort, max_shapes=args.max_shapes, threads=args.threads,
         val_fraction=args.val_fraction, augment=args.augment, loss=args.loss, half=args.half,
-        lr_schedule=args.lr_schedule, extra_features=args.extra_features, command="sfcn " + shlex.join(sys.argv[1:]),
+        lr_schedule=args.lr_schedule, weight_decay=args.weight_decay, dropout=args.dropout,
+        extra_features=args.extra_features, command="sfcn " + shlex.join(sys.argv[1:]),
     )
     try:
         result = train(config)

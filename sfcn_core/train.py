@@ -67,7 +67,9 @@ STATE_VERSION = 1
 PROGRESS_MODES = ("bar", "jsonl", "none")
 # settings that must match when resuming (epochs may grow)
 RESUME_KEYS = ("dataset", "categories", "width", "work_faces", "folds", "fold", "seed", "sort", "max_shapes",
-               "val_fraction", "augment", "loss", "lr", "lr_schedule", "n_neighbours", "levels", "extra_features", "init_seed")
+               "val_fraction", "augment", "loss", "lr", "lr_schedule", "n_neighbours", "levels", "extra_features", "init_seed",
+               "weight_decay", "dropout")
+_RESUME_DEFAULTS = {"weight_decay": 0.0, "dropout": 0.4}  # what runs saved before these settings existed used
 LR_SCHEDULES = ("cosine", "constant")
 
 
@@ -108,6 +110,8 @@ class TrainConfig:
     loss: str = "area"
     lr: float = 1e-3
     lr_schedule: str = "constant"
+    weight_decay: float = 0.0  # decoupled (AdamW) when > 0; 0 is the thesis's plain Adam
+    dropout: float = 0.4  # between the two 1x1 layers (the thesis: 40%)
     n_neighbours: int = 8
     levels: int = 10
     half: bool = False
@@ -138,6 +142,10 @@ class TrainConfig:
             raise TrainError(f"augment must be >= 1, got {self.augment}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise TrainError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if not self.weight_decay >= 0:
+            raise TrainError(f"weight_decay must be >= 0, got {self.weight_decay}")
+        if not 0 <= self.dropout < 1:
+            raise TrainError(f"dropout must be in [0, 1), got {self.dropout}")
         if self.loss not in ("area", "uniform"):
             raise TrainError(f"loss must be 'area' or 'uniform', got {self.loss!r}")
         if self.max_shapes is not None and self.max_shapes < 1:
@@ -574,10 +582,11 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
         if state.get("version") != STATE_VERSION:
             raise TrainError(f"{state_path}: state version {state.get('version')!r}, expected {STATE_VERSION}")
         stored = state.get("settings", {})
-        diff = [k for k in RESUME_KEYS if stored.get(k) != config.settings()[k]]
+        then = {k: stored.get(k, _RESUME_DEFAULTS.get(k)) for k in RESUME_KEYS}
+        diff = [k for k in RESUME_KEYS if then[k] != config.settings()[k]]
         if diff:
             raise TrainError(f"{state_path}: --resume with other settings than the run it continues "
-                             f"({', '.join(f'{k}: {stored.get(k)!r} then, {config.settings()[k]!r} now' for k in diff)})")
+                             f"({', '.join(f'{k}: {then[k]!r} then, {config.settings()[k]!r} now' for k in diff)})")
 
     train_shapes, val_shapes, test_shapes = select_shapes(config)
     label_names, categories, colours = label_space(train_shapes + val_shapes + test_shapes)
@@ -611,10 +620,15 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
 
     run_seed = config.seed if config.init_seed is None else config.init_seed
     torch.manual_seed(run_seed)
-    net = SFCN(c, len(label_names), config.n_neighbours, width=config.width, sort_neighbours=config.sort)
+    net = SFCN(c, len(label_names), config.n_neighbours, width=config.width, sort_neighbours=config.sort,
+               dropout=config.dropout)
     net.set_standardisation(mean.numpy(), std.numpy())
     net.to(device)
-    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, betas=(0.9, 0.999))
+    if config.weight_decay > 0:
+        optimizer = torch.optim.AdamW(net.parameters(), lr=config.lr, betas=(0.9, 0.999),
+                                      weight_decay=config.weight_decay)
+    else:
+        optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, betas=(0.9, 0.999))
     start_epoch, best, history, global_step = 0, None, [], 0
     if state is not None:
         try:
@@ -652,8 +666,8 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
                 "command": config.command,
                 "world_size": dist.world,
                 "prepare_version": PREPARE_VERSION,  # the preparation the work meshes came from
-                "optimizer": {"name": "Adam", "lr": config.lr, "betas": [0.9, 0.999],
-                              "lr_schedule": config.lr_schedule},
+                "optimizer": {"name": type(optimizer).__name__, "lr": config.lr, "betas": [0.9, 0.999],
+                              "lr_schedule": config.lr_schedule, "weight_decay": config.weight_decay},
                 "train_shapes": [_rel(s.mesh_path, config.dataset) for s in train_shapes],
                 "val_shapes": [_rel(s.mesh_path, config.dataset) for s in val_shapes],
                 "test_shapes": [_rel(s.mesh_path, config.dataset) for s in test_shapes],

@@ -231,3 +231,34 @@ def test_a_joint_model_names_the_category_of_its_training_shapes(tiny_dataset, t
         scores = classify(index, shape_descriptor(prepared.features, prepared.work_mesh.face_areas))
         assert max(scores, key=scores.get) == shape.category
         assert sum(scores.values()) == pytest.approx(1.0)
+
+
+def test_weight_decay_and_dropout_reach_the_run_and_its_metadata(tiny_dataset, tmp_path):
+    plain, decayed = tmp_path / "plain", tmp_path / "decayed"
+    train(config(tiny_dataset, plain, epochs=2))
+    train(config(tiny_dataset, decayed, epochs=2, weight_decay=0.5, dropout=0.6))
+    a, b = load_model(plain / "last.safetensors"), load_model(decayed / "last.safetensors")
+    assert a.metadata["training"]["optimizer"]["name"] == "Adam"
+    assert b.metadata["training"]["optimizer"] == {**a.metadata["training"]["optimizer"], "name": "AdamW",
+                                                   "weight_decay": 0.5}
+    assert a.net.dropout_p == 0.4 and b.net.dropout_p == 0.6 and b.metadata["architecture"]["dropout"] == 0.6
+    # the same seed and steps: decoupled decay pulls every weight matrix towards 0
+    norm = lambda m: sum(float(p.float().square().sum()) for n, p in m.net.named_parameters() if n.endswith("weight"))  # noqa: E731
+    assert norm(b) < 0.995 * norm(a)
+    # a run saved before these settings existed resumes with their defaults, and only with those
+    state_path = plain / "state.json"
+    state = json.loads(state_path.read_text())
+    for key in ("weight_decay", "dropout"):
+        del state["settings"][key]
+    state_path.write_text(json.dumps(state))
+    with pytest.raises(TrainError, match="weight_decay: 0.0 then, 0.1 now"):
+        train(config(tiny_dataset, plain, epochs=3, resume=True, weight_decay=0.1))
+    train(config(tiny_dataset, plain, epochs=3, resume=True))
+    assert json.loads(state_path.read_text())["epoch"] == 3
+
+
+@pytest.mark.parametrize("bad, message", [({"weight_decay": -1.0}, "weight_decay must be >= 0"),
+                                          ({"dropout": 1.0}, r"dropout must be in \[0, 1\)")])
+def test_bad_regularisation_settings_are_refused(tiny_dataset, tmp_path, bad, message):
+    with pytest.raises(TrainError, match=message):
+        train(config(tiny_dataset, tmp_path, **bad))
