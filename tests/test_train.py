@@ -243,7 +243,7 @@ def test_weight_decay_and_dropout_reach_the_run_and_its_metadata(tiny_dataset, t
                                                    "weight_decay": 0.5}
     assert a.net.dropout_p == 0.4 and b.net.dropout_p == 0.6 and b.metadata["architecture"]["dropout"] == 0.6
     # the same seed and steps: decoupled decay pulls every weight matrix towards 0
-    norm = lambda m: sum(float(p.float().square().sum()) for n, p in m.net.named_parameters() if n.endswith("weight"))  # noqa: E731
+    norm = lambda m: sum(float(p.detach().float().square().sum()) for n, p in m.net.named_parameters() if n.endswith("weight"))  # noqa: E731
     assert norm(b) < 0.995 * norm(a)
     # a run saved before these settings existed resumes with their defaults, and only with those
     state_path = plain / "state.json"
