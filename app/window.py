@@ -441,11 +441,12 @@ class MainWindow(QtWidgets.QMainWindow):
         if mesh is self.document.mesh:  # else another mesh was opened meanwhile
             self._apply_ground_truth(truth)
 
-    def _apply_ground_truth(self, truth) -> bool:
+    def _apply_ground_truth(self, truth) -> None:
+        """Show (path, `Labels`) as the ground truth, or the error of (path, message)."""
         path, labels = truth
         if isinstance(labels, str):
             self.show_error("Cannot load the ground truth", labels)
-            return False
+            return
         self.document.set_ground_truth(str(path), labels.labels, labels.names)
         if not self.document.current:
             self.document.set_current(doc.GROUND_TRUTH)

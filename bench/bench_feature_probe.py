@@ -27,9 +27,10 @@ sys.path.insert(0, str(ROOT))
 PSB = ROOT.parent / "shared" / "data" / "psb"
 
 
-def load_set(shapes, extra: tuple[str, ...]) -> list[dict]:
-    """Per shape: category, work-mesh features (F_work, C), labels (F_work,) as label names' indices in the
-    category (-1 unlabelled), and face areas (F_work,), from the bundled preparation settings."""
+def load_set(shapes, extra: tuple[str, ...]) -> tuple[list[dict], dict[str, list[str]]]:
+    """(rows, each category's label names). A row per shape: category, work-mesh features (F_work, C),
+    labels (F_work,) as indices into its category's label names (-1 unlabelled) and face areas (F_work,),
+    at the default preparation settings (the bundled model's)."""
     from sfcn_core.features import FeatureSettings
     from sfcn_core.labels import read_labels
     from sfcn_core.mesh import load_mesh

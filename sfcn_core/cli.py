@@ -32,7 +32,8 @@ def _add_features(sub) -> None:
     p.add_argument("--exact", action="store_true", help="every vertex as a target (slow; the reference)")
     p.add_argument("--targets", type=int, default=None, help="sampled target vertices (default: the library's)")
     p.add_argument("--extra", nargs="+", default=[], choices=EXTRA_GROUPS, metavar="GROUP",
-                   help="channels after the 95: sdf (shape diameter), curvature (mean, Gaussian)")
+                   help="channels after the 95: sdf (shape diameter), curvature (mean, Gaussian), "
+                        "hks (heat kernel signature)")
     p.set_defaults(run=_run_features)
 
 
@@ -254,7 +255,8 @@ def _add_train(sub) -> None:
                    help="dropout between the two 1x1 layers (default 0.4, as the thesis)")
     p.add_argument("--half", action="store_true", help="store model.safetensors weights as float16")
     p.add_argument("--extra-features", nargs="+", default=[], choices=EXTRA_GROUPS, metavar="GROUP",
-                   help="input channels after the thesis's 95: sdf (shape diameter), curvature (mean, Gaussian)")
+                   help="input channels after the thesis's 95: sdf (shape diameter), curvature (mean, Gaussian), "
+                        "hks (heat kernel signature)")
     p.set_defaults(run=_run_train)
 
 

@@ -113,14 +113,9 @@ def channel_names(settings: FeatureSettings = FeatureSettings()) -> tuple[str, .
 
 
 # -- targets ------------------------------------------------------------------------------------
-def vertex_areas(mesh: Mesh) -> np.ndarray:
-    """(V,) a third of the area of each vertex's triangles (0 for vertices in no triangle)."""
-    return np.bincount(mesh.faces.reshape(-1), np.repeat(mesh.face_areas / 3.0, 3), minlength=mesh.n_vertices)
-
-
 def _vertex_weights(mesh: Mesh, used: np.ndarray) -> np.ndarray:
     """(V,) vertex areas, with equal weights inside any component of zero area; 0 where unused."""
-    area = vertex_areas(mesh)
+    area = mesh.vertex_areas
     n_comp, comp = scipy.sparse.csgraph.connected_components(mesh.vertex_graph, directed=False)
     comp_area = np.bincount(comp, area, minlength=n_comp)
     flat = used & (comp_area[comp] <= 0)

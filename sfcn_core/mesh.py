@@ -79,6 +79,11 @@ class Mesh:
         return 0.5 * np.linalg.norm(self._face_cross, axis=1)
 
     @cached_property
+    def vertex_areas(self) -> np.ndarray:
+        """(V,) a third of the area of each vertex's triangles, the lumped mass (0 for vertices in no triangle)."""
+        return np.bincount(self.faces.reshape(-1), np.repeat(self.face_areas / 3.0, 3), minlength=self.n_vertices)
+
+    @cached_property
     def face_normals(self) -> np.ndarray:
         """(F, 3) unit normals. A degenerate triangle borrows the normal of an adjacent triangle that has
         one (so features and dihedral angles stay finite), or +z where none does."""

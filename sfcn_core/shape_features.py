@@ -244,11 +244,6 @@ def _corner_angles(tri: np.ndarray) -> np.ndarray:
     return angles
 
 
-def _vertex_areas(mesh: Mesh) -> np.ndarray:
-    """(V,) a third of the area of the triangles around each vertex (the lumped mass)."""
-    return np.bincount(mesh.faces.reshape(-1), np.repeat(mesh.face_areas / 3.0, 3), minlength=mesh.n_vertices)
-
-
 def _cotan_weights(mesh: Mesh, angles: np.ndarray) -> scipy.sparse.csr_matrix:
     """(V, V) symmetric cotangent weights: edge (i, j) gets cot of each angle opposite it, over 2."""
     faces, n_v = mesh.faces, mesh.n_vertices
@@ -268,7 +263,7 @@ def curvature_channels(mesh: Mesh) -> np.ndarray:
     """(F, 4): mean and Gaussian curvature per face, raw and smoothed (see the module docstring)."""
     n_v, faces = mesh.n_vertices, mesh.faces
     angles = _corner_angles(mesh.triangles)
-    area_v = np.maximum(_vertex_areas(mesh), 1e-300)
+    area_v = np.maximum(mesh.vertex_areas, 1e-300)
     weights = _cotan_weights(mesh, angles)
     laplace = weights @ mesh.vertices - np.asarray(weights.sum(axis=1)) * mesh.vertices  # (V, 3)
     normals = outward_face_normals(mesh)
@@ -302,7 +297,7 @@ def laplace_eigenpairs(mesh: Mesh, k: int) -> tuple[np.ndarray, np.ndarray]:
     # cotangent weights do not change with scale; the mass does, so area 1 is the vertex areas over the total
     weights = _cotan_weights(mesh, _corner_angles(mesh.triangles))
     stiffness = scipy.sparse.diags(np.asarray(weights.sum(axis=1)).ravel()) - weights  # (V, V), PSD
-    mass = np.maximum(_vertex_areas(mesh) / max(mesh.total_area, 1e-300), 1e-12 / max(n_v, 1))
+    mass = np.maximum(mesh.vertex_areas / max(mesh.total_area, 1e-300), 1e-12 / max(n_v, 1))
     k = min(k, n_v - 1)
     if n_v <= 4 * k:
         # small meshes: dense and exact (ARPACK wants k well below V)

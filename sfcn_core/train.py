@@ -50,7 +50,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -69,7 +69,6 @@ PROGRESS_MODES = ("bar", "jsonl", "none")
 RESUME_KEYS = ("dataset", "categories", "width", "work_faces", "folds", "fold", "seed", "sort", "max_shapes",
                "val_fraction", "augment", "loss", "lr", "lr_schedule", "n_neighbours", "levels", "extra_features", "init_seed",
                "weight_decay", "dropout")
-_RESUME_DEFAULTS = {"weight_decay": 0.0, "dropout": 0.4}  # what runs saved before these settings existed used
 LR_SCHEDULES = ("cosine", "constant")
 
 
@@ -164,6 +163,10 @@ class TrainConfig:
     def settings(self) -> dict:
         d = asdict(self)
         return {k: d[k] for k in RESUME_KEYS}
+
+
+# what runs saved before these settings existed used: their defaults
+_RESUME_DEFAULTS = {f.name: f.default for f in fields(TrainConfig) if f.name in ("weight_decay", "dropout")}
 
 
 # -- shapes and labels ---------------------------------------------------------------------------

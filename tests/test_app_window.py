@@ -234,7 +234,7 @@ def test_bad_ground_truth_file_is_refused(qtbot, sample_window, tmp_path):
     job = w.load_ground_truth(bad)  # read off the GUI thread
     qtbot.waitUntil(lambda: w.error_box is not None and w.error_box.isVisible(), timeout=WAIT_MS)
     assert job.outcome == "succeeded"  # the read ran; the file was refused when shown
-    assert str(bad) in w.last_error and "2" in w.last_error
+    assert str(bad) in w.last_error and "has 2 face labels" in w.last_error
     assert w.document.ground_truth.path.endswith("human_9_labels.txt")
     w.error_box.close()
 
