@@ -1,4 +1,4 @@
-"""The `sfcn` command line: features, segment, train, ensemble, eval, demo.
+"""The `sfcn` command line: features, segment, train, finetune, ensemble, eval, demo.
 
 Each subcommand is a pair `_add_<name>(subparsers)` / `_run_<name>(args) -> int`. Errors the user can fix
 (a bad mesh, model or label file) are printed as one line on stderr and exit with status 2; no traceback.
@@ -289,6 +289,51 @@ def _run_train(args) -> int:
     return 0
 
 
+# -- finetune ----------------------------------------------------------------------------------
+def _add_finetune(sub) -> None:
+    p = sub.add_parser(
+        "finetune",
+        help="give a joint model a head of its own per category, trained on that category's shapes",
+        description="Per-category heads for a model over several categories: each category gets its own copy "
+        "of the last two transposed convolutions and of the output layer, trained on that category's shapes "
+        "(the ones the model was trained on, from its metadata) with the rest of the network frozen. Writes "
+        "a new model file; an ensemble is fine-tuned member by member.",
+    )
+    p.add_argument("model", help="the model file to start from (.safetensors)")
+    p.add_argument("-o", "--out", required=True, metavar="OUT", help="the model file to write (.safetensors)")
+    p.add_argument("--dataset", metavar="DIR",
+                   help="where the model's training shapes are (default: the dataset its metadata names)")
+    p.add_argument("--categories", nargs="+", metavar="C", help="give heads to these categories only (default: all)")
+    p.add_argument("--epochs", type=int, default=10, help="passes over each category's shapes (default 10)")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate for the heads (default 1e-3)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the shape order and dropout")
+    p.add_argument("--threads", type=int, help="torch threads")
+    p.add_argument("--progress", choices=("bar", "jsonl", "none"), default="bar",
+                   help="jsonl: one JSON object per category and epoch on stdout")
+    p.set_defaults(run=_run_finetune)
+
+
+def _run_finetune(args) -> int:
+    import shlex
+
+    from .datasets import DatasetError
+    from .finetune import FinetuneConfig, FinetuneError, finetune
+
+    config = FinetuneConfig(model=args.model, out=args.out, dataset=args.dataset, categories=args.categories,
+                            epochs=args.epochs, lr=args.lr, seed=args.seed, threads=args.threads,
+                            progress=args.progress, command="sfcn " + shlex.join(sys.argv[1:]))
+    try:
+        report = finetune(config)
+    except (FinetuneError, DatasetError) as exc:
+        raise UserError(str(exc)) from None
+    if args.progress == "bar":
+        s = report["summary"]
+        fmt = lambda v: "-" if v is None else f"{v:.4f}"  # noqa: E731
+        print(f"wrote {args.out}: training accuracy {fmt(s['train_before'])} -> {fmt(s['train_after'])}, "
+              f"held out {fmt(s['test_before'])} -> {fmt(s['test_after'])} ({report['seconds']:.0f} s)")
+    return 0
+
+
 # -- ensemble ----------------------------------------------------------------------------------
 def _add_ensemble(sub) -> None:
     p = sub.add_parser(
@@ -492,7 +537,7 @@ def _run_demo(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="sfcn", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_features, _add_segment, _add_train, _add_ensemble, _add_eval, _add_demo):
+    for add in (_add_features, _add_segment, _add_train, _add_finetune, _add_ensemble, _add_eval, _add_demo):
         add(sub)
     return parser
 

@@ -24,6 +24,12 @@ max-pool over real nodes, and the up path never mixes nodes; so real outputs do 
 Input standardisation (per-channel mean and std of the training set) is part of the module, as buffers
 ``input_mean`` / ``input_std``, so callers feed the raw features.
 
+Category heads (optional, `sfcn finetune`): a joint model over several categories may carry, per category, its
+own copy of the last ``HEAD_STAGES`` transposed convolutions and of the output layer, trained on that
+category's shapes alone with the rest of the network frozen. ``forward(..., category=c)`` runs c's head where
+there is one, and the shared layers otherwise; the shared layers stay what they were, so a model with heads
+gives the joint model's logits when no category is named.
+
 `SFCNEnsemble` holds several SFCNs (the same inputs and labels; widths may differ) trained on the same
 shapes from other seeds and averages their logits (after the caller's restriction to a category's labels
 and softmax, a renormalised product of the members' distributions); it is used wherever an SFCN is, for
@@ -40,6 +46,7 @@ POOL = 4
 BASE_CHANNELS = (64, 128, 256, 512, 1024)
 BASE_FULL = 1024
 BASE_LAST_UP = 32
+HEAD_STAGES = 2  # transposed convolutions a category head replaces (the last ones), besides the output layer
 
 
 def stage_channels(width: float) -> dict[str, object]:
@@ -128,11 +135,23 @@ class UpConv(nn.Module):
         return torch.relu(self.deconv(x)).reshape(b, h * POOL, self.out_channels)
 
 
-class SFCN(nn.Module):
-    """SFCN(in_channels, n_labels, n_neighbours, width=1.0, sort_neighbours=True, dropout=0.4).
+class CategoryHead(nn.Module):
+    """One category's copy of the last `HEAD_STAGES` up-path layers (``up``) and of the output layer
+    (``out``)."""
 
-    forward(x (B, h, in_channels), neighbours [5 x (h / 4**s, n) long], real (h,) bool | None)
-        -> logits (B, h, n_labels). ``real`` marks the real nodes (``pyramid.perm >= 0``); None = all real."""
+    def __init__(self, up_in: list[int], up_out: list[int], n_labels: int):
+        super().__init__()
+        self.up = nn.ModuleList(UpConv(c_in, c_out) for c_in, c_out in zip(up_in, up_out))
+        self.out = nn.Linear(up_out[-1], n_labels)
+
+
+class SFCN(nn.Module):
+    """SFCN(in_channels, n_labels, n_neighbours, width=1.0, sort_neighbours=True, dropout=0.4,
+    head_categories=()).
+
+    forward(x (B, h, in_channels), neighbours [5 x (h / 4**s, n) long], real (h,) bool | None, category=None)
+        -> logits (B, h, n_labels). ``real`` marks the real nodes (``pyramid.perm >= 0``); None = all real.
+    ``category``: run that category's head if ``head_categories`` has it (else the shared layers)."""
 
     def __init__(
         self,
@@ -142,6 +161,7 @@ class SFCN(nn.Module):
         width: float = 1.0,
         sort_neighbours: bool = True,
         dropout: float = 0.4,
+        head_categories=(),
     ):
         super().__init__()
         if in_channels < 1 or n_labels < 1 or n_neighbours < 1:
@@ -168,6 +188,11 @@ class SFCN(nn.Module):
         up_in = [ch["full"], up[0] + down[3], up[1] + down[2], up[2] + down[1], up[3] + down[0]]
         self.up = nn.ModuleList(UpConv(c_in, c_out) for c_in, c_out in zip(up_in, up))
         self.out = nn.Linear(up[4], n_labels)
+        self.head_categories = [str(c) for c in head_categories]
+        if len(set(self.head_categories)) != len(self.head_categories):
+            raise ValueError(f"head_categories has duplicates: {self.head_categories}")
+        self.heads = nn.ModuleList(CategoryHead(up_in[-HEAD_STAGES:], up[-HEAD_STAGES:], n_labels)
+                                   for _ in self.head_categories)
         self.register_buffer("input_mean", torch.zeros(in_channels))
         self.register_buffer("input_std", torch.ones(in_channels))
 
@@ -189,7 +214,32 @@ class SFCN(nn.Module):
             "width": self.width,
             "sort_neighbours": self.sort_neighbours,
             "dropout": self.dropout_p,
+            **({"head_categories": list(self.head_categories)} if self.head_categories else {}),
         }
+
+    def with_heads(self, categories) -> "SFCN":
+        """A copy of this network with a head for each of ``categories``, each starting as a copy of the
+        shared layers it replaces (so its logits start equal to the shared ones); existing heads are kept."""
+        import copy
+
+        names = self.head_categories + [str(c) for c in categories if str(c) not in self.head_categories]
+        net = SFCN(self.in_channels, self.n_labels, self.n_neighbours, self.width, self.sort_neighbours,
+                   self.dropout_p, names)
+        state = net.state_dict()
+        state.update(copy.deepcopy(self.state_dict()))  # shared layers and the existing heads
+        net.load_state_dict(state)
+        for k in range(len(self.head_categories), len(names)):
+            head = net.heads[k]
+            for j, layer in enumerate(head.up):
+                layer.load_state_dict(self.up[N_STAGES - HEAD_STAGES + j].state_dict())
+            head.out.load_state_dict(self.out.state_dict())
+        return net
+
+    def head(self, category: str | None) -> CategoryHead | None:
+        """The head of ``category``, or None where it has none."""
+        if category is None or category not in self.head_categories:
+            return None
+        return self.heads[self.head_categories.index(category)]
 
     def set_standardisation(self, mean, std) -> None:
         """Per-channel input mean (C,) and std (C,); a std of 0 becomes 1 (a constant channel)."""
@@ -219,7 +269,8 @@ class SFCN(nn.Module):
             raise ValueError(f"real must be ({h},) bool, got {tuple(real.shape)}")
         return real.to(torch.bool)
 
-    def forward(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None,
+                category: str | None = None) -> torch.Tensor:
         real = self.check_inputs(x, neighbours, real)
         x = (x - self.input_mean) / self.input_std
         x = x * real.view(1, -1, 1).to(x.dtype)  # fake nodes enter as zero
@@ -233,11 +284,15 @@ class SFCN(nn.Module):
         y = torch.relu(self.full1(x))
         y = self.dropout(y)
         y = torch.relu(self.full2(y))
-        for k, layer in enumerate(self.up):
+        up, out = list(self.up), self.out
+        head = self.head(category)
+        if head is not None:
+            up[N_STAGES - HEAD_STAGES:], out = list(head.up), head.out
+        for k, layer in enumerate(up):
             y = layer(y)
             if k < N_STAGES - 1:
                 y = torch.cat([y, pools[N_STAGES - 2 - k]], dim=2)
-        return self.out(y)
+        return out(y)
 
 
 class SFCNEnsemble(nn.Module):
@@ -260,7 +315,7 @@ class SFCNEnsemble(nn.Module):
     def __getattr__(self, name):
         # the members' common attributes (in_channels, n_labels, width, input_mean, ...) are the ensemble's
         if name in ("in_channels", "n_labels", "n_neighbours", "width", "dropout_p", "channels", "sort_neighbours",
-                    "input_mean", "input_std"):
+                    "input_mean", "input_std", "head_categories"):
             return getattr(self.members[0], name)
         return super().__getattr__(name)
 
@@ -269,8 +324,9 @@ class SFCNEnsemble(nn.Module):
         return {**self.members[0].architecture(), "members": len(self.members),
                 "member_widths": [m.width for m in self.members]}
 
-    def forward(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None) -> torch.Tensor:
-        return torch.stack([m(x, neighbours, real) for m in self.members]).mean(dim=0)
+    def forward(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None,
+                category: str | None = None) -> torch.Tensor:
+        return torch.stack([m(x, neighbours, real, category) for m in self.members]).mean(dim=0)
 
 
 def pyramid_tensors(pyramid, device=None) -> tuple[list[torch.Tensor], torch.Tensor]:
@@ -280,9 +336,10 @@ def pyramid_tensors(pyramid, device=None) -> tuple[list[torch.Tensor], torch.Ten
     return neighbours, real
 
 
-def mesh_logits(net: SFCN | SFCNEnsemble, features: np.ndarray, pyramid, device=None) -> np.ndarray:
+def mesh_logits(net: SFCN | SFCNEnsemble, features: np.ndarray, pyramid, device=None,
+                category: str | None = None) -> np.ndarray:
     """Network logits for one prepared mesh: features (F, C) of the mesh the pyramid was built on ->
-    (F, L) float32, in the mesh's face order (eval mode, no gradient)."""
+    (F, L) float32, in the mesh's face order (eval mode, no gradient); ``category``: its head, if any."""
     features = np.asarray(features, dtype=np.float32)
     if features.ndim != 2 or features.shape[0] != pyramid.n_faces:
         raise ValueError(f"features must be ({pyramid.n_faces}, C), got {features.shape}")
@@ -292,7 +349,7 @@ def mesh_logits(net: SFCN | SFCNEnsemble, features: np.ndarray, pyramid, device=
     net.eval()
     try:
         with torch.no_grad():
-            logits = net(x, neighbours, real)[0].cpu().numpy()
+            logits = net(x, neighbours, real, category)[0].cpu().numpy()
     finally:
         net.train(was_training)
     return pyramid.unpermute(logits).astype(np.float32)

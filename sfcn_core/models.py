@@ -204,6 +204,11 @@ def _check_metadata(meta: dict, where: str) -> None:
     for cat, ids in cats.items():
         if not isinstance(ids, list) or not ids or not all(isinstance(i, int) and 0 <= i < n_labels for i in ids):
             raise ModelError(f"{where}: categories[{cat!r}] must be a non-empty list of label ids in 0..{n_labels - 1}")
+    heads = arch.get("head_categories", [])
+    if not isinstance(heads, list) or len(set(map(str, heads))) != len(heads) or not all(
+            isinstance(h, str) and h in cats for h in heads):
+        raise ModelError(f"{where}: architecture head_categories must be distinct categories of the model, "
+                         f"got {heads!r:.200}")
     c = arch["in_channels"]
     for key in ("input_mean", "input_std", "input_channels"):
         if key in meta and (not isinstance(meta[key], list) or len(meta[key]) != c):
@@ -224,7 +229,8 @@ def load_model(path, device=None) -> LoadedModel:
     _check_metadata(meta, where)
     try:
         arch = meta["architecture"]
-        members = [SFCN(**{**{k: arch[k] for k in ARCHITECTURE_KEYS}, "width": w}) for w in _member_widths(arch)]
+        members = [SFCN(**{**{k: arch[k] for k in ARCHITECTURE_KEYS}, "width": w,
+                           "head_categories": arch.get("head_categories", [])}) for w in _member_widths(arch)]
         net = members[0] if len(members) == 1 else SFCNEnsemble(members)
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{where}: cannot build the architecture {meta['architecture']!r} ({exc})") from None

@@ -349,7 +349,7 @@ def segment(
         t0 = time.perf_counter()
         features = _network_input(prepared, candidate)
         with _torch_threads(INFERENCE_THREADS):
-            logits = mesh_logits(candidate.net, features, prepared.pyramid)
+            logits = mesh_logits(candidate.net, features, prepared.pyramid, category=category)
         seconds["network"] += time.perf_counter() - t0
         if logits.shape != (prepared.work_mesh.n_faces, len(candidate.label_names)):
             raise ModelError(f"{_where(candidate)}: the network gave logits of shape {logits.shape}, expected "
@@ -370,6 +370,9 @@ def segment(
                 if best is None or score > best[0]:
                     best = (score, cat, candidate, prepared, logits)
         _, category, chosen, prepared, logits = best
+        if category in chosen.net.head_categories:  # the choice read the shared layers; now its own head
+            with _torch_threads(INFERENCE_THREADS):
+                logits = mesh_logits(chosen.net, _network_input(prepared, chosen), prepared.pyramid, category=category)
     label_ids = list(chosen.categories[category])
     if variants is None:
         variants = model_variants(chosen)
@@ -388,7 +391,8 @@ def segment(
             check()
             t0 = time.perf_counter()
             with _torch_threads(INFERENCE_THREADS):
-                variant_logits = mesh_logits(chosen.net, _network_input(variant, chosen), variant.pyramid)
+                variant_logits = mesh_logits(chosen.net, _network_input(variant, chosen), variant.pyramid,
+                                             category=category)
             summed += variant_logits[:, label_ids][variant.to_work]
             seconds["network"] += time.perf_counter() - t0
         t0 = time.perf_counter()

@@ -345,9 +345,10 @@ def masked_loss(logits: torch.Tensor, targets: torch.Tensor, weights: torch.Tens
 
 
 def step_loss(net, sample: Sample, k: int, area_weighted: bool, device):
-    """(loss, correct area, labelled area) for one mesh with variant k; logits restricted to its category."""
+    """(loss, correct area, labelled area) for one mesh with variant k; logits restricted to its category
+    (from its category's head, where the network has one)."""
     x, neighbours, real, targets, weights, areas = sample.tensors(k, area_weighted, device)
-    logits = net(x, neighbours, real)[0].index_select(1, sample.label_ids)  # (h, k)
+    logits = net(x, neighbours, real, sample.category)[0].index_select(1, sample.label_ids)  # (h, k)
     loss = masked_loss(logits, targets, weights)
     mask = targets >= 0
     with torch.no_grad():

@@ -183,3 +183,37 @@ def test_wrong_shapes_raise_value_error_naming_the_expected_shape():
         net(torch.rand(1, 1024, 95), bad, real)
     with pytest.raises(ValueError, match="list of 5"):
         net(torch.rand(1, 1024, 95), neighbours[:4], real)
+
+
+def test_category_heads_start_as_the_shared_layers_and_act_only_for_their_category():
+    neighbours, real = random_pyramid(1024, 8, 900, seed=3)
+    torch.manual_seed(0)
+    net = SFCN(95, 6, 8, width=0.25, dropout=0.0).eval()
+    x = torch.rand(1, 1024, 95)
+    with torch.no_grad():
+        shared = net(x, neighbours, real)
+        tuned = net.with_heads(["Cup", "Vase"]).eval()
+        assert tuned.head_categories == ["Cup", "Vase"] and tuned.architecture()["head_categories"] == ["Cup", "Vase"]
+        for category in (None, "Cup", "Vase", "Chair"):  # a fresh head is a copy; Chair has none
+            assert torch.equal(tuned(x, neighbours, real, category), shared)
+        tuned.head("Cup").up[0].deconv.bias.add_(0.5)
+        tuned.head("Cup").out.weight.mul_(2)
+        cup = tuned(x, neighbours, real, "Cup")
+        assert not torch.allclose(cup, shared)
+        for category in (None, "Vase", "Chair"):
+            assert torch.equal(tuned(x, neighbours, real, category), shared)
+        assert torch.equal(net(x, neighbours, real), shared)  # with_heads copied, the original is untouched
+        # fake nodes reach no real output through a head either
+        noisy = x.clone()
+        noisy[:, ~real] = torch.randn(int((~real).sum()), 95) * 100
+        assert torch.equal(tuned(noisy, neighbours, real, "Cup")[:, real], cup[:, real])
+    # mesh_logits hands the category on
+    mesh = load_mesh("resources/samples/octopus_125.off")
+    pyramid = build_pyramid(mesh)
+    features = np.random.default_rng(0).random((mesh.n_faces, 95), dtype=np.float32)
+    cup = mesh_logits(tuned, features, pyramid, category="Cup")
+    assert cup.shape == (mesh.n_faces, 6) and not np.allclose(cup, mesh_logits(tuned, features, pyramid))
+    np.testing.assert_array_equal(mesh_logits(tuned, features, pyramid, category="Vase"),
+                                  mesh_logits(net, features, pyramid))
+    with pytest.raises(ValueError, match="duplicates"):
+        SFCN(95, 6, 8, width=0.25, head_categories=["Cup", "Cup"])

@@ -345,3 +345,48 @@ def test_cli_ensemble_writes_a_loadable_file_and_refuses_in_one_line(tmp_path, c
     assert not (tmp_path / "x.safetensors").exists()
     assert cli.main(["ensemble", str(out), str(a), "-o", str(tmp_path / "x.safetensors")]) == 2
     assert "is an ensemble already" in capsys.readouterr().err
+
+
+# -- category heads ----------------------------------------------------------------------------------
+def _with_heads(seed: int) -> SFCN:
+    net = _member(seed).with_heads(["Cup"])
+    with torch.no_grad():
+        net.head("Cup").out.bias.add_(torch.tensor([1.0, -1.0, 0.5]))
+    return net
+
+
+def test_heads_round_trip_and_ensembles_pass_the_category_on(tmp_path):
+    x, neighbours, real = _inputs()
+    paths = []
+    for seed in (0, 1):
+        paths.append(tmp_path / f"h{seed}.safetensors")
+        save_model(paths[-1], _with_heads(seed), metadata())
+    one = load_model(paths[0])
+    assert one.net.head_categories == ["Cup"] and one.metadata["architecture"]["head_categories"] == ["Cup"]
+    with torch.no_grad():
+        torch.testing.assert_close(one.net(x, neighbours, real, "Cup"), _with_heads(0).eval()(x, neighbours, real, "Cup"))
+        assert not torch.allclose(one.net(x, neighbours, real, "Cup"), one.net(x, neighbours, real))
+    members = [one, load_model(paths[1])]
+    net, meta = combine_models(members)
+    save_model(tmp_path / "ens.safetensors", net, meta)
+    both = load_model(tmp_path / "ens.safetensors")
+    with torch.no_grad():
+        expected = (members[0].net(x, neighbours, real, "Cup") + members[1].net(x, neighbours, real, "Cup")) / 2
+        torch.testing.assert_close(both.net(x, neighbours, real, "Cup"), expected)
+    # members with other heads are no ensemble
+    save_model(tmp_path / "plain.safetensors", _member(2), metadata())
+    with pytest.raises(ModelError, match="plain.safetensors"):
+        combine_models([one, load_model(tmp_path / "plain.safetensors")])
+
+
+@pytest.mark.parametrize("heads, message", [(["Vase"], "head_categories"), (["Cup", "Cup"], "head_categories"),
+                                            ("Cup", "head_categories")])
+def test_refuses_heads_of_unknown_categories(tmp_path, heads, message):
+    path = tmp_path / "h.safetensors"
+    save_model(path, _with_heads(0), metadata())
+    _, meta = read_header(path)
+    meta["architecture"]["head_categories"] = heads
+    bad = tmp_path / "bad.safetensors"
+    rewrite(bad, load_file(str(path)), meta)
+    with pytest.raises(ModelError, match=message):
+        load_model(bad)

@@ -262,3 +262,68 @@ def test_weight_decay_and_dropout_reach_the_run_and_its_metadata(tiny_dataset, t
 def test_bad_regularisation_settings_are_refused(tiny_dataset, tmp_path, bad, message):
     with pytest.raises(TrainError, match=message):
         train(config(tiny_dataset, tmp_path, **bad))
+
+
+# -- per-category heads (sfcn finetune) ------------------------------------------------------------
+def test_finetune_trains_each_category_head_on_its_training_shapes(tiny_dataset, tmp_path):
+    from sfcn_core.finetune import FinetuneConfig, finetune
+    from sfcn_core.pipeline import segment
+
+    run = tmp_path / "run"
+    train(config(tiny_dataset, run, epochs=3, width=0.25, folds=2, fold=0, work_faces=1000))
+    joint_path = run / "model.safetensors"
+    joint_bytes = joint_path.read_bytes()
+    joint = load_model(joint_path)
+    out = tmp_path / "heads.safetensors"
+    report = finetune(FinetuneConfig(model=str(joint_path), out=str(out), epochs=15, lr=3e-3, progress="none",
+                                     threads=1))
+    assert joint_path.read_bytes() == joint_bytes  # the input is never written
+    tuned = load_model(out)
+    training = joint.metadata["training"]
+    trained = training["train_shapes"] + training["val_shapes"]
+    # a category whose shapes are all held out keeps the shared layers
+    assert tuned.net.head_categories == sorted({s.split("/")[0] for s in trained}) != sorted(joint.categories)
+    assert tuned.metadata["finetune"]["epochs"] == 15 and tuned.metadata["weights_dtype"] == "float32"
+    # each head trained on its category's training shapes only: the fold's, not the held-out ones
+    per_category = report["members"][0]
+    for category, row in per_category.items():
+        assert row["shapes"] == sum(s.startswith(category + "/") for s in trained)
+        assert row["held_out"] == sum(s.startswith(category + "/") for s in training["test_shapes"])
+    # three epochs leave the joint model far from fitting; the heads alone fit their shapes better
+    assert report["summary"]["train_after"] > report["summary"]["train_before"] + 0.02, report["summary"]
+    shapes, val, test = select_shapes(config(tiny_dataset, run, folds=2, fold=0))
+    shape = (shapes + val)[0]
+    mesh = load_mesh(shape.mesh_path)
+    prepared = prepare_mesh(mesh, PrepSettings.from_dict(tuned.metadata["prep_settings"]))
+    shared = mesh_logits(tuned.net, prepared.features, prepared.pyramid)
+    np.testing.assert_array_equal(shared, mesh_logits(joint.net, prepared.features, prepared.pyramid))
+    own = mesh_logits(tuned.net, prepared.features, prepared.pyramid, category=shape.category)
+    assert not np.allclose(own, shared)
+    # inference runs the category's head, whether the category is given or chosen automatically
+    ids = tuned.category_label_ids(shape.category)
+    for given in (shape.category, None):
+        seg = segment(mesh, [tuned], category=given, graphcut=False)
+        assert seg.category == shape.category
+        z = own[:, ids].astype(np.float64)
+        expected = np.exp(z - z.max(1, keepdims=True))
+        expected /= expected.sum(1, keepdims=True)
+        np.testing.assert_allclose(seg.probabilities, expected[prepared.to_work], rtol=1e-5, atol=1e-6)
+
+
+def test_finetune_refuses_what_it_cannot_do_in_one_line(tiny_dataset, tmp_path, capsys):
+    run = tmp_path / "run"
+    train(config(tiny_dataset, run, epochs=1, categories=["Octopus", "Glasses"]))
+    model = str(run / "model.safetensors")
+    out = str(tmp_path / "h.safetensors")
+    assert cli.main(["finetune", model, "-o", out, "--categories", "Teapot"]) == 2
+    assert "no category Teapot" in capsys.readouterr().err
+    assert cli.main(["finetune", model, "-o", model]) == 2
+    assert "another file" in capsys.readouterr().err
+    elsewhere = tmp_path / "elsewhere"
+    shutil.copytree(tiny_dataset / "Glasses", elsewhere / "Glasses")  # Octopus/125 is not there
+    assert cli.main(["finetune", model, "-o", out, "--dataset", str(elsewhere)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "Octopus/125.off" in err and str(elsewhere) in err
+    assert cli.main(["finetune", str(tmp_path / "missing.safetensors"), "-o", out]) == 2
+    assert "missing.safetensors" in capsys.readouterr().err
+    assert not Path(out).exists()
