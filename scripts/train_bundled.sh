@@ -3,9 +3,11 @@
 # model card reports, once per ensemble member (init seeds 0 and 1: the same shapes, folds and validation
 # split, another initialisation and shuffling; member 0's runs are named final, fold0.., member 1's
 # final-s1, fold0-s1..), three jobs at a time (one torch thread each: on 2 cores that keeps both busy to the
-# end; each job holds the whole prepared dataset, about 1-2 GB; the longest job first). Then combine the
-# members with `sfcn ensemble` and score them with scripts/crossval_report.py (resources/models/README.md).
-# Resumable: re-running continues every unfinished job where it stopped (sfcn train --resume).
+# end; each job holds the whole prepared dataset, about 1-2 GB; the longest job first). Then every run gets
+# its per-category heads (`sfcn finetune`, into RUNS/ft/<run>, two at a time). Then combine the members
+# with `sfcn ensemble` and score them with scripts/crossval_report.py (resources/models/README.md).
+# Resumable: re-running continues every unfinished job where it stopped (sfcn train --resume) and
+# fine-tunes the runs that have no heads yet.
 #
 #   bash scripts/train_bundled.sh [DATASET] [RUNS]
 set -euo pipefail
@@ -52,5 +54,22 @@ status=0
 for pid in $(jobs -p); do wait "$pid" || status=1; done
 for name in "${names[@]}"; do
   finished "$name" || { echo "$RUNS/$name did not finish: see $RUNS/$name/log.txt; re-run this script to resume" >&2; status=1; }
+done
+[ $status = 0 ] || exit $status
+
+heads() {  # heads NAME: per-category heads for a finished run (a new file; the run's own is kept)
+  local out="$RUNS/ft/$1"
+  [ -f "$out/model.safetensors" ] && return 0
+  mkdir -p "$out"
+  $PY -m sfcn_core.cli finetune "$RUNS/$1/model.safetensors" -o "$out/model.safetensors" --epochs 10 --lr 1e-3 \
+      --threads 1 --progress jsonl >"$out/log.jsonl" 2>"$out/err.log"
+}
+for name in "${names[@]}"; do
+  if [ "$(jobs -rp | wc -l)" -ge 2 ]; then wait -n || true; fi
+  heads "$name" &
+done
+for pid in $(jobs -p); do wait "$pid" || status=1; done
+for name in "${names[@]}"; do
+  [ -f "$RUNS/ft/$name/model.safetensors" ] || { echo "$RUNS/ft/$name: fine-tuning failed, see its err.log" >&2; status=1; }
 done
 exit $status

@@ -327,3 +327,26 @@ def test_finetune_refuses_what_it_cannot_do_in_one_line(tiny_dataset, tmp_path, 
     assert cli.main(["finetune", str(tmp_path / "missing.safetensors"), "-o", out]) == 2
     assert "missing.safetensors" in capsys.readouterr().err
     assert not Path(out).exists()
+
+
+def test_finetune_gives_every_member_of_an_ensemble_its_own_heads(tiny_dataset, tmp_path):
+    from sfcn_core.finetune import FinetuneConfig, finetune
+    from sfcn_core.models import save_model
+
+    members = []
+    for seed in (0, 1):
+        train(config(tiny_dataset, tmp_path / f"m{seed}", epochs=2, init_seed=seed, categories=["Glasses", "Plier"]))
+        members.append(load_model(tmp_path / f"m{seed}" / "model.safetensors"))
+    net, meta = combine_models(members)
+    save_model(tmp_path / "ens.safetensors", net, meta, half=True)
+    report = finetune(FinetuneConfig(model=str(tmp_path / "ens.safetensors"), out=str(tmp_path / "heads.safetensors"),
+                                     epochs=3, progress="none"))
+    tuned = load_model(tmp_path / "heads.safetensors")
+    assert tuned.metadata["architecture"]["members"] == 2 and tuned.metadata["weights_dtype"] == "float16"
+    assert len(report["members"]) == 2 and all(set(r) == {"Glasses", "Plier"} for r in report["members"])
+    for k, member in enumerate(tuned.net.members):
+        assert member.head_categories == ["Glasses", "Plier"]
+        head = member.head("Plier")
+        # each member's head moved away from the shared layers it started as
+        assert not torch.equal(head.out.weight, member.out.weight)
+        assert torch.equal(member.out.weight, members[k].net.out.weight.half().float())
