@@ -287,7 +287,8 @@ def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
     of the same labels, categories, input channels, preparation and standardisation: runs on the same data
     that differ in their seed, or also in width) and its metadata for
     `save_model`: the first model's, with ``ensemble`` listing each member's training and validation
-    (their ``validation`` is no figure of the ensemble, so the top-level one is dropped). Raises
+    (their ``validation`` is no figure of the ensemble, so the top-level one is dropped), and its
+    ``finetune`` report where it has heads. Raises
     ModelError naming the model that does not fit."""
     if len(models) < 2:
         raise ModelError(f"an ensemble needs at least 2 models, got {len(models)}")
@@ -304,9 +305,10 @@ def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
         for key in ENSEMBLE_KEYS:
             if m.metadata.get(key) != first.metadata.get(key):
                 raise ModelError(f"{where}: its {key} differs from {first.path}'s (members must be runs on the same data)")
-    meta = {k: v for k, v in first.metadata.items() if k not in ("validation", "ensemble", "code_version")}
+    meta = {k: v for k, v in first.metadata.items() if k not in ("validation", "ensemble", "code_version", "finetune")}
     meta["ensemble"] = [{"path": Path(m.path).name if m.path else None, "training": m.metadata.get("training"),
                          "validation": m.metadata.get("validation"),
+                         **({"finetune": m.metadata["finetune"]} if "finetune" in m.metadata else {}),
                          "input_mean": [float(v) for v in m.net.input_mean.tolist()],
                          "input_std": [float(v) for v in m.net.input_std.tolist()]} for m in models]
     return SFCNEnsemble([m.net for m in models]), meta
