@@ -51,7 +51,8 @@ def _fold_model(runs: str, fold: int, members: tuple):
     return LoadedModel(net=net, metadata=meta, path=loaded[0].path)
 
 
-def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple, variants: int) -> list[dict]:
+def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple, variants: int,
+              unseen_pair_cost: float | None) -> list[dict]:
     """Rows for fold ``fold``'s held-out shapes: accuracy per grid value and seconds."""
     import torch
 
@@ -63,6 +64,10 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members:
     from sfcn_core.pipeline import _network_input, segment
 
     model = _fold_model(runs, fold, members)
+    if unseen_pair_cost is not None:  # the cut's label costs from the fold model's own label_adjacency
+        if "label_adjacency" not in model.metadata:
+            raise SystemExit(f"{runs}: fold {fold}'s model has no label_adjacency (scripts/add_label_adjacency.py)")
+        model.metadata["graphcut"] = {**model.metadata.get("graphcut", {}), "unseen_pair_cost": unseen_pair_cost}
     rows = []
     for shape in fold_shapes(root, None, folds)[fold]:
         started = time.perf_counter()
@@ -84,7 +89,8 @@ def _fold_job(root: str, runs: str, fold: int, folds: int, grid: tuple, members:
     return rows
 
 
-def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple, variants: int) -> list[dict]:
+def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple, members: tuple, variants: int,
+               unseen_pair_cost: float | None = None) -> list[dict]:
     """`_fold_job`'s rows, kept in RUNS/crossval_fold<k>[-members..][-variants<n>].json so an interrupted
     report resumes."""
     from sfcn_core.atomic import atomic_write_bytes
@@ -92,13 +98,14 @@ def _fold_rows(root: str, runs: str, fold: int, folds: int, grid: tuple, members
 
     tag = "" if tuple(members) == ("0",) else "-members" + "".join(members)
     tag += "" if variants == 1 else f"-variants{variants}"
+    tag += "" if unseen_pair_cost is None else f"-unseen{unseen_pair_cost:g}"
     saved = Path(runs) / f"crossval_fold{fold}{tag}.json"
     if saved.exists():  # rows of an older preparation are computed again
         data = json.loads(saved.read_text())
         if (data.get("grid") == list(grid) and data.get("prepare_version", 1) == PREPARE_VERSION
                 and all("grid_boundary" in r and "detected_category" in r for r in data["rows"])):
             return data["rows"]
-    rows = _fold_job(root, runs, fold, folds, grid, members, variants)
+    rows = _fold_job(root, runs, fold, folds, grid, members, variants, unseen_pair_cost)
     atomic_write_bytes(saved, json.dumps({"grid": list(grid), "prepare_version": PREPARE_VERSION, "rows": rows}).encode())
     return rows
 
@@ -129,6 +136,10 @@ def main() -> None:
                              "the single model)")
     parser.add_argument("--variants", type=int, default=1,
                         help="preparation variants averaged at inference (pipeline.segment's variants)")
+    parser.add_argument("--unseen-pair-cost", type=float, metavar="K",
+                        help="graph-cut label costs: a boundary between labels that never meet on the fold's "
+                             "training shapes costs K (in [1, 2]) times one between labels that do (default: "
+                             "Potts, every boundary alike)")
     parser.add_argument("--write-model", help="store the chosen smoothness in this model file's metadata")
     parser.add_argument("--only-folds", type=int, nargs="+", help="compute (and keep) these folds' rows only")
     parser.add_argument("--per-category", action="store_true",
@@ -140,8 +151,8 @@ def main() -> None:
     grid = GRID
     wanted = args.only_folds if args.only_folds else range(args.folds)
     with ProcessPoolExecutor(args.workers) as pool:
-        jobs = [pool.submit(_fold_rows, args.dataset, args.runs, k, args.folds, grid, tuple(args.members), args.variants)
-                for k in wanted]
+        jobs = [pool.submit(_fold_rows, args.dataset, args.runs, k, args.folds, grid, tuple(args.members), args.variants,
+                            args.unseen_pair_cost) for k in wanted]
         rows = [row for job in tqdm(jobs, desc="folds") for row in job.result()]
     if args.only_folds:
         print(f"kept the rows of folds {list(wanted)}")
@@ -220,11 +231,14 @@ def main() -> None:
         meta["graphcut"] = {"smoothness": final, "method": "alpha_expansion", "chosen_by": report["smoothness"]["rule"]}
         if args.per_category:
             meta["graphcut"]["by_category"] = final_by_category
+        if args.unseen_pair_cost is not None:
+            meta["graphcut"]["unseen_pair_cost"] = args.unseen_pair_cost
         meta["inference"] = {"variants": args.variants, "chosen_by": "cross-validation (scripts/crossval_report.py)"}
         tensors, _ = read_header(args.write_model)
         half = any(t["dtype"] == "F16" for t in tensors.values())  # keep the file's precision
         save_model(args.write_model, loaded.net, meta, half=half)
-        print(f"wrote smoothness {final} and variants {args.variants} into {args.write_model}")
+        costs = "" if args.unseen_pair_cost is None else f", unseen label pairs {args.unseen_pair_cost:g}"
+        print(f"wrote smoothness {final}{costs} and variants {args.variants} into {args.write_model}")
 
 
 if __name__ == "__main__":

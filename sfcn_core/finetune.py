@@ -24,7 +24,7 @@ last epoch before and after).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +63,7 @@ class FinetuneConfig:
             raise FinetuneError(f"{self.out}: the output must be another file than the model it starts from")
 
 
-def _member_shapes(training: dict, dataset: str, where: str) -> tuple[list, list]:
+def member_shapes(training: dict, dataset: str, where: str) -> tuple[list, list]:
     """(train + validation shapes, test shapes) a member was trained and held out on, found in ``dataset``."""
     try:
         found = {str(Path(s.mesh_path).resolve()): s for s in datasets.discover(dataset)}
@@ -103,7 +103,7 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
     dataset = config.dataset or training.get("dataset")
     if not dataset:
         raise FinetuneError(f"{where}: its metadata names no dataset; pass --dataset")
-    trained, held_out = _member_shapes(training, dataset, where)
+    trained, held_out = member_shapes(training, dataset, where)
     prep = _prep_config(training, dataset)
     # a category all of whose shapes a fold holds out keeps the shared layers
     wanted = config.categories or sorted(c for c in categories if any(s.category == c for s in trained))

@@ -118,17 +118,34 @@ def unary_costs(mesh, probabilities) -> np.ndarray:
     return -np.log(np.maximum(probabilities, PROBABILITY_FLOOR)) * weight[:, None]
 
 
-def energy(unary, pairs, costs, smoothness: float, labels) -> float:
-    """E(labels) for unary (F, L), pairs (A, 2), costs (A,), labels (F,)."""
+def energy(unary, pairs, costs, smoothness: float, labels, label_costs=None) -> float:
+    """E(labels) for unary (F, L), pairs (A, 2), costs (A,), labels (F,) and label_costs (L, L) (None:
+    Potts)."""
     unary, pairs, costs = _check_problem(unary, pairs, costs)
     labels = _check_labels(labels, unary.shape)
-    return _energy(unary, pairs, costs * float(smoothness), labels)
+    return _energy(unary, pairs, costs * float(smoothness), labels, _check_label_costs(label_costs, unary.shape[1]))
 
 
-def _energy(unary, pairs, weights, labels) -> float:
+def _energy(unary, pairs, weights, labels, label_costs=None) -> float:
     data = unary[np.arange(unary.shape[0]), labels].sum()
-    cut = labels[pairs[:, 0]] != labels[pairs[:, 1]]
-    return float(data + weights[cut].sum())
+    la, lb = labels[pairs[:, 0]], labels[pairs[:, 1]]
+    if label_costs is None:
+        return float(data + weights[la != lb].sum())
+    return float(data + (weights * label_costs[la, lb]).sum())
+
+
+def label_costs_from_adjacency(adjacent, unseen_cost: float) -> np.ndarray:
+    """Label costs (L, L) for `alpha_expansion`: 0 on the diagonal, 1 for a pair of labels that ``adjacent``
+    (L, L) bool marks as meeting somewhere in the training shapes, ``unseen_cost`` (in [1, 2], so the costs
+    stay a metric) for a pair that never does."""
+    adjacent = np.asarray(adjacent, dtype=bool)
+    if adjacent.ndim != 2 or adjacent.shape[0] != adjacent.shape[1]:
+        raise GraphCutError(f"adjacent must be (L, L), got shape {adjacent.shape}")
+    if not 1.0 <= float(unseen_cost) <= 2.0:
+        raise GraphCutError(f"the cost of an unseen label pair must be in [1, 2] (a metric), got {unseen_cost}")
+    costs = np.where(adjacent | adjacent.T, 1.0, float(unseen_cost))
+    np.fill_diagonal(costs, 0.0)
+    return costs
 
 
 # -- validation --------------------------------------------------------------------------------
@@ -161,6 +178,22 @@ def _check_problem(unary, pairs, costs):
     if not np.all(np.isfinite(costs)) or (costs.size and costs.min() < 0):
         raise GraphCutError("costs must be finite and non-negative")
     return unary, pairs, costs
+
+
+def _check_label_costs(label_costs, n_labels: int) -> np.ndarray | None:
+    """None (Potts) or (L, L) costs: symmetric, 0 on the diagonal, > 0 off it, and a metric (the triangle
+    inequality), which makes every expansion move a submodular binary cut."""
+    if label_costs is None:
+        return None
+    v = np.asarray(label_costs, dtype=np.float64)
+    if v.shape != (n_labels, n_labels):
+        raise GraphCutError(f"label costs must be ({n_labels}, {n_labels}), got shape {v.shape}")
+    off = ~np.eye(n_labels, dtype=bool)
+    if not np.all(np.isfinite(v)) or np.any(np.diag(v) != 0) or np.any(v[off] <= 0) or not np.allclose(v, v.T):
+        raise GraphCutError("label costs must be finite and symmetric, 0 on the diagonal and positive off it")
+    if np.any(v[:, None, :] > v[:, :, None] + v[None, :, :] + 1e-9):  # v[a, c] <= v[a, b] + v[b, c]
+        raise GraphCutError("label costs must satisfy the triangle inequality (a metric) for alpha-expansion")
+    return v
 
 
 def _check_labels(labels, unary_shape) -> np.ndarray:
@@ -275,15 +308,21 @@ def alpha_beta_swap(unary, pairs, costs, smoothness: float, init=None, labels=No
     return current, energies
 
 
-def alpha_expansion(unary, pairs, costs, smoothness: float, init=None, labels=None, max_sweeps: int = MAX_SWEEPS):
-    """Alpha-expansion (Boykov, Veksler & Zabih 2001) for the Potts energy; same arguments and returns as
-    `alpha_beta_swap`. The result is an expansion-local minimum (within a factor 2 of the optimum for
-    Potts). Each move lets every face not labelled alpha keep its label or take alpha; for a metric the
-    binary problem is submodular: for two such faces p, q with w = smoothness * c_pq,
-    E(keep, keep) = w [l_p != l_q], E(keep, alpha) = E(alpha, keep) = w, E(alpha, alpha) = 0, which is
-    -E(keep, keep)/2 on each face plus w - E(keep, keep)/2 >= 0 on the edge."""
+def alpha_expansion(unary, pairs, costs, smoothness: float, init=None, labels=None, max_sweeps: int = MAX_SWEEPS,
+                    label_costs=None):
+    """Alpha-expansion (Boykov, Veksler & Zabih 2001); the arguments and returns of `alpha_beta_swap`, and
+    ``label_costs`` (L, L): the pairwise term becomes ``smoothness * c_pq * label_costs[l_p, l_q]``, a
+    metric (`label_costs_from_adjacency`); None is Potts (1 off the diagonal). The result is an
+    expansion-local minimum (within a factor 2 of the optimum for Potts). Each move lets every face not
+    labelled alpha keep its label or take alpha; for a metric the binary problem is submodular: for two
+    such faces p, q with w = smoothness * c_pq and V = label_costs, E00 = E(keep, keep) = w V[l_p, l_q],
+    E01 = E(keep, alpha) = w V[l_p, alpha], E10 = w V[alpha, l_q], E11 = 0, which is (E10 - E01 - E00)/2
+    on p, (E01 - E10 - E00)/2 on q and (E01 + E10 - E00)/2 >= 0 on the edge."""
     unary, pairs, weights, current, candidates = _start(unary, pairs, costs, smoothness, init, labels)
-    energies = [_energy(unary, pairs, weights, current)]
+    v = _check_label_costs(label_costs, unary.shape[1])
+    if v is None:
+        v = 1.0 - np.eye(unary.shape[1])
+    energies = [_energy(unary, pairs, weights, current, v)]
     a, b = pairs[:, 0], pairs[:, 1]
     n = unary.shape[0]
     local = np.empty(n, dtype=np.int64)
@@ -302,27 +341,29 @@ def alpha_expansion(unary, pairs, costs, smoothness: float, init=None, labels=No
             d = unary[nodes, alpha] - unary[nodes, current[nodes]]
             both = movable[a] & movable[b]
             ea, eb, ew = a[both], b[both], weights[both]
-            keep_cost = ew * (current[ea] != current[eb])
-            np.add.at(d, local[ea], -0.5 * keep_cost)
-            np.add.at(d, local[eb], -0.5 * keep_cost)
+            e00 = ew * v[current[ea], current[eb]]
+            e01 = ew * v[current[ea], alpha]
+            e10 = ew * v[alpha, current[eb]]
+            np.add.at(d, local[ea], 0.5 * (e10 - e01 - e00))
+            np.add.at(d, local[eb], 0.5 * (e01 - e10 - e00))
             one = movable[a] != movable[b]  # the other face is alpha already
             lone = np.where(movable[a[one]], a[one], b[one])
-            np.add.at(d, local[lone], -weights[one])
-            to_alpha = _min_cut(nodes.size, d, local[ea], local[eb], ew - 0.5 * keep_cost)
+            np.add.at(d, local[lone], -weights[one] * v[current[lone], alpha])
+            to_alpha = _min_cut(nodes.size, d, local[ea], local[eb], 0.5 * (e01 + e10 - e00))
             if not to_alpha.any():
                 stale.add(alpha)
                 continue
             proposal = current.copy()
             proposal[nodes[to_alpha]] = alpha
-            new_e = _energy(unary, pairs, weights, proposal)
-            old_e = _energy(unary, pairs, weights, current)
+            new_e = _energy(unary, pairs, weights, proposal, v)
+            old_e = _energy(unary, pairs, weights, current, v)
             if new_e < old_e - _RELATIVE_TOLERANCE * (abs(old_e) + 1.0):
                 current = proposal
                 stale = {alpha}
                 improved = True
             else:
                 stale.add(alpha)
-        energies.append(_energy(unary, pairs, weights, current))
+        energies.append(_energy(unary, pairs, weights, current, v))
         if not improved:
             energies.pop()
             break
@@ -339,16 +380,20 @@ class Refiner:
     Args:
         mesh: the `Mesh`.  probabilities: (F, L) per-face label probabilities (rows need not sum to 1).
         method: "swap" or "expansion".  angle_eps, convex_scale: see `smoothness_costs`.
+        label_costs: (L, L) metric label costs (`label_costs_from_adjacency`), expansion only; None: Potts.
     Attributes:
         predicted: (F,) int64 arg-max labelling.  considered: label ids the moves use (see SKIP_PROBABILITY).
         energies: the energy history of the last `refine`.  seconds: its wall time.
     """
 
     def __init__(self, mesh, probabilities, method: str = DEFAULT_METHOD, angle_eps: float = ANGLE_EPS,
-                 convex_scale: float = CONVEX_SCALE):
+                 convex_scale: float = CONVEX_SCALE, label_costs=None):
         if method not in METHODS:
             raise GraphCutError(f"method must be one of {METHODS}, got {method!r}")
         probabilities = _check_probabilities(probabilities, mesh.n_faces)
+        label_costs = _check_label_costs(label_costs, probabilities.shape[1])
+        if label_costs is not None and method != "expansion":
+            raise GraphCutError("label costs need method 'expansion' (the swap moves here are Potts only)")
         self.method = method
         self.n_labels = probabilities.shape[1]
         self.predicted = probabilities.argmax(axis=1).astype(np.int64)
@@ -361,6 +406,7 @@ class Refiner:
         to_column = np.full(self.n_labels, -1, dtype=np.int64)
         to_column[self.considered] = np.arange(self.considered.size)
         self._start = to_column[self.predicted]
+        self._label_costs = None if label_costs is None else label_costs[np.ix_(self.considered, self.considered)]
         self._last = self._start
         self.energies: list[float] = []
         self.seconds = 0.0
@@ -378,7 +424,9 @@ class Refiner:
             self._last, self.energies = self._start, []
         else:
             init = self._last if warm_start else self._start
-            self._last, self.energies = _SOLVERS[self.method](self._unary, self._pairs, self._costs, smoothness, init)
+            extra = {} if self._label_costs is None else {"label_costs": self._label_costs}
+            self._last, self.energies = _SOLVERS[self.method](self._unary, self._pairs, self._costs, smoothness, init,
+                                                              **extra)
         self.seconds = time.perf_counter() - started
         return self.considered[self._last]
 

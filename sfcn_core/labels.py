@@ -50,6 +50,16 @@ class Labels:
         return len(self.names)
 
 
+def adjacent_label_names(mesh: Mesh, labels: Labels) -> set[tuple[str, str]]:
+    """The pairs of label names (each pair sorted) whose triangles share an edge somewhere on ``mesh``;
+    unlabelled triangles meet nothing."""
+    pairs = np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
+    a, b = labels.labels[pairs[:, 0]], labels.labels[pairs[:, 1]]
+    keep = (a != b) & (a >= 0) & (b >= 0)
+    met = np.unique(np.sort(np.stack([a[keep], b[keep]], axis=1), axis=1), axis=0)
+    return {tuple(sorted((labels.names[i], labels.names[j]))) for i, j in met.tolist()}
+
+
 def strip_category(name: str, category: str | None = None) -> str:
     """"Human/head" -> "head": a joint model's label names carry their category (only the given category's
     prefix when ``category`` is given)."""

@@ -204,6 +204,11 @@ def _check_metadata(meta: dict, where: str) -> None:
     for cat, ids in cats.items():
         if not isinstance(ids, list) or not ids or not all(isinstance(i, int) and 0 <= i < n_labels for i in ids):
             raise ModelError(f"{where}: categories[{cat!r}] must be a non-empty list of label ids in 0..{n_labels - 1}")
+    adjacency = meta.get("label_adjacency", [])
+    if not isinstance(adjacency, list) or not all(
+            isinstance(p, list) and len(p) == 2 and all(isinstance(i, int) and not isinstance(i, bool) for i in p)
+            and 0 <= p[0] < p[1] < n_labels for p in adjacency):
+        raise ModelError(f"{where}: label_adjacency must be [i, j] label-id pairs with 0 <= i < j < {n_labels}")
     heads = arch.get("head_categories", [])
     if not isinstance(heads, list) or len(set(map(str, heads))) != len(heads) or not all(
             isinstance(h, str) and h in cats for h in heads):

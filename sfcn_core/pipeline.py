@@ -13,7 +13,8 @@ reported through ``progress(stage, fraction)``, with ``cancel()`` checked betwee
             carried to the input triangles averaged before the softmax (test-time augmentation; the
             variants' preparation counts as features and pyramid time),
   graphcut  `graphcut.Refiner` on the input mesh, smoothness from the argument, else the model's
-            metadata for the category (`model_smoothness`), else `graphcut.DEFAULT_SMOOTHNESS`.
+            metadata for the category (`model_smoothness`), else `graphcut.DEFAULT_SMOOTHNESS`; label costs
+            from the metadata (`model_label_costs`: label pairs never seen meeting cost more), else Potts.
 
 Threads: the forward pass runs with `INFERENCE_THREADS` torch threads (1 unless ``$SFCN_INFERENCE_THREADS``
 says otherwise), restored afterwards. At the working resolution (h = 4096..6144) the ops are too small to
@@ -56,7 +57,7 @@ from .models import LoadedModel, ModelError, bundled_model_paths, load_model
 from .prepare import Cancelled, PreparedMesh, PrepSettings, prepare_mesh, variant_settings
 
 __all__ = ["Cancelled", "Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for",
-           "model_smoothness", "model_variants", "model_for_category", "strip_category"]
+           "model_smoothness", "model_label_costs", "model_variants", "model_for_category", "strip_category"]
 
 STAGES = ("features", "pyramid", "network", "graphcut")
 MAX_VARIANTS = 8
@@ -103,6 +104,7 @@ class Segmentation:
     prepared: PreparedMesh
     warning: str | None = None
     variants: int = 1
+    label_costs: np.ndarray | None = field(default=None, repr=False)  # (L, L) the cut's, None: Potts
     _refiner: graphcut.Refiner | None = field(default=None, repr=False)
     _features: np.ndarray | None = field(default=None, repr=False)
 
@@ -128,7 +130,7 @@ class Segmentation:
     def refiner(self) -> graphcut.Refiner:
         """The graph cut precomputed for these probabilities (built on first use when graphcut was off)."""
         if self._refiner is None:
-            self._refiner = graphcut.Refiner(self.prepared.mesh, self.probabilities)
+            self._refiner = graphcut.Refiner(self.prepared.mesh, self.probabilities, label_costs=self.label_costs)
         return self._refiner
 
     def label_counts(self, per_source_face: bool = True) -> dict[str, int]:
@@ -209,6 +211,27 @@ def model_smoothness(model: LoadedModel, category: str) -> float:
     if not value >= 0:
         raise ModelError(f"{_where(model)}: bad graph-cut smoothness {value!r} for {category} in the metadata")
     return value
+
+
+def model_label_costs(model: LoadedModel, category: str, label_ids: Sequence[int]) -> np.ndarray | None:
+    """The graph cut's label costs (L, L) over ``label_ids`` (a category's): where the metadata has
+    ``label_adjacency`` (label pairs that meet on the training shapes) and ``graphcut.unseen_pair_cost``,
+    a boundary between two labels that never met costs that much times a boundary between two that did
+    (`graphcut.label_costs_from_adjacency`); else None, the Potts model."""
+    cost = model.metadata.get("graphcut", {}).get("unseen_pair_cost")
+    pairs = model.metadata.get("label_adjacency")
+    if cost is None or pairs is None:
+        return None
+    position = {int(gid): k for k, gid in enumerate(label_ids)}
+    adjacent = np.zeros((len(position), len(position)), dtype=bool)
+    for i, j in pairs:
+        if i in position and j in position:
+            adjacent[position[i], position[j]] = True
+    try:
+        return graphcut.label_costs_from_adjacency(adjacent, float(cost))
+    except (graphcut.GraphCutError, TypeError, ValueError) as exc:
+        raise ModelError(f"{_where(model)}: bad graph-cut unseen_pair_cost {cost!r} for {category} in the "
+                         f"metadata ({exc})") from None
 
 
 def model_variants(model: LoadedModel) -> int:
@@ -404,11 +427,13 @@ def segment(
 
     if smoothness is None:
         smoothness = model_smoothness(chosen, category)
+    label_costs = model_label_costs(chosen, category, label_ids)
     refined, refiner = None, None
     if graphcut:
         report("graphcut", 0.0)
         t0 = time.perf_counter()
-        refiner = gc.Refiner(prepared.mesh, probabilities)  # oriented: the cut tells convex from concave
+        # on the oriented mesh: the cut tells convex from concave
+        refiner = gc.Refiner(prepared.mesh, probabilities, label_costs=label_costs)
         check()
         refined = refiner.refine(float(smoothness))
         seconds["graphcut"] = time.perf_counter() - t0
@@ -419,5 +444,6 @@ def segment(
         mesh=mesh, probabilities=probabilities, predicted=predicted, refined=refined,
         label_names=[chosen.label_names[i] for i in label_ids], label_ids=label_ids, category=category,
         category_scores=scores, seconds=seconds, smoothness=float(smoothness), model=chosen,
-        prepared=prepared, warning=prepared.warning, variants=int(variants), _refiner=refiner,
+        prepared=prepared, warning=prepared.warning, variants=int(variants), label_costs=label_costs,
+        _refiner=refiner,
     )

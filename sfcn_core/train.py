@@ -266,6 +266,7 @@ class Sample:
     category: str
     variants: list
     label_ids: torch.Tensor  # (k,) long, the category's label ids
+    adjacent: set = field(default_factory=set)  # {(i, j)}, i < j: label ids that meet on the input mesh
     cache: dict = field(default_factory=dict)
 
     def tensors(self, k: int, area_weighted: bool, device):
@@ -287,6 +288,15 @@ class Sample:
         padded = torch.cat([v.features, v.features.new_zeros(1, v.features.shape[1])])
         x = padded[perm].unsqueeze(0)  # -1 takes the zero row
         return x, neighbours, real, targets, weights, areas
+
+
+def adjacent_label_ids(mesh, labels, category: str, index: dict[str, int]) -> set[tuple[int, int]]:
+    """{(i, j)}, i < j: the model label ids (``index``: name -> id) of the label pairs that meet on a
+    labelled mesh of ``category`` (`labels.adjacent_label_names`)."""
+    from .labels import adjacent_label_names
+
+    ids = [(index.get(f"{category}/{x}"), index.get(f"{category}/{y}")) for x, y in adjacent_label_names(mesh, labels)]
+    return {tuple(sorted(p)) for p in ids if None not in p}
 
 
 def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: list[str], device, log=None,
@@ -325,7 +335,8 @@ def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: 
                 areas=prepared.work_mesh.face_areas.astype(np.float64),
             ))
         samples.append(Sample(name=f"{shape.category}/{shape.shape_id}", category=shape.category,
-                              variants=variants, label_ids=torch.as_tensor(ids, dtype=torch.long, device=device)))
+                              variants=variants, label_ids=torch.as_tensor(ids, dtype=torch.long, device=device),
+                              adjacent=adjacent_label_ids(mesh, labels, shape.category, index)))
         if log is not None:
             log(n + 1, len(shapes), samples[-1].name)
     return samples
@@ -389,6 +400,14 @@ def category_index(samples: list[Sample], dist: "Dist") -> dict:
             for s in samples]
     gathered = dist.all_gather_objects(mine)
     return build_index([d for _, d in gathered], [c for c, _ in gathered])
+
+
+def label_adjacency(samples: list[Sample], dist: "Dist") -> list[list[int]]:
+    """The model's ``label_adjacency``: the pairs [i, j] (i < j) of label ids that meet somewhere on the
+    training and validation shapes of all ranks, sorted (the graph cut's label costs, `pipeline`)."""
+    met = set().union(*[s.adjacent for s in samples]) if samples else set()
+    gathered = dist.all_gather_objects([list(p) for p in sorted(met)])
+    return [list(p) for p in sorted({tuple(p) for p in gathered})]
 
 
 # -- distributed helpers -------------------------------------------------------------------------
@@ -609,6 +628,7 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
     if not train_samples:
         raise TrainError(f"{config.dataset}: fewer training shapes ({len(train_shapes)}) than processes ({dist.world})")
     shape_index = category_index(train_samples + val_samples, dist) if len(categories) > 1 else None
+    adjacency = label_adjacency(train_samples + val_samples, dist)
 
     # per-channel standardisation over the training faces (variant 0) of all ranks
     c = train_samples[0].variants[0].features.shape[1]
@@ -678,6 +698,7 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
             },
             "validation": validation,
             **({"category_index": shape_index} if shape_index is not None else {}),
+            "label_adjacency": adjacency,
         }
 
     val_cats = [s.category for s in val_shapes]

@@ -49,17 +49,18 @@ def random_problem(rng, n_nodes, n_labels, density=0.4):
     return unary, pairs, costs
 
 
-def all_energies(unary, pairs, costs, smoothness, labellings):
-    """Energies (N,) of labellings (N, F), vectorised: the brute-force reference."""
+def all_energies(unary, pairs, costs, smoothness, labellings, label_costs=None):
+    """Energies (N,) of labellings (N, F), vectorised: the brute-force reference (Potts, or label costs)."""
     data = unary[np.arange(unary.shape[0])[None, :], labellings].sum(axis=1)
-    cut = labellings[:, pairs[:, 0]] != labellings[:, pairs[:, 1]]
-    return data + smoothness * (cut * costs[None, :]).sum(axis=1)
+    la, lb = labellings[:, pairs[:, 0]], labellings[:, pairs[:, 1]]
+    pair_cost = (la != lb) if label_costs is None else label_costs[la, lb]
+    return data + smoothness * (pair_cost * costs[None, :]).sum(axis=1)
 
 
-def brute_force_minimum(unary, pairs, costs, smoothness):
+def brute_force_minimum(unary, pairs, costs, smoothness, label_costs=None):
     f, n_labels = unary.shape
     labellings = np.asarray(list(itertools.product(range(n_labels), repeat=f)), dtype=np.int64)
-    energies = all_energies(unary, pairs, costs, smoothness, labellings)
+    energies = all_energies(unary, pairs, costs, smoothness, labellings, label_costs)
     return float(energies.min())
 
 
@@ -72,12 +73,12 @@ def best_swap(unary, pairs, costs, smoothness, labels, alpha, beta):
     return float(all_energies(unary, pairs, costs, smoothness, labellings).min())
 
 
-def best_expansion(unary, pairs, costs, smoothness, labels, alpha):
+def best_expansion(unary, pairs, costs, smoothness, labels, alpha, label_costs=None):
     nodes = np.flatnonzero(labels != alpha)
     take = np.asarray(list(itertools.product((False, True), repeat=nodes.size)), dtype=bool).reshape(2 ** nodes.size, nodes.size)
     labellings = np.repeat(labels[None, :], take.shape[0], axis=0)
     labellings[:, nodes] = np.where(take, alpha, labels[nodes][None, :])
-    return float(all_energies(unary, pairs, costs, smoothness, labellings).min())
+    return float(all_energies(unary, pairs, costs, smoothness, labellings, label_costs).min())
 
 
 def subdivide(mesh):
@@ -143,6 +144,66 @@ def test_expansion_result_is_expansion_local_minimum_within_factor_two():
             assert best_expansion(unary, pairs, costs, smoothness, labels, alpha) >= energies[-1] - 1e-9
         optimum = brute_force_minimum(unary, pairs, costs, smoothness)
         assert optimum - 1e-9 <= energies[-1] <= 2.0 * optimum + 1e-9  # Boykov et al.'s bound for Potts
+
+
+def test_expansion_with_label_costs_is_an_expansion_local_minimum():
+    """A metric label cost (a pair of labels never seen meeting costs up to 2x): every move is still an
+    exact binary cut, so no single expansion lowers the energy, by enumeration."""
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        n_labels = int(rng.integers(3, 5))
+        unary, pairs, costs = random_problem(rng, 8 if n_labels == 3 else 7, n_labels)
+        adjacent = rng.random((n_labels, n_labels)) < 0.5
+        label_costs = graphcut.label_costs_from_adjacency(adjacent, float(rng.choice([1.5, 2.0])))
+        smoothness = float(rng.choice([0.5, 1.0, 2.0]))
+        labels, energies = graphcut.alpha_expansion(unary, pairs, costs, smoothness, label_costs=label_costs)
+        assert np.all(np.diff(energies) <= 1e-9)
+        assert energies[-1] == pytest.approx(graphcut.energy(unary, pairs, costs, smoothness, labels, label_costs))
+        for alpha in range(n_labels):
+            assert best_expansion(unary, pairs, costs, smoothness, labels, alpha, label_costs) >= energies[-1] - 1e-9
+        optimum = brute_force_minimum(unary, pairs, costs, smoothness, label_costs)
+        assert optimum - 1e-9 <= energies[-1] <= 4.0 * optimum + 1e-9  # 2 max(V) / min(V) (Boykov et al.)
+    # Potts written out as label costs is Potts
+    unary, pairs, costs = random_problem(rng, 30, 4)
+    potts = graphcut.alpha_expansion(unary, pairs, costs, 1.0)
+    spelled = graphcut.alpha_expansion(unary, pairs, costs, 1.0, label_costs=1.0 - np.eye(4))
+    np.testing.assert_array_equal(potts[0], spelled[0])
+    assert potts[1] == spelled[1]
+
+
+def test_label_costs_from_adjacency_and_what_is_refused(human):
+    mesh, truth = human
+    adjacent = np.zeros((3, 3), dtype=bool)
+    adjacent[0, 1] = True  # one-sided: the pair meets either way round
+    costs = graphcut.label_costs_from_adjacency(adjacent, 2.0)
+    np.testing.assert_array_equal(costs, [[0, 1, 2], [1, 0, 2], [2, 2, 0]])
+    with pytest.raises(graphcut.GraphCutError, match=r"\[1, 2\]"):
+        graphcut.label_costs_from_adjacency(adjacent, 3.0)  # past 2 the costs are no metric
+    p = np.full((mesh.n_faces, 3), 1 / 3)
+    for bad, message in ((np.array([[0, 1, 3], [1, 0, 1], [3, 1, 0]]), "triangle"),
+                         (np.array([[0, 1, 1], [2, 0, 1], [1, 1, 0]]), "symmetric"),
+                         (np.ones((3, 3)), "diagonal"), (np.zeros((2, 2)), r"\(3, 3\)")):
+        with pytest.raises(graphcut.GraphCutError, match=message):
+            graphcut.Refiner(mesh, p, label_costs=bad)
+    with pytest.raises(graphcut.GraphCutError, match="expansion"):
+        graphcut.Refiner(mesh, p, method="swap", label_costs=costs)
+
+
+def test_an_island_of_a_label_never_seen_beside_its_surroundings_goes_first(human):
+    """A patch where label 2 is mildly preferred, inside a region of label 0: when 0 and 2 never met on the
+    training shapes, the boundary around the patch costs twice as much, so the cut removes the patch at a
+    smoothness where Potts keeps it, and never keeps more of it than Potts does."""
+    mesh, truth = human
+    seed = int(np.argmax(mesh.face_centroids[:, 1]))  # the top of the head
+    ring = scipy.sparse.csgraph.dijkstra(mesh.face_adjacency_matrix, indices=[seed], unweighted=True, limit=8)[0]
+    island = np.isfinite(ring)
+    p = np.where(island[:, None], [0.35, 0.15, 0.5], [0.6, 0.3, 0.1])
+    adjacent = np.array([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=bool)
+    refiners = graphcut.Refiner(mesh, p), graphcut.Refiner(mesh, p, label_costs=graphcut.label_costs_from_adjacency(adjacent, 2.0))
+    area = mesh.face_areas
+    kept = np.array([[area[r.refine(s) == 2].sum() for r in refiners] for s in (0.25, 0.5, 1.0, 2.0, 4.0)])
+    assert kept[0, 0] > 0 and np.all(kept[:, 1] <= kept[:, 0] + 1e-12), kept
+    assert np.any((kept[:, 1] == 0) & (kept[:, 0] > 0)), kept
 
 
 @pytest.mark.parametrize("method", sorted(SOLVERS))

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from sfcn_core import labels as labels_module
 from sfcn_core.labels import (
+    adjacent_label_names,
     LabelError,
     find_labels_beside,
     label_colours,
@@ -72,6 +73,22 @@ def test_psb_labels_match_the_file(human):
     for name, indices in zip(lines[0::2], lines[1::2]):
         faces = np.array(indices, dtype=int) - 1
         assert np.all(lab.labels[faces] == lab.names.index(name[0]))
+
+
+def test_adjacent_label_names_are_the_pairs_that_share_an_edge(human):
+    mesh, lab = human
+    met = adjacent_label_names(mesh, lab)
+    # the same, one shared edge at a time: faces that share a vertex pair
+    edges = {}
+    for f, tri in enumerate(mesh.faces.tolist()):
+        for e in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
+            edges.setdefault(tuple(sorted(e)), []).append(f)
+    expected = {tuple(sorted((lab.names[lab.labels[a]], lab.names[lab.labels[b]])))
+                for faces in edges.values() for a in faces for b in faces if lab.labels[a] != lab.labels[b]}
+    assert met == expected
+    assert ("head", "torso") in met and ("foot", "head") not in met  # a human's head meets its torso only
+    unlabelled = type(lab)(labels=np.where(lab.labels == lab.names.index("head"), -1, lab.labels), names=lab.names)
+    assert not any("head" in pair for pair in adjacent_label_names(mesh, unlabelled))
 
 
 # -- labelled PLY ------------------------------------------------------------------------------------

@@ -134,6 +134,9 @@ def rewrite(path, tensors, meta):
         (lambda m: m["architecture"].pop("width"), "architecture must give"),
         (lambda m: m["architecture"].update(n_labels="3"), "n_labels"),
         (lambda m: m.update(input_mean=[0.0] * 4), "input_mean"),
+        (lambda m: m.update(label_adjacency=[[1, 0]]), "label_adjacency"),
+        (lambda m: m.update(label_adjacency=[[0, 3]]), "label_adjacency"),
+        (lambda m: m.update(label_adjacency="0-1"), "label_adjacency"),
     ],
 )
 def test_refuses_wrong_metadata(tmp_path, model_path, change, message):

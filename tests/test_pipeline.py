@@ -324,3 +324,25 @@ def test_noisy_scan_is_smoothed_and_segmented_like_the_clean_file(name, monkeypa
     monkeypatch.setattr("sfcn_core.prepare.denoise", lambda mesh: (mesh, None))
     unsmoothed = segment(noisy, bundled)
     assert unsmoothed.category != reference.category or accuracy(unsmoothed, noisy) < accuracy(seg, noisy) - 0.04
+
+
+def test_label_costs_from_the_metadata_reach_the_graph_cut(tmp_path, plier):
+    model = _random_model(tmp_path / "m.safetensors", ["Cup/body", "Plier/a", "Plier/b", "Plier/c"],
+                          {"Cup": [0], "Plier": [1, 2, 3]})
+    seg = segment(plier, model, category="Plier")
+    assert seg.label_costs is None  # no label_adjacency: Potts
+    meta = dict(model.metadata, label_adjacency=[[1, 2], [2, 3]],
+                graphcut={"smoothness": 2.0, "unseen_pair_cost": 1.5})
+    models.save_model(tmp_path / "m2.safetensors", model.net, meta)
+    model = models.load_model(tmp_path / "m2.safetensors")
+    costs = pipeline.model_label_costs(model, "Plier", model.categories["Plier"])
+    np.testing.assert_array_equal(costs, [[0, 1, 1.5], [1, 0, 1], [1.5, 1, 0]])  # a and c never met
+    seg = segment(plier, model, category="Plier")
+    np.testing.assert_array_equal(seg.label_costs, costs)
+    expected = graphcut.Refiner(seg.prepared.mesh, seg.probabilities, label_costs=costs).refine(2.0)
+    np.testing.assert_array_equal(seg.refined, expected)
+    np.testing.assert_array_equal(seg.refiner.refine(2.0), expected)  # the viewer's slider cuts the same way
+    bad = dict(meta, graphcut={"smoothness": 2.0, "unseen_pair_cost": 3.0})
+    models.save_model(tmp_path / "bad.safetensors", model.net, bad)
+    with pytest.raises(models.ModelError, match="unseen_pair_cost 3.0 for Plier"):
+        segment(plier, models.load_model(tmp_path / "bad.safetensors"), category="Plier")

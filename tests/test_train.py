@@ -18,7 +18,7 @@ from sfcn_core.mesh import load_mesh
 from sfcn_core.model import mesh_logits
 from sfcn_core.models import combine_models, load_model
 from sfcn_core.prepare import PREPARE_VERSION, PrepSettings, prepare_mesh, work_labels
-from sfcn_core.labels import read_labels
+from sfcn_core.labels import adjacent_label_names, read_labels
 from sfcn_core.train import TrainConfig, TrainError, label_space, select_shapes, train
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,6 +96,13 @@ def test_a_tiny_model_overfits_real_meshes(tiny_dataset, tmp_path):
     meta = model.metadata
     assert meta["training"]["epoch"] == 40 and meta["work_faces"] == 1000
     assert meta["training"]["train_shapes"] == ["Glasses/52.off", "Glasses/58.off", "Octopus/125.off"]
+    # the label pairs that meet on the training shapes, for the graph cut's label costs
+    met = set()
+    for s in shapes:
+        mesh = load_mesh(s.mesh_path)
+        met |= {tuple(sorted(model.label_names.index(f"{s.category}/{n}") for n in pair))
+                for pair in adjacent_label_names(mesh, read_labels(s.label_path, mesh))}
+    assert meta["label_adjacency"] == [list(p) for p in sorted(met)] and len(met) >= 3
 
 
 def test_resume_continues_exactly_where_it_stopped(tiny_dataset, tmp_path, capsys):
