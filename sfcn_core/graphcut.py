@@ -4,6 +4,9 @@ The refined labelling ``l (F,)`` minimises a Potts energy over the face-adjacenc
 
     E(l) = sum_p U[p, l_p]  +  smoothness * sum_(p,q) c_pq [l_p != l_q]
 
+or, with label costs V (L, L) (`label_costs_from_adjacency`: a pair of labels never seen meeting in the
+training shapes costs up to 2x; expansion only), ``smoothness * sum_(p,q) c_pq V[l_p, l_q]``.
+
 Data term (per face p, label k)::
 
     U[p, k] = -log(max(prob[p, k], PROBABILITY_FLOOR)) * area_p / unit_area
@@ -57,7 +60,7 @@ noise: 1-1.5 at 98%, 5 at 84%; re-choose it with `choose_smoothness` on the netw
 Alpha-expansion is the default method: on those shapes it reached the same accuracy as swap, a lower
 energy more often than not, in about 0.8x the time (median time ratio swap / expansion 1.29); swap is kept as the thesis's algorithm (figure 26).
 
-Entry points: `smoothness_costs`, `unary_costs`, `energy`, `alpha_beta_swap` (figure 26),
+Entry points: `smoothness_costs`, `unary_costs`, `label_costs_from_adjacency`, `energy`, `alpha_beta_swap` (figure 26),
 `alpha_expansion`, `Refiner` (precomputes once; ``.refine(smoothness)`` for the viewer's slider), `refine`,
 `choose_smoothness` (cross-validation over labelled shapes).
 """

@@ -220,13 +220,11 @@ class SFCN(nn.Module):
     def with_heads(self, categories) -> "SFCN":
         """A copy of this network with a head for each of ``categories``, each starting as a copy of the
         shared layers it replaces (so its logits start equal to the shared ones); existing heads are kept."""
-        import copy
-
         names = self.head_categories + [str(c) for c in categories if str(c) not in self.head_categories]
         net = SFCN(self.in_channels, self.n_labels, self.n_neighbours, self.width, self.sort_neighbours,
                    self.dropout_p, names)
         state = net.state_dict()
-        state.update(copy.deepcopy(self.state_dict()))  # shared layers and the existing heads
+        state.update(self.state_dict())  # shared layers and the existing heads (load_state_dict copies them)
         net.load_state_dict(state)
         for k in range(len(self.head_categories), len(names)):
             head = net.heads[k]

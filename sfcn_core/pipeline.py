@@ -391,11 +391,11 @@ def segment(
                 if cat not in scores or score > scores[cat]:
                     scores[cat] = score
                 if best is None or score > best[0]:
-                    best = (score, cat, candidate, prepared, logits)
-        _, category, chosen, prepared, logits = best
+                    best = (score, cat, candidate, prepared, features, logits)
+        _, category, chosen, prepared, features, logits = best
         if category in chosen.net.head_categories:  # the choice read the shared layers; now its own head
             with _torch_threads(INFERENCE_THREADS):
-                logits = mesh_logits(chosen.net, _network_input(prepared, chosen), prepared.pyramid, category=category)
+                logits = mesh_logits(chosen.net, features, prepared.pyramid, category=category)
     label_ids = list(chosen.categories[category])
     if variants is None:
         variants = model_variants(chosen)
