@@ -99,29 +99,33 @@ def _units(mesh) -> tuple[float, float]:
     return unit_area, float(np.sqrt(unit_area))
 
 
-def smoothness_costs(mesh, angle_eps: float = ANGLE_EPS, convex_scale: float = CONVEX_SCALE) -> np.ndarray:
+def smoothness_costs(mesh, angle_eps: float = ANGLE_EPS, convex_scale: float = CONVEX_SCALE,
+                     units_of=None) -> np.ndarray:
     """Cost of cutting each face-adjacency pair: (A,) float64, >= 0, aligned with ``mesh.face_adjacency``.
 
     ``c = -log((theta' / pi + angle_eps) / (1 + angle_eps)) * edge_length / unit_length`` with theta' the
     normal angle, scaled by ``convex_scale`` on convex creases (so convex creases cost more to cut than
-    concave ones); see the module docstring for the units."""
+    concave ones); see the module docstring for the units, which are those of the mesh ``units_of`` (by
+    default ``mesh`` itself; a part of a mesh cut on its own passes the whole, `sfcn_core.band`)."""
     if not angle_eps > 0:
         raise GraphCutError(f"angle_eps must be > 0, got {angle_eps}")
     if not 0 <= convex_scale <= 1:
         raise GraphCutError(f"convex_scale must be in [0, 1], got {convex_scale}")
-    _, unit_length = _units(mesh)
+    _, unit_length = _units(mesh if units_of is None else units_of)
     theta = np.asarray(mesh.face_adjacency_angle, dtype=np.float64)
     theta = np.where(mesh.face_adjacency_convex, theta * convex_scale, theta)
     angle_cost = -np.log((theta / np.pi + angle_eps) / (1.0 + angle_eps))
     return np.maximum(angle_cost, 0.0) * (mesh.face_adjacency_edge_length / unit_length)
 
 
-def unary_costs(mesh, probabilities) -> np.ndarray:
-    """Data term U (F, L) float64 from probabilities (F, L): ``-log(max(p, 1e-6)) * area / unit_area``."""
+def unary_costs(mesh, probabilities, units_of=None) -> np.ndarray:
+    """Data term U (F, L) float64 from probabilities (F, L): ``-log(max(p, 1e-6)) * area / unit_area``,
+    in the units (and with the degenerate-face floor) of the mesh ``units_of`` (default ``mesh``)."""
     probabilities = _check_probabilities(probabilities, mesh.n_faces)
-    unit_area, _ = _units(mesh)
+    reference = mesh if units_of is None else units_of
+    unit_area, _ = _units(reference)
     areas = mesh.face_areas
-    weight = np.maximum(areas, 1e-3 * areas.mean()) / unit_area
+    weight = np.maximum(areas, 1e-3 * reference.face_areas.mean()) / unit_area
     return -np.log(np.maximum(probabilities, PROBABILITY_FLOOR)) * weight[:, None]
 
 

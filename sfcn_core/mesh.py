@@ -27,6 +27,7 @@ MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")  # the formats
 # An edge on more faces than this links them in a chain, not all k(k-1)/2 pairs: such fans only come from
 # broken files (thousands of triangles collapsed onto one edge), where all pairs would not fit in memory.
 MAX_EDGE_FAN = 16
+_TOPOLOGY_CACHES = ("_unique_edges", "used_vertices")  # cached values that depend on the faces alone
 
 
 class MeshError(SFCNError, ValueError):
@@ -60,9 +61,30 @@ class Mesh:
     def n_vertices(self) -> int:
         return int(self.vertices.shape[0])
 
+    @cached_property
+    def used_vertices(self) -> np.ndarray:
+        """(V_used,) int64 sorted ids of the vertices some triangle uses (np.unique of the faces, by a mask)."""
+        used = np.zeros(self.n_vertices, dtype=bool)
+        used[self.faces.reshape(-1)] = True
+        return np.flatnonzero(used)
+
     @property
     def name(self) -> str:
         return Path(self.path).name if self.path else "<array mesh>"
+
+    def with_vertices(self, vertices: np.ndarray) -> Mesh:
+        """The same triangles on new vertex positions (V, 3) (moved, scaled, smoothed): a new `Mesh` that
+        shares this one's connectivity caches (edges, face_edges, used_vertices), which depend on the faces
+        alone, so a big mesh's repairs do not rebuild them."""
+        vertices = np.asarray(vertices, dtype=np.float64)
+        if vertices.shape != self.vertices.shape:
+            raise ValueError(f"vertices must be {self.vertices.shape}, got {vertices.shape}")
+        moved = Mesh(vertices=vertices, faces=self.faces, source_face=self.source_face,
+                     n_source_faces=self.n_source_faces, path=self.path)
+        for name in _TOPOLOGY_CACHES:
+            if name in self.__dict__:
+                moved.__dict__[name] = self.__dict__[name]
+        return moved
 
     # -- per-face geometry -------------------------------------------------------------------
     @cached_property
@@ -127,7 +149,11 @@ class Mesh:
         """Unique undirected edges (E, 2) and, for each of the 3F face sides, its edge id (3F,)."""
         sides = self.faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
         sides = np.sort(sides, axis=1)
-        edges, side_edge = np.unique(sides, axis=0, return_inverse=True)
+        # one int64 key per side (lo * V + hi): a 1-D unique, many times faster than rows (axis=0) on big
+        # meshes, in the same (lo, hi) lexicographic order
+        n = max(self.n_vertices, 1)
+        keys, side_edge = np.unique(sides[:, 0] * n + sides[:, 1], return_inverse=True)
+        edges = np.stack([keys // n, keys % n], axis=1)
         return edges.astype(np.int64), side_edge.reshape(-1).astype(np.int64)
 
     @property

@@ -16,7 +16,9 @@ steps inside them (one feature computation, forward pass or cut runs to its end)
             variants' preparation counts as features and pyramid time),
   graphcut  `graphcut.Refiner` on the input mesh, smoothness from the argument, else the model's
             metadata for the category (`model_smoothness`), else `graphcut.DEFAULT_SMOOTHNESS`; label costs
-            from the metadata (`model_label_costs`: label pairs never seen meeting cost more), else Potts.
+            from the metadata (`model_label_costs`: label pairs never seen meeting cost more), else Potts;
+            a simplified mesh of `band.BAND_MIN_FACES` triangles or more is cut on its work mesh and only a
+            band around those boundaries is re-cut at full resolution (`band.band_cut`).
 
 Threads: the forward pass runs with `INFERENCE_THREADS` torch threads (1 unless ``$SFCN_INFERENCE_THREADS``
 says otherwise), restored afterwards. At the working resolution the ops are too small to gain much from a
@@ -45,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from . import graphcut
+from .band import BAND_MIN_FACES, band_cut
 from .category import category_scores, model_for_category, scores_need_logits
 from .errors import Cancelled
 from .features import channel_names
@@ -162,7 +165,8 @@ def load_models(paths: Sequence | None = None) -> list[LoadedModel]:
         if key is not None and key in _LOADED:
             models.append(_LOADED[key])
             continue
-        model = load_model(path)
+        with _torch_threads(INFERENCE_THREADS):  # its checks are small ops, slowed by spinning threads (as inference)
+            model = load_model(path)
         if key is not None:
             _LOADED[key] = model
         models.append(model)
@@ -283,12 +287,17 @@ def segment(
     progress: Callable[[str, float], None] | None = None,
     cancel: Callable[[], bool] | None = None,
     variants: int | None = None,
+    band: bool | None = None,
 ) -> Segmentation:
     """Segment ``mesh`` with ``model`` (one `LoadedModel` or several; see the module doc for the choice).
 
     ``variants`` > 1 averages the chosen model's category logits, carried to the input triangles, over
     preparation variants 0..variants-1 (`prepare.variant_settings`: other work-mesh sizes and pyramids,
     as training's augmentation draws them) before the softmax; None: the model's `model_variants`.
+
+    ``band``: cut a simplified mesh through its work mesh and re-cut only a band around the boundaries at
+    full resolution (`sfcn_core.band.band_cut`); None: for meshes of `band.BAND_MIN_FACES` triangles or
+    more; False: always the full-resolution cut. A mesh that was not simplified is always cut in full.
 
     Returns a `Segmentation`; raises `Cancelled` when ``cancel()`` is true at a check, `ModelError` for a
     model that does not fit (unknown category, wrong channels)."""
@@ -394,10 +403,16 @@ def segment(
     if graphcut:
         report("graphcut", 0.0)
         t0 = time.perf_counter()
-        # on the oriented mesh: the cut tells convex from concave
-        refiner = gc.Refiner(prepared.mesh, probabilities, label_costs=label_costs)
-        check()
-        refined = refiner.refine(float(smoothness))
+        if band is None:
+            band = mesh.n_faces >= BAND_MIN_FACES
+        if band and prepared.simplified:
+            refined = band_cut(prepared.mesh, prepared.work_mesh, prepared.to_work, probabilities, float(smoothness),
+                               label_costs).labels
+        else:
+            # on the oriented mesh: the cut tells convex from concave
+            refiner = gc.Refiner(prepared.mesh, probabilities, label_costs=label_costs)
+            check()
+            refined = refiner.refine(float(smoothness))
         seconds["graphcut"] = time.perf_counter() - t0
         report("graphcut", 1.0)
         check()

@@ -189,7 +189,7 @@ def _check_simplified(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray) -> str |
     area_ratio = work_mesh.total_area / max(mesh.total_area, 1e-300)
     if abs(area_ratio - 1.0) > AREA_TOLERANCE:
         return f"decimation changed the surface area by {100 * (area_ratio - 1):+.0f}%"
-    diag = float(np.linalg.norm(np.ptp(mesh.vertices[np.unique(mesh.faces)], axis=0)))
+    diag = float(np.linalg.norm(np.ptp(mesh.vertices[mesh.used_vertices], axis=0)))
     gap = np.linalg.norm(mesh.face_centroids - work_mesh.face_centroids[to_work], axis=1).max()
     if diag > 0 and gap > MAX_GAP * diag:
         return f"decimation lost a part (a triangle {gap / diag:.0%} of the diagonal from the simplified surface)"
@@ -330,7 +330,7 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     notes = []
     joined = merge_coincident_vertices(mesh)
     if joined is not mesh:
-        n_joined = np.unique(mesh.faces).size - joined.n_vertices
+        n_joined = mesh.used_vertices.size - joined.n_vertices
         notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
     oriented = orient_faces(joined)
     if oriented is not joined:

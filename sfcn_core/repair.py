@@ -41,8 +41,7 @@ def normalise_placement(mesh: Mesh) -> Mesh:
     scale = np.sqrt(PLACEMENT_AREA / total)
     if abs(scale - 1.0) < 1e-12 and np.abs(centre).max() < 1e-12 * np.sqrt(PLACEMENT_AREA):
         return mesh
-    return Mesh(vertices=(mesh.vertices - centre) * scale, faces=mesh.faces, source_face=mesh.source_face,
-                n_source_faces=mesh.n_source_faces, path=mesh.path)
+    return mesh.with_vertices((mesh.vertices - centre) * scale)
 
 
 def _umbrella(mesh: Mesh) -> scipy.sparse.csr_matrix:
@@ -111,8 +110,7 @@ def taubin_smooth(mesh: Mesh, steps: int, shrink: float = 0.5, inflate: float = 
     for _ in range(int(steps)):
         vertices += shrink * (umbrella @ vertices - vertices)
         vertices += inflate * (umbrella @ vertices - vertices)
-    return Mesh(vertices=vertices, faces=mesh.faces, source_face=mesh.source_face,
-                n_source_faces=mesh.n_source_faces, path=mesh.path)
+    return mesh.with_vertices(vertices)
 
 
 def merge_coincident_vertices(mesh: Mesh) -> Mesh:
@@ -123,11 +121,18 @@ def merge_coincident_vertices(mesh: Mesh) -> Mesh:
     accuracy or its category: BENCHMARKS.md, "Meshes from elsewhere"). Triangle order and ``source_face`` are
     unchanged. Returns ``mesh`` itself when no two vertices the triangles use coincide (all 304 PSB
     meshes)."""
-    used = np.unique(mesh.faces)
+    used = mesh.used_vertices
     positions = mesh.vertices[used]
-    _, first, inverse = np.unique(positions, axis=0, return_index=True, return_inverse=True)
-    if first.size == used.size:
+    # equal rows found by one stable lexicographic sort (a row unique, np.unique(axis=0), is several times
+    # slower on big meshes); first: each group's first vertex in file order, inverse: each vertex's group
+    order = np.lexsort(positions.T[::-1])
+    ordered = positions[order]
+    starts = np.r_[True, np.any(ordered[1:] != ordered[:-1], axis=1)]
+    if starts.all():
         return mesh
+    first = order[starts]  # the sort is stable: a group's first row is its lowest index
+    inverse = np.empty(order.size, dtype=np.int64)
+    inverse[order] = np.cumsum(starts) - 1
     # the kept vertices stay in file order (the decimator's result depends on it): a file whose seams
     # were appended as copies comes back exactly
     order = np.argsort(first)

@@ -892,3 +892,40 @@ def test_a_fan_of_thousands_of_triangles_on_one_edge_is_chained_not_paired():
     small = MAX_EDGE_FAN
     few = from_arrays(vertices[: small + 2], fan[:small])
     assert len(few.face_adjacency) == small * (small - 1) // 2
+
+
+def test_edges_and_merging_match_row_wise_unique(octopus):
+    """The 1-D keyed edge table and the sort-based vertex merge give what a row-wise np.unique gives."""
+    mesh = octopus
+    sides = np.sort(mesh.faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    edges, side_edge = np.unique(sides, axis=0, return_inverse=True)
+    assert np.array_equal(mesh.edges, edges) and np.array_equal(mesh.face_edges.reshape(-1), side_edge.reshape(-1))
+    assert np.array_equal(mesh.used_vertices, np.unique(mesh.faces))
+    # split every vertex of the first 500 triangles (a seam), with -0.0 where a coordinate is 0
+    rng = np.random.default_rng(1)
+    vertices = np.r_[mesh.vertices, mesh.vertices[mesh.faces[:500]].reshape(-1, 3)]
+    vertices[rng.integers(0, len(vertices), 20), 0] = 0.0
+    copies = vertices[mesh.n_vertices:]
+    copies[copies == 0.0] = -0.0
+    faces = mesh.faces.copy()
+    faces[:500] = mesh.n_vertices + np.arange(1500).reshape(-1, 3)
+    split = from_arrays(vertices, faces)
+    joined = merge_coincident_vertices(split)
+    positions = vertices[np.unique(faces)]
+    _, first = np.unique(positions, axis=0, return_index=True)
+    assert joined.n_vertices == first.size
+    assert np.array_equal(joined.vertices, positions[np.sort(first)])  # the kept ones, in file order
+    assert np.array_equal(joined.triangles, split.triangles)  # every triangle where it was
+
+
+def test_with_vertices_shares_the_connectivity_caches(octopus):
+    mesh = from_arrays(octopus.vertices, octopus.faces)
+    _ = mesh.face_edges, mesh.used_vertices
+    moved = mesh.with_vertices(mesh.vertices * 2.0 + 1.0)
+    assert moved.__dict__["_unique_edges"] is mesh.__dict__["_unique_edges"]
+    fresh = from_arrays(moved.vertices, moved.faces)
+    assert np.array_equal(moved.face_edges, fresh.face_edges) and np.array_equal(moved.edges, fresh.edges)
+    assert np.allclose(moved.face_areas, 4.0 * mesh.face_areas)  # geometry is its own
+    assert np.allclose(moved.face_adjacency_angle, fresh.face_adjacency_angle)
+    with pytest.raises(ValueError):
+        mesh.with_vertices(mesh.vertices[:-1])
