@@ -627,6 +627,7 @@ def _add_eval(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="the folds' seed (as in sfcn train; default 0)")
     p.add_argument("--smoothness", type=float, metavar="S",
                    help="graph-cut smoothness (default: the model's value for the category)")
+    _add_batch_options(p, "shapes")
     p.set_defaults(run=_run_eval)
 
 
@@ -640,6 +641,8 @@ def _run_eval(args) -> int:
 
     if args.smoothness is not None and not args.smoothness >= 0:
         raise UserError(f"--smoothness must be >= 0, got {args.smoothness}")
+    if args.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {args.workers}")
     if args.report and Path(args.report).exists() and not Path(args.report).is_dir():
         raise UserError(f"{args.report}: exists and is not a folder")
     cross = args.folds is not None and args.fold is None
@@ -662,9 +665,10 @@ def _run_eval(args) -> int:
     with _warnings_to_stderr():
         if cross:
             report, skipped = cross_validate(folds, models, smoothness=args.smoothness, progress=progress,
-                                             on_shape=keep)
+                                             on_shape=keep, workers=args.workers, scheduler=args.scheduler)
         else:
-            report, skipped = evaluate(shapes, models, smoothness=args.smoothness, progress=progress, on_shape=keep)
+            report, skipped = evaluate(shapes, models, smoothness=args.smoothness, progress=progress, on_shape=keep,
+                                       workers=args.workers, scheduler=args.scheduler)
     notes = []
     if skipped:
         cats = sorted({s.category for s in skipped})

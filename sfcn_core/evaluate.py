@@ -185,33 +185,94 @@ def summarise(rows: list[dict]) -> dict:
     return {"mean": mean, "categories": per_category, "shapes": rows}
 
 
+def score_shape_job(shape: datasets.Shape, model_paths: Sequence[str],
+                    smoothness: float | None) -> tuple[dict, ShapeLabels]:
+    """`score_shape` as a batch job (`batch.run_jobs`, top-level so worker processes can run it): the model
+    files loaded once per process (`pipeline.load_models`' cache). Errors are raised (the batch hands them
+    back to `evaluate`)."""
+    from .pipeline import load_models
+
+    return score_shape(shape, load_models(model_paths), smoothness)
+
+
+def _scored_in_batch(usable, models, smoothness, workers, scheduler, cancel):
+    """(index, row, labels) of each usable shape as the batch's worker processes or Dask cluster end them;
+    a shape whose job failed raises its error here (an `SFCNError` as it is, a dead worker as `BatchError`)."""
+    import dataclasses
+    from pathlib import Path
+
+    from .batch import BatchError, run_jobs
+    from .errors import SFCNError
+
+    if any(m.path is None for m in models):
+        raise ValueError("evaluating on workers needs models read from files (each worker loads them)")
+
+    def where(path):  # a cluster's workers run in other folders
+        return str(Path(path).resolve()) if scheduler else str(path)
+
+    model_paths = [where(m.path) for m in models]
+    calls = [(dataclasses.replace(s, mesh_path=Path(where(s.mesh_path)), label_path=Path(where(s.label_path))),
+              model_paths, smoothness) for s in usable]
+    for i, result in run_jobs(score_shape_job, calls, workers=workers, scheduler=scheduler):
+        if isinstance(result, SFCNError):
+            raise result
+        if isinstance(result, BaseException):
+            raise BatchError(f"{usable[i].mesh_path}: the worker evaluating it failed "
+                             f"({type(result).__name__}: {result})")
+        row, labels = result
+        row["mesh"] = str(usable[i].mesh_path)  # as given, as the serial report names it
+        yield i, row, labels
+        if cancel is not None and cancel():
+            raise Cancelled("cancelled")
+
+
 def evaluate(shapes: Sequence[datasets.Shape], models: Sequence[LoadedModel], smoothness: float | None = None,
              progress: Callable[[int, int, dict], None] | None = None,
              cancel: Callable[[], bool] | None = None,
-             on_shape: Callable[[dict, ShapeLabels], None] | None = None) -> tuple[dict, list[datasets.Shape]]:
-    """Evaluate ``models`` on ``shapes``: (report, skipped shapes). ``progress(i, n, row)`` and
-    ``on_shape(row, labels)`` (`ShapeLabels`) after each shape; ``cancel()`` is checked between shapes
-    (raises `Cancelled`)."""
+             on_shape: Callable[[dict, ShapeLabels], None] | None = None,
+             workers: int = 1, scheduler: str | None = None) -> tuple[dict, list[datasets.Shape]]:
+    """Evaluate ``models`` on ``shapes``: (report, skipped shapes). ``progress(i, n, row)`` after each shape
+    and ``on_shape(row, labels)`` (`ShapeLabels`) for each, in the shapes' order; ``cancel()`` is checked
+    between shapes (raises `Cancelled`).
+
+    ``workers`` > 1 or a Dask ``scheduler`` address scores the shapes on local worker processes or on the
+    cluster (`batch.run_jobs`; the models must come from files, which each worker loads once); the report
+    is the same as one process's, rows in the shapes' order (only the seconds differ)."""
     usable = [s for s in shapes if any(find_category(m, s.category) is not None for m in models)]
     skipped = [s for s in shapes if s not in usable]
-    rows = []
-    for i, shape in enumerate(usable):
-        if cancel is not None and cancel():
-            raise Cancelled("cancelled")
-        row, labels = score_shape(shape, models, smoothness)
-        rows.append(row)
-        if on_shape is not None:
-            on_shape(row, labels)
+    if workers == 1 and not scheduler:
+        rows = []
+        for i, shape in enumerate(usable):
+            if cancel is not None and cancel():
+                raise Cancelled("cancelled")
+            row, labels = score_shape(shape, models, smoothness)
+            rows.append(row)
+            if on_shape is not None:
+                on_shape(row, labels)
+            if progress is not None:
+                progress(i + 1, len(usable), row)
+        return summarise(rows), skipped
+    if cancel is not None and cancel():
+        raise Cancelled("cancelled")
+    done: dict[int, tuple[dict, ShapeLabels]] = {}
+    handed = 0  # on_shape has had the shapes before this index
+    for i, row, labels in _scored_in_batch(usable, models, smoothness, workers, scheduler, cancel):
+        done[i] = (row, labels)
         if progress is not None:
-            progress(i + 1, len(usable), row)
-    return summarise(rows), skipped
+            progress(len(done), len(usable), row)
+        while handed in done and on_shape is not None:
+            on_shape(*done[handed])
+            handed += 1
+    return summarise([done[i][0] for i in range(len(usable))]), skipped
 
 
 def cross_validate(folds: Sequence[Sequence[datasets.Shape]], fold_models: Sequence[LoadedModel],
                    smoothness: float | None = None, progress: Callable[[int, int, dict], None] | None = None,
                    cancel: Callable[[], bool] | None = None,
-                   on_shape: Callable[[dict, ShapeLabels], None] | None = None) -> tuple[dict, list[datasets.Shape]]:
-    """Fold i's held-out shapes evaluated with fold i's model, all in one report (see `evaluate`)."""
+                   on_shape: Callable[[dict, ShapeLabels], None] | None = None,
+                   workers: int = 1, scheduler: str | None = None) -> tuple[dict, list[datasets.Shape]]:
+    """Fold i's held-out shapes evaluated with fold i's model, all in one report (see `evaluate`, also for
+    ``workers`` and ``scheduler``: one batch per fold)."""
     if len(folds) != len(fold_models):
         raise ValueError(f"{len(folds)} folds need {len(folds)} models, got {len(fold_models)}")
     rows, skipped = [], []
@@ -222,7 +283,7 @@ def cross_validate(folds: Sequence[Sequence[datasets.Shape]], fold_models: Seque
             progress(len(rows) + i, total, row)
 
     for shapes, model in zip(folds, fold_models):
-        report, fold_skipped = evaluate(shapes, [model], smoothness, counted, cancel, on_shape)
+        report, fold_skipped = evaluate(shapes, [model], smoothness, counted, cancel, on_shape, workers, scheduler)
         rows += report["shapes"]
         skipped += fold_skipped
     return summarise(rows), skipped

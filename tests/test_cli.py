@@ -191,3 +191,18 @@ def test_demo_without_model(tmp_path):
     else:
         assert "no bundled model" in done.stdout and "AGD" in done.stdout
         assert not (out / "sample_labelled.ply").exists()
+
+
+def test_eval_on_workers_writes_the_serial_report(tmp_path, model_path):
+    root = tiny_dataset(tmp_path / "data")
+    serial, parallel = tmp_path / "serial.json", tmp_path / "parallel.json"
+    assert sfcn("eval", root, "--model", model_path, "--json", serial).returncode == 0
+    done = sfcn("eval", root, "--model", model_path, "--json", parallel, "--workers", "2")
+    assert done.returncode == 0, done.stderr
+    a, b = json.loads(serial.read_text()), json.loads(parallel.read_text())
+    for report in (a, b):
+        for row in report["shapes"]:
+            assert row.pop("seconds") > 0
+    assert a == b and len(a["shapes"]) == 2
+    bad = sfcn("eval", root, "--model", model_path, "--workers", "0")
+    assert bad.returncode == 2 and bad.stderr.strip() == "sfcn: error: --workers must be at least 1, got 0"

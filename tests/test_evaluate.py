@@ -8,6 +8,7 @@ import pytest
 from _tiny_model import check_report_schema, independent_accuracy, tiny_dataset, tiny_model_path
 
 from sfcn_core import datasets, evaluate, pipeline
+from sfcn_core.errors import SFCNError
 from sfcn_core.read_mesh import load_mesh
 
 
@@ -133,3 +134,42 @@ def test_cross_validation_pairs_each_fold_with_its_model(tmp_path, tiny):
     assert report == {**plain, "shapes": shapes}
     with pytest.raises(ValueError, match="2 folds need 2 models"):
         evaluate.cross_validate(folds, [tiny])
+
+
+def test_workers_give_the_serial_report(tmp_path, psb_root):
+    """Three PSB shapes with the bundled model on 2 worker processes: the same rows (all but the seconds) in
+    the same order, and on_shape hands the same labels in the shapes' order."""
+    root = tmp_path / "psb"
+    for category, stem in (("Cup", "21"), ("Glasses", "41"), ("Plier", "201")):
+        (root / category).mkdir(parents=True, exist_ok=True)
+        for name in (f"{stem}.off", f"{stem}_labels.txt"):
+            (root / category / name).symlink_to(psb_root / category / name)
+    bundled = pipeline.load_default_models()
+    shapes = evaluate.select_shapes(root)
+    serial_labels, parallel_labels, seen = [], [], []
+    serial, _ = evaluate.evaluate(shapes, bundled, on_shape=lambda row, labels: serial_labels.append((row, labels)))
+    parallel, skipped = evaluate.evaluate(shapes, bundled, workers=2,
+                                          progress=lambda i, n, row: seen.append((i, n)),
+                                          on_shape=lambda row, labels: parallel_labels.append((row, labels)))
+    assert skipped == [] and seen == [(1, 3), (2, 3), (3, 3)]
+
+    def without_seconds(rows):
+        return [{k: v for k, v in r.items() if k != "seconds"} for r in rows]
+
+    assert without_seconds(parallel["shapes"]) == without_seconds(serial["shapes"])
+    assert [r["mesh"] for r in parallel["shapes"]] == [str(s.mesh_path) for s in shapes]
+    assert parallel["mean"] == serial["mean"] and parallel["categories"] == serial["categories"]
+    for (row_a, a), (row_b, b) in zip(serial_labels, parallel_labels, strict=True):
+        assert row_a["mesh"] == row_b["mesh"]
+        assert np.array_equal(a.refined, b.refined) and np.array_equal(a.truth, b.truth)
+
+
+def test_workers_hand_back_a_shape_error(tmp_path, psb_root):
+    root = tmp_path / "psb"
+    (root / "Cup").mkdir(parents=True)
+    for stem in ("21", "22"):
+        (root / "Cup" / f"{stem}.off").symlink_to(psb_root / "Cup" / f"{stem}.off")
+    (root / "Cup" / "21_labels.txt").symlink_to(psb_root / "Cup" / "21_labels.txt")
+    (root / "Cup" / "22_labels.txt").write_text("handle\n1 2 3\n")  # too few faces
+    with pytest.raises(SFCNError, match="22"):
+        evaluate.evaluate(evaluate.select_shapes(root), pipeline.load_default_models(), workers=2)
