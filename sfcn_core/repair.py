@@ -173,22 +173,24 @@ def orient_faces(mesh: Mesh) -> Mesh:
     same_direction = sides[side_ids[:, 0], 0] == sides[side_ids[:, 1], 0]  # (M,) one of f, g is flipped
     keep = f != g
     f, g, same_direction = f[keep], g[keep], same_direction[keep]
-    # two nodes per triangle (t: as wound, t + F: flipped); a consistent pair joins (f, g) and (f', g'),
-    # an inconsistent one (f, g') and (f', g)
-    a = np.r_[f, f + n]
-    b = np.r_[np.where(same_direction, g + n, g), np.where(same_direction, g, g + n)]
-    graph = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(2 * n, 2 * n))
-    _, node_label = scipy.sparse.csgraph.connected_components(graph, directed=False)
     # orientation is decided per patch: triangles joined through manifold edges
     n_comp, component = scipy.sparse.csgraph.connected_components(
         scipy.sparse.coo_matrix((np.ones(f.size), (f, g)), shape=(n, n)), directed=False)
-    root = np.full(n_comp, n, dtype=np.int64)
-    np.minimum.at(root, component, np.arange(n))
-    root_label = node_label[root[component]]  # (F,) the class of each triangle's patch root, as wound
-    flip = node_label[n:] == root_label
+    flip = np.zeros(n, dtype=bool)
     orientable = np.ones(n_comp, dtype=bool)
-    orientable[component[node_label[:n] == node_label[n:]]] = False
-    flip &= orientable[component]
+    if same_direction.any():  # else every patch is wound consistently already (and so orientable)
+        # two nodes per triangle (t: as wound, t + F: flipped); a consistent pair joins (f, g) and (f', g'),
+        # an inconsistent one (f, g') and (f', g)
+        a = np.r_[f, f + n]
+        b = np.r_[np.where(same_direction, g + n, g), np.where(same_direction, g, g + n)]
+        graph = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(2 * n, 2 * n))
+        _, node_label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+        root = np.full(n_comp, n, dtype=np.int64)
+        np.minimum.at(root, component, np.arange(n))
+        root_label = node_label[root[component]]  # (F,) the class of each triangle's patch root, as wound
+        flip = node_label[n:] == root_label
+        orientable[component[node_label[:n] == node_label[n:]]] = False
+        flip &= orientable[component]
 
     area = mesh.face_areas
     patch_area = np.bincount(component, area, minlength=n_comp)
