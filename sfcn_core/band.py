@@ -33,7 +33,9 @@ import scipy.sparse.csgraph
 from . import graphcut
 from .mesh import Mesh
 
-BAND_MIN_FACES = 200_000  # meshes at least this big (and simplified) are cut by band_cut in `pipeline.segment`
+# from here (simplified meshes) `pipeline.segment` cuts by band_cut: every PSB mesh keeps the full cut, and
+# from about this size the full cut costs several times the band cut (BENCHMARKS.md, "Big meshes")
+BAND_MIN_FACES = 100_000
 BAND_RINGS = 2  # work-mesh rings either side of a label boundary of the coarse cut
 
 
@@ -136,11 +138,12 @@ def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np
     unary = graphcut.unary_costs(local, probabilities[np.r_[band_ids, ring_ids]], units_of=mesh)[:n_band]
     fixed_label = labels[ring_ids[pairs[crossing, 1] - n_band]]
     np.add.at(unary, pairs[crossing, 0], float(smoothness) * costs[crossing, None] * v[fixed_label])
-    # Each connected piece of the band (usually the seam between two parts) is cut on its own, its moves
-    # limited to the labels that take part there: those it starts with, those of its fixed ring and its
-    # faces' arg-max labels. Any other label is the arg-max nowhere near and borders nothing, so an
-    # expansion to it cannot pay (as graphcut.SKIP_PROBABILITY's labels); the whole band's moves would
-    # try every label on every band face.
+    # Each connected piece of the band (usually the seam between two parts) has its moves limited to the
+    # labels that take part there: those it starts with, those of its fixed ring and its faces' arg-max
+    # labels. Any other label is the arg-max nowhere near and borders nothing, so an expansion to it cannot
+    # pay (as graphcut.SKIP_PROBABILITY's labels), and the whole band's moves would try every label on every
+    # band face. Pieces with the same labels are cut together: they share no edge, so a min cut over all of
+    # them is each one's own.
     band_pairs, band_costs = pairs[inside], costs[inside]
     n_pieces, piece = scipy.sparse.csgraph.connected_components(
         scipy.sparse.coo_matrix((np.ones(band_pairs.shape[0]), (band_pairs[:, 0], band_pairs[:, 1])),
@@ -149,24 +152,27 @@ def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np
     present[piece, carried[band_ids]] = True
     present[piece, predicted[band_ids]] = True
     present[piece[pairs[crossing, 0]], fixed_label] = True
-    by_piece = np.argsort(piece, kind="stable")
-    bounds = np.searchsorted(piece[by_piece], np.arange(n_pieces + 1))
-    pair_piece = piece[band_pairs[:, 0]]
-    pair_order = np.argsort(pair_piece, kind="stable")
-    pair_bounds = np.searchsorted(pair_piece[pair_order], np.arange(n_pieces + 1))
+    label_sets, set_of_piece = np.unique(present, axis=0, return_inverse=True)  # (S, L): a few distinct sets
+    group = set_of_piece.reshape(-1)[piece]  # (n_band,) each band triangle's label set
+    n_groups = label_sets.shape[0]
+    by_group = np.argsort(group, kind="stable")
+    bounds = np.searchsorted(group[by_group], np.arange(n_groups + 1))
+    pair_group = group[band_pairs[:, 0]]
+    pair_order = np.argsort(pair_group, kind="stable")
+    pair_bounds = np.searchsorted(pair_group[pair_order], np.arange(n_groups + 1))
     local_id = np.empty(n_band, dtype=np.int64)
-    local_id[by_piece] = np.arange(n_band) - np.repeat(bounds[:-1], np.diff(bounds))
+    local_id[by_group] = np.arange(n_band) - np.repeat(bounds[:-1], np.diff(bounds))
     extra = {} if label_costs is None else {"label_costs": v}
     start = carried[band_ids]
     cut = start.copy()
-    for k in range(n_pieces):  # a few dozen pieces, each one vectorised cut
-        faces_k = by_piece[bounds[k]:bounds[k + 1]]
-        pairs_k = pair_order[pair_bounds[k]:pair_bounds[k + 1]]
-        if not present[k].sum() > 1:
+    for k in range(n_groups):  # one vectorised cut per set of labels
+        if label_sets[k].sum() < 2:
             continue  # one label all round: nothing to move
+        faces_k = by_group[bounds[k]:bounds[k + 1]]
+        pairs_k = pair_order[pair_bounds[k]:pair_bounds[k + 1]]
         cut[faces_k], _ = graphcut.alpha_expansion(unary[faces_k], local_id[band_pairs[pairs_k]], band_costs[pairs_k],
                                                    float(smoothness), init=start[faces_k],
-                                                   labels=np.flatnonzero(present[k]), **extra)
+                                                   labels=np.flatnonzero(label_sets[k]), **extra)
     labels[band_ids] = cut
     seconds["cut"] = time.perf_counter() - t0
     return BandCut(labels=labels, carried=carried, band=band, seconds=seconds)
