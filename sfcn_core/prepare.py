@@ -178,7 +178,7 @@ def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.nd
 def nearest_work_faces(mesh: Mesh, work_mesh: Mesh) -> np.ndarray:
     """to_work  # (F,) int64: for each triangle of ``mesh``, the ``work_mesh`` triangle with the nearest
     centroid."""
-    _, index = cKDTree(work_mesh.face_centroids).query(mesh.face_centroids)
+    _, index = cKDTree(work_mesh.face_centroids).query(mesh.face_centroids, workers=-1)  # exact, any thread count
     return np.asarray(index, dtype=np.int64)
 
 

@@ -47,10 +47,13 @@ def normalise_placement(mesh: Mesh) -> Mesh:
 def _umbrella(mesh: Mesh) -> scipy.sparse.csr_matrix:
     """(V, V) the mean over each vertex's neighbours (rows sum to 1; a vertex on no edge has a zero row):
     `Mesh.vertex_graph`'s pattern, row-normalised."""
-    adjacency = mesh.vertex_graph.copy()
-    adjacency.data[:] = 1.0
-    degree = np.asarray(adjacency.sum(axis=1)).ravel()
-    return (scipy.sparse.diags(1.0 / np.maximum(degree, 1.0)) @ adjacency).tocsr()
+    # built from the edge list in one step (not from vertex_graph's lengths, which it does not need)
+    e = mesh.edges
+    e = e[e[:, 0] != e[:, 1]]
+    rows, cols = np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]]
+    degree = np.bincount(rows, minlength=mesh.n_vertices).astype(np.float64)
+    weights = 1.0 / np.maximum(degree, 1.0)
+    return scipy.sparse.csr_matrix((weights[rows], (rows, cols)), shape=(mesh.n_vertices, mesh.n_vertices))
 
 
 def offset_correlation(mesh: Mesh) -> float:
