@@ -170,9 +170,17 @@ def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np
             continue  # one label all round: nothing to move
         faces_k = by_group[bounds[k]:bounds[k + 1]]
         pairs_k = pair_order[pair_bounds[k]:pair_bounds[k + 1]]
+        labels_k = np.flatnonzero(label_sets[k])
+        if labels_k.size == 2:
+            # two labels: one binary min cut is the exact optimum (a swap of the pair, its edges weighted by
+            # the pair's label cost), where expansion would alternate the two moves
+            a, b = labels_k
+            cut[faces_k], _ = graphcut.alpha_beta_swap(unary[faces_k], local_id[band_pairs[pairs_k]],
+                                                       band_costs[pairs_k] * v[a, b], float(smoothness),
+                                                       init=start[faces_k], labels=labels_k)
+            continue
         cut[faces_k], _ = graphcut.alpha_expansion(unary[faces_k], local_id[band_pairs[pairs_k]], band_costs[pairs_k],
-                                                   float(smoothness), init=start[faces_k],
-                                                   labels=np.flatnonzero(label_sets[k]), **extra)
+                                                   float(smoothness), init=start[faces_k], labels=labels_k, **extra)
     labels[band_ids] = cut
     seconds["cut"] = time.perf_counter() - t0
     return BandCut(labels=labels, carried=carried, band=band, seconds=seconds)

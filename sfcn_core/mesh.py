@@ -218,10 +218,13 @@ class Mesh:
         keep = pairs[:, 0] != pairs[:, 1]  # a triangle with a repeated edge does not neighbour itself
         pairs, pair_edge = pairs[keep], pair_edge[keep]
         # duplicate triangles share several edges: keep one pair, with its longest shared edge
-        lengths = self.edge_lengths[pair_edge]
-        order = np.lexsort((-lengths, pairs[:, 1], pairs[:, 0]))
-        pairs, pair_edge = pairs[order], pair_edge[order]
-        first = np.r_[True, np.any(pairs[1:] != pairs[:-1], axis=1)]
+        key = pairs[:, 0] * self.n_faces + pairs[:, 1]  # (a, b) order as one int64
+        order = np.argsort(key, kind="stable")
+        if not np.any(key[order[1:]] == key[order[:-1]]):  # no duplicates (the usual case): one sort is enough
+            return pairs[order], pair_edge[order]
+        order = np.lexsort((-self.edge_lengths[pair_edge], key))
+        pairs, pair_edge, key = pairs[order], pair_edge[order], key[order]
+        first = np.r_[True, key[1:] != key[:-1]]
         return pairs[first], pair_edge[first]
 
     @property
