@@ -36,7 +36,7 @@ from .mesh import Mesh
 # from here (simplified meshes) `pipeline.segment` cuts by band_cut: every PSB mesh keeps the full cut, and
 # from about this size the full cut costs several times the band cut (BENCHMARKS.md, "Big meshes")
 BAND_MIN_FACES = 100_000
-BAND_RINGS = 1  # work-mesh rings either side of a coarse label boundary: chosen by measurement (BENCHMARKS.md)
+BAND_RINGS = 2  # work-mesh rings either side of a coarse label boundary: chosen by measurement (BENCHMARKS.md)
 
 
 @dataclass(eq=False)
