@@ -14,12 +14,15 @@ label is never in doubt. `band_cut` instead
    `graphcut.smoothness_costs` with ``units_of``) on the band's triangles only, each triangle outside the
    band fixed at its carried label: an edge from a band triangle p to a fixed neighbour q of label l_q
    becomes the unary term ``smoothness * c_pq * V[k, l_q]`` on p (V the label costs, Potts when None).
+   Each connected piece of the band moves only among its own labels (those it starts with, its fixed
+   ring's and its arg-max labels); a piece of two labels is one exact binary cut (an alpha-beta swap),
+   where expansion would alternate two moves.
 
 The band and its fixed ring are found through shared vertices (no face adjacency of the whole mesh is
 built); only the band and that ring form a small mesh whose face adjacency gives the pairs. Everything
 is deterministic. `pipeline.segment` takes this path for meshes of `BAND_MIN_FACES` triangles or more
 that were simplified; agreement with the full cut and the accuracy of both against ground truth are in
-BENCHMARKS.md ("Big meshes", bench/bench_big_meshes.py).
+BENCHMARKS.md ("Big meshes", bench/bench_band.py).
 """
 from __future__ import annotations
 

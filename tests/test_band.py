@@ -111,3 +111,22 @@ def test_work_probabilities_are_the_area_weighted_mean(cases):
     expected = (mesh.face_areas[members, None] * seg.probabilities[members]).sum(0) / mesh.face_areas[members].sum()
     assert np.allclose(work[k], expected)
     assert np.allclose(work.sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_a_big_mesh_takes_the_band_path_by_itself(models):
+    """A bundled sample split to 161k triangles (two midpoint subdivisions: the same surface) is cut through
+    its work mesh without being asked, and its labels are the band cut's."""
+    from sfcn_core.prepare import subdivide
+
+    mesh = subdivide(subdivide(load_mesh(SAMPLES / "airplane_74.off")))
+    assert mesh.n_faces >= band.BAND_MIN_FACES
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        seg = pipeline.segment(mesh, models, category="Airplane")
+    p = seg.prepared
+    expected = band.band_cut(p.mesh, p.work_mesh, p.to_work, seg.probabilities, seg.smoothness, seg.label_costs)
+    assert np.array_equal(seg.refined, expected.labels) and seg.refined.shape == (mesh.n_faces,)
+    assert 0 < expected.band.mean() < 0.5
+    full = graphcut.Refiner(p.mesh, seg.probabilities, label_costs=seg.label_costs).refine(seg.smoothness)
+    agreement = mesh.face_areas[full == seg.refined].sum() / mesh.total_area
+    assert 0.98 < agreement < 1.0  # close to the full cut, and not it: the band path ran
