@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse
-import scipy.sparse.csgraph
 
 from .errors import SFCNError
 
@@ -126,8 +125,12 @@ class Mesh:
     def _unique_edges(self) -> tuple[np.ndarray, np.ndarray]:
         """Unique undirected edges (E, 2) and, for each of the 3F face sides, its edge id (3F,)."""
         sides = self.faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
-        sides = np.sort(sides, axis=1)
-        edges, side_edge = np.unique(sides, axis=0, return_inverse=True)
+        sides = np.sort(sides, axis=1).astype(np.int64)
+        # one int64 key per side (low * V + high sorts as the pair does): a 1-D unique is several times faster
+        # than np.unique(axis=0) and, unlike it, lets other threads run while it sorts
+        key = sides[:, 0] * max(self.n_vertices, 1) + sides[:, 1]
+        unique_keys, side_edge = np.unique(key, return_inverse=True)
+        edges = np.stack(np.divmod(unique_keys, max(self.n_vertices, 1)), axis=1)
         return edges.astype(np.int64), side_edge.reshape(-1).astype(np.int64)
 
     @property
@@ -243,8 +246,7 @@ class Mesh:
 
     @cached_property
     def _components(self) -> tuple[int, np.ndarray]:
-        n, labels = scipy.sparse.csgraph.connected_components(self.face_adjacency_matrix, directed=False)
-        return int(n), labels.astype(np.int64)
+        return face_components(self.n_faces, self.face_adjacency)
 
     @property
     def n_components(self) -> int:
@@ -282,6 +284,33 @@ class Mesh:
         if per_source_face.shape[0] != self.n_source_faces:
             raise ValueError(f"expected {self.n_source_faces} per-face values, got {per_source_face.shape[0]}")
         return per_source_face[self.source_face]
+
+
+def face_components(n_faces: int, pairs: np.ndarray) -> tuple[int, np.ndarray]:
+    """(number of components, (n_faces,) int64 component id) of the graph of ``pairs`` (A, 2), numbered as
+    `scipy.sparse.csgraph.connected_components` numbers them (by each component's smallest face).
+
+    Root hooking with pointer jumping in whole-array numpy steps: each round hooks every root to the smallest
+    root it shares a pair with, then jumps pointers until each face points at its root. Written so, not with
+    csgraph, because csgraph holds the GIL for the whole call (a fraction of a second on a mesh of a million
+    faces), and the viewer's loader thread would freeze its GUI thread that long."""
+    parent = np.arange(n_faces, dtype=np.int64)
+    a, b = np.asarray(pairs, dtype=np.int64).reshape(-1, 2).T
+    while True:
+        root_a, root_b = parent[a], parent[b]
+        differ = root_a != root_b
+        if not differ.any():
+            break
+        a, b, root_a, root_b = a[differ], b[differ], root_a[differ], root_b[differ]
+        # the larger root points at the smaller: labels fall along every pointer, so no cycle forms
+        np.minimum.at(parent, np.maximum(root_a, root_b), np.minimum(root_a, root_b))
+        while True:
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+    roots, labels = np.unique(parent, return_inverse=True)  # each root is its component's smallest face
+    return int(roots.size), labels.astype(np.int64)
 
 
 def from_arrays(vertices, faces, path: str | None = None, source_face=None, n_source_faces=None) -> Mesh:

@@ -292,6 +292,26 @@ def test_duplicate_and_degenerate_faces_keep_correspondence(tmp_path, octopus):
     assert mesh.n_components == 1
 
 
+def test_edges_and_components_equal_the_row_unique_and_csgraph_on_shuffled_pieces():
+    """`Mesh.edges`/`face_edges` against np.unique over rows, `face_components` against scipy's csgraph, on
+    five real samples side by side (several components), faces shuffled so components interleave."""
+    import scipy.sparse.csgraph
+
+    parts = [load_mesh(SAMPLES / f"{name}.off") for name in SAMPLE_NAMES[:5]]
+    offsets = np.cumsum([0] + [p.n_vertices for p in parts])
+    vertices = np.concatenate([p.vertices + (3 * i, 0, 0) for i, p in enumerate(parts)])
+    faces = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
+    faces = faces[np.random.default_rng(3).permutation(len(faces))]
+    mesh = from_arrays(vertices, faces)
+    sides = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
+    edges, side_edge = np.unique(sides, axis=0, return_inverse=True)
+    np.testing.assert_array_equal(mesh.edges, edges)
+    np.testing.assert_array_equal(mesh.face_edges, side_edge.reshape(-1, 3))
+    n, labels = scipy.sparse.csgraph.connected_components(mesh.face_adjacency_matrix, directed=False)
+    assert mesh.n_components == n >= len(parts)
+    np.testing.assert_array_equal(mesh.face_components, labels)
+
+
 def test_non_manifold_edge_connects_every_face_on_it(tmp_path, octopus):
     f = octopus.faces
     u, v = int(f[0][0]), int(f[0][1])
