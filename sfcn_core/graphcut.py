@@ -72,7 +72,7 @@ import time
 
 import numpy as np
 
-from .errors import SFCNError
+from .errors import Cancelled, SFCNError
 
 PROBABILITY_FLOOR = 1e-6
 ANGLE_EPS = 0.01
@@ -267,7 +267,13 @@ def _min_cut(n_nodes, sink_cost_minus_source_cost, edge_i, edge_j, edge_w):
     return graph.get_grid_segments(ids)
 
 
-def alpha_beta_swap(unary, pairs, costs, smoothness: float, init=None, labels=None, max_sweeps: int = MAX_SWEEPS):
+def _check_cancel(cancel) -> None:
+    if cancel is not None and cancel():
+        raise Cancelled("cancelled")
+
+
+def alpha_beta_swap(unary, pairs, costs, smoothness: float, init=None, labels=None, max_sweeps: int = MAX_SWEEPS,
+                    cancel=None):
     """Alpha-beta swap (Boykov, Veksler & Zabih 2001; thesis figure 26) for the Potts energy.
 
     Args:
@@ -275,6 +281,7 @@ def alpha_beta_swap(unary, pairs, costs, smoothness: float, init=None, labels=No
         smoothness: lambda >= 0, multiplies ``costs``.
         init: (F,) starting labelling; the arg-min of ``unary`` when None.
         labels: label ids the moves may use (the labels of ``init`` are always included); all when None.
+        cancel: ``cancel() -> bool``, checked before each move; True raises `errors.Cancelled`.
     Returns:
         labels (F,) int64, a swap-local minimum (no single alpha-beta swap lowers E) unless max_sweeps ran
         out; energies: list of E after each sweep, the first entry being E(init), non-increasing.
@@ -306,6 +313,7 @@ def alpha_beta_swap(unary, pairs, costs, smoothness: float, init=None, labels=No
                 key = (int(alpha), int(beta))
                 if members[alpha].size + members[beta].size == 0 or tried.get(key) == (version[alpha], version[beta]):
                     continue
+                _check_cancel(cancel)
                 tried[key] = (version[alpha], version[beta])
                 nodes = np.concatenate([members[alpha], members[beta]])
                 old = np.zeros(nodes.size, dtype=bool)
@@ -339,8 +347,9 @@ def alpha_beta_swap(unary, pairs, costs, smoothness: float, init=None, labels=No
 
 
 def alpha_expansion(unary, pairs, costs, smoothness: float, init=None, labels=None, max_sweeps: int = MAX_SWEEPS,
-                    label_costs=None):
-    """Alpha-expansion (Boykov, Veksler & Zabih 2001); the arguments and returns of `alpha_beta_swap`, and
+                    label_costs=None, cancel=None):
+    """Alpha-expansion (Boykov, Veksler & Zabih 2001); the arguments (``cancel`` too) and returns of
+    `alpha_beta_swap`, and
     ``label_costs`` (L, L): the pairwise term becomes ``smoothness * c_pq * label_costs[l_p, l_q]``, a
     metric (`label_costs_from_adjacency`); None is Potts (1 off the diagonal). The result is an
     expansion-local minimum (within a factor 2 of the optimum for Potts). Each move lets every face not
@@ -362,6 +371,7 @@ def alpha_expansion(unary, pairs, costs, smoothness: float, init=None, labels=No
         for alpha in candidates:
             if alpha in stale:
                 continue
+            _check_cancel(cancel)
             movable = current != alpha
             nodes = np.flatnonzero(movable)
             if nodes.size == 0:
@@ -445,10 +455,12 @@ class Refiner:
     def n_faces(self) -> int:
         return int(self._start.size)
 
-    def refine(self, smoothness: float, warm_start: bool = False) -> np.ndarray:
+    def refine(self, smoothness: float, warm_start: bool = False, cancel=None) -> np.ndarray:
         """Refined labels (F,) int64 in the probabilities' label ids. Starts from the arg-max, so one
         smoothness always gives one answer; ``warm_start=True`` starts from the previous result instead
-        (a slider's next value is usually close), which may settle in a different local minimum."""
+        (a slider's next value is usually close), which may settle in a different local minimum.
+        ``cancel() -> bool`` is checked before each move: True raises `errors.Cancelled` and the previous
+        result stays the warm start."""
         started = time.perf_counter()
         if float(smoothness) == 0.0:
             self._last, self.energies = self._start, []
@@ -456,7 +468,7 @@ class Refiner:
             init = self._last if warm_start else self._start
             extra = {} if self._label_costs is None else {"label_costs": self._label_costs}
             self._last, self.energies = _SOLVERS[self.method](self._unary, self._pairs, self._costs, smoothness, init,
-                                                              **extra)
+                                                              cancel=cancel, **extra)
         self.seconds = time.perf_counter() - started
         return self.considered[self._last]
 

@@ -244,6 +244,38 @@ def test_energy_never_increases_and_history_matches(human, method):
     assert np.array_equal(again, labels) and len(more) == 1
 
 
+@pytest.mark.parametrize("method", graphcut.METHODS)
+def test_cancel_is_checked_between_moves_and_leaves_the_refiner_as_it_was(human, method):
+    """A cancel() that turns True at its k-th call raises Cancelled at that call (it is asked before every
+    move, not once per run); the next refine gives what a fresh Refiner gives."""
+    from sfcn_core.errors import Cancelled
+
+    mesh, truth = human
+    probabilities = noisy_probabilities(mesh, truth, 8, seed=7)
+    calls = []
+
+    def count():
+        calls.append(1)
+        return False
+
+    refiner = graphcut.Refiner(mesh, probabilities, method=method)
+    expected = refiner.refine(2.0, cancel=count)
+    n_moves = len(calls)
+    assert n_moves > 3  # several moves, each asked
+    for k in (1, n_moves // 2):
+        asked = []
+
+        def cancel_at_k(k=k, asked=asked):
+            asked.append(1)
+            return len(asked) >= k
+
+        with pytest.raises(Cancelled):
+            refiner.refine(2.0, cancel=cancel_at_k)
+        assert len(asked) == k
+    np.testing.assert_array_equal(refiner.refine(2.0, warm_start=True), expected)  # the warm start is kept
+    np.testing.assert_array_equal(graphcut.Refiner(mesh, probabilities, method=method).refine(2.0), expected)
+
+
 # -- the refinement on real meshes -------------------------------------------------------------
 @pytest.mark.parametrize("method", graphcut.METHODS)
 def test_noisy_labelling_of_a_real_mesh_is_repaired(human, method):
