@@ -1,8 +1,9 @@
 """Inference: mesh -> features -> pyramid -> probabilities (F, L) -> graph cut -> labels.
 
 `segment` is the one function the command line, the evaluation and the viewer call. Stages, each timed and
-reported through ``progress(stage, fraction)``, with ``cancel()`` checked between them and between the
-steps inside them (one feature computation, forward pass or cut runs to its end):
+reported through ``progress(stage, fraction)``, with ``cancel()`` checked between them, between the
+steps inside them, per chunk of the feature computation and before every move of the cut (one repair,
+simplification or forward pass runs to its end):
 
   features  repairs and simplification to the model's working resolution (`sfcn_core.prepare`) and the
             input channels (the 95, then any extra groups the model reads),
@@ -397,7 +398,7 @@ def segment(
         # on the oriented mesh: the cut tells convex from concave
         refiner = gc.Refiner(prepared.mesh, probabilities, label_costs=label_costs)
         check()
-        refined = refiner.refine(float(smoothness))
+        refined = refiner.refine(float(smoothness), cancel=cancel)
         seconds["graphcut"] = time.perf_counter() - t0
         report("graphcut", 1.0)
         check()

@@ -311,7 +311,8 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     then features and pyramid of the work mesh, all through the cache.
 
     progress(stage, fraction) is called with stage "features" (simplification counts as part of it) and
-    "pyramid"; cancel() is checked before and after each step and raises `Cancelled` when True."""
+    "pyramid"; cancel() is checked before and after each step (each repair, the simplification) and inside
+    the feature computation (per chunk of targets), and raises `Cancelled` when True."""
     if not isinstance(mesh, Mesh):
         raise ValueError(f"prepare_mesh expects a Mesh, got {type(mesh).__name__}")
 
@@ -329,16 +330,19 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
                         "there is no surface to segment")
     notes = []
     joined = merge_coincident_vertices(mesh)
+    _check_cancel(cancel)
     if joined is not mesh:
         n_joined = np.unique(mesh.faces).size - joined.n_vertices
         notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
     oriented = orient_faces(joined)
+    _check_cancel(cancel)
     if oriented is not joined:
         n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
         notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
     mesh = normalise_placement(oriented)
     # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
     smoothed, smoothing = denoise(mesh)
+    _check_cancel(cancel)
     if smoothing is not None:
         notes.append(smoothing)
         mesh = normalise_placement(smoothed)  # smoothing changes the area a noisy surface had
@@ -356,7 +360,11 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     _check_cancel(cancel)
     report("features", 0.1)
     t0 = time.perf_counter()
-    features = mesh_features(work_mesh, settings.features, use_cache=use_cache)
+    def feature_progress(fraction):  # raising here cancels the computation and caches nothing
+        _check_cancel(cancel)
+        report("features", 0.1 + 0.89 * fraction)  # 1.0 is reported once, below
+
+    features = mesh_features(work_mesh, settings.features, use_cache=use_cache, progress=feature_progress)
     seconds["features"] = time.perf_counter() - t0
     n_channels = len(channel_names(settings.features))
     if features.shape != (work_mesh.n_faces, n_channels):

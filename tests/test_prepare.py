@@ -57,7 +57,10 @@ def test_prepare_simplifies_and_maps_every_triangle():
     assert gap.max() < 4 * np.sqrt(work.face_areas.max() * 2)
     # almost every work triangle stands for some input triangle
     assert np.unique(prepared.to_work).size > 0.9 * work.n_faces
-    assert [s for s, _ in stages] == ["features", "features", "features", "pyramid", "pyramid"]
+    names = [s for s, _ in stages]  # the features stage reports from inside the computation too
+    assert names == ["features"] * names.count("features") + ["pyramid", "pyramid"] and names.count("features") > 3
+    feature_fractions = [f for s, f in stages if s == "features"]
+    assert feature_fractions == sorted(feature_fractions) and feature_fractions[-1] == 1.0
     assert stages[-1] == ("pyramid", 1.0)
 
 
@@ -197,6 +200,30 @@ def test_cancel_between_stages():
         prepare_mesh(mesh, PrepSettings(features=FAST), cancel=cancel_after(2),
                      progress=lambda stage, fraction: seen.append(stage))
     assert "features" in seen and "pyramid" not in seen
+
+
+def test_cancel_inside_the_feature_computation_caches_nothing():
+    """cancel() turning True inside the feature computation stops it at its next report (the stage never
+    reports 1.0), and nothing new is written to the features cache."""
+    import os
+    from pathlib import Path
+
+    base = load_mesh(SAMPLES / "glasses_52.off")
+    mesh = from_arrays(base.vertices * (1.0, 1.013, 0.991), base.faces)  # a shape no test cached
+    settings = PrepSettings(work_faces=None, features=FAST)
+    root = Path(os.environ["SFCN_CACHE_DIR"])
+    before = sorted(root.rglob("*.npz"))
+    fractions = []
+
+    def progress(stage, fraction):
+        if stage == "features":
+            fractions.append(fraction)
+
+    with pytest.raises(Cancelled):
+        # true once the computation reported twice (after the stage's 0.0 and the preparation's 0.1)
+        prepare_mesh(mesh, settings, progress=progress, cancel=lambda: len(fractions) >= 4)
+    assert len(fractions) == 4 and 0.1 < max(fractions) < 1.0, str(fractions)
+    assert sorted(root.rglob("*.npz")) == before
 
 
 def triangle_soup(n, seed=0):
