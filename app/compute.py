@@ -20,6 +20,7 @@ import json
 import multiprocessing as mp
 import sys
 import threading
+import time
 import traceback
 from dataclasses import dataclass, field
 
@@ -28,7 +29,7 @@ import numpy as np
 from sfcn_core.errors import Cancelled, SFCNError
 
 KEEP_SEGMENTATIONS = 4
-POLL_S = 0.05
+POLL_S = 0.02  # how often a waiting request looks at its cancel(): part of the delay of a cancel
 
 
 class ComputeError(SFCNError):
@@ -121,10 +122,8 @@ def serve(conn, cancel_event) -> None:
                 seg = kept.get(meta["token"])
                 if seg is None:
                     raise ComputeError("this segmentation is no longer held by the compute process: run Segment again")
-                import time
-
                 started = time.perf_counter()
-                labels = seg.refiner.refine(float(meta["smoothness"]))
+                labels = seg.refiner.refine(float(meta["smoothness"]), cancel=cancel_event.is_set)
                 conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
                                      {"labels": labels}))
             else:
@@ -150,6 +149,7 @@ class ComputeClient:
         self._cancel = None
         self._token = 0
         self._released: set[int] = set()  # tokens to forget, sent with the next request
+        self.cancel_seconds: list[float] = []  # per cancelled request: from the cancel seen to the child's answer
 
     def next_token(self) -> int:
         self._token += 1
@@ -202,10 +202,12 @@ class ComputeClient:
                 self._conn.send_bytes(pack(meta, arrays))
             except (OSError, ValueError):
                 raise self._stopped() from None
+            asked = None  # when the cancel was passed to the child
             while True:
                 if not self._conn.poll(POLL_S):
-                    if cancel is not None and cancel():
+                    if cancel is not None and asked is None and cancel():
                         self._cancel.set()
+                        asked = time.perf_counter()
                     if not self._proc.is_alive():
                         raise self._stopped()
                     continue
@@ -219,6 +221,8 @@ class ComputeClient:
                         progress(reply["stage"], reply["fraction"])
                     continue
                 if kind == "cancelled":
+                    if asked is not None:
+                        self.cancel_seconds.append(time.perf_counter() - asked)
                     raise Cancelled("cancelled")
                 if kind == "error":
                     raise ComputeError(reply["message"])
@@ -239,6 +243,13 @@ class ComputeClient:
             proc.terminate()
             proc.join(2.0)
 
+    def terminate(self) -> None:
+        """Stop the child now, without waiting (the window closes and the child did not answer a cancel
+        promptly); the request in flight fails and the next request starts a new child."""
+        proc = self._proc
+        if proc is not None and proc.is_alive():
+            proc.terminate()
+
     def pid(self) -> int | None:
         return self._proc.pid if self._proc is not None and self._proc.is_alive() else None
 
@@ -251,8 +262,10 @@ class RemoteRefiner:
     token: int
     n_faces: int
 
-    def refine(self, smoothness: float) -> np.ndarray:
-        _, out = self.client.request({"op": "refine", "token": self.token, "smoothness": float(smoothness)})
+    def refine(self, smoothness: float, cancel=None) -> np.ndarray:
+        """The cut at ``smoothness``; ``cancel()`` true stops it in the child at its next move (`Cancelled`)."""
+        _, out = self.client.request({"op": "refine", "token": self.token, "smoothness": float(smoothness)},
+                                     cancel=cancel)
         return out["labels"]
 
     def release(self) -> None:

@@ -64,6 +64,22 @@ class JobRunner(QtCore.QObject):
         job.cancel()
         return True
 
+    def cancel_all(self) -> None:
+        """Ask every running job to stop (returns at once)."""
+        for job in self.jobs.values():
+            job.cancel()
+
+    def wait(self, kinds, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` in all for the jobs of ``kinds`` to end; True when none runs."""
+        import time
+
+        end = time.monotonic() + timeout_s
+        for kind in kinds:
+            job = self.jobs.get(kind)
+            if job is not None and not job.wait(max(0.0, end - time.monotonic())):
+                return False
+        return True
+
     def stop_all(self, timeout_s: float = 30) -> None:
         """Cancel every job and wait for their threads (the window is closing)."""
         for job in self.jobs.values():

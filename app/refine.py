@@ -5,7 +5,13 @@ labels in the document.
 Every cut carries the segmentation it was made for and its smoothness; a cut whose segmentation is no
 longer the document's (a Segment finished meanwhile, another mesh was opened) is dropped. While a Segment
 runs no cut starts (the compute process does one request at a time, and the segmentation is about to be
-replaced): a slider move then is honoured when the new segmentation arrives."""
+replaced): a slider move then is honoured when the new segmentation arrives.
+
+A cut that is superseded is cancelled in the compute process (the cut checks its cancel before every
+move): a new slider value cancels the running cut and the latest value is cut next; a Segment cancels it
+and starts at once; Cancel stops it and puts the slider back at the smoothness of the labels shown. While a
+cut runs or waits, the progress bar says so (not "done") and `stale_note` says the shown labels are of
+another smoothness."""
 from __future__ import annotations
 
 from PySide6 import QtCore
@@ -25,6 +31,7 @@ class RefineController(QtCore.QObject):
 
     refined = QtCore.Signal(float)
     error = QtCore.Signal(str, str)
+    stateChanged = QtCore.Signal()  # a cut started, ended or was asked for (`stale_note` may have changed)
 
     def __init__(self, document, panel, runner, parent=None):
         super().__init__(parent)
@@ -35,6 +42,9 @@ class RefineController(QtCore.QObject):
         self._pending = False
         self._show_next = False
         self._setting = False
+        self._cutting: float | None = None  # the smoothness of the running cut
+        self._restore_slider = False  # Cancel: the slider goes back to the shown cut's smoothness
+        self.cancelled_cuts = 0  # cuts that ended cancelled (superseded or Cancel), for tests and the bench
         self._timer = QtCore.QTimer(self)
         self._timer.setSingleShot(True)
         self._timer.setInterval(DEBOUNCE_MS)
@@ -47,10 +57,50 @@ class RefineController(QtCore.QObject):
         return self.panel.smoothness() if self.slider_moved else None
 
     def segment_started(self) -> float | None:
-        """A Segment starts: remember the slider's position (a move during the run is kept when its result
-        comes); returns `smoothness`."""
+        """A Segment starts: a cut running or waiting is cancelled (the Segment cuts at the slider's value
+        itself, and the compute process is then free for it at once); remember the slider's position (a
+        move during the run is kept when its result comes); returns `smoothness`."""
+        superseded = self._timer.isActive() or self._pending
+        self._timer.stop()
+        superseded = self.runner.cancel("refine") or superseded
+        self._pending = superseded  # should the Segment fail or be cancelled, the cut runs after all
         self._segment_slider = self.panel.slider.value()
         return self.smoothness()
+
+    def cancel(self) -> bool:
+        """Cancel: stop the running or waiting cut; the slider goes back to the smoothness of the refined
+        labels shown. False when there was none."""
+        waiting = self._timer.isActive() or self._pending
+        self._timer.stop()
+        self._pending = False
+        running = self.runner.cancel("refine")
+        if running:
+            self._restore_slider = True
+            self.panel.progress.setFormat("cancelling the graph cut…")
+        elif waiting:
+            self._show_shown_smoothness()
+        self.stateChanged.emit()
+        return running or waiting
+
+    def _show_shown_smoothness(self) -> None:
+        """The slider shows the smoothness of the refined labels shown (not a value no cut was made at)."""
+        if self.document.refined is None or self.document.smoothness is None:
+            return
+        self._setting = True
+        try:
+            self.panel.set_smoothness(self.document.smoothness)
+        finally:
+            self._setting = False
+
+    def stale_note(self) -> str:
+        """'' when the refined labels shown are the slider's cut, else what is shown and what is coming."""
+        if self.document.refined is None or self.document.smoothness is None:
+            return ""
+        if self._cutting is not None:
+            return f"refined labels at smoothness {self.document.smoothness:.3g}; cutting at {self._cutting:.3g}…"
+        if self._timer.isActive() or self._pending:
+            return f"refined labels at smoothness {self.document.smoothness:.3g}; a cut is waiting"
+        return ""
 
     def set_segmentation(self, result) -> None:
         """The document now shows ``result`` (a `Segmentation`): cut it from now on. The slider shows the
@@ -83,12 +133,14 @@ class RefineController(QtCore.QObject):
             self._run()
 
     def reset(self) -> None:
-        """A new mesh: nothing to cut until it is segmented."""
+        """A new mesh: nothing to cut until it is segmented (a cut still running is cancelled)."""
         self._release()
         self.segmentation = None
         self._segment_slider = None
         self._pending = False
         self._timer.stop()
+        self.runner.cancel("refine")
+        self.stateChanged.emit()
 
     def _release(self) -> None:
         """The shown segmentation is replaced: its refiner may let go of what it holds (the compute
@@ -111,6 +163,7 @@ class RefineController(QtCore.QObject):
         else:
             self._timer.stop()
             self._pending = False
+            self.runner.cancel("refine")
             self.document.set_refined(None)
             if not self.document.current:
                 self.document.set_current(doc.PREDICTED)
@@ -119,7 +172,11 @@ class RefineController(QtCore.QObject):
         if self._setting:
             return
         self.slider_moved = True
+        if self._cutting is not None and self._cutting != self.panel.smoothness():
+            self.runner.cancel("refine")  # superseded: the compute process stops it at its next move
+        self._restore_slider = False
         self._timer.start()
+        self.stateChanged.emit()
 
     def _run(self) -> None:
         if self.segmentation is None or not self.panel.graphcut_check.isChecked():
@@ -130,11 +187,17 @@ class RefineController(QtCore.QObject):
             return
         self._pending = False
         seg = self.segmentation
-        job = self.runner.start("refine", tasks.refine, seg.refiner, self.panel.smoothness(), tag=seg,
-                                on_success=self._on_refined,
-                                on_failure=lambda _tag, message: self.error.emit("Refine failed", message))
+        smoothness = self.panel.smoothness()
+        job = self.runner.start("refine", tasks.refine, seg.refiner, smoothness, tag=seg,
+                                on_success=self._on_refined, on_cancel=self._on_cancelled,
+                                on_failure=self._on_failed)
         if job is not None:
+            self._cutting = smoothness
+            self._restore_slider = False
+            self.panel.progress.setValue(0)
+            self.panel.progress.setFormat(f"graph cut at smoothness {smoothness:.3g}…")
             job.done.connect(self._after)
+            self.stateChanged.emit()
 
     def _on_refined(self, seg, result) -> None:
         labels, smoothness, seconds = result
@@ -142,12 +205,29 @@ class RefineController(QtCore.QObject):
             return  # a cut of a previous segmentation, or of the previous mesh's
         if not self.panel.graphcut_check.isChecked():
             return
+        if not self.runner.busy("segment"):
+            self.panel.progress.setValue(1000)
+            self.panel.progress.setFormat("done")
         self.document.set_refined(labels, smoothness)
         if self._show_next or not self.document.current:
             self._show_next = False
             self.document.set_current(doc.REFINED)
         self.refined.emit(seconds)
 
+    def _on_cancelled(self, seg) -> None:
+        self.cancelled_cuts += 1
+        if self._restore_slider and seg is self.segmentation and not self.runner.busy("segment"):
+            self._show_shown_smoothness()
+            self.panel.progress.setFormat("graph cut cancelled")
+
+    def _on_failed(self, _seg, message) -> None:
+        if not self.runner.busy("segment"):
+            self.panel.progress.setFormat("graph cut failed")
+        self.error.emit("Refine failed", message)
+
     def _after(self) -> None:
+        self._cutting = None
+        self._restore_slider = False
         if self._pending:
             self._run()
+        self.stateChanged.emit()

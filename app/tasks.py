@@ -65,10 +65,11 @@ def segment(mesh, model_paths, category, graphcut, smoothness, progress, cancel)
 
 
 def refine(refiner, smoothness, progress, cancel):
-    """(labels (F,), smoothness, seconds): the graph cut alone, at ``smoothness``."""
+    """(labels (F,), smoothness, seconds): the graph cut alone, at ``smoothness`` (``cancel`` is checked
+    before every move of the cut)."""
     progress("graph cut", 0.0)
     start = time.perf_counter()
-    labels = refiner.refine(smoothness)
+    labels = refiner.refine(smoothness, cancel=cancel)
     return labels, smoothness, time.perf_counter() - start
 
 

@@ -26,6 +26,7 @@ MESH_FILTER = "Meshes (*.off *.obj *.ply *.stl *.glb *.gltf);;All files (*)"
 LABEL_FILTER = "Label files (*_labels.txt *.txt *.seg *.ply);;All files (*)"
 MODEL_FILTER = "SFCN models (*.safetensors);;All files (*)"
 MAX_RECENT = 10
+CLOSE_WAIT_S = 1.0  # closing: how long the compute process has to answer a cancel before it is stopped
 
 ABOUT = """<h3>SFCN Viewer</h3>
 <p>Segments triangle meshes into labelled parts with a Shape Fully Convolutional Network.</p>
@@ -92,6 +93,9 @@ class MainWindow(QtWidgets.QMainWindow):
         # status line
         self.mesh_status = QtWidgets.QLabel("no mesh")
         self.times_status = QtWidgets.QLabel("")
+        self.cut_status = QtWidgets.QLabel("")  # the refined labels shown are stale: a cut runs or waits
+        self.cut_status.setStyleSheet("color: #b36b00; font-weight: bold")
+        self.statusBar().addPermanentWidget(self.cut_status)
         self.statusBar().addPermanentWidget(self.times_status)
         self.statusBar().addPermanentWidget(self.mesh_status)
         self.statusBar().messageChanged.connect(self._make_room_for_message)
@@ -208,6 +212,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.chooser.error.connect(self.show_error)
         self.refine.refined.connect(self._on_refined)
         self.refine.error.connect(self.show_error)
+        self.refine.stateChanged.connect(self._show_cut_state)
+        d.currentChanged.connect(self._show_cut_state)
         dp = self.display_panel
         dp.quantity_combo.currentIndexChanged.connect(self._on_quantity_chosen)
         dp.edges_check.toggled.connect(self._on_edges)
@@ -229,7 +235,9 @@ class MainWindow(QtWidgets.QMainWindow):
         can_run = has_mesh and not running and self.current_model_path() is not None
         self.segment_action.setEnabled(can_run)
         self.model_panel.segment_button.setEnabled(can_run)
-        self.cancel_action.setEnabled(running)
+        cancellable = running or self.busy("refine")  # Cancel stops a graph cut too
+        self.cancel_action.setEnabled(cancellable)
+        self.model_panel.cancel_button.setEnabled(cancellable)
         labels = self.document.shown_labels() is not None
         self.export_action.setEnabled(labels)
         self.screenshot_action.setEnabled(has_mesh)
@@ -445,6 +453,8 @@ class MainWindow(QtWidgets.QMainWindow):
         return job
 
     def cancel_segment(self) -> None:
+        """Cancel: the running Segment, and a graph cut running or waiting."""
+        self.refine.cancel()
         if self.runner.cancel("segment"):
             self.model_panel.progress.setFormat("cancelling…")
 
@@ -499,6 +509,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.stage_seconds["graphcut"] = seconds
         self._show_times()
         self._refresh_compare()
+
+    def _show_cut_state(self, *_) -> None:
+        """Mark the refined labels stale in the status line while they are shown and a cut runs or waits."""
+        self.cut_status.setText(self.refine.stale_note() if self.document.current == doc.REFINED else "")
 
     def _show_times(self) -> None:
         self.times_status.setText("  ".join(f"{k} {v:.2f}s" for k, v in self.stage_seconds.items()))
@@ -661,6 +675,11 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- shutdown --------------------------------------------------------------------------
     def closeEvent(self, event):
+        from . import compute
+
+        self.runner.cancel_all()
+        if not self.runner.wait(("segment", "refine", "compute"), CLOSE_WAIT_S):
+            compute.shared_client().terminate()  # it did not answer the cancel promptly: the next run starts anew
         self.runner.stop_all(timeout_s=30)
         dialog = getattr(self, "training_dialog", None)
         if dialog is not None:
