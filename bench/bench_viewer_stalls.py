@@ -1,0 +1,197 @@
+"""The viewer's longest GUI stall while loading and segmenting, and how fast a superseded cut is cancelled.
+
+The real window runs under an X server (xvfb-run). A QTimer ticks every 10 ms on the GUI thread and the
+largest gap between ticks is the longest time the GUI could not react. Measured per mesh:
+
+- loading: from `open_mesh` until the mesh is shown (its first render included) and one second more;
+- segmenting: from Segment until its result is shown, and half a second more;
+- per mesh, a superseded cut: the slider moved to a slow value, the cut running for 0.3 s, then moved
+  again; the time from the new value to the old cut's job ending cancelled, and (`compute.ComputeClient.
+  cancel_seconds`) from the cancel reaching the request to the compute process's "cancelled" answer;
+- closing the window during a slow cut: how long `close()` takes.
+
+Default meshes: PSB Armadillo 284 (50,984 faces) and PSB Armadillo 296 subdivided three times (2,026,240
+faces), written under .tmp/ on first use (never committed). The features cache is a fresh temporary folder.
+Memory over open + Segment cycles is bench/bench_viewer_memory.py's (``--memory`` runs it after this).
+
+Run: `xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_viewer_stalls.py [--mesh M ...]
+[--memory]`
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+PSB = ROOT.parent / "shared" / "data" / "psb"
+TICK_MS = 10
+SLOW_VALUES = (65, 75)  # slider positions: smoothness 12 and 30, cuts of seconds on the 50k mesh
+
+
+def big_mesh() -> Path:
+    """PSB Armadillo 296 (31,660 faces) subdivided three times: 2,026,240 faces, as OFF under .tmp/."""
+    path = ROOT / ".tmp" / "armadillo296_x64.off"
+    if path.exists():
+        return path
+    import numpy as np
+
+    from sfcn_core.prepare import subdivide
+    from sfcn_core.read_mesh import load_mesh
+
+    mesh = load_mesh(PSB / "Armadillo" / "296.off")
+    for _ in range(3):
+        mesh = subdivide(mesh)
+    path.parent.mkdir(exist_ok=True)
+    with open(path, "w") as f:
+        f.write(f"OFF\n{mesh.n_vertices} {mesh.n_faces} 0\n")
+        np.savetxt(f, mesh.vertices, fmt="%.7g")
+        np.savetxt(f, np.c_[np.full(mesh.n_faces, 3), mesh.faces], fmt="%d")
+    return path
+
+
+class StallMeter:
+    """Gaps between the ticks of a 10 ms timer on the GUI thread while ``running``."""
+
+    def __init__(self):
+        from PySide6 import QtCore
+
+        self.gaps: list[float] = []
+        self._last = time.perf_counter()
+        self._timer = QtCore.QTimer()
+        self._timer.setTimerType(QtCore.Qt.PreciseTimer)
+        self._timer.setInterval(TICK_MS)
+        self._timer.timeout.connect(self._tick)
+
+    def _tick(self):
+        now = time.perf_counter()
+        self.gaps.append((now - self._last) * 1000)
+        self._last = now
+
+    def start(self):
+        self.gaps = []
+        self._last = time.perf_counter()
+        self._timer.start()
+
+    def stop(self) -> str:
+        self._timer.stop()
+        gaps = sorted(self.gaps)
+        if not gaps:
+            return "no ticks"
+        p99 = gaps[min(len(gaps) - 1, int(0.99 * (len(gaps) - 1)))]
+        return (f"longest stall {gaps[-1]:6.0f} ms, p99 {p99:5.0f} ms, gaps > 100 ms: "
+                f"{sum(g > 100 for g in gaps)}, > 250 ms: {sum(g > 250 for g in gaps)} ({len(gaps)} ticks)")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--mesh", type=Path, action="append", help="mesh files (default: 50k and 2M faces)")
+    p.add_argument("--memory", action="store_true", help="then run bench_viewer_memory.py (ten cycles)")
+    args = p.parse_args(argv)
+    meshes = args.mesh or [PSB / "Armadillo" / "284.off", big_mesh()]
+    cache = tempfile.mkdtemp(prefix="sfcn_bench_stalls_cache_")
+    os.environ["SFCN_CACHE_DIR"] = cache
+    os.environ.setdefault("XDG_CACHE_HOME", cache)
+
+    from PySide6 import QtCore, QtWidgets
+
+    from app import compute
+    from app.window import MainWindow
+
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+
+    def spin(condition, timeout_s=1800.0):
+        end = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > end:
+                raise TimeoutError
+            app.processEvents(QtCore.QEventLoop.AllEvents, 5)
+            time.sleep(0.001)
+
+    def settle(seconds):
+        end = time.monotonic() + seconds
+        spin(lambda: time.monotonic() > end)
+
+    def new_window():
+        settings = QtCore.QSettings(str(Path(cache) / "settings.ini"), QtCore.QSettings.IniFormat)
+        w = MainWindow(settings=settings)
+        w.resize(1400, 880)
+        w.show()
+        spin(lambda: not w.busy() and w.chooser.current_models() is not None)  # model loaded, child warm
+        settle(1.0)
+        return w
+
+    def idle(w):
+        return not w.busy() and w.refine_settled()
+
+    meter = StallMeter()
+    client = compute.shared_client()
+    for path in meshes:
+        window = new_window()
+        meter.start()
+        started = time.perf_counter()
+        window.open_mesh(path)
+        spin(lambda w=window: idle(w) and w.document.mesh is not None)
+        loaded = time.perf_counter() - started
+        settle(1.0)
+        stalls = meter.stop()
+        mesh = window.document.mesh
+        print(f"{path.name} ({mesh.n_faces:,} faces): loading {loaded:6.1f} s   {stalls}", flush=True)
+
+        meter.start()
+        started = time.perf_counter()
+        job = window.segment()
+        spin(lambda w=window: idle(w))
+        took = time.perf_counter() - started
+        settle(0.5)
+        stalls = meter.stop()
+        if job.outcome != "succeeded":
+            raise SystemExit(f"Segment {job.outcome}: {window.last_error}")
+        stages = ", ".join(f"{k} {v:.1f}s" for k, v in window.stage_seconds.items())
+        print(f"{path.name}: Segment {took:6.1f} s ({stages})   {stalls}", flush=True)
+
+        slider = window.model_panel.slider
+        for value in SLOW_VALUES:
+            slider.setValue(value)
+            spin(lambda w=window: w.busy("refine"))
+            cut = window.runner.get("refine")
+            settle(0.3)
+            if not cut.is_running():
+                print(f"{path.name}: the cut at slider {value} ended within 0.3 s: nothing to supersede", flush=True)
+                spin(lambda w=window: idle(w))
+                continue
+            n_cancelled = len(client.cancel_seconds)
+            moved = time.perf_counter()
+            slider.setValue(50)  # the default smoothness
+            spin(lambda c=cut: not c.is_running())
+            ended = time.perf_counter() - moved
+            child = client.cancel_seconds[-1] if len(client.cancel_seconds) > n_cancelled else float("nan")
+            smoothness = window.model_panel.default_smoothness * 10 ** ((value - 50) / 25)
+            print(f"{path.name}: superseded cut at smoothness {smoothness:.3g}: {cut.outcome} "
+                  f"{ended * 1000:6.0f} ms after the new value (the compute process answered "
+                  f"{child * 1000:6.0f} ms after the cancel reached it)", flush=True)
+            spin(lambda w=window: idle(w))
+
+        slider.setValue(100)  # the slowest cut
+        spin(lambda w=window: w.busy("refine"))
+        settle(0.3)
+        started = time.perf_counter()
+        window.close()
+        print(f"{path.name}: close() during a cut at smoothness 300: {(time.perf_counter() - started) * 1000:.0f} ms",
+              flush=True)
+        window.deleteLater()
+        settle(0.5)
+
+    client.close()
+    if args.memory:
+        subprocess.run([sys.executable, str(ROOT / "bench" / "bench_viewer_memory.py"), "--cycles", "10"], check=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
