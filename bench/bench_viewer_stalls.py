@@ -3,7 +3,8 @@
 The real window runs under an X server (xvfb-run). A QTimer ticks every 10 ms on the GUI thread and the
 largest gap between ticks is the longest time the GUI could not react. Measured per mesh:
 
-- loading: from `open_mesh` until the mesh is shown (its first render included) and one second more;
+- loading: from `open_mesh` until the mesh is shown (its first render included) and one second more, in a
+  window that showed the small sample before (a window's first mesh also compiles its shaders);
 - segmenting: from Segment until its result is shown, and half a second more;
 - per mesh, a superseded cut: the slider moved to a slow value, the cut running for 0.3 s, then moved
   again; the time from the new value to the old cut's job ending cancelled, and (`compute.ComputeClient.
@@ -31,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 PSB = ROOT.parent / "shared" / "data" / "psb"
 TICK_MS = 10
+WARM_UP_MESH = ROOT / "resources" / "samples" / "human_9.off"
 SLOW_VALUES = (65, 75)  # slider positions: smoothness 12 and 30, cuts of seconds on the 50k mesh
 
 
@@ -56,36 +58,55 @@ def big_mesh() -> Path:
 
 
 class StallMeter:
-    """Gaps between the ticks of a 10 ms timer on the GUI thread while ``running``."""
+    """Gaps between the ticks of a 10 ms timer on the GUI thread while running, and the time VTK spent
+    rendering inside each gap (software OpenGL draws on the GUI thread: a render of a big mesh is a stall
+    no job can avoid), so the longest stall is also given without its renders."""
 
     def __init__(self):
         from PySide6 import QtCore
 
-        self.gaps: list[float] = []
-        self._last = time.perf_counter()
+        self.ticks: list[float] = []
+        self.renders: list[tuple[float, float]] = []
+        self._render_start = None
         self._timer = QtCore.QTimer()
         self._timer.setTimerType(QtCore.Qt.PreciseTimer)
         self._timer.setInterval(TICK_MS)
-        self._timer.timeout.connect(self._tick)
+        self._timer.timeout.connect(lambda: self.ticks.append(time.perf_counter()))
 
-    def _tick(self):
-        now = time.perf_counter()
-        self.gaps.append((now - self._last) * 1000)
-        self._last = now
+    def watch(self, render_window) -> None:
+        def observe(_obj, event):
+            if event == "StartEvent":
+                self._render_start = time.perf_counter()
+            elif self._render_start is not None:
+                self.renders.append((self._render_start, time.perf_counter()))
+                self._render_start = None
+
+        render_window.AddObserver("StartEvent", observe)
+        render_window.AddObserver("EndEvent", observe)
 
     def start(self):
-        self.gaps = []
-        self._last = time.perf_counter()
+        self.ticks = [time.perf_counter()]
+        self.renders = []
         self._timer.start()
 
     def stop(self) -> str:
         self._timer.stop()
-        gaps = sorted(self.gaps)
-        if not gaps:
+        ticks = self.ticks
+        if len(ticks) < 2:
             return "no ticks"
-        p99 = gaps[min(len(gaps) - 1, int(0.99 * (len(gaps) - 1)))]
-        return (f"longest stall {gaps[-1]:6.0f} ms, p99 {p99:5.0f} ms, gaps > 100 ms: "
-                f"{sum(g > 100 for g in gaps)}, > 250 ms: {sum(g > 250 for g in gaps)} ({len(gaps)} ticks)")
+        gaps, outside = [], []
+        for a, b in zip(ticks[:-1], ticks[1:]):
+            rendering = sum(max(0.0, min(b, r1) - max(a, r0)) for r0, r1 in self.renders if r1 > a and r0 < b)
+            gaps.append((b - a) * 1000)
+            outside.append((b - a - rendering) * 1000)
+        longest = max(range(len(gaps)), key=gaps.__getitem__)
+        ordered = sorted(gaps)
+        p99 = ordered[min(len(ordered) - 1, int(0.99 * (len(ordered) - 1)))]
+        render_ms = [(r1 - r0) * 1000 for r0, r1 in self.renders]
+        return (f"longest stall {gaps[longest]:6.0f} ms (of it rendering {gaps[longest] - outside[longest]:5.0f} ms), "
+                f"longest without renders {max(outside):5.0f} ms, p99 {p99:5.0f} ms, gaps > 100 ms: "
+                f"{sum(g > 100 for g in gaps)}, > 250 ms: {sum(g > 250 for g in gaps)}; renders {len(render_ms)}, "
+                f"longest {max(render_ms, default=0):.0f} ms")
 
 
 def main(argv=None) -> int:
@@ -104,6 +125,7 @@ def main(argv=None) -> int:
     from app.window import MainWindow
 
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+    meter = StallMeter()
 
     def spin(condition, timeout_s=1800.0):
         end = time.monotonic() + timeout_s
@@ -123,13 +145,15 @@ def main(argv=None) -> int:
         w.resize(1400, 880)
         w.show()
         spin(lambda: not w.busy() and w.chooser.current_models() is not None)  # model loaded, child warm
+        w.open_mesh(WARM_UP_MESH)  # the window's first mesh compiles its shaders: not what a later open costs
+        spin(lambda: not w.busy() and w.document.mesh is not None)
         settle(1.0)
+        meter.watch(w.viewport.plotter.render_window)
         return w
 
     def idle(w):
         return not w.busy() and w.refine_settled()
 
-    meter = StallMeter()
     client = compute.shared_client()
     for path in meshes:
         window = new_window()
