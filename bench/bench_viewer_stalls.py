@@ -14,6 +14,7 @@ largest gap between ticks is the longest time the GUI could not react. Measured 
 Default meshes: PSB Armadillo 284 (50,984 faces) and PSB Armadillo 296 subdivided three times (2,026,240
 faces), written under .tmp/ on first use (never committed). The features cache is a fresh temporary folder.
 Memory over open + Segment cycles is bench/bench_viewer_memory.py's (``--memory`` runs it after this).
+``--loader-steps MESH`` times the loader's steps alone on a thread and says how long each froze the other.
 
 Run: `xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_viewer_stalls.py [--mesh M ...]
 [--memory]`
@@ -109,11 +110,54 @@ class StallMeter:
                 f"longest {max(render_ms, default=0):.0f} ms")
 
 
+def loader_steps(path: Path) -> None:
+    """Each step of the viewer's loader (`app.tasks.load_mesh`) run on a thread while this thread wakes every
+    2 ms: the step's time and the longest this thread waited (a step that holds the GIL freezes the GUI)."""
+    import threading
+
+    from app.viewport import make_polydata
+    from sfcn_core.read_mesh import load_mesh
+
+    def probe(name, fn):
+        done, out, gaps = threading.Event(), {}, [0.0]
+
+        def work():
+            started = time.perf_counter()
+            out["result"] = fn()
+            out["seconds"] = time.perf_counter() - started
+            done.set()
+
+        thread = threading.Thread(target=work)
+        last = time.perf_counter()
+        thread.start()
+        while not done.is_set():
+            time.sleep(0.002)
+            now = time.perf_counter()
+            gaps.append(now - last)
+            last = now
+        thread.join()
+        print(f"  {name:34s} {out['seconds'] * 1000:7.0f} ms, longest wait of the other thread "
+              f"{max(gaps) * 1000:6.0f} ms", flush=True)
+        return out["result"]
+
+    print(f"loader steps on {path.name}:")
+    mesh = probe("read", lambda: load_mesh(path))
+    probe("edges (Mesh.edges, face_edges)", lambda: mesh.edges)
+    probe("face adjacency", lambda: mesh.face_adjacency)
+    probe("components (Mesh.n_components)", lambda: mesh.n_components)
+    probe("face areas", lambda: mesh.face_areas)
+    probe("PolyData", lambda: make_polydata(mesh))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--mesh", type=Path, action="append", help="mesh files (default: 50k and 2M faces)")
     p.add_argument("--memory", action="store_true", help="then run bench_viewer_memory.py (ten cycles)")
+    p.add_argument("--loader-steps", type=Path, metavar="MESH", help="only time the loader's steps on MESH")
     args = p.parse_args(argv)
+    if args.loader_steps:
+        loader_steps(args.loader_steps)
+        return 0
     meshes = args.mesh or [PSB / "Armadillo" / "284.off", big_mesh()]
     cache = tempfile.mkdtemp(prefix="sfcn_bench_stalls_cache_")
     os.environ["SFCN_CACHE_DIR"] = cache
@@ -199,6 +243,7 @@ def main(argv=None) -> int:
             print(f"{path.name}: superseded cut at smoothness {smoothness:.3g}: {cut.outcome} "
                   f"{ended * 1000:6.0f} ms after the new value (the compute process answered "
                   f"{child * 1000:6.0f} ms after the cancel reached it)", flush=True)
+            window.refine.cancel()  # the cut at the new value is not measured (on 2M faces it lasts minutes)
             spin(lambda w=window: idle(w))
 
         slider.setValue(100)  # the slowest cut
