@@ -29,6 +29,7 @@ import numpy as np
 from sfcn_core.errors import Cancelled, SFCNError
 
 KEEP_SEGMENTATIONS = 4
+FORK_CUT_FACES = 200_000  # from this many faces a slider's cut runs in a fork of the child, killed on cancel
 POLL_S = 0.02  # how often a waiting request looks at its cancel(): part of the delay of a cancel
 
 
@@ -63,6 +64,54 @@ def _error_text(exc: BaseException) -> str:
         traceback.print_exc(file=sys.stderr)
         text = f"{type(exc).__name__}: {text}"
     return text
+
+
+def _cut_in_fork(refiner, smoothness: float, cancel_event) -> np.ndarray:
+    """``refiner.refine(smoothness)`` in a forked process that is killed when ``cancel_event`` is set: on a
+    mesh of millions of faces one move of the cut (one max-flow, in C) can last a minute, so a cancel
+    checked between moves would come that late. The fork shares the refiner's arrays (copy on write) and
+    runs only numpy and PyMaxflow; it answers with `pack` on a pipe."""
+    import os
+    import select
+    import signal
+
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the fork: never returns
+        code = 0
+        try:
+            os.close(read_end)
+            try:
+                data = pack({"kind": "result"}, {"labels": refiner.refine(smoothness)})
+            except Exception as exc:  # noqa: BLE001 - sent to the parent as the message it raises
+                data, code = pack({"kind": "error", "message": _error_text(exc)}), 1
+            view = memoryview(data)
+            while view:
+                view = view[os.write(write_end, view):]
+        finally:
+            os._exit(code)
+    os.close(write_end)
+    chunks = []
+    try:
+        while True:
+            if cancel_event.is_set():
+                os.kill(pid, signal.SIGKILL)
+                raise Cancelled("cancelled")
+            ready, _, _ = select.select([read_end], [], [], POLL_S)
+            if ready:
+                chunk = os.read(read_end, 1 << 20)
+                if not chunk:
+                    break
+                chunks.append(chunk)
+    finally:
+        os.close(read_end)
+        _, status = os.waitpid(pid, 0)
+    if not chunks:
+        raise ComputeError(f"the graph cut's process stopped (status {status}) before it answered")
+    meta, arrays = unpack(b"".join(chunks))
+    if meta["kind"] == "error":
+        raise ComputeError(meta["message"])
+    return arrays["labels"]
 
 
 def serve(conn, cancel_event) -> None:
@@ -108,7 +157,10 @@ def serve(conn, cancel_event) -> None:
                 kept[token] = seg
                 for old in sorted(kept)[:-KEEP_SEGMENTATIONS]:
                     del kept[old]
-                out = {"probabilities": seg.probabilities, "predicted": seg.predicted, "features": seg.features}
+                # the work mesh's features and the map to it, not (F, C): on a mesh of millions of faces that is
+                # a GB through the pipe, and copying it into one bytes object holds the viewer's GIL for seconds
+                out = {"probabilities": seg.probabilities, "predicted": seg.predicted,
+                       "work_features": seg.prepared.features, "to_work": seg.prepared.to_work}
                 if seg.refined is not None:
                     out["refined"] = seg.refined
                 conn.send_bytes(pack({
@@ -123,7 +175,10 @@ def serve(conn, cancel_event) -> None:
                 if seg is None:
                     raise ComputeError("this segmentation is no longer held by the compute process: run Segment again")
                 started = time.perf_counter()
-                labels = seg.refiner.refine(float(meta["smoothness"]), cancel=cancel_event.is_set)
+                if meta.get("fork"):
+                    labels = _cut_in_fork(seg.refiner, float(meta["smoothness"]), cancel_event)
+                else:
+                    labels = seg.refiner.refine(float(meta["smoothness"]), cancel=cancel_event.is_set)
                 conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
                                      {"labels": labels}))
             else:
@@ -263,9 +318,10 @@ class RemoteRefiner:
     n_faces: int
 
     def refine(self, smoothness: float, cancel=None) -> np.ndarray:
-        """The cut at ``smoothness``; ``cancel()`` true stops it in the child at its next move (`Cancelled`)."""
-        _, out = self.client.request({"op": "refine", "token": self.token, "smoothness": float(smoothness)},
-                                     cancel=cancel)
+        """The cut at ``smoothness``; ``cancel()`` true stops it in the child (`Cancelled`): at its next move,
+        or at once from `FORK_CUT_FACES` faces, where the cut runs in a fork of the child that is killed."""
+        _, out = self.client.request({"op": "refine", "token": self.token, "smoothness": float(smoothness),
+                                      "fork": self.n_faces >= FORK_CUT_FACES}, cancel=cancel)
         return out["labels"]
 
     def release(self) -> None:
@@ -302,10 +358,11 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
             "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness)}
     arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "source_face": mesh.source_face}
     reply, out = client.request(meta, arrays, progress=progress, cancel=cancel)
+    features = out["work_features"][out["to_work"]]  # (F, C) here, on the job's thread (numpy lets the GUI run)
     return RemoteSegmentation(
         probabilities=out["probabilities"], predicted=out["predicted"], refined=out.get("refined"),
         label_names=reply["label_names"], label_ids=reply["label_ids"], category=reply["category"],
-        category_scores=reply["category_scores"], features=out["features"],
+        category_scores=reply["category_scores"], features=features,
         feature_names=reply["feature_names"], seconds=reply["seconds"],
         smoothness=reply["smoothness"], warning=reply["warning"], model_path=reply["model"],
         refiner=RemoteRefiner(client, token, int(mesh.n_faces)),

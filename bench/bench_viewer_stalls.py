@@ -61,18 +61,24 @@ def big_mesh() -> Path:
 class StallMeter:
     """Gaps between the ticks of a 10 ms timer on the GUI thread while running, and the time VTK spent
     rendering inside each gap (software OpenGL draws on the GUI thread: a render of a big mesh is a stall
-    no job can avoid), so the longest stall is also given without its renders."""
+    no job can avoid), so the longest stall is also given without its renders, and the GUI thread's own CPU
+    time in the longest gap (little of it: the thread waited, for the GIL or, on a loaded machine, a core)."""
 
     def __init__(self):
         from PySide6 import QtCore
 
         self.ticks: list[float] = []
+        self.cpu: list[float] = []
         self.renders: list[tuple[float, float]] = []
         self._render_start = None
         self._timer = QtCore.QTimer()
         self._timer.setTimerType(QtCore.Qt.PreciseTimer)
         self._timer.setInterval(TICK_MS)
-        self._timer.timeout.connect(lambda: self.ticks.append(time.perf_counter()))
+        self._timer.timeout.connect(self._tick)
+
+    def _tick(self):
+        self.ticks.append(time.perf_counter())
+        self.cpu.append(time.thread_time())  # the GUI thread's own CPU time: busy, or waiting (GIL, scheduler)
 
     def watch(self, render_window) -> None:
         def observe(_obj, event):
@@ -86,12 +92,13 @@ class StallMeter:
         render_window.AddObserver("EndEvent", observe)
 
     def start(self):
-        self.ticks = [time.perf_counter()]
-        self.renders = []
+        self.ticks, self.cpu, self.renders = [], [], []
+        self._tick()
         self._timer.start()
 
     def stop(self) -> str:
         self._timer.stop()
+        self._tick()  # a render after the last tick counts too
         ticks = self.ticks
         if len(ticks) < 2:
             return "no ticks"
@@ -101,10 +108,12 @@ class StallMeter:
             gaps.append((b - a) * 1000)
             outside.append((b - a - rendering) * 1000)
         longest = max(range(len(gaps)), key=gaps.__getitem__)
+        busy = (self.cpu[longest + 1] - self.cpu[longest]) * 1000
         ordered = sorted(gaps)
         p99 = ordered[min(len(ordered) - 1, int(0.99 * (len(ordered) - 1)))]
         render_ms = [(r1 - r0) * 1000 for r0, r1 in self.renders]
-        return (f"longest stall {gaps[longest]:6.0f} ms (of it rendering {gaps[longest] - outside[longest]:5.0f} ms), "
+        return (f"longest stall {gaps[longest]:6.0f} ms (of it rendering {gaps[longest] - outside[longest]:5.0f} ms, "
+                f"GUI thread on a CPU {busy:5.0f} ms), "
                 f"longest without renders {max(outside):5.0f} ms, p99 {p99:5.0f} ms, gaps > 100 ms: "
                 f"{sum(g > 100 for g in gaps)}, > 250 ms: {sum(g > 250 for g in gaps)}; renders {len(render_ms)}, "
                 f"longest {max(render_ms, default=0):.0f} ms")

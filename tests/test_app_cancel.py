@@ -78,6 +78,29 @@ def test_a_superseded_cut_is_cancelled_and_the_last_value_shows(qtbot, segmented
     assert not w.last_error
 
 
+def test_a_cut_in_a_fork_is_killed_when_superseded_and_cuts_as_in_the_child(qtbot, segmented, monkeypatch):
+    """From `compute.FORK_CUT_FACES` faces (here: every mesh) a cut runs in a fork of the compute process:
+    a superseded one is killed (no process of it is left), and a fork's cut is the child's own."""
+    from pathlib import Path
+
+    w = segmented
+    client = compute.shared_client()
+    monkeypatch.setattr(compute, "FORK_CUT_FACES", 0)
+    first = _start_cut(qtbot, w, SLOWEST_VALUE)  # single moves of seconds: only a kill stops it mid-move
+    pid = client.pid()
+    children = Path(f"/proc/{pid}/task/{pid}/children")
+    assert children.read_text().split()  # the fork is cutting
+    w.model_panel.slider.setValue(45)
+    wanted = w.model_panel.smoothness()
+    wait_idle(qtbot, w)
+    assert first.outcome == "cancelled" and w.refine.cancelled_cuts == 1
+    assert children.read_text().split() == []  # killed and reaped
+    forked = w.document.refined.copy()
+    assert w.document.smoothness == pytest.approx(wanted)
+    monkeypatch.setattr(compute, "FORK_CUT_FACES", 10**9)
+    np.testing.assert_array_equal(forked, w.document.segmentation.refiner.refine(wanted))
+
+
 def test_cancel_stops_a_cut_and_the_slider_shows_the_shown_cut(qtbot, segmented):
     w = segmented
     d = w.document

@@ -41,7 +41,8 @@ def _slider_position(panel, smoothness: float) -> int:
     return int(round(min(max(v, 0), panel.SLIDER_STEPS)))
 
 
-def check_invariants(w, step: str) -> None:
+def check_invariants(w, step: str) -> str:
+    """Assert the invariants; returns what was shown: "refined", "predicted" (no cut) or "mesh"."""
     d = w.document
     assert w.isVisible(), step
     assert not w.error_boxes and not w.last_error, (step, w.last_error)
@@ -53,7 +54,7 @@ def check_invariants(w, step: str) -> None:
         np.testing.assert_array_equal(shown.values, current.values, err_msg=step)
     if d.predicted is None:
         assert d.refined is None and doc.PREDICTED not in d.quantities, step
-        return
+        return "mesh"
     mesh = d.mesh
     assert d.predicted.shape == (mesh.n_faces,), step
     assert d.label_names and all(n.startswith(f"{d.category}/") for n in d.label_names), (step, d.category)
@@ -69,13 +70,14 @@ def check_invariants(w, step: str) -> None:
     panel = w.model_panel
     if not panel.graphcut_check.isChecked():
         assert d.refined is None and doc.REFINED not in d.quantities, step
-        return
-    if d.refined is not None:
-        assert panel.slider.value() == _slider_position(panel, d.smoothness), (step, panel.slider.value(),
-                                                                                d.smoothness)
-        expected = d.segmentation.refiner.refine(d.smoothness)
-        np.testing.assert_array_equal(d.refined, expected, err_msg=f"{step}: not the cut at {d.smoothness}")
-        assert w.cut_status.text() == "", step  # nothing stale once settled
+        return "predicted"
+    if d.refined is None:
+        return "predicted"
+    assert panel.slider.value() == _slider_position(panel, d.smoothness), (step, panel.slider.value(), d.smoothness)
+    expected = d.segmentation.refiner.refine(d.smoothness)
+    np.testing.assert_array_equal(d.refined, expected, err_msg=f"{step}: not the cut at {d.smoothness}")
+    assert w.cut_status.text() == "", step  # nothing stale once settled
+    return "refined"
 
 
 def test_monkey(qtbot, tmp_path):
@@ -125,6 +127,7 @@ def test_monkey(qtbot, tmp_path):
                (open_other, 1), (cancel, 2)]
     functions, weights = zip(*actions)
     counts: dict[str, int] = {}
+    shown: dict[str, int] = {}
     end = time.monotonic() + SECONDS
     steps = 0
     while time.monotonic() < end:
@@ -135,7 +138,9 @@ def test_monkey(qtbot, tmp_path):
             qtbot.wait(rng.choice([0, 30, 150, 400]))  # some land during a cut or a Segment, some after
         wait_idle(qtbot, w)
         steps += 1
-        check_invariants(w, f"step {steps}: {[a.__name__ for a in burst]}")
+        seen = check_invariants(w, f"step {steps}: {[a.__name__ for a in burst]}")
+        shown[seen] = shown.get(seen, 0) + 1
     assert steps > 10 and all(counts.get(f.__name__) for f in functions), counts  # every action was done
+    assert shown.get("refined", 0) >= 5 and shown.get("predicted", 0) >= 1, shown  # both cases were checked
     assert w.document.mesh is not None
 
