@@ -347,6 +347,7 @@ class RemoteSegmentation:
     warning: str | None
     model_path: str | None
     refiner: RemoteRefiner = field(repr=False, default=None)
+    summaries: dict | None = field(repr=False, default=None)  # `document.summaries`, made on the job's thread
 
 
 def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=True, smoothness=None,
@@ -358,6 +359,8 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
             "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness)}
     arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "source_face": mesh.source_face}
     reply, out = client.request(meta, arrays, progress=progress, cancel=cancel)
+    from .document import summaries
+
     features = out["work_features"][out["to_work"]]  # (F, C) here, on the job's thread (numpy lets the GUI run)
     return RemoteSegmentation(
         probabilities=out["probabilities"], predicted=out["predicted"], refined=out.get("refined"),
@@ -366,6 +369,7 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
         feature_names=reply["feature_names"], seconds=reply["seconds"],
         smoothness=reply["smoothness"], warning=reply["warning"], model_path=reply["model"],
         refiner=RemoteRefiner(client, token, int(mesh.n_faces)),
+        summaries=summaries(out["probabilities"], features),
     )
 
 

@@ -102,6 +102,25 @@ def match_label_ids(truth: np.ndarray, truth_names, model_names, category: str |
     return truth_ids(truth, list(truth_names), list(model_names), category or "")
 
 
+def summaries(probabilities: np.ndarray, features: np.ndarray | None) -> dict:
+    """What `Document.set_segmentation` derives from a segmentation's arrays: ``confidence`` (F,) (max
+    probability), ``entropy`` (F,) and ``feature_ranges`` (the shared colour range of each histogram
+    descriptor). Apart so a job's thread can make it (on millions of faces it is seconds of numpy, which
+    would freeze the GUI thread): `app.compute.segment` attaches it to its result as ``summaries``."""
+    probs = np.asarray(probabilities, dtype=np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        entropy = -np.sum(np.where(probs > 0, probs * np.log(probs), 0.0), axis=1)
+    ranges = {} if features is None else feature_ranges(features)
+    return {"confidence": probs.max(axis=1), "entropy": entropy, "feature_ranges": ranges}
+
+
+def feature_ranges(features: np.ndarray) -> dict[str, tuple[float, float]]:
+    """The colour range of each histogram descriptor of features (F, C), one per descriptor so that
+    neighbouring bins compare by colour."""
+    return {"shape_context": (0.0, float(max(features[:, 1:31].max(), 1e-9))),
+            "spin_image": (0.0, float(max(features[:, 31:95].max(), 1e-9)))}
+
+
 @dataclass
 class GroundTruth:
     path: str
@@ -192,10 +211,10 @@ class Document(QtCore.QObject):
         return [n for n, q in self.quantities.items() if group is None or q.group == group]
 
     # -- features --------------------------------------------------------------------------
-    def set_features(self, features: np.ndarray, names=None) -> None:
+    def set_features(self, features: np.ndarray, names=None, ranges=None) -> None:
         """features: (F, C) float32, channels named by ``names`` (default `sfcn_core.features.CHANNEL_NAMES`,
         the 95 thesis channels, which always come first); each channel becomes a scalar quantity (a column
-        view: no copy until it is shown)."""
+        view: no copy until it is shown). ``ranges``: `summaries`' feature_ranges, made here when None."""
         from sfcn_core.features import CHANNEL_NAMES
 
         names = CHANNEL_NAMES if names is None else tuple(names)
@@ -205,8 +224,8 @@ class Document(QtCore.QObject):
                              f"{len(CHANNEL_NAMES)} thesis channels first, got {features.shape}")
         self.features = features
         # histogram bins share one range per descriptor so neighbouring bins compare by colour
-        ranges = {"shape_context": (0.0, float(max(features[:, 1:31].max(), 1e-9))),
-                  "spin_image": (0.0, float(max(features[:, 31:95].max(), 1e-9)))}
+        if ranges is None:
+            ranges = feature_ranges(features)
         for k, name in enumerate(names):
             clim = ranges.get(name.split("[", 1)[0])
             self.add_quantity(name, features[:, k], SCALAR, clim=clim, group="features", emit=False)
@@ -225,15 +244,16 @@ class Document(QtCore.QObject):
         self.category = getattr(seg, "category", None)
         self.smoothness = getattr(seg, "smoothness", None) if seg.refined is not None else None
         self.predicted = self._check_per_face(seg.predicted, PREDICTED).astype(np.int64)
-        if getattr(seg, "features", None) is not None:
-            self.set_features(np.asarray(seg.features), getattr(seg, "feature_names", None))
+        features = getattr(seg, "features", None)
+        made = getattr(seg, "summaries", None) or summaries(probs, features)  # a job's thread may have made it
+        if features is not None:
+            self.set_features(np.asarray(features), getattr(seg, "feature_names", None), made["feature_ranges"])
         names = tuple(self.label_names)
         colours = self.label_colours()
         self.add_quantity(PREDICTED, self.predicted, CATEGORICAL, label_names=names, colours=colours, emit=False)
-        self.add_quantity(CONFIDENCE, probs.max(axis=1), SCALAR, clim=(0.0, 1.0), emit=False)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            entropy = -np.sum(np.where(probs > 0, probs * np.log(probs), 0.0), axis=1)
-        self.add_quantity(ENTROPY, entropy, SCALAR, clim=(0.0, float(np.log(max(probs.shape[1], 2)))), emit=False)
+        self.add_quantity(CONFIDENCE, made["confidence"], SCALAR, clim=(0.0, 1.0), emit=False)
+        self.add_quantity(ENTROPY, made["entropy"], SCALAR, clim=(0.0, float(np.log(max(probs.shape[1], 2)))),
+                          emit=False)
         if seg.refined is not None:
             self.refined = self._check_per_face(seg.refined, REFINED).astype(np.int64)
             self.add_quantity(REFINED, self.refined, CATEGORICAL, label_names=names, colours=colours, emit=False)
