@@ -161,12 +161,16 @@ def _add_segment(sub) -> None:
     p.add_argument("--variants", type=int, metavar="N",
                    help="average the network over N preparations of the mesh (other work-mesh sizes; "
                         "default: the model's)")
+    p.add_argument("--scribbles", metavar="S.txt",
+                   help="corrections: one '<face> <label>' line per painted file face (0-based, the order of "
+                        "the PLY/.seg written; label with or without 'Category/'; '#' comments); the painted "
+                        "faces keep their label and spread it to their part (one mesh)")
     p.add_argument("-o", "--out", required=True, metavar="OUT",
                    help=f"the labelled file to write ({', '.join(WRITE_SUFFIXES)}) for one mesh; for several "
                         "meshes or a folder, the folder to write OUT/<path relative to the folder given>.ply into")
     p.add_argument("--json", action="store_true",
-                   help='print one JSON object: {"faces", "category", "label_names", "labels", "seconds"}; '
-                        "no progress lines (one mesh)")
+                   help='print one JSON object: {"faces", "category", "label_names", "labels", "seconds"} (and '
+                        '"scribbles": {"file", "painted", "changed"} with --scribbles); no progress lines (one mesh)')
     _add_batch_options(p, "meshes")
     p.add_argument("--overwrite", action="store_true",
                    help="a batch segments every mesh again (default: it skips those whose output is complete)")
@@ -284,6 +288,8 @@ def _run_segment(args) -> int:
     from .atomic import output_problem
 
     if _is_batch(args):
+        if args.scribbles:
+            raise UserError("--scribbles is for one mesh (its faces are one file's); segment a batch without it")
         return _run_segment_batch(args)
     started = time.perf_counter()
     out = Path(args.out)
@@ -300,6 +306,11 @@ def _run_segment(args) -> int:
     from .read_mesh import load_mesh
 
     mesh = load_mesh(args.meshes[0])  # before importing torch: a bad mesh fails fast
+    scribbles = None
+    if args.scribbles:
+        from .scribbles import read_scribbles
+
+        scribbles = read_scribbles(args.scribbles, mesh.n_source_faces)  # lines and faces before the work
     from .pipeline import STAGES, load_models
 
     models = load_models(args.model)
@@ -308,6 +319,9 @@ def _run_segment(args) -> int:
     with progress as report:
         seg = _segment_with_warnings(mesh, models, category=args.category, graphcut=not args.no_graphcut,
                                      smoothness=args.smoothness, variants=args.variants, progress=report)
+    corrected = None
+    if scribbles is not None:
+        corrected = _apply_scribbles(seg, scribbles, 0.0 if args.no_graphcut else seg.smoothness)
     try:
         write_labels(out, mesh, seg.labels, seg.label_names, seg.category)
     except OSError as exc:
@@ -322,6 +336,7 @@ def _run_segment(args) -> int:
             "label_names": list(seg.label_names),
             "labels": counts,
             "seconds": {k: round(v, 4) for k, v in seconds.items()},
+            **({} if corrected is None else {"scribbles": corrected}),
         }))
         return 0
     print(f"{mesh.path}: {mesh.n_source_faces} faces")
@@ -335,9 +350,26 @@ def _run_segment(args) -> int:
     cut = "off" if args.no_graphcut else f"smoothness {seg.smoothness:g}"
     views = "" if seg.variants == 1 else f" ({seg.variants} preparations averaged)"
     print(f"graph cut: {cut}; model: {seg.model.path}{views}")
+    if corrected is not None:
+        print(f"scribbles: {corrected['painted']} faces painted, {corrected['changed']} faces changed by them")
     print("seconds: " + ", ".join(f"{k} {v:.3f}" for k, v in seconds.items()))
     print(f"wrote {out}")
     return 0
+
+
+def _apply_scribbles(seg, scribbles, smoothness: float) -> dict:
+    """Replace the segmentation's labels by the strokes' correction (`corrections.Corrector`); returns
+    {"file", "painted", "changed"} (file faces) for the report."""
+    import numpy as np
+
+    from .corrections import Corrector
+
+    ids = scribbles.label_ids(seg.label_names)
+    triangles, labels = scribbles.triangles(seg.mesh, ids)
+    before = seg.mesh.to_source_faces(seg.labels)
+    seg.refined = Corrector.from_segmentation(seg).refine(triangles, labels, smoothness)
+    changed = int(np.count_nonzero(seg.mesh.to_source_faces(seg.labels) != before))
+    return {"file": scribbles.path, "painted": int(scribbles.faces.size), "changed": changed}
 
 
 def _run_segment_batch(args) -> int:
