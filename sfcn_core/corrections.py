@@ -9,28 +9,35 @@ the face adjacency) with two changes:
 1. **Hard constraints.** At a scribbled face every other label costs ``BIG`` (finite, larger than any
    labelling's whole energy, so no move ever pays it: the expansion moves stay exact min-cuts).
 
-2. **Spread.** For each stroke label k a distance ``d_k (F,)`` from its scribbled faces runs over the face
-   adjacency graph (`scipy.sparse.csgraph.dijkstra`, stopped at ``REACH``), each step costing::
+2. **Spread.** A stroke is a connected group of scribbled faces of one label k. One multi-source search
+   (`scipy.sparse.csgraph.dijkstra` from every scribbled face, stopped at ``PART_LIMIT * REACH``) gives each
+   face its nearest stroke and the distance d to it over the face adjacency graph, each step costing::
 
        w_pq = LENGTH_WEIGHT * |centroid_p - centroid_q| / sqrt(total area)
-            + CREASE_WEIGHT * theta'_pq                       (normal angle; convex turns scaled down)
+            + CREASE_WEIGHT * theta'_pq          (normal angle in radians; convex turns count CONVEX_CREASE)
             + PROBABILITY_WEIGHT * |P_p - P_q|_1 / 2           (the network's probabilities)
 
    so the distance stays small inside a smooth region the network sees as one thing and grows across
-   concave creases (where parts meet: the minima rule) and across the network's own boundaries (whose
-   total variation along any path bounds the distance from below: a leak through a gap still pays the
-   change of probabilities). Faces scribbled with another label are walls for d_k. The data term of k is
-   then lowered by ``(bias_k + MARGIN) * clip((REACH - d_k) / (REACH - CORE), 0, 1)`` nats per unit area
-   (the full correction up to CORE, none beyond REACH), where bias_k is
-   what the stroke says about the network: how much worse k is than the best label on the stroke's faces
-   (their `BIAS_QUANTILE`), i.e. how far the network was wrong there. Faces of the same part, with the
-   same error, get about the same correction and flip; a crease or a change of the network's mind stops
-   it, and the smoothness term puts the new boundary on the cheapest cut nearby (concave creases).
+   concave creases (where parts meet: the minima rule) and across the network's own boundaries. Each face
+   is claimed by its nearest stroke only (strokes of different labels do not pile up; a later stroke wins
+   the faces nearer to it). The data term of the stroke's label k on a claimed face is lowered by::
+
+       bias * clip((REACH - d) / (REACH - CORE), 0, 1)  +  MARGIN * max(that clip, [face in the part])
+
+   nats per unit area. ``bias`` is what the stroke says about the network: how much worse k was than the
+   best label on the stroke's faces (their `BIAS_QUANTILE`); near the stroke, faces with the same error
+   flip. "The part" is the plain cut's connected region (one label) under the stroke: the region the user
+   pointed into; there k gains only ``MARGIN``, so what flips is where the network hesitated between the
+   two, and the smoothness term puts the new boundary on the cheapest cut nearby (concave creases).
 
 The cut runs only on the faces the spread reaches (plus the scribbled ones), the rest fixed at the plain
 refinement at that smoothness (cached per smoothness): their edges into the window enter the window's data
 term, so the window's cut is exact for the whole energy with the outside fixed. That keeps a stroke local
 (faces far away in other parts do not change) and fast on big meshes.
+
+The constants were chosen with the bench's simulated user (bench/bench_corrections.py) on PSB and
+SCAPE/FAUST shapes other than those it reports (BENCHMARKS.md, "Corrections"); the results move little
+with them (each halved or doubled).
 
 Entry points: `Corrector` (precomputes the costs, the distance graph and the plain refinements),
 `CorrectionError`. Scribble files (the `sfcn segment --scribbles` input) are read and written by
@@ -45,17 +52,25 @@ import scipy.sparse.csgraph
 from . import graphcut
 from .errors import SFCNError
 
-__all__ = ["Corrector", "CorrectionError", "REACH", "CORE", "LENGTH_WEIGHT", "CREASE_WEIGHT", "PROBABILITY_WEIGHT",
-           "CONVEX_CREASE", "MARGIN", "BIAS_QUANTILE"]
+__all__ = ["Corrector", "CorrectionError", "REACH", "CORE", "LENGTH_WEIGHT", "CREASE_WEIGHT", "CONVEX_CREASE",
+           "PROBABILITY_WEIGHT", "MARGIN", "PART_LIMIT", "BIAS_QUANTILE"]
 
 REACH = 1.0  # the distance at which a stroke's spread ends (the weights below are in these units)
 CORE = 0.5  # up to this distance the stroke's label gets its full correction, then less, to none at REACH
 LENGTH_WEIGHT = 1.0  # per sqrt(total area) of surface walked
 CREASE_WEIGHT = 1.0  # per radian of concave normal turn (parts meet in valleys)
 CONVEX_CREASE = 0.1  # the share of a convex turn (around a finger, over a ridge) that counts
-PROBABILITY_WEIGHT = 2.0  # per unit of total-variation distance between probability rows
-MARGIN = 1.0  # nats per unit area the stroke's label gains beyond the network's error at the stroke
-BIAS_QUANTILE = 0.75  # of the stroke faces' error, as the correction to spread
+PROBABILITY_WEIGHT = 0.5  # per unit of total-variation distance between probability rows
+MARGIN = 0.7  # nats per unit area the stroke's label gains beyond the network's error, over its whole part
+PART_LIMIT = 3.0  # how far (in REACH) the plain cut's part under a stroke takes the margin
+BIAS_QUANTILE = 0.5  # of the stroke faces' error: the correction a stroke spreads
+
+
+def _first_of_group(group: np.ndarray, n_groups: int) -> np.ndarray:
+    """(G,) the first index of each group id 0..G-1 in ``group`` (S,)."""
+    first = np.full(n_groups, -1, dtype=np.int64)
+    first[group[::-1]] = np.arange(group.size)[::-1]
+    return first
 
 
 class CorrectionError(SFCNError, ValueError):
@@ -125,11 +140,16 @@ class Corrector:
         self._indptr = np.zeros(self.n_faces + 1, dtype=np.int64)
         np.cumsum(np.bincount(self._rows, minlength=self.n_faces), out=self._indptr[1:])
         self._plain: dict[float, np.ndarray] = {}
+        self._parts: dict[float, np.ndarray] = {}
 
     @classmethod
     def from_segmentation(cls, segmentation, n_labels=None) -> Corrector:
-        """The corrector of a `pipeline.Segmentation`: its prepared mesh, probabilities and label costs."""
-        return cls(segmentation.prepared.mesh, segmentation.probabilities, segmentation.label_costs, n_labels)
+        """The corrector of a `pipeline.Segmentation`: its prepared mesh, probabilities and label costs; its
+        refined labels (the same `graphcut.Refiner` cut) are taken as the plain cut at its smoothness."""
+        corrector = cls(segmentation.prepared.mesh, segmentation.probabilities, segmentation.label_costs, n_labels)
+        if segmentation.refined is not None and np.shape(segmentation.refined) == (corrector.n_faces,):
+            corrector._plain[float(segmentation.smoothness)] = np.asarray(segmentation.refined, dtype=np.int64)
+        return corrector
 
     @staticmethod
     def _step_costs(mesh, probabilities) -> np.ndarray:
@@ -155,6 +175,17 @@ class Corrector:
                 raise CorrectionError(str(exc)) from None
         return self._plain[key]
 
+    def parts(self, smoothness: float) -> np.ndarray:
+        """(F,) int64 the connected part of the plain refinement (`plain`) each face is in."""
+        key = float(smoothness)
+        if key not in self._parts:
+            plain = self.plain(key)
+            a, b = self._pairs[:, 0], self._pairs[:, 1]
+            same = plain[a] == plain[b]
+            graph = scipy.sparse.coo_matrix((np.ones(same.sum()), (a[same], b[same])), shape=(self.n_faces,) * 2)
+            self._parts[key] = scipy.sparse.csgraph.connected_components(graph, directed=False)[1].astype(np.int64)
+        return self._parts[key]
+
     def _check(self, faces, labels) -> tuple[np.ndarray, np.ndarray]:
         faces = _as_index_array(faces, "faces")
         labels = _as_index_array(labels, "labels")
@@ -170,21 +201,40 @@ class Corrector:
         last = faces.size - 1 - np.unique(faces[::-1], return_index=True)[1]
         return faces[last], labels[last]
 
-    def spread(self, faces, labels) -> np.ndarray:
-        """(F, n_labels) the reach in [0, 1] of each label's strokes on each face (1 at its scribbled faces,
-        0 beyond ``REACH``); faces and labels as for `refine`, already checked and unique."""
-        reach = np.zeros((self.n_faces, self.n_labels))
+    def boost(self, faces, labels, smoothness: float) -> tuple[np.ndarray, np.ndarray]:
+        """(label (F,) int64, gain (F,) nats per unit area): the stroke label each face is nearest to (-1
+        beyond every stroke's reach) and how much its data term is lowered; faces and labels checked and
+        unique, as `refine` makes them. See the module docstring."""
+        # strokes: connected groups of scribbled faces of one label
         scribbled = np.full(self.n_faces, -1, dtype=np.int64)
         scribbled[faces] = labels
-        for k in np.unique(labels):
-            wall = (scribbled >= 0) & (scribbled != k)
-            data = self._step[self._entry_pair]
-            data = np.where(wall[self._rows] | wall[self._cols], np.inf, data)
-            graph = scipy.sparse.csr_matrix((data, self._cols, self._indptr), shape=(self.n_faces,) * 2)
-            distance = scipy.sparse.csgraph.dijkstra(graph, directed=True, indices=faces[labels == k],
-                                                     min_only=True, limit=REACH)
-            reach[:, k] = np.clip((REACH - distance) / (REACH - CORE), 0.0, 1.0)
-        return reach
+        a, b = self._pairs[:, 0], self._pairs[:, 1]
+        same = (scribbled[a] >= 0) & (scribbled[a] == scribbled[b])
+        graph = scipy.sparse.coo_matrix((np.ones(same.sum()), (a[same], b[same])), shape=(self.n_faces,) * 2)
+        group = scipy.sparse.csgraph.connected_components(graph, directed=False)[1][faces]
+        group = np.unique(group, return_inverse=True)[1].reshape(-1)  # (S,) 0..G-1
+        n_groups = int(group.max()) + 1
+        excess = (self._unary[faces, labels] - self._unary[faces].min(axis=1)) / self._weight[faces]
+        bias = np.array([np.quantile(excess[group == g], BIAS_QUANTILE) for g in range(n_groups)])
+        # each face takes the nearest stroke (one multi-source search over every scribbled face)
+        data = self._step[self._entry_pair]
+        steps = scipy.sparse.csr_matrix((data, self._cols, self._indptr), shape=(self.n_faces,) * 2)
+        distance, _, source = scipy.sparse.csgraph.dijkstra(steps, directed=True, indices=faces, min_only=True,
+                                                            limit=REACH * PART_LIMIT,
+                                                            return_predecessors=True)
+        found = source >= 0
+        slot = np.full(self.n_faces, -1, dtype=np.int64)
+        slot[faces] = np.arange(faces.size)
+        nearest = group[slot[np.maximum(source, 0)]]  # (F,) the nearest stroke (where found)
+        reach = np.where(found, np.clip((REACH - distance) / (REACH - CORE), 0.0, 1.0), 0.0)
+        # the plain cut's connected part under each stroke
+        part = self.parts(smoothness)
+        under = np.zeros((n_groups, int(part.max()) + 1), dtype=bool)
+        under[group, part[faces]] = True
+        in_part = found & under[nearest, part]
+        label = np.where((reach > 0) | in_part, labels[_first_of_group(group, n_groups)[nearest]], -1)
+        gain = bias[nearest] * reach + MARGIN * np.maximum(reach, in_part)
+        return label, np.where(label >= 0, gain, 0.0)
 
     def refine(self, faces, labels, smoothness) -> np.ndarray:
         """Labels (F,) int64 in 0..n_labels-1 under the strokes: ``faces`` (S,) int64 triangle indices,
@@ -197,9 +247,9 @@ class Corrector:
         plain = self.plain(smoothness)
         if faces.size == 0:
             return plain.copy()
-        reach = self.spread(faces, labels)
+        label, gain = self.boost(faces, labels, smoothness)
         stroke_labels = np.unique(labels)
-        window = reach.max(axis=1) > 0
+        window = label >= 0
         window[faces] = True
         nodes = np.flatnonzero(window)
         result = plain.copy()
@@ -208,12 +258,9 @@ class Corrector:
         column = np.full(self.n_labels, -1, dtype=np.int64)
         column[candidates] = np.arange(candidates.size)
         unary = self._unary[np.ix_(nodes, candidates)].copy()  # (W, K)
-        weight = self._weight[nodes]
-        for k in stroke_labels:
-            on_stroke = faces[labels == k]
-            excess = (self._unary[on_stroke, k] - self._unary[on_stroke].min(axis=1)) / self._weight[on_stroke]
-            bias = float(np.quantile(excess, BIAS_QUANTILE)) + MARGIN
-            unary[:, column[k]] -= bias * reach[nodes, k] * weight
+        boosted = label[nodes] >= 0
+        rows = np.flatnonzero(boosted)
+        unary[rows, column[label[nodes][rows]]] -= gain[nodes][rows] * self._weight[nodes][rows]
         # edges into the window from fixed faces: their cost enters the window face's data term
         local = np.full(self.n_faces, -1, dtype=np.int64)
         local[nodes] = np.arange(nodes.size)
