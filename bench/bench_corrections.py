@@ -1,7 +1,7 @@
 """Corrections by strokes (issue #20): a simulated user corrects segmentations stroke after stroke.
 
     SFCN_CACHE_DIR=/work/.sfcn_cache .venv/bin/python bench/bench_corrections.py [--per-category 2]
-        [--categories Human Chair ...] [--human-other 6] [--strokes 5] [--sizes 20000 200000]
+        [--categories Human Chair ...] [--human-other 12] [--coseg 10] [--strokes 5] [--sizes 20000 200000]
         [--models FOLD_MODEL.safetensors:I ... --folds K]
 
 The user: segment a shape (the bundled model, the shape's category given); then, stroke after stroke, take
@@ -19,14 +19,17 @@ Shapes: by default a deterministic sample of the PSB development set, ``--per-ca
 is optimistic (the bench says so). Shapes the model never saw: ``--human-other N`` SCAPE/FAUST humans from
 ../shared/data/human_other/Human (PSB Human label names). With fold models (``--models PATH:FOLD``, each
 holding out fold FOLD of ``--folds K`` of `datasets.kfold` with ``--seed``), each model corrects the shapes
-of its held-out fold instead of the PSB sample. COSEG is not used: its label names (segment_k) have no
-mapping to the model's.
+of its held-out fold instead of the PSB sample. ``--coseg N``: N COSEG chairs and vases (segmented as PSB
+Chair and Vase); COSEG's labels have no names (segment_k), so each is mapped to the model's label that
+covers most of it on 5 other shapes of its set (`coseg_name_map`; a COSEG part the model has no label for
+still maps to some label, which makes those figures approximate).
 """
 from __future__ import annotations
 
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -40,12 +43,13 @@ from sfcn_core import datasets, evaluate, metrics  # noqa: E402
 from sfcn_core.corrections import Corrector  # noqa: E402
 from sfcn_core.labels import read_labels  # noqa: E402
 from sfcn_core.pipeline import load_models, segment  # noqa: E402
-from sfcn_core.prepare import subdivide  # noqa: E402
+from sfcn_core.prepare import PreparationWarning, subdivide  # noqa: E402
 from sfcn_core.read_mesh import load_mesh  # noqa: E402
 
 DATA = ROOT.parent / "shared" / "data"
 PSB = DATA / "psb"
 HUMAN_OTHER = DATA / "human_other"
+COSEG = DATA / "coseg"
 TARGET = 0.95
 STROKE_HOPS = 2
 # subdivided once for the speed figures: 5,274 -> 21,096 and 50,382 -> 201,528 faces
@@ -123,7 +127,10 @@ def strokes_to(accuracy: np.ndarray, target: float) -> int:
 
 # -- shapes ------------------------------------------------------------------------------------
 def psb_sample(per_category: int, categories) -> list[datasets.Shape]:
-    shapes = evaluate.select_shapes(PSB, categories)
+    return first_per_category(evaluate.select_shapes(PSB, categories), per_category)
+
+
+def first_per_category(shapes, per_category: int) -> list[datasets.Shape]:
     out: dict[str, list] = {}
     for shape in shapes:  # sorted by category and natural id
         out.setdefault(shape.category, [])
@@ -140,12 +147,35 @@ def human_other_sample(n: int) -> list[datasets.Shape]:
     return [shapes[i] for i in pick]
 
 
-def run_shape(shape, models, n_strokes):
+def run_shape(shape, models, n_strokes, category=None, rename=None):
+    """correct() on one labelled shape segmented with its category (``category`` overrides the dataset's);
+    ``rename`` maps the ground truth's label names to the model's."""
+    category = category or shape.category
     mesh = load_mesh(shape.mesh_path)
-    truth_file = read_labels(shape.label_path, mesh)
-    seg = segment(mesh, models, category=shape.category)
-    truth = evaluate.truth_ids(truth_file.labels, truth_file.names, seg.label_names, shape.category)
+    truth_file = read_labels(shape.label_path, mesh, seg_base=shape.seg_base)
+    seg = segment(mesh, models, category=category)
+    names = [rename.get(n, n) for n in truth_file.names] if rename else truth_file.names
+    truth = evaluate.truth_ids(truth_file.labels, names, seg.label_names, category)
     return correct(seg.prepared.mesh, seg.probabilities, seg.label_costs, truth, seg.smoothness, n_strokes)
+
+
+def coseg_name_map(shapes, models, category: str) -> dict[str, str]:
+    """{COSEG name (segment_k): model label name}: for each COSEG label, the model's label covering most of
+    its area on ``shapes`` (calibration shapes, not the ones corrected). COSEG's ids carry no names."""
+    from sfcn_core.labels import strip_category
+
+    votes: dict[str, np.ndarray] = {}
+    names: list[str] = []
+    for shape in shapes:
+        mesh = load_mesh(shape.mesh_path)
+        truth = read_labels(shape.label_path, mesh, seg_base=shape.seg_base)
+        seg = segment(mesh, models, category=category)
+        names = [strip_category(n) for n in seg.label_names]
+        for k, name in enumerate(truth.names):
+            on = truth.labels == k
+            area = np.bincount(seg.labels[on], weights=mesh.face_areas[on], minlength=len(names))
+            votes[name] = votes.get(name, 0) + area
+    return {name: names[int(np.argmax(v))] for name, v in votes.items()}
 
 
 def report(name: str, rows, n_strokes: int, note: str) -> None:
@@ -192,8 +222,11 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--per-category", type=int, default=2, help="PSB shapes a category (default 2)")
     parser.add_argument("--categories", nargs="*", help="PSB categories (default: all)")
-    parser.add_argument("--human-other", type=int, default=6,
-                        help="SCAPE/FAUST humans the model never saw (default 6; 0: none)")
+    parser.add_argument("--human-other", type=int, default=12,
+                        help="SCAPE/FAUST humans the model never saw (default 12; 0: none)")
+    parser.add_argument("--coseg", type=int, default=10, metavar="N",
+                        help="N COSEG chairs and N vases, never seen by the model (default 10; 0: none), their "
+                             "label names mapped to the model's on 5 other shapes of each set")
     parser.add_argument("--strokes", type=int, default=5)
     parser.add_argument("--sizes", type=int, nargs="*", default=[20_000, 200_000],
                         help="face counts for the speed figures (default 20000 200000)")
@@ -202,6 +235,7 @@ def main(argv=None) -> int:
     parser.add_argument("--folds", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    warnings.simplefilter("ignore", PreparationWarning)  # small COSEG and SCAPE/FAUST meshes: one a shape
     started = time.perf_counter()
     bundled = load_models(None)
     if args.models:
@@ -209,10 +243,11 @@ def main(argv=None) -> int:
         for entry in args.models:
             path, fold = entry.rsplit(":", 1)
             models = load_models([path])
-            held_out = folds[int(fold)]
-            rows = [run_shape(s, models, args.strokes) for s in held_out[::max(1, len(held_out) // (
-                19 * args.per_category))]]
-            report(f"PSB fold {fold} ({Path(path).name})", rows, args.strokes, "held out by that model")
+            held_out = first_per_category(folds[int(fold)], args.per_category)
+            seen = evaluate.seen_in_training(held_out, PSB, models)
+            rows = [run_shape(s, models, args.strokes) for s in held_out]
+            report(f"PSB fold {fold} ({Path(path).name})", rows, args.strokes,
+                   f"its held-out fold; {len(seen)} of them in its training set by its metadata")
     else:
         shapes = psb_sample(args.per_category, args.categories)
         seen = evaluate.seen_in_training(shapes, PSB, bundled)
@@ -222,6 +257,14 @@ def main(argv=None) -> int:
     if args.human_other:
         rows = [run_shape(s, bundled, args.strokes) for s in human_other_sample(args.human_other)]
         report("SCAPE/FAUST humans (bundled model)", rows, args.strokes, "never seen by the model")
+    for name, category in (("Chairs", "Chair"), ("Vases", "Vase")) if args.coseg else ():
+        shapes = datasets.discover(COSEG / name)
+        rename = coseg_name_map(shapes[:5], bundled, category)
+        pick = np.linspace(5, len(shapes) - 1, args.coseg).round().astype(int)
+        rows = [run_shape(shapes[i], bundled, args.strokes, category, rename) for i in pick]
+        mapping = ", ".join(f"{k}->{v}" for k, v in sorted(rename.items()))
+        report(f"COSEG {name} as PSB {category} (bundled model)", rows, args.strokes,
+               f"never seen by the model; names mapped on 5 other shapes: {mapping}")
     if args.sizes:
         speed(bundled, args.sizes, args.strokes)
     print(f"total {time.perf_counter() - started:.0f} s")
