@@ -21,8 +21,8 @@ is optimistic (the bench says so). Shapes the model never saw: ``--human-other N
 holding out fold FOLD of ``--folds K`` of `datasets.kfold` with ``--seed``), each model corrects the shapes
 of its held-out fold instead of the PSB sample. ``--coseg N``: N COSEG chairs and vases (segmented as PSB
 Chair and Vase); COSEG's labels have no names (segment_k), so each is mapped to the model's label that
-covers most of it on 5 other shapes of its set (`coseg_name_map`; a COSEG part the model has no label for
-still maps to some label, which makes those figures approximate).
+agrees most with it on 5 other shapes of its set, one to one (`coseg_name_map`; the mapping is printed; a
+COSEG part whose PSB counterpart the model misses maps wrongly, which makes those figures approximate).
 """
 from __future__ import annotations
 
@@ -160,8 +160,9 @@ def run_shape(shape, models, n_strokes, category=None, rename=None):
 
 
 def coseg_name_map(shapes, models, category: str) -> dict[str, str]:
-    """{COSEG name (segment_k): model label name}: for each COSEG label, the model's label covering most of
-    its area on ``shapes`` (calibration shapes, not the ones corrected). COSEG's ids carry no names."""
+    """{COSEG name (segment_k): model label name}, one to one: the assignment under which the model's labels
+    cover most of the COSEG labels' area on ``shapes`` (calibration shapes, not the ones corrected; COSEG's
+    ids carry no names)."""
     from sfcn_core.labels import strip_category
 
     votes: dict[str, np.ndarray] = {}
@@ -175,7 +176,11 @@ def coseg_name_map(shapes, models, category: str) -> dict[str, str]:
             on = truth.labels == k
             area = np.bincount(seg.labels[on], weights=mesh.face_areas[on], minlength=len(names))
             votes[name] = votes.get(name, 0) + area
-    return {name: names[int(np.argmax(v))] for name, v in votes.items()}
+    from scipy.optimize import linear_sum_assignment
+
+    coseg = sorted(votes)
+    rows, cols = linear_sum_assignment(-np.array([votes[n] for n in coseg]))  # one to one, most area agreeing
+    return {coseg[i]: names[j] for i, j in zip(rows, cols)}
 
 
 def report(name: str, rows, n_strokes: int, note: str) -> None:

@@ -130,15 +130,11 @@ class Corrector:
         np.fill_diagonal(costs, 0.0)  # added labels cost 1 against all: still a metric (network's are in [1, 2])
         self._label_costs = costs
         self._network_labels = self._refiner.considered  # labels the plain cut uses
-        self._step = self._step_costs(mesh, probabilities)  # (A,)
-        # the face graph as CSR, both directions, with the pair each entry comes from (data per label)
+        # the spread's search graph: the face adjacency both ways as CSR, weighted by the step costs
+        step = self._step_costs(mesh, probabilities)  # (A,)
         a, b = self._pairs[:, 0], self._pairs[:, 1]
-        rows, cols = np.r_[a, b], np.r_[b, a]
-        entry_pair = np.r_[np.arange(a.size), np.arange(a.size)]
-        order = np.lexsort((cols, rows))
-        self._rows, self._cols, self._entry_pair = rows[order], cols[order], entry_pair[order]
-        self._indptr = np.zeros(self.n_faces + 1, dtype=np.int64)
-        np.cumsum(np.bincount(self._rows, minlength=self.n_faces), out=self._indptr[1:])
+        self._steps = scipy.sparse.csr_matrix((np.r_[step, step], (np.r_[a, b], np.r_[b, a])),
+                                              shape=(self.n_faces,) * 2)
         self._plain: dict[float, np.ndarray] = {}
         self._parts: dict[float, np.ndarray] = {}
 
@@ -148,7 +144,7 @@ class Corrector:
         refined labels (the same `graphcut.Refiner` cut) are taken as the plain cut at its smoothness."""
         corrector = cls(segmentation.prepared.mesh, segmentation.probabilities, segmentation.label_costs, n_labels)
         if segmentation.refined is not None and np.shape(segmentation.refined) == (corrector.n_faces,):
-            corrector._plain[float(segmentation.smoothness)] = np.asarray(segmentation.refined, dtype=np.int64)
+            corrector._plain[float(segmentation.smoothness)] = np.array(segmentation.refined, dtype=np.int64)
         return corrector
 
     @staticmethod
@@ -217,9 +213,7 @@ class Corrector:
         excess = (self._unary[faces, labels] - self._unary[faces].min(axis=1)) / self._weight[faces]
         bias = np.array([np.quantile(excess[group == g], BIAS_QUANTILE) for g in range(n_groups)])
         # each face takes the nearest stroke (one multi-source search over every scribbled face)
-        data = self._step[self._entry_pair]
-        steps = scipy.sparse.csr_matrix((data, self._cols, self._indptr), shape=(self.n_faces,) * 2)
-        distance, _, source = scipy.sparse.csgraph.dijkstra(steps, directed=True, indices=faces, min_only=True,
+        distance, _, source = scipy.sparse.csgraph.dijkstra(self._steps, directed=True, indices=faces, min_only=True,
                                                             limit=REACH * PART_LIMIT,
                                                             return_predecessors=True)
         found = source >= 0
