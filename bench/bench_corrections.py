@@ -57,6 +57,16 @@ SPEED_MESHES = {20_000: (ROOT / "resources" / "samples" / "human_9.off", "Human"
                 200_000: (PSB / "Armadillo" / "285.off", "Armadillo")}
 
 
+class HardOnly(Corrector):
+    """The baseline (``--hard-only``): the strokes only as hard constraints in the cut, no spread."""
+
+    def boost(self, faces, labels, smoothness):
+        return np.full(self.n_faces, -1, dtype=np.int64), np.zeros(self.n_faces)
+
+
+CORRECTOR = {"class": Corrector}  # HardOnly with --hard-only
+
+
 # -- the simulated user ------------------------------------------------------------------------
 def _region_graph(mesh, keep: np.ndarray, weights: np.ndarray | None = None) -> scipy.sparse.csr_matrix:
     """The face graph restricted to the faces ``keep`` (F,) bool, edges weighted by ``weights`` (A,) or 1."""
@@ -97,7 +107,7 @@ def correct(mesh, probabilities, label_costs, truth, smoothness, n_strokes):
     """Accuracies after 0..n_strokes strokes (n_strokes + 1,), each stroke's refine seconds, and the seconds of
     the first, stroke-free refine (the plain cut the corrector caches)."""
     n_labels = probabilities.shape[1] + int(truth.max() >= probabilities.shape[1])
-    corrector = Corrector(mesh, probabilities, label_costs, n_labels=n_labels)
+    corrector = CORRECTOR["class"](mesh, probabilities, label_costs, n_labels=n_labels)
     started = time.perf_counter()
     labels = corrector.refine(np.zeros(0, np.int64), np.zeros(0, np.int64), smoothness)  # the plain cut, cached
     plain_seconds = time.perf_counter() - started
@@ -233,6 +243,8 @@ def main(argv=None) -> int:
                         help="N COSEG chairs and N vases, never seen by the model (default 10; 0: none), their "
                              "label names mapped to the model's on 5 other shapes of each set")
     parser.add_argument("--strokes", type=int, default=5)
+    parser.add_argument("--hard-only", action="store_true",
+                        help="the baseline: strokes as hard constraints in the cut only, without the spread")
     parser.add_argument("--sizes", type=int, nargs="*", default=[20_000, 200_000],
                         help="face counts for the speed figures (default 20000 200000)")
     parser.add_argument("--models", nargs="*", default=[], metavar="PATH:FOLD",
@@ -240,6 +252,9 @@ def main(argv=None) -> int:
     parser.add_argument("--folds", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.hard_only:
+        CORRECTOR["class"] = HardOnly
+        print("baseline: strokes as hard constraints only (--hard-only)")
     warnings.simplefilter("ignore", PreparationWarning)  # small COSEG and SCAPE/FAUST meshes: one a shape
     started = time.perf_counter()
     bundled = load_models(None)
