@@ -36,8 +36,8 @@ term, so the window's cut is exact for the whole energy with the outside fixed. 
 (faces far away in other parts do not change) and fast on big meshes.
 
 The constants were chosen with the bench's simulated user (bench/bench_corrections.py) on PSB and
-SCAPE/FAUST shapes other than those it reports (BENCHMARKS.md, "Corrections"); the results move little
-with them (each halved or doubled).
+SCAPE/FAUST shapes other than those it reports (BENCHMARKS.md, "Corrections by strokes"); the results
+moved little under the variations tried there.
 
 Entry points: `Corrector` (precomputes the costs, the distance graph and the plain refinements),
 `CorrectionError`. Scribble files (the `sfcn segment --scribbles` input) are read and written by
