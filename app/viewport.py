@@ -3,7 +3,8 @@
 The PolyData is built once per mesh, its cells in `Mesh.faces` order (cell id = face index). A quantity
 becomes one cell array the first time it is shown; switching only points the mapper at another array,
 so it is instant. Categorical quantities are stored as RGB colours (from `sfcn_core.labels.palette`) with
-a legend of label names; scalar ones as floats through a viridis lookup table with a scalar bar.
+a legend of label names; scalar ones as floats through a lookup table (the colormap and range of their
+`app.colouring.Colouring`) with a scalar bar of values.
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from vtkmodules.vtkRenderingCore import vtkCellPicker
 
 from sfcn_core.labels import UNLABELLED_COLOUR, palette, strip_category  # the files' colours, grey for -1
 
+from .colouring import Colouring, colour_range
 from .document import CATEGORICAL, Quantity
 
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
@@ -84,6 +86,8 @@ class Viewport(QtWidgets.QWidget):
         self._scalar_bar.VisibilityOff()
         self.plotter.renderer.AddViewProp(self._scalar_bar)
         self._lut = pv.LookupTable("viridis")
+        self._lut_cmap = "viridis"
+        self.colouring: Colouring | None = None
         self._legend_box = vtkLegendBoxActor()
         self._legend_box.SetNumberOfEntries(0)
         self._legend_box.UseBackgroundOn()
@@ -174,12 +178,14 @@ class Viewport(QtWidgets.QWidget):
             self._arrays[name] = (q.values, q.colours)
         return name
 
-    def show_quantity(self, q: Quantity | None) -> None:
-        """Colour the surface by ``q`` (None: plain surface)."""
+    def show_quantity(self, q: Quantity | None, colouring: Colouring | None = None) -> None:
+        """Colour the surface by ``q`` (None: plain surface); a scalar one by ``colouring`` (its colormap and
+        range, `app.colouring`; None: the quantity's own map over its full range)."""
         if self.actor is None:
             return
         mapper = self.actor.GetMapper()
         self.quantity = q
+        self.colouring = colouring
         self._legend_box.VisibilityOff()
         if q is None:
             mapper.ScalarVisibilityOff()
@@ -197,8 +203,12 @@ class Viewport(QtWidgets.QWidget):
         else:
             mapper.SelectColorArray(self._array_for(q))
             mapper.SetColorModeToMapScalars()
+            colouring = colouring or Colouring(cmap=q.cmap)
+            if self._lut_cmap != colouring.cmap:
+                self._lut = pv.LookupTable(colouring.cmap)
+                self._lut_cmap = colouring.cmap
             mapper.SetLookupTable(self._lut)
-            lo, hi = q.colour_range()
+            lo, hi = colour_range(q.values, colouring, q.colour_range())
             mapper.SetScalarRange(lo, hi)
             mapper.SetUseLookupTableScalarRange(False)
             mapper.ScalarVisibilityOn()

@@ -13,6 +13,8 @@ from sfcn_core.resources import resource_path
 from . import document as doc
 from . import tasks
 from .chooser import ModelChooser
+from .colour_panel import ColourController, ColourPanel
+from .colouring import ColouringStore
 from .export import FILTERS, LABEL_KINDS, export_labels, export_png, kind_for
 from .jobs import JobRunner
 from .panels import DisplayPanel, GroundTruthPanel, ModelPanel, PickPanel
@@ -71,11 +73,12 @@ class MainWindow(QtWidgets.QMainWindow):
         # side panels
         self.model_panel = ModelPanel()
         self.display_panel = DisplayPanel()
+        self.colour_panel = ColourPanel()
         self.pick_panel = PickPanel()
         self.truth_panel = GroundTruthPanel()
         side = QtWidgets.QWidget()
         side_layout = QtWidgets.QVBoxLayout(side)
-        for panel in (self.model_panel, self.display_panel, self.pick_panel, self.truth_panel):
+        for panel in (self.model_panel, self.display_panel, self.colour_panel, self.pick_panel, self.truth_panel):
             side_layout.addWidget(panel)
         side_layout.addStretch(1)
         scroll = QtWidgets.QScrollArea()
@@ -100,6 +103,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.runner = JobRunner(self)
         self.chooser = ModelChooser(self.model_panel, self.settings, self.runner, self)
         self.refine = RefineController(self.document, self.model_panel, self.runner, self)
+        self.colours = ColourController(self.colour_panel, ColouringStore(self.settings), self.viewport, self)
 
         self._make_actions()
         self._connect()
@@ -514,7 +518,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _on_current_changed(self, name: str) -> None:
         self.display_panel.show_current(name)
-        self.viewport.show_quantity(self.document.quantities.get(name))
+        self.colours.show(self.document.quantities.get(name))
         self._refresh_compare()
         self._update_enabled()
 

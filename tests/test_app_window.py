@@ -94,7 +94,11 @@ def test_switch_every_quantity(qtbot, sample_window):
             assert w.viewport.legend_entries() == present
         else:
             np.testing.assert_allclose(shown, q.values)
-            np.testing.assert_allclose(mapper.GetScalarRange(), q.colour_range(), rtol=1e-6)
+            # the quantity's own range, symmetric about 0 for a signed field (app.colouring's default)
+            from app.colouring import colour_range, default_colouring
+
+            expected = colour_range(q.values, default_colouring(q.values), q.colour_range())
+            np.testing.assert_allclose(mapper.GetScalarRange(), expected, rtol=1e-6)
             assert w.viewport._scalar_bar.GetVisibility()
     from sfcn_core.features import CHANNEL_NAMES, face_field
 

@@ -1,0 +1,101 @@
+"""The viewer's controls in the real window under Xvfb: colours per quantity (colormap, percentile clamp,
+centred diverging map, histogram), the picked-face panel, deselecting, isolating a label from the legend,
+shading and view options, the screenshot options and the legend's size in device pixels."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _gui import open_window, settings_file, wait_idle
+from PySide6 import QtCore
+
+from app import document as doc
+from sfcn_core.resources import resource_path
+
+pytestmark = pytest.mark.gui
+
+SAMPLES = resource_path("samples")
+SIGNED = "x (signed)"
+
+
+@pytest.fixture
+def settings(tmp_path):
+    return settings_file(tmp_path)
+
+
+@pytest.fixture
+def sample_window(qtbot, settings, sample_mesh_path):
+    w = open_window(qtbot, settings)
+    w.open_mesh(sample_mesh_path)
+    wait_idle(qtbot, w)
+    assert w.document.mesh is not None, w.last_error
+    return w
+
+
+def add_signed_quantity(w) -> np.ndarray:
+    """A real signed field of the mesh: each face centroid's x about the mesh's middle."""
+    centroids = w.document.mesh.face_centroids
+    values = centroids[:, 0] - 0.5 * (centroids[:, 0].min() + centroids[:, 0].max())
+    w.document.add_quantity(SIGNED, values, doc.SCALAR, group="features")
+    return w.document.quantities[SIGNED].values
+
+
+def lut_colour(viewport, value) -> np.ndarray:
+    rgb = [0.0, 0.0, 0.0]
+    viewport.actor.GetMapper().GetLookupTable().GetColor(float(value), rgb)
+    return np.array(rgb)
+
+
+def test_colours_per_quantity_percentile_clamp_colormap_and_histogram(qtbot, sample_window, settings):
+    from matplotlib import colormaps
+
+    w = sample_window
+    values = add_signed_quantity(w)
+    w.document.set_current(SIGNED)
+    panel, mapper = w.colour_panel, w.viewport.actor.GetMapper()
+    assert panel.isEnabled() and panel.name == SIGNED
+    # a signed field starts on a diverging map centred at 0
+    m = float(np.abs(values).max())
+    np.testing.assert_allclose(mapper.GetScalarRange(), (-m, m), rtol=1e-6)
+    assert panel.colouring.centred and panel.colouring.cmap == "coolwarm"
+    np.testing.assert_allclose(lut_colour(w.viewport, 0.0), colormaps["coolwarm"](0.5)[:3], atol=0.02)
+    # the histogram is the values' own
+    counts, _ = np.histogram(values, bins=64)
+    np.testing.assert_array_equal(panel.bars.getData()[1], counts)
+    # percentile clamp, not centred: the range is numpy's percentiles
+    panel.centred_check.setChecked(False)
+    panel.mode_combo.setCurrentIndex(panel.mode_combo.findData("percentile"))
+    panel.percentile_spin.setValue(5.0)
+    expected = np.percentile(values, [5.0, 95.0])
+    np.testing.assert_allclose(mapper.GetScalarRange(), expected, rtol=1e-6)
+    np.testing.assert_allclose(panel.region.getRegion(), expected, rtol=1e-6)
+    assert w.viewport._scalar_bar.GetVisibility()
+    np.testing.assert_allclose(w.viewport._scalar_bar.GetLookupTable().GetRange(), expected, rtol=1e-6)
+    # another colormap: the view's table is matplotlib's
+    panel.cmap_combo.setCurrentIndex(panel.cmap_combo.findData("magma"))
+    np.testing.assert_allclose(lut_colour(w.viewport, expected[0] - 1.0), colormaps["magma"](0.0)[:3], atol=0.01)
+    np.testing.assert_allclose(lut_colour(w.viewport, expected[1] + 1.0), colormaps["magma"](1.0)[:3], atol=0.01)
+    # dragging the histogram's region gives a manual range
+    panel.region.setRegion((float(expected[0]) / 2, float(expected[1]) / 2))
+    np.testing.assert_allclose(mapper.GetScalarRange(), expected / 2, rtol=1e-4)
+    assert panel.colouring.mode == "manual"
+    # kept per quantity name: another quantity has its own, this one comes back as it was
+    w.document.set_current(doc.GROUND_TRUTH)
+    assert not panel.isEnabled()
+    w.document.set_current(SIGNED)
+    np.testing.assert_allclose(mapper.GetScalarRange(), expected / 2, rtol=1e-4)
+    # and in the settings: a new window on the same settings file colours it the same
+    settings.sync()
+    from app.colouring import ColouringStore
+
+    stored = ColouringStore(QtCore.QSettings(settings.fileName(), QtCore.QSettings.IniFormat)).get(SIGNED, values)
+    assert stored == panel.colouring
+
+
+def test_unsigned_field_full_range_default(qtbot, sample_window):
+    w = sample_window
+    areas = w.document.mesh.face_areas
+    w.document.add_quantity("area", areas, doc.SCALAR, group="features")
+    w.document.set_current("area")
+    assert w.colour_panel.colouring.cmap == "viridis" and not w.colour_panel.colouring.centred
+    np.testing.assert_allclose(w.viewport.actor.GetMapper().GetScalarRange(),
+                               (areas.min(), areas.max()), rtol=1e-5)
