@@ -245,8 +245,54 @@ class DisplayPanel(QtWidgets.QGroupBox):
             self.quantity_combo.blockSignals(False)
 
 
+def quantity_value_text(q: doc.Quantity, face: int) -> str:
+    """The value of quantity ``q`` at ``face`` as the picked-face panel shows it: a label's name (without
+    the category; "unlabelled" for -1), a scalar to 4 significant digits."""
+    v = q.values[face]
+    if q.kind == doc.CATEGORICAL:
+        v = int(v)
+        if v < 0:
+            return "unlabelled"
+        return strip_category(q.label_names[v]) if v < len(q.label_names) else str(v)
+    return f"{float(v):.4g}"
+
+
+class FaceValues(QtWidgets.QTableWidget):
+    """The picked face's value of every quantity of the document, one row each (name, value)."""
+
+    def __init__(self, parent=None):
+        super().__init__(0, 2, parent)
+        self.setHorizontalHeaderLabels(["quantity", "value"])
+        self.verticalHeader().setVisible(False)
+        self.setEditTriggers(QtWidgets.QAbstractItemView.NoEditTriggers)
+        header = self.horizontalHeader()
+        header.setSectionResizeMode(0, QtWidgets.QHeaderView.Stretch)
+        header.setSectionResizeMode(1, QtWidgets.QHeaderView.ResizeToContents)
+        self.verticalHeader().setDefaultSectionSize(self.fontMetrics().height() + 4)
+        self.setMinimumHeight(120)
+
+    def show_values(self, document: doc.Document, face: int) -> None:
+        quantities = list(document.quantities.values()) if face >= 0 else []
+        self.setRowCount(len(quantities))
+        for row, q in enumerate(quantities):
+            value = QtWidgets.QTableWidgetItem(quantity_value_text(q, face))
+            value.setTextAlignment(QtCore.Qt.AlignRight | QtCore.Qt.AlignVCenter)
+            name = QtWidgets.QTableWidgetItem(q.name)
+            if q.name == document.current:
+                font = name.font()
+                font.setBold(True)
+                name.setFont(font)
+            self.setItem(row, 0, name)
+            self.setItem(row, 1, value)
+
+    def values(self) -> dict[str, str]:
+        """Quantity name -> the text shown for it."""
+        return {self.item(r, 0).text(): self.item(r, 1).text() for r in range(self.rowCount())}
+
+
 class PickPanel(QtWidgets.QGroupBox):
-    """The picked face: index, label, class probabilities, shape context (5x6) and spin image (8x8)."""
+    """The picked face: index, position, vertex ids, label, every quantity's value there, class
+    probabilities, shape context (5x6) and spin image (8x8)."""
 
     def __init__(self, parent=None):
         super().__init__("Picked face", parent)
@@ -260,7 +306,9 @@ class PickPanel(QtWidgets.QGroupBox):
         self.spin_image_map = HeatMap("spin image 8x8", "beta", "alpha")
         maps.addWidget(self.shape_context_map)
         maps.addWidget(self.spin_image_map)
+        self.values_table = FaceValues()
         layout.addWidget(self.info)
+        layout.addWidget(self.values_table)
         layout.addWidget(self.bars)
         layout.addLayout(maps)
         self.face = -1
@@ -270,6 +318,7 @@ class PickPanel(QtWidgets.QGroupBox):
         self.face = face
         if face < 0 or document.mesh is None:
             self.info.setText("Click the surface to pick a face.")
+            self.values_table.show_values(document, -1)
             self.label_text = ""
             self.bars.set_values([], [], np.zeros((0, 3)))
             self.shape_context_map.set_values(None)
@@ -288,7 +337,13 @@ class PickPanel(QtWidgets.QGroupBox):
                 lines.append(f"{name}: <b>{text}</b>")
                 if not self.label_text:
                     self.label_text = text
+        mesh = document.mesh
+        corners = mesh.faces[face]
+        centroid = mesh.face_centroids[face]
+        lines.append("centroid (" + ", ".join(f"{c:.4g}" for c in centroid) + ")")
+        lines.append("vertices " + ", ".join(str(int(v)) for v in corners))
         self.info.setText("<br>".join(lines))
+        self.values_table.show_values(document, face)
         if document.probabilities is not None:
             names = document.label_names
             colours = document.label_colours()  # the view's colours: those of the ground truth's labels

@@ -13,12 +13,12 @@ import pyvista as pv
 from PySide6 import QtCore, QtWidgets
 from pyvistaqt import QtInteractor
 from vtkmodules.vtkRenderingAnnotation import vtkLegendBoxActor, vtkScalarBarActor
-from vtkmodules.vtkRenderingCore import vtkCellPicker
 
 from sfcn_core.labels import UNLABELLED_COLOUR, palette, strip_category  # the files' colours, grey for -1
 
 from .colouring import Colouring, colour_range
 from .document import CATEGORICAL, Quantity
+from .picking import FaceLocator, display_ray
 
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
 BACKGROUND = ("#3a3f4b", "#1c1e24")
@@ -41,9 +41,11 @@ def make_polydata(mesh) -> pv.PolyData:
 
 
 class Viewport(QtWidgets.QWidget):
-    """A 3D view of the document's mesh. Emits `facePicked(face)` on a click (not a drag) on the surface."""
+    """A 3D view of the document's mesh. Emits `facePicked(face)` on a click (not a drag) on the surface,
+    `facePicked(-1)` on a click on empty space; a click on a legend entry shows that label alone (again: all)."""
 
-    facePicked = QtCore.Signal(int)
+    facePicked = QtCore.Signal(int)  # -1: a click on empty space (deselect)
+    isolationChanged = QtCore.Signal(object)  # the label id shown alone, or None
     filesDropped = QtCore.Signal(list)  # local paths dropped on the view, for the window to open
 
     def __init__(self, parent=None, title: str = ""):
@@ -108,9 +110,10 @@ class Viewport(QtWidgets.QWidget):
         self._render_timer.setSingleShot(True)
         self._render_timer.setInterval(0)
         self._render_timer.timeout.connect(self._render_now)
-        self._picker = vtkCellPicker()
-        self._picker.SetTolerance(0.0005)
-        self._picker.PickFromListOn()
+        self._locator: FaceLocator | None = None  # built on the first pick of a mesh, then kept
+        self._legend_ids: list[int] = []  # the label id of each legend entry, top to bottom
+        self.isolated: int | None = None  # the label id shown alone (legend click), or None
+        self._isolated_array: str | None = None
         self._press_at = None
         iren = self.plotter.iren
         iren.add_observer("LeftButtonPressEvent", self._on_press)
@@ -155,8 +158,9 @@ class Viewport(QtWidgets.QWidget):
         mapper = self.actor.GetMapper()
         mapper.SetScalarModeToUseCellFieldData()
         mapper.ScalarVisibilityOff()
-        self._picker.InitializePickList()
-        self._picker.AddPickList(self.actor)
+        self._locator = None
+        self.isolated = None
+        self._isolated_array = None
         self._scalar_bar.VisibilityOff()
         for prop in (self._scalar_bar, self._legend_box):  # clearing may have taken them
             if not self.plotter.renderer.HasViewProp(prop):
@@ -184,6 +188,10 @@ class Viewport(QtWidgets.QWidget):
         if self.actor is None:
             return
         mapper = self.actor.GetMapper()
+        keep = self.isolated if (q is not None and self.quantity is not None and q.name == self.quantity.name
+                                 and q.kind == CATEGORICAL and np.any(q.values == self.isolated)) else None
+        if self.isolated is not None:
+            self.isolate_label(None)
         self.quantity = q
         self.colouring = colouring
         self._legend_box.VisibilityOff()
@@ -199,6 +207,7 @@ class Viewport(QtWidgets.QWidget):
             present = np.unique(q.values[q.values >= 0])
             entries = [(strip_category(q.label_names[i]) if i < len(q.label_names) else f"label {i}",
                         colours[i] / 255.0) for i in present]
+            self._legend_ids = [int(i) for i in present]
             self._set_legend(entries)
         else:
             mapper.SelectColorArray(self._array_for(q))
@@ -216,6 +225,8 @@ class Viewport(QtWidgets.QWidget):
             self._scalar_bar.SetLookupTable(self._lut)
             self._scalar_bar.SetTitle(q.name)
             self._scalar_bar.VisibilityOn()
+        if keep is not None:
+            self.isolate_label(keep)
         self.request_render()
 
     def _set_legend(self, entries) -> None:
@@ -243,6 +254,72 @@ class Viewport(QtWidgets.QWidget):
         box.GetPositionCoordinate().SetValue(8 / width_px, 1 - 8 / height_px - height)
         box.GetPosition2Coordinate().SetCoordinateSystemToNormalizedViewport()
         box.GetPosition2Coordinate().SetValue(width, height)
+
+    def legend_rect(self) -> tuple[float, float, float, float] | None:
+        """(x0, y0, x1, y1) of the legend box in display pixels (origin bottom left), None when hidden."""
+        box, renderer = self._legend_box, self.plotter.renderer
+        if not box.GetVisibility() or not box.GetNumberOfEntries():
+            return None
+        x0, y0 = box.GetPositionCoordinate().GetComputedDisplayValue(renderer)
+        x1, y1 = box.GetPosition2Coordinate().GetComputedDisplayValue(renderer)
+        return float(x0), float(y0), float(x1), float(y1)
+
+    def legend_entry_at(self, x: float, y: float) -> int:
+        """The index of the legend entry at display position (x, y), or -1 (the entries share the box's
+        height equally, the first at the top)."""
+        rect = self.legend_rect()
+        if rect is None:
+            return -1
+        x0, y0, x1, y1 = rect
+        if not (x0 <= x <= x1 and y0 <= y <= y1):
+            return -1
+        n = self._legend_box.GetNumberOfEntries()
+        return int(min(n - 1, max(0, (y1 - y) // ((y1 - y0) / n))))
+
+    def legend_entry_position(self, entry: int) -> tuple[int, int]:
+        """Display position of the middle of legend entry ``entry`` (tests and tools click there)."""
+        x0, y0, x1, y1 = self.legend_rect()
+        height = (y1 - y0) / self._legend_box.GetNumberOfEntries()
+        return int(round(x0 + 0.3 * (x1 - x0))), int(round(y1 - (entry + 0.5) * height))
+
+    # -- isolating a label -----------------------------------------------------------------
+    def isolate_label(self, label: int | None) -> None:
+        """Show only the faces of label id ``label`` of the shown categorical quantity (None: all). The
+        others get alpha 0 in an RGBA copy of the colours; the actor stays opaque, so the faces left are
+        depth-sorted as usual and a transparent fragment is discarded."""
+        q = self.quantity
+        if label is not None and (q is None or q.kind != CATEGORICAL):
+            label = None
+        self.isolated = label
+        mapper = self.actor.GetMapper() if self.actor is not None else None
+        if self._isolated_array is not None and self.poly is not None:
+            self.poly.cell_data.pop(self._isolated_array, None)
+            self._isolated_array = None
+        if mapper is not None and q is not None and q.kind == CATEGORICAL:
+            name = self._array_for(q)
+            if label is not None:
+                rgba = np.empty((self.poly.n_cells, 4), np.uint8)
+                rgba[:, :3] = self.poly.cell_data[name]
+                rgba[:, 3] = np.where(q.values == label, 255, 0)
+                name = f"{name}|only:{label}|{id(self)}"  # the dataset may be shared with another view
+                self.poly.cell_data[name] = rgba
+                self._isolated_array = name
+            mapper.SelectColorArray(name)
+            self.actor.SetForceOpaque(label is not None)
+        self.isolationChanged.emit(label)
+        self.request_render()
+
+    def hidden_faces(self) -> np.ndarray | None:
+        """(F,) bool of the faces an isolated label hides, or None."""
+        if self.isolated is None or self.quantity is None:
+            return None
+        return self.quantity.values != self.isolated
+
+    def shown_alpha(self) -> np.ndarray:
+        """(F,) uint8 opacity of each face as drawn (255 everywhere unless a label is isolated)."""
+        if self._isolated_array is None:
+            return np.full(self.poly.n_cells, 255, np.uint8)
+        return np.asarray(self.poly.cell_data[self._isolated_array])[:, 3]
 
     def legend_entries(self) -> list[str]:
         """The legend's label names as shown (empty when there is no legend)."""
@@ -326,11 +403,18 @@ class Viewport(QtWidgets.QWidget):
     # -- picking ---------------------------------------------------------------------------
     def pick_display(self, x: int, y: int) -> int:
         """The face under display position (x, y) (VTK pixels, origin bottom left), or -1."""
-        if self.actor is None:
-            return -1
-        if not self._picker.Pick(x, y, 0, self.plotter.renderer):
-            return -1
-        return int(self._picker.GetCellId())
+        return self.pick_point(x, y)[0]
+
+    def pick_point(self, x: int, y: int) -> tuple[int, np.ndarray | None]:
+        """(face, world point (3,)) of the first drawn face under display position (x, y), or (-1, None):
+        through a cell locator built once per mesh (`app.picking`); faces hidden by an isolated label are
+        passed through."""
+        if self.actor is None or self.poly is None:
+            return -1, None
+        if self._locator is None or self._locator.poly is not self.poly:
+            self._locator = FaceLocator(self.poly)
+        p0, p1 = display_ray(self.plotter.renderer, x, y)
+        return self._locator.first_hit(p0, p1, self.hidden_faces())
 
     def face_display_position(self, face: int) -> tuple[int, int]:
         """Display position (VTK pixels, origin bottom left) of a face's centroid: for tests and tools."""
@@ -354,9 +438,12 @@ class Viewport(QtWidgets.QWidget):
         x, y = self._event_position()
         self._press_at = None
         if abs(x - x0) <= CLICK_TOLERANCE_PX and abs(y - y0) <= CLICK_TOLERANCE_PX:
-            face = self.pick_display(x, y)
-            if face >= 0:
-                self.facePicked.emit(face)
+            entry = self.legend_entry_at(x, y)
+            if entry >= 0:
+                label = self._legend_ids[entry]
+                self.isolate_label(None if self.isolated == label else label)
+                return
+            self.facePicked.emit(self.pick_display(x, y))  # -1 on empty space: deselect
 
     def highlight_face(self, face: int) -> None:
         """Outline ``face`` (-1: none)."""

@@ -198,6 +198,7 @@ class MainWindow(QtWidgets.QMainWindow):
         d.pickedChanged.connect(self._on_picked)
         d.comparisonChanged.connect(lambda: self.truth_panel.show_comparison(d))
         d.segmentationChanged.connect(lambda: self.pick_panel.show_face(d, d.picked))
+        d.quantitiesChanged.connect(lambda: self.pick_panel.show_face(d, d.picked))  # every quantity's value
         d.segmentationChanged.connect(self._update_enabled)
         d.groundTruthChanged.connect(self._update_enabled)
         self.viewport.facePicked.connect(d.set_picked)

@@ -99,3 +99,76 @@ def test_unsigned_field_full_range_default(qtbot, sample_window):
     assert w.colour_panel.colouring.cmap == "viridis" and not w.colour_panel.colouring.centred
     np.testing.assert_allclose(w.viewport.actor.GetMapper().GetScalarRange(),
                                (areas.min(), areas.max()), rtol=1e-5)
+
+
+def click(qtbot, viewport, x, y) -> None:
+    """A left click at display position (x, y) (VTK pixels, origin bottom left)."""
+    interactor = viewport.plotter.interactor
+    qtbot.mouseClick(interactor, QtCore.Qt.LeftButton, pos=QtCore.QPoint(x, interactor.height() - 1 - y))
+
+
+def visible_face(viewport, mesh, seed=0) -> tuple[int, int, int]:
+    """(face, x, y): a large face that an independent ray cast hits first at its centroid's pixel."""
+    from test_app_window import _display_ray, first_hit
+
+    width, height = viewport.plotter.interactor.width(), viewport.plotter.interactor.height()
+    rng = np.random.default_rng(seed)
+    for face in rng.choice(np.argsort(mesh.face_areas)[-500:], 80, replace=False):
+        x, y = viewport.face_display_position(int(face))
+        if 5 < x < width - 5 and 5 < y < height - 5 and viewport.legend_entry_at(x, y) < 0:
+            origin, direction = _display_ray(viewport, x, y)
+            if first_hit(mesh.triangles, origin, direction) == face:
+                return int(face), x, y
+    raise AssertionError("no visible face found to click")
+
+
+def test_picked_face_panel_values_position_vertices_and_deselect(qtbot, sample_window):
+    from sfcn_core.labels import read_labels
+
+    w = sample_window
+    values = add_signed_quantity(w)
+    w.document.set_current(SIGNED)
+    mesh = w.document.mesh
+    face, x, y = visible_face(w.viewport, mesh)
+    click(qtbot, w.viewport, x, y)
+    qtbot.waitUntil(lambda: w.document.picked == face, timeout=5000)
+    shown = w.pick_panel.values_table.values()
+    assert shown[SIGNED] == f"{values[face]:.4g}"
+    truth = read_labels(SAMPLES / "human_9_labels.txt", mesh)
+    assert shown[doc.GROUND_TRUTH] == truth.names[truth.labels[face]]
+    assert set(shown) == set(w.document.quantities)
+    info = w.pick_panel.info.text()
+    assert "vertices " + ", ".join(str(v) for v in mesh.faces[face]) in info
+    assert all(f"{c:.4g}" in info for c in mesh.face_centroids[face])
+    # a click on empty space (a corner of the view) deselects
+    click(qtbot, w.viewport, 2, 2)
+    qtbot.waitUntil(lambda: w.document.picked == -1, timeout=5000)
+    assert w.pick_panel.values_table.rowCount() == 0 and w.viewport._highlight is None
+
+
+def test_legend_click_isolates_a_label_and_again_shows_all(qtbot, sample_window):
+    w = sample_window
+    view = w.viewport
+    assert w.document.current == doc.GROUND_TRUTH
+    truth = w.document.quantities[doc.GROUND_TRUTH].values
+    view.render()
+    names = view.legend_entries()
+    entry = 2
+    x, y = view.legend_entry_position(entry)
+    click(qtbot, view, x, y)
+    label = int(np.unique(truth[truth >= 0])[entry])
+    assert view.isolated == label
+    assert w.document.picked == -1  # a legend click picks nothing
+    np.testing.assert_array_equal(view.shown_alpha(), np.where(truth == label, 255, 0))
+    assert view.actor.GetMapper().GetArrayName().endswith(f"only:{label}|{id(view)}")
+    assert view.legend_entries() == names  # every label stays listed, to click back
+    # a click on the surface where a hidden face is in front picks the isolated label's face behind it
+    face, fx, fy = visible_face(view, w.document.mesh)
+    if truth[face] != label:
+        click(qtbot, view, fx, fy)
+        qtbot.wait(50)
+        assert w.document.picked == -1 or truth[w.document.picked] == label
+    click(qtbot, view, x, y)
+    assert view.isolated is None
+    np.testing.assert_array_equal(view.shown_alpha(), np.full(truth.shape, 255))
+    assert view.actor.GetMapper().GetArrayName() == f"q:{doc.GROUND_TRUTH}"
