@@ -21,7 +21,12 @@ from .document import CATEGORICAL, Quantity
 from .picking import FaceLocator, display_ray
 
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
-BACKGROUND = ("#3a3f4b", "#1c1e24")
+BACKGROUNDS = {"dark": ("#3a3f4b", "#1c1e24"), "white": ("white", None), "black": ("black", None)}
+BACKGROUND = BACKGROUNDS["dark"]
+# direction from the mesh to the camera, and the view's up
+VIEW_PRESETS = {"+x": ((1, 0, 0), (0, 1, 0)), "-x": ((-1, 0, 0), (0, 1, 0)), "+y": ((0, 1, 0), (0, 0, -1)),
+                "-y": ((0, -1, 0), (0, 0, 1)), "+z": ((0, 0, 1), (0, 1, 0)), "-z": ((0, 0, -1), (0, 1, 0)),
+                "iso": ((1, 1, 1), (0, 1, 0))}
 CLICK_TOLERANCE_PX = 4
 LEGEND_ENTRY_PX = 22  # height of one legend entry in pixels: text about as large as the panel's
 
@@ -33,6 +38,19 @@ def quantity_colours(q: Quantity) -> np.ndarray:
     if colours.shape[0] < n:
         colours = np.concatenate([colours, palette(n)[colours.shape[0]:]])
     return colours
+
+
+def vertex_normals(poly: pv.PolyData) -> np.ndarray:
+    """(V, 3) float32 unit vertex normals: the sum of the adjacent triangles' area-weighted normals (the
+    cross products), for smooth shading; 0 on vertices in no triangle."""
+    points = np.asarray(poly.points, dtype=np.float64)
+    faces = np.asarray(poly.regular_faces)
+    cross = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
+    corners = faces.ravel()
+    normals = np.stack([np.bincount(corners, weights=np.repeat(cross[:, k], 3), minlength=len(points))
+                        for k in range(3)], axis=1)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return (normals / np.where(length > 0, length, 1.0)).astype(np.float32)
 
 
 def make_polydata(mesh) -> pv.PolyData:
@@ -69,6 +87,10 @@ class Viewport(QtWidgets.QWidget):
         self._arrays: dict[str, tuple] = {}  # cell-array name -> the (values, colours) it was made from
         self._edges = False
         self._wireframe = False
+        self._smooth = False
+        self._backface: str | None = None
+        self._background = "dark"
+        self._axes = False
         self._highlight = None
         self._marker = None
         self._partners: list[Viewport] = []
@@ -115,6 +137,8 @@ class Viewport(QtWidgets.QWidget):
         self.isolated: int | None = None  # the label id shown alone (legend click), or None
         self._isolated_array: str | None = None
         self._press_at = None
+        # right-drag pans (as in Polyscope and MeshLab); the wheel and shift/ctrl + right-drag zoom
+        self.plotter.enable_custom_trackball_style(right="pan", shift_right="dolly", control_right="dolly")
         iren = self.plotter.iren
         iren.add_observer("LeftButtonPressEvent", self._on_press)
         iren.add_observer("LeftButtonReleaseEvent", self._on_release)
@@ -155,6 +179,8 @@ class Viewport(QtWidgets.QWidget):
         )
         if self._wireframe:
             self.actor.GetProperty().SetRepresentationToWireframe()
+        self.set_smooth_shading(self._smooth)
+        self.set_backface_colour(self._backface)
         mapper = self.actor.GetMapper()
         mapper.SetScalarModeToUseCellFieldData()
         mapper.ScalarVisibilityOff()
@@ -352,6 +378,100 @@ class Viewport(QtWidgets.QWidget):
             prop.SetRepresentationToWireframe() if on else prop.SetRepresentationToSurface()
             self.request_render()
 
+    def set_smooth_shading(self, on: bool) -> None:
+        """Smooth (Phong over area-weighted vertex normals, computed once per mesh) or flat shading."""
+        self._smooth = bool(on)
+        if self.actor is None:
+            return
+        prop = self.actor.GetProperty()
+        if on:
+            if "Normals" not in self.poly.point_data:
+                self.poly.point_data["Normals"] = vertex_normals(self.poly)
+                self.poly.GetPointData().SetActiveNormals("Normals")
+            prop.SetInterpolationToPhong()
+        else:
+            prop.SetInterpolationToFlat()  # VTK then ignores the point normals: one normal per triangle
+        self.request_render()
+
+    def smooth_shading(self) -> bool:
+        return self._smooth
+
+    def set_backface_colour(self, colour: str | None) -> None:
+        """Draw the back of the triangles in ``colour`` (a Qt/VTK colour name or #rrggbb) on the plain
+        surface (a quantity colours both sides), or as the front (None)."""
+        self._backface = colour
+        if self.actor is None:
+            return
+        if colour is None:
+            self.actor.SetBackfaceProperty(None)
+        else:
+            back = self.actor.GetProperty().NewInstance()
+            back.DeepCopy(self.actor.GetProperty())
+            back.SetColor(pv.Color(colour).float_rgb)
+            self.actor.SetBackfaceProperty(back)
+        self.request_render()
+
+    def set_background(self, kind: str) -> None:
+        """``kind``: "dark" (the default gradient), "white" or "black"."""
+        if kind not in BACKGROUNDS:
+            raise ValueError(f"background must be one of {', '.join(BACKGROUNDS)}, got {kind!r}")
+        self._background = kind
+        bottom, top = BACKGROUNDS[kind]
+        self.plotter.set_background(bottom, top=top)
+        dark = kind != "white"
+        for text in (self._scalar_bar.GetLabelTextProperty(), self._scalar_bar.GetTitleTextProperty()):
+            text.SetColor(*((0.92, 0.92, 0.92) if dark else (0.1, 0.1, 0.1)))
+        self.request_render()
+
+    def background(self) -> str:
+        return self._background
+
+    def set_parallel_projection(self, on: bool) -> None:
+        """Orthographic (parallel) projection, or perspective."""
+        self.plotter.renderer.GetActiveCamera().SetParallelProjection(bool(on))
+        self.plotter.renderer.ResetCamera()
+        self.request_render()
+        self._sync_partners()
+
+    def view_preset(self, name: str) -> None:
+        """Look along a preset direction (`VIEW_PRESETS`: "+x" looks from +X at the mesh, ... "iso"),
+        fitted to the view."""
+        if name not in VIEW_PRESETS:
+            raise ValueError(f"view must be one of {', '.join(VIEW_PRESETS)}, got {name!r}")
+        direction, up = VIEW_PRESETS[name]
+        self.plotter.view_vector(direction, viewup=up, render=False)
+        self.plotter.renderer.ResetCamera()
+        self.plotter.renderer.ResetCameraClippingRange()
+        self.request_render()
+        self._sync_partners()
+
+    def set_orientation_axes(self, on: bool) -> None:
+        """The small X/Y/Z axes in the lower-left corner that turn with the camera."""
+        self._axes = bool(on)
+        if on:
+            self.plotter.add_axes(interactive=False, line_width=2)
+        elif getattr(self.plotter.renderer, "axes_widget", None) is not None:
+            self.plotter.hide_axes()
+        self.request_render()
+
+    def orientation_axes(self) -> bool:
+        return self._axes
+
+    def recentre(self, x: int, y: int) -> bool:
+        """Turn about the surface point under display position (x, y): the camera's focal point moves there
+        and the camera with it (its direction and distance kept). False on empty space."""
+        face, point = self.pick_point(x, y)
+        if face < 0:
+            return False
+        camera = self.plotter.renderer.GetActiveCamera()
+        shift = point - np.array(camera.GetFocalPoint())
+        camera.SetFocalPoint(*point)
+        camera.SetPosition(*(np.array(camera.GetPosition()) + shift))
+        self.plotter.renderer.ResetCameraClippingRange()
+        self.request_render()
+        self._sync_partners()
+        return True
+
     def reset_camera(self) -> None:
         """A front view: up along the mesh's longest extent, looking along its thinnest, fitted to the view
         (to the narrowest of the linked views, so the mesh fits in each)."""
@@ -430,6 +550,9 @@ class Viewport(QtWidgets.QWidget):
 
     def _on_press(self, _obj, _event):
         self._press_at = self._event_position()
+        if self.plotter.iren.interactor.GetRepeatCount():  # the second press of a double click
+            self._press_at = None
+            self.recentre(*self._event_position())
 
     def _on_release(self, _obj, _event):
         if self._press_at is None:

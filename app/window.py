@@ -19,6 +19,7 @@ from .export import FILTERS, LABEL_KINDS, export_labels, export_png, kind_for
 from .jobs import JobRunner
 from .panels import DisplayPanel, GroundTruthPanel, ModelPanel, PickPanel
 from .refine import RefineController
+from .view_options import ViewOptions
 from .viewport import Viewport
 from .workers import Job
 
@@ -164,6 +165,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.next_action = a("&Next quantity", lambda: self.step_quantity(1), "]")
         self.prev_action = a("&Previous quantity", lambda: self.step_quantity(-1), "[")
         self.about_action = a("&About SFCN Viewer", self.about)
+        self.controls_action = a("&Controls", self.show_controls, QtGui.QKeySequence.HelpContents,
+                                 tip="Every mouse and key control")
+        self.view_options = ViewOptions(self.settings, self.views, self)
 
         menu = self.menuBar()
         file_menu = menu.addMenu("&File")
@@ -186,7 +190,10 @@ class MainWindow(QtWidgets.QMainWindow):
                        self.compare_action, self.next_action, self.prev_action):
             view_menu.addAction(action)
         view_menu.addAction(self.dock.toggleViewAction())
+        self.view_options.add_to(view_menu)
+        self.view_options.apply(self.viewport)
         help_menu = menu.addMenu("&Help")
+        help_menu.addAction(self.controls_action)
         help_menu.addAction(self.about_action)
         self._fill_recent()
 
@@ -568,6 +575,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.compare_viewport.facePicked.connect(self.document.set_picked)
             self.compare_viewport.filesDropped.connect(self.open_dropped)
             self.compare_viewport.set_wireframe(self.wireframe_action.isChecked())
+            self.view_options.apply(self.compare_viewport)
         if self.compare_viewport is not None:
             self.compare_viewport.setVisible(on)
             if not on:
@@ -654,6 +662,17 @@ class MainWindow(QtWidgets.QMainWindow):
         self.training_dialog.show()
         self.training_dialog.raise_()
         return self.training_dialog
+
+    def views(self) -> list[Viewport]:
+        """The 3D views: the main one first, then the side-by-side one once made."""
+        return [v for v in (self.viewport, self.compare_viewport) if v is not None]
+
+    def show_controls(self):
+        """Help > Controls: the mouse and key controls (a dialog that does not block)."""
+        from .controls_help import show_controls
+
+        self.controls_dialog = show_controls(self)
+        return self.controls_dialog
 
     def about(self) -> None:
         box = QtWidgets.QMessageBox(self)

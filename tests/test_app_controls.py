@@ -172,3 +172,112 @@ def test_legend_click_isolates_a_label_and_again_shows_all(qtbot, sample_window)
     assert view.isolated is None
     np.testing.assert_array_equal(view.shown_alpha(), np.full(truth.shape, 255))
     assert view.actor.GetMapper().GetArrayName() == f"q:{doc.GROUND_TRUTH}"
+
+
+def camera_state(viewport):
+    camera = viewport.plotter.renderer.GetActiveCamera()
+    return (np.array(camera.GetPosition()), np.array(camera.GetFocalPoint()),
+            np.array(camera.GetDirectionOfProjection()))
+
+
+def test_shading_background_projection_presets_axes_kept_in_settings(qtbot, sample_window, settings):
+    import scipy.sparse as sp
+
+    w = sample_window
+    view, options = w.viewport, w.view_options
+    prop = view.actor.GetProperty()
+    assert prop.GetInterpolation() == 0  # VTK_FLAT: the default
+    options.smooth_action.trigger()
+    assert prop.GetInterpolationAsString() == "Phong"
+    # vertex normals: area-weighted sums of the adjacent triangles' normals, against a sparse incidence product
+    mesh = w.document.mesh
+    tri = mesh.triangles
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    incidence = sp.csr_matrix((np.ones(3 * mesh.n_faces), (mesh.faces.ravel(), np.repeat(np.arange(mesh.n_faces), 3))),
+                              shape=(mesh.n_vertices, mesh.n_faces))
+    expected = incidence @ cross
+    expected /= np.maximum(np.linalg.norm(expected, axis=1, keepdims=True), 1e-300)
+    used = np.linalg.norm(incidence @ cross, axis=1) > 0
+    np.testing.assert_allclose(np.asarray(view.poly.point_data["Normals"])[used], expected[used], atol=1e-5)
+    options.smooth_action.trigger()
+    flat_image = view.screenshot()
+    options.smooth_action.trigger()
+    assert np.abs(view.screenshot().astype(int) - flat_image).sum() > 0  # smooth shading draws otherwise
+    # a white background, in the picture's corners
+    options.set_background("white")
+    image = view.screenshot()
+    assert (image[0, 0] == 255).all() and (image[-1, -1] == 255).all()
+    # back faces in their own colour
+    options.backface_action.trigger()
+    np.testing.assert_allclose(view.actor.GetBackfaceProperty().GetColor(),
+                               np.array([0xc8, 0x55, 0x3d]) / 255, atol=1e-3)
+    # orthographic and preset views
+    options.parallel_action.trigger()
+    camera = view.plotter.renderer.GetActiveCamera()
+    assert camera.GetParallelProjection()
+    options.preset_actions["+x"].trigger()
+    np.testing.assert_allclose(camera.GetDirectionOfProjection(), (-1, 0, 0), atol=1e-9)
+    options.preset_actions["iso"].trigger()
+    np.testing.assert_allclose(camera.GetDirectionOfProjection(), -np.ones(3) / np.sqrt(3), atol=1e-9)
+    options.axes_action.trigger()
+    assert view.plotter.renderer.axes_widget is not None and view.plotter.renderer.axes_widget.GetEnabled()
+    # the side-by-side view gets the same options
+    w.set_side_by_side(True)
+    left = w.compare_viewport
+    assert left.background() == "white" and left.smooth_shading() and left.orientation_axes()
+    w.set_side_by_side(False)
+    # they are preferences: a new window on the same settings starts with them
+    settings.sync()
+    again = open_window(qtbot, QtCore.QSettings(settings.fileName(), QtCore.QSettings.IniFormat))
+    again.open_mesh(w.document.mesh.path)
+    wait_idle(qtbot, again)
+    assert again.viewport.background() == "white" and again.viewport.smooth_shading()
+    assert again.viewport.plotter.renderer.GetActiveCamera().GetParallelProjection()
+    assert again.viewport.actor.GetBackfaceProperty() is not None
+
+
+def test_right_drag_pans_and_double_click_recentres(qtbot, sample_window):
+    from PySide6.QtTest import QTest
+
+    w = sample_window
+    view = w.viewport
+    interactor = view.plotter.interactor
+    position, focal, direction = camera_state(view)
+    centre = QtCore.QPoint(interactor.width() // 2, interactor.height() // 2)
+    QTest.mousePress(interactor, QtCore.Qt.RightButton, QtCore.Qt.NoModifier, centre)
+    for step in range(1, 6):
+        QTest.mouseMove(interactor, centre + QtCore.QPoint(12 * step, 0))
+    QTest.mouseRelease(interactor, QtCore.Qt.RightButton, QtCore.Qt.NoModifier, centre + QtCore.QPoint(60, 0))
+    position2, focal2, direction2 = camera_state(view)
+    np.testing.assert_allclose(direction2, direction, atol=1e-9)  # a pan: the camera only moved sideways
+    assert np.linalg.norm(focal2 - focal) > 1e-3 * np.ptp(w.document.mesh.vertices)
+    np.testing.assert_allclose(position2 - focal2, position - focal, atol=1e-9)
+    # a double click on a face: the camera now turns about the surface point there
+    face, x, y = visible_face(view, w.document.mesh)
+    qtbot.mouseDClick(interactor, QtCore.Qt.LeftButton, pos=QtCore.QPoint(x, interactor.height() - 1 - y))
+    position3, focal3, direction3 = camera_state(view)
+    np.testing.assert_allclose(direction3, direction2, atol=1e-9)
+    corners = w.document.mesh.triangles[face]
+    normal = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+    normal /= np.linalg.norm(normal)
+    assert abs(np.dot(focal3 - corners[0], normal)) < 1e-6 * np.ptp(w.document.mesh.vertices)  # on its plane
+    assert np.linalg.norm(focal3 - corners.mean(axis=0)) <= np.linalg.norm(corners - corners.mean(axis=0), axis=1).max()
+
+
+def test_help_controls_lists_every_shortcut_and_mouse_control(qtbot, sample_window):
+    from PySide6 import QtGui, QtWidgets
+
+    from app.controls_help import MOUSE_CONTROLS
+
+    w = sample_window
+    dialog = w.show_controls()
+    text = dialog.findChild(QtWidgets.QTextBrowser).toPlainText()
+    shortcuts = [s.toString(QtGui.QKeySequence.NativeText) for a in w.actions() for s in a.shortcuts()
+                 if not s.isEmpty()]
+    assert len(shortcuts) >= 20
+    for shortcut in shortcuts:
+        assert shortcut in text
+    for control, what in MOUSE_CONTROLS:
+        assert control in text and what in text
+    assert "Right-drag".lower() in text.lower() and "Double-click" in text
+    dialog.close()
