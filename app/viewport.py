@@ -28,7 +28,50 @@ VIEW_PRESETS = {"+x": ((1, 0, 0), (0, 1, 0)), "-x": ((-1, 0, 0), (0, 1, 0)), "+y
                 "-y": ((0, -1, 0), (0, 0, 1)), "+z": ((0, 0, 1), (0, 1, 0)), "-z": ((0, 0, -1), (0, 1, 0)),
                 "iso": ((1, 1, 1), (0, 1, 0))}
 CLICK_TOLERANCE_PX = 4
-LEGEND_ENTRY_PX = 22  # height of one legend entry in pixels: text about as large as the panel's
+LEGEND_ENTRY_PX = 22  # height of one legend entry in logical pixels: text about as large as the panel's
+LEGEND_MIN_ENTRY_PX = 12  # the smallest it shrinks to, in a small view, before it may cover the mesh
+LEGEND_MARGIN_PX = 8
+MARKER_POINT_PX = 11  # the picked face's centroid dot
+MARKER_LINE_PX = 4  # the picked face's outline
+SCALAR_BAR_WIDTH_PX = 90
+
+
+MESH_SAMPLE_POINTS = 4096  # vertices projected to find where the mesh is on screen
+
+
+def _covered(rect, points: np.ndarray | None) -> int:
+    """How many of ``points`` (N, 2) lie in rectangle (x0, y0, x1, y1)."""
+    if points is None:
+        return 0
+    x0, y0, x1, y1 = rect
+    return int(np.count_nonzero((points[:, 0] >= x0) & (points[:, 0] <= x1)
+                                & (points[:, 1] >= y0) & (points[:, 1] <= y1)))
+
+
+def legend_layout(view_px: tuple[float, float], n: int, chars: int, ratio: float,
+                  mesh_points: np.ndarray | None) -> tuple[float, float, float, float]:
+    """(x0, y0, width, height) in device pixels (origin bottom left) of a legend of ``n`` entries whose
+    longest name has ``chars`` characters, in a view of ``view_px`` (width, height) device pixels where one
+    logical pixel is ``ratio`` device pixels. Entries LEGEND_ENTRY_PX tall (logical) in the top-left corner
+    where that covers none of ``mesh_points`` (N, 2) (the mesh's vertices on screen); else the first other
+    corner that covers none (top right, bottom right, bottom left: the orientation axes sit there),
+    shrinking to LEGEND_MIN_ENTRY_PX until one does; where none does, the corner that covers fewest."""
+    width_px, height_px = view_px
+    margin = LEGEND_MARGIN_PX * ratio
+    best = None
+    sizes = np.linspace(LEGEND_ENTRY_PX, LEGEND_MIN_ENTRY_PX, 6) * ratio
+    for entry in sizes:
+        h = min(entry * n, 0.6 * height_px)
+        w = min(entry * (1.5 + 0.55 * chars), 0.45 * width_px)
+        corners = ((margin, height_px - margin - h), (width_px - margin - w, height_px - margin - h),
+                   (width_px - margin - w, margin), (margin, margin))
+        for x0, y0 in corners:
+            covered = _covered((x0, y0, x0 + w, y0 + h), mesh_points)
+            if covered == 0:
+                return x0, y0, w, h
+            if entry == sizes[-1] and (best is None or covered < best[0]):
+                best = (covered, (x0, y0, w, h))
+    return best[1]
 
 
 def quantity_colours(q: Quantity) -> np.ndarray:
@@ -123,6 +166,7 @@ class Viewport(QtWidgets.QWidget):
         self._legend_box.VisibilityOff()
         self.plotter.renderer.AddViewProp(self._legend_box)
         self._legend_chars = 0
+        self.capture_scale = 1  # a screenshot's resolution multiplier while it is taken (`app.capture`)
         self.plotter.renderer.AddObserver("StartEvent", self._place_legend)
         # a square centred on the origin inside unused corner points at +-0.5: the legend scales the symbol by
         # its bounds, so the margin keeps the square off the text
@@ -264,22 +308,48 @@ class Viewport(QtWidgets.QWidget):
         self._place_legend()
         box.SetVisibility(bool(entries))
 
+    def pixel_ratio(self) -> float:
+        """Device pixels per logical pixel of the view (2 at 200% scaling), times a screenshot's
+        resolution multiplier while one is taken: the legend, scalar bar and pick marker are sized by it."""
+        return float(self.devicePixelRatioF()) * self.capture_scale
+
+    def mesh_screen_points(self) -> np.ndarray | None:
+        """(N, 2) display pixels (origin bottom left) of up to MESH_SAMPLE_POINTS of the mesh's vertices
+        (every k-th) in front of the camera, or None: one matrix product with the camera's projection."""
+        if self.poly is None or self.poly.n_points == 0:
+            return None
+        renderer = self.plotter.renderer
+        width_px, height_px = renderer.GetSize()
+        step = max(1, self.poly.n_points // MESH_SAMPLE_POINTS)
+        points = np.asarray(self.poly.points)[::step]
+        matrix = renderer.GetActiveCamera().GetCompositeProjectionTransformMatrix(
+            width_px / max(height_px, 1), -1.0, 1.0)
+        m = np.array([[matrix.GetElement(i, j) for j in range(4)] for i in range(4)])
+        clip = points @ m[:3, :3].T + m[:3, 3]
+        w = points @ m[3, :3] + m[3, 3]
+        front = w > 0
+        ndc = clip[front, :2] / w[front, None]
+        return np.column_stack([(ndc[:, 0] + 1) * 0.5 * width_px, (ndc[:, 1] + 1) * 0.5 * height_px])
+
     def _place_legend(self, *_) -> None:
-        """Keep the legend's entries LEGEND_ENTRY_PX tall in the top-left corner, whatever the view's size
-        (the box scales its text to fit, so a box sized in viewport fractions gave 37-pixel text on a large
-        view and 12-pixel text side by side). Runs at the start of every render, resizes included."""
+        """Size the legend in device pixels (`legend_layout`: LEGEND_ENTRY_PX logical pixels an entry, so the
+        same on a 200% screen) and put it where it leaves the mesh free, whatever the view's size (the box
+        scales its text to fit). Runs at the start of every render, resizes and camera moves included."""
         box = self._legend_box
+        ratio = self.pixel_ratio()
+        self._scalar_bar.SetMaximumWidthInPixels(int(round(SCALAR_BAR_WIDTH_PX * ratio)))
+        if self._marker is not None:  # a screenshot's multiplier changes the ratio after it was made
+            self._highlight.GetProperty().SetLineWidth(MARKER_LINE_PX * ratio)
+            self._marker.GetProperty().SetPointSize(MARKER_POINT_PX * ratio)
         n = box.GetNumberOfEntries()
         width_px, height_px = self.plotter.renderer.GetSize()
         if not n or width_px < 2 or height_px < 2:
             return
-        entries_px = min(LEGEND_ENTRY_PX * n, 0.6 * height_px)
-        box_width_px = min(LEGEND_ENTRY_PX * (1.5 + 0.55 * self._legend_chars), 0.45 * width_px)
-        height, width = entries_px / height_px, box_width_px / width_px
+        x0, y0, w, h = legend_layout((width_px, height_px), n, self._legend_chars, ratio, self.mesh_screen_points())
         box.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        box.GetPositionCoordinate().SetValue(8 / width_px, 1 - 8 / height_px - height)
+        box.GetPositionCoordinate().SetValue(x0 / width_px, y0 / height_px)
         box.GetPosition2Coordinate().SetCoordinateSystemToNormalizedViewport()
-        box.GetPosition2Coordinate().SetValue(width, height)
+        box.GetPosition2Coordinate().SetValue(w / width_px, h / height_px)
 
     def legend_rect(self) -> tuple[float, float, float, float] | None:
         """(x0, y0, x1, y1) of the legend box in display pixels (origin bottom left), None when hidden."""
@@ -346,6 +416,10 @@ class Viewport(QtWidgets.QWidget):
         if self._isolated_array is None:
             return np.full(self.poly.n_cells, 255, np.uint8)
         return np.asarray(self.poly.cell_data[self._isolated_array])[:, 3]
+
+    def overlay_props(self) -> list:
+        """The 2D props drawn over the mesh: the legend and the scalar bar (a screenshot may leave them out)."""
+        return [self._legend_box, self._scalar_bar]
 
     def legend_entries(self) -> list[str]:
         """The legend's label names as shown (empty when there is no legend)."""
@@ -580,12 +654,15 @@ class Viewport(QtWidgets.QWidget):
             normal /= max(np.linalg.norm(normal), 1e-300)
             corners = corners + normal * 1e-3 * self.poly.length  # lift the outline off the surface
             outline = pv.PolyData(corners, lines=np.array([4, 0, 1, 2, 0]))
-            self._highlight = self.plotter.add_mesh(outline, color="#ff2d55", line_width=4, pickable=False,
+            ratio = self.pixel_ratio()
+            self._highlight = self.plotter.add_mesh(outline, color="#ff2d55", line_width=MARKER_LINE_PX * ratio,
+                                                    pickable=False,
                                                     render_lines_as_tubes=False, reset_camera=False, name="picked",
                                                     render=False)
             # a dot at the centroid: a small triangle's outline alone is hard to find on a large mesh
             self._marker = self.plotter.add_mesh(pv.PolyData(corners.mean(axis=0, keepdims=True)), color="white",
-                                                 point_size=11, render_points_as_spheres=True, pickable=False,
+                                                 point_size=MARKER_POINT_PX * ratio, render_points_as_spheres=True,
+                                                 pickable=False,
                                                  reset_camera=False, name="picked_marker", render=False)
         self.request_render()
 

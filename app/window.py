@@ -142,6 +142,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.export_action = a("&Export labels…", lambda: self.export_dialog(self.export_kind), "Ctrl+E",
                                tip="The shown labels as PLY, VTK .vtp, OBJ or .seg")
         self.screenshot_action = a("Save screens&hot…", lambda: self.export_dialog("png"), "Ctrl+Shift+S")
+        self.capture_action = a("Screenshot &options…", self.capture_dialog, "Ctrl+Alt+S",
+                                tip="Resolution, background, legend; save or copy to the clipboard")
         self.quit_action = a("&Quit", self.close, QtGui.QKeySequence.Quit)
         self.segment_action = a("&Segment", self.segment, "Ctrl+R")
         self.cancel_action = a("&Cancel", self.cancel_segment, "Esc")
@@ -178,7 +180,7 @@ class MainWindow(QtWidgets.QMainWindow):
         for action in (self.truth_action, self.model_action):
             file_menu.addAction(action)
         file_menu.addSeparator()
-        for action in (self.export_action, self.screenshot_action):
+        for action in (self.export_action, self.screenshot_action, self.capture_action):
             file_menu.addAction(action)
         file_menu.addSeparator()
         file_menu.addAction(self.quit_action)
@@ -245,6 +247,7 @@ class MainWindow(QtWidgets.QMainWindow):
         labels = self.document.shown_labels() is not None
         self.export_action.setEnabled(labels)
         self.screenshot_action.setEnabled(has_mesh)
+        self.capture_action.setEnabled(has_mesh)
         self.truth_action.setEnabled(has_mesh)
         self.truth_panel.load_button.setEnabled(has_mesh)
 
@@ -662,6 +665,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self.training_dialog.show()
         self.training_dialog.raise_()
         return self.training_dialog
+
+    def capture_dialog(self):
+        """File > Screenshot options: resolution, background, legend; Save… or Copy (not blocking)."""
+        from .capture import CaptureDialog
+
+        if getattr(self, "capture_dialog_", None) is None:
+            self.capture_dialog_ = CaptureDialog(self, self.settings)
+        self.capture_dialog_.show()
+        self.capture_dialog_.raise_()
+        return self.capture_dialog_
 
     def views(self) -> list[Viewport]:
         """The 3D views: the main one first, then the side-by-side one once made."""

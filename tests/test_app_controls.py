@@ -3,6 +3,8 @@ centred diverging map, histogram), the picked-face panel, deselecting, isolating
 shading and view options, the screenshot options and the legend's size in device pixels."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from _gui import open_window, settings_file, wait_idle
@@ -281,3 +283,148 @@ def test_help_controls_lists_every_shortcut_and_mouse_control(qtbot, sample_wind
         assert control in text and what in text
     assert "Right-drag".lower() in text.lower() and "Double-click" in text
     dialog.close()
+
+
+def test_screenshot_multiplier_transparent_background_legend_and_clipboard(qtbot, sample_window, tmp_path):
+    from PIL import Image
+    from PySide6 import QtGui
+
+    w = sample_window
+    dialog = w.capture_dialog()
+    width, height = w.viewport.plotter.renderer.GetSize()
+    dialog.scale_spin.setValue(2)
+    dialog.background_combo.setCurrentIndex(dialog.background_combo.findData("transparent"))
+    dialog.legend_check.setChecked(True)
+    written = dialog.save(tmp_path / "shot")
+    assert written == tmp_path / "shot.png"
+    with Image.open(written) as image:  # an independent reader
+        assert image.mode == "RGBA"
+        pixels = np.asarray(image)
+    assert pixels.shape == (2 * height, 2 * width, 4)
+    assert (pixels[[0, 0, -1, -1], [0, -1, 0, -1], 3] == 0).all()  # nothing drawn in the corners
+    assert (pixels[..., 3] == 255).mean() > 0.02  # the mesh, opaque
+    x0, y0, x1, y1 = (2 * v for v in w.viewport.legend_rect())
+    legend = pixels[2 * height - int(y1):2 * height - int(y0), int(x0):int(x1), 3]
+    assert (legend > 0).mean() > 0.9  # the legend's box is drawn over the transparent background
+    # without the legend: that corner is empty, and the view shows its legend again afterwards
+    dialog.legend_check.setChecked(False)
+    dialog.scale_spin.setValue(1)
+    plain = dialog.image()
+    assert plain.shape == (height, width, 4)
+    assert (plain[height - int(y1 / 2):height - int(y0 / 2), int(x0 / 2):int(x1 / 2), 3] == 0).mean() > 0.9
+    assert w.viewport.legend_rect() is not None and w.viewport.background() == "dark"
+    # white background, copied to the clipboard
+    dialog.background_combo.setCurrentIndex(dialog.background_combo.findData("white"))
+    copied = dialog.copy()
+    clip = QtGui.QGuiApplication.clipboard().image()
+    assert (clip.width(), clip.height()) == (width, height) == (copied.shape[1], copied.shape[0])
+    assert QtGui.QColor(clip.pixel(0, 0)).name() == "#ffffff"
+    # a folder that does not exist: one error naming the file, no crash
+    assert dialog.save(tmp_path / "missing" / "shot.png") is None
+    assert "missing" in w.last_error
+    w.error_box.close()
+
+
+def projected_vertices(viewport, vertices) -> np.ndarray:
+    """(V, 2) display positions of ``vertices`` through VTK's own coordinate transform (one call each)."""
+    from vtkmodules.vtkRenderingCore import vtkCoordinate
+
+    coordinate = vtkCoordinate()
+    coordinate.SetCoordinateSystemToWorld()
+    renderer = viewport.plotter.renderer
+    out = np.empty((len(vertices), 2))
+    for i, v in enumerate(vertices):
+        coordinate.SetValue(*v)
+        out[i] = coordinate.GetComputedDoubleDisplayValue(renderer)
+    return out
+
+
+@pytest.mark.parametrize("size", [(640, 480), (560, 420)])
+def test_legend_leaves_the_mesh_free_in_a_small_window(qtbot, sample_window, size):
+    """Bug 8: in a small window the legend shrinks and moves so that it covers none of the mesh where a
+    corner has room (640 x 480), and far less of it than the old top-left placement at full size where none
+    has (560 x 420: the view is 164 pixels wide)."""
+    from app.viewport import LEGEND_ENTRY_PX, LEGEND_MARGIN_PX
+
+    w = sample_window
+    w.resize(*size)
+    qtbot.wait(50)
+    view = w.viewport
+    view.render()
+    width, height = view.plotter.renderer.GetSize()
+    points = projected_vertices(view, w.document.mesh.vertices)
+
+    def inside(rect):
+        x0, y0, x1, y1 = rect
+        return int(np.count_nonzero((points[:, 0] >= x0) & (points[:, 0] <= x1)
+                                    & (points[:, 1] >= y0) & (points[:, 1] <= y1)))
+
+    n, chars = 8, len("lowerleg")
+    old_h, old_w = min(LEGEND_ENTRY_PX * n, 0.6 * height), min(LEGEND_ENTRY_PX * (1.5 + 0.55 * chars), 0.45 * width)
+    old = (LEGEND_MARGIN_PX, height - LEGEND_MARGIN_PX - old_h, LEGEND_MARGIN_PX + old_w, height - LEGEND_MARGIN_PX)
+    assert inside(old) > 150  # the old placement covered the mesh here
+    if size == (640, 480):
+        assert inside(view.legend_rect()) == 0
+    else:
+        assert inside(view.legend_rect()) < inside(old) / 5
+
+
+LEGEND_AT_200 = r"""
+import sys, time
+from PySide6 import QtCore, QtWidgets
+from app.window import MainWindow
+
+def main():
+    app = QtWidgets.QApplication(sys.argv[:1])
+    w = MainWindow(settings=QtCore.QSettings(sys.argv[2], QtCore.QSettings.IniFormat))
+    w.resize(790, 580)
+    w.show()
+    w.open_mesh(sys.argv[1])
+    end = time.monotonic() + 120
+    while (w.busy() or w.document.mesh is None) and time.monotonic() < end:
+        app.processEvents()
+        time.sleep(0.01)
+    for _ in range(20):
+        app.processEvents()
+    view = w.viewport
+    view.render()
+    x0, y0, x1, y1 = view.legend_rect()
+    w.document.set_picked(0)
+    view.render()
+    print("ratio", view.devicePixelRatioF(), "view", *view.plotter.renderer.GetSize(), "logical",
+          view.plotter.interactor.width(), view.plotter.interactor.height(), "entry", (y1 - y0) / 8,
+          "marker", view._marker.GetProperty().GetPointSize(), "bar", view._scalar_bar.GetMaximumWidthInPixels())
+    w.close()
+
+if __name__ == "__main__":
+    main()
+"""
+
+
+def test_legend_and_pick_marker_sized_in_device_pixels(tmp_path, sample_mesh_path):
+    """Bug 8: at 200% scaling (QT_SCALE_FACTOR=2, a new process) the legend's entries and the pick marker
+    are twice as many device pixels as at 100%, the same size to the eye."""
+    import os
+    import subprocess
+    import sys
+
+    from app.viewport import LEGEND_ENTRY_PX, MARKER_POINT_PX, SCALAR_BAR_WIDTH_PX
+
+    scale = "2"
+    script = tmp_path / "legend_at_scale.py"
+    script.write_text(LEGEND_AT_200)
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, QT_SCALE_FACTOR=scale, PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, str(script), str(sample_mesh_path), str(tmp_path / "s.ini")], env=env,
+                         capture_output=True, text=True, timeout=300, cwd=root)
+    line = next((ln for ln in out.stdout.splitlines() if ln.startswith("ratio")), None)
+    assert line is not None, out.stderr[-2000:]
+    words = line.split()
+    figures = {words[i]: words[i + 1:i + 3] for i in range(0, len(words), 1) if words[i].isalpha()}
+    ratio = float(figures["ratio"][0])
+    assert ratio == float(scale)
+    view_px, logical = [int(v) for v in figures["view"]], [int(v) for v in figures["logical"]]
+    assert view_px[1] == pytest.approx(ratio * logical[1], abs=2)  # the renderer draws in device pixels
+    assert float(figures["entry"][0]) == pytest.approx(LEGEND_ENTRY_PX * ratio, abs=1)
+    assert float(figures["marker"][0]) == pytest.approx(MARKER_POINT_PX * ratio)
+    assert int(figures["bar"][0]) == round(SCALAR_BAR_WIDTH_PX * ratio)

@@ -330,10 +330,11 @@ def _legend_pixels(viewport):
 
 
 def test_legend_keeps_its_size_in_pixels(qtbot, sample_window):
-    """The ground truth's 8 labels: entries LEGEND_ENTRY_PX tall in the top-left corner of the view, the
-    same in a large window, a small one and side by side (the box scales its text to the box; it was sized
-    in fractions of the view, so its text grew and shrank with the window)."""
-    from app.viewport import LEGEND_ENTRY_PX
+    """The ground truth's 8 labels: entries LEGEND_ENTRY_PX tall in the top-left corner of a view with room
+    for them (the box scales its text to the box; it was sized in fractions of the view, so its text grew
+    and shrank with the window). In a small window and side by side it shrinks (to LEGEND_MIN_ENTRY_PX at
+    least) and may take another corner, so as not to cover the mesh (issue #22 bug 8: test_app_controls)."""
+    from app.viewport import LEGEND_ENTRY_PX, LEGEND_MIN_ENTRY_PX
 
     w = sample_window
     assert w.document.current == doc.GROUND_TRUTH and len(w.viewport.legend_entries()) == 8
@@ -344,9 +345,13 @@ def test_legend_keeps_its_size_in_pixels(qtbot, sample_window):
         qtbot.wait(50)
         for view in [w.viewport] + ([w.compare_viewport] if side else []):
             x0, y0, x1, y1 = _legend_pixels(view)
-            _, view_height = view.plotter.renderer.GetSize()
-            assert y1 - y0 == pytest.approx(8 * LEGEND_ENTRY_PX, abs=2)
-            assert x0 == pytest.approx(8, abs=2) and view_height - y1 == pytest.approx(8, abs=2)
+            view_width, view_height = view.plotter.renderer.GetSize()
+            if not sizes:  # room enough: full size, top left
+                assert y1 - y0 == pytest.approx(8 * LEGEND_ENTRY_PX, abs=2)
+                assert x0 == pytest.approx(8, abs=2) and view_height - y1 == pytest.approx(8, abs=2)
+            assert 8 * LEGEND_MIN_ENTRY_PX - 2 <= y1 - y0 <= 8 * LEGEND_ENTRY_PX + 2
+            assert min(x0, view_width - x1) == pytest.approx(8, abs=2)  # in a corner
+            assert min(y0, view_height - y1) == pytest.approx(8, abs=2)
             sizes.append(x1 - x0)
     # as wide as the longest name needs ("lowerleg": 8 characters), narrower only where the view is narrow
     assert sizes[0] == pytest.approx(LEGEND_ENTRY_PX * (1.5 + 0.55 * 8), abs=2)
