@@ -11,7 +11,7 @@ from sfcn_core.errors import SFCNError
 from sfcn_core.resources import resource_path
 
 from . import document as doc
-from . import tasks
+from . import layout, tasks
 from .chooser import ModelChooser
 from .colour_panel import ColourController, ColourPanel
 from .colouring import ColouringStore
@@ -77,21 +77,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.colour_panel = ColourPanel()
         self.pick_panel = PickPanel()
         self.truth_panel = GroundTruthPanel()
-        side = QtWidgets.QWidget()
-        side_layout = QtWidgets.QVBoxLayout(side)
-        for panel in (self.model_panel, self.display_panel, self.colour_panel, self.pick_panel, self.truth_panel):
-            side_layout.addWidget(panel)
-        side_layout.addStretch(1)
-        scroll = QtWidgets.QScrollArea()
-        scroll.setWidget(side)
-        scroll.setWidgetResizable(True)
-        scroll.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarAlwaysOff)
-        scroll.setMinimumWidth(390)
-        self.dock = QtWidgets.QDockWidget("Panels", self)
-        self.dock.setObjectName("panels")
-        self.dock.setWidget(scroll)
-        self.dock.setFeatures(QtWidgets.QDockWidget.DockWidgetMovable | QtWidgets.QDockWidget.DockWidgetFloatable)
-        self.addDockWidget(QtCore.Qt.RightDockWidgetArea, self.dock)
+        self.docks = layout.dock_panels(self, [
+            ("model", "Segment", self.model_panel), ("display", "Display", self.display_panel),
+            ("colours", "Colours", self.colour_panel), ("pick", "Picked face", self.pick_panel),
+            ("truth", "Ground truth", self.truth_panel)])
 
         # status line
         self.mesh_status = QtWidgets.QLabel("no mesh")
@@ -110,6 +99,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._connect()
         self.chooser.fill()
         self._update_enabled()
+        layout.restore_layout(self, self.settings)  # where the user left the window, docks and toolbar
         if self.current_model_path():  # start the compute process while the user looks at the mesh
             QtCore.QTimer.singleShot(0, self._start_compute)
 
@@ -191,7 +181,13 @@ class MainWindow(QtWidgets.QMainWindow):
         for action in (self.reset_action, self.edges_action, self.surface_action, self.wireframe_action,
                        self.compare_action, self.next_action, self.prev_action):
             view_menu.addAction(action)
-        view_menu.addAction(self.dock.toggleViewAction())
+        panels_menu = view_menu.addMenu("&Panels")
+        for dock in self.docks.values():
+            panels_menu.addAction(dock.toggleViewAction())
+        self.toolbar = layout.make_toolbar(self, [
+            self.open_action, None, self.segment_action, self.cancel_action, None, self.reset_action,
+            self.edges_action, self.compare_action, None, self.capture_action, self.controls_action])
+        panels_menu.addAction(self.toolbar.toggleViewAction())
         self.view_options.add_to(view_menu)
         self.view_options.apply(self.viewport)
         help_menu = menu.addMenu("&Help")
@@ -285,7 +281,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- opening meshes --------------------------------------------------------------------
     def open_dialog(self) -> None:
-        start = str(Path(self.document.mesh.path).parent) if self.document.mesh and self.document.mesh.path else ""
+        start = layout.last_folder(self.settings, "mesh")
         path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open mesh", start, MESH_FILTER)
         if path:
             self.open_mesh(path)
@@ -305,6 +301,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.document.set_mesh(mesh)
         self._loaded_poly = None
         self._add_recent(mesh.path)
+        if mesh.path:
+            layout.remember_folder(self.settings, "mesh", mesh.path)
         self.statusBar().showMessage(f"opened {mesh.path}", 5000)
         if truth is not None:
             self._apply_ground_truth(truth)
@@ -378,9 +376,11 @@ class MainWindow(QtWidgets.QMainWindow):
     def ground_truth_dialog(self) -> None:
         if self.document.mesh is None:
             return
-        start = str(Path(self.document.mesh.path).parent) if self.document.mesh.path else ""
+        start = layout.last_folder(self.settings, "labels") or (
+            str(Path(self.document.mesh.path).parent) if self.document.mesh.path else "")
         path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Load ground truth", start, LABEL_FILTER)
         if path:
+            layout.remember_folder(self.settings, "labels", path)
             self.load_ground_truth(path)
 
     def load_ground_truth(self, path) -> Job | None:
@@ -410,8 +410,10 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- models ----------------------------------------------------------------------------
     def model_dialog(self) -> None:
-        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Load model", "", MODEL_FILTER)
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Load model", layout.last_folder(self.settings, "model"),
+                                                        MODEL_FILTER)
         if path:
+            layout.remember_folder(self.settings, "model", path)
             self.add_model(path)
 
     def add_model(self, path, remember: bool = True) -> None:
@@ -698,6 +700,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- shutdown --------------------------------------------------------------------------
     def closeEvent(self, event):
+        layout.save_layout(self, self.settings)
         self.runner.stop_all(timeout_s=30)
         dialog = getattr(self, "training_dialog", None)
         if dialog is not None:

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _gui import open_window, settings_file, wait_idle
-from PySide6 import QtCore
+from PySide6 import QtCore, QtWidgets
 
 from app import document as doc
 from sfcn_core.resources import resource_path
@@ -428,3 +428,32 @@ def test_legend_and_pick_marker_sized_in_device_pixels(tmp_path, sample_mesh_pat
     assert float(figures["entry"][0]) == pytest.approx(LEGEND_ENTRY_PX * ratio, abs=1)
     assert float(figures["marker"][0]) == pytest.approx(MARKER_POINT_PX * ratio)
     assert int(figures["bar"][0]) == round(SCALAR_BAR_WIDTH_PX * ratio)
+
+
+def test_docks_toolbar_geometry_and_folders_saved_between_runs(qtbot, settings, sample_mesh_path):
+    from app.layout import last_folder
+
+    w = open_window(qtbot, settings)
+    assert set(w.docks) == {"model", "display", "colours", "pick", "truth"}
+    assert all(w.dockWidgetArea(d) == QtCore.Qt.RightDockWidgetArea for d in w.docks.values())
+    assert w.toolbar.isVisible() and w.segment_action in w.toolbar.actions()
+    w.open_mesh(sample_mesh_path)
+    wait_idle(qtbot, w)
+    # the user moves the Colours panel to the left, floats the ground truth, closes the picked face
+    w.addDockWidget(QtCore.Qt.LeftDockWidgetArea, w.docks["colours"])
+    w.docks["truth"].setFloating(True)
+    w.docks["pick"].close()
+    w.resize(700, 520)
+    qtbot.wait(50)
+    size = (w.width(), w.height())  # at least the width the two dock areas need
+    w.close()
+    settings.sync()
+    again = open_window(qtbot, QtCore.QSettings(settings.fileName(), QtCore.QSettings.IniFormat))
+    assert again.dockWidgetArea(again.docks["colours"]) == QtCore.Qt.LeftDockWidgetArea
+    assert again.docks["truth"].isFloating()
+    assert not again.docks["pick"].isVisible() and again.docks["model"].isVisible()
+    assert last_folder(again.settings, "mesh") == str(sample_mesh_path.resolve().parent)
+    # open_window sizes the window itself: the geometry saved is the one the first window closed with
+    restored = QtWidgets.QMainWindow()
+    assert restored.restoreGeometry(again.settings.value("window/geometry"))
+    assert (restored.width(), restored.height()) == size and size[1] == 520
