@@ -199,8 +199,25 @@ class ModelPanel(QtWidgets.QGroupBox):
         self.progress.setFormat(f"{stage} %p%")
 
 
+def fill_quantity_combo(combo: QtWidgets.QComboBox, document: doc.Document, selected: str) -> None:
+    """"surface", then the label quantities, then the features (separators between), ``selected`` chosen
+    (the first entry where it is not there); no signal is emitted."""
+    combo.blockSignals(True)
+    combo.clear()
+    combo.addItem("surface", "")
+    for group in ("labels", "features"):
+        names = document.names(group)
+        if names:
+            combo.insertSeparator(combo.count())
+            for name in names:
+                combo.addItem(name, name)
+    combo.setCurrentIndex(max(combo.findData(selected), 0))
+    combo.blockSignals(False)
+
+
 class DisplayPanel(QtWidgets.QGroupBox):
-    """The one quantity selector (Polyscope-style), edges on/off and reset camera."""
+    """The one quantity selector (Polyscope-style), edges on/off, reset camera, and side by side with a
+    quantity of choice (the ground truth by default) on the left."""
 
     def __init__(self, parent=None):
         super().__init__("Display", parent)
@@ -218,24 +235,29 @@ class DisplayPanel(QtWidgets.QGroupBox):
         grid.addWidget(self.edges_check, 1, 0)
         grid.addWidget(self.compare_check, 1, 1)
         grid.addWidget(self.reset_button, 1, 2)
+        self.compare_combo = QtWidgets.QComboBox()
+        self.compare_combo.setMaxVisibleItems(24)
+        self.compare_combo.setSizeAdjustPolicy(QtWidgets.QComboBox.AdjustToMinimumContentsLengthWithIcon)
+        self.compare_combo.setMinimumContentsLength(16)
+        self.compare_combo.setToolTip("What the left view shows side by side")
+        self.compare_combo.currentIndexChanged.connect(self._compare_chosen)
+        self.compare_name = doc.GROUND_TRUTH  # the left view's quantity, kept while it is not there
+        grid.addWidget(QtWidgets.QLabel("Left"), 2, 0)
+        grid.addWidget(self.compare_combo, 2, 1, 1, 2)
+
+    def _compare_chosen(self, index: int) -> None:
+        self.compare_name = self.compare_combo.itemData(index) or ""
 
     def set_quantities(self, document: doc.Document) -> None:
-        combo = self.quantity_combo
-        combo.blockSignals(True)
-        combo.clear()
-        combo.addItem("surface", "")
-        labels, features = document.names("labels"), document.names("features")
-        if labels:
-            combo.insertSeparator(combo.count())
-            for name in labels:
-                combo.addItem(name, name)
-        if features:
-            combo.insertSeparator(combo.count())
-            for name in features:
-                combo.addItem(name, name)
-        index = combo.findData(document.current)
-        combo.setCurrentIndex(max(index, 0))
-        combo.blockSignals(False)
+        fill_quantity_combo(self.quantity_combo, document, document.current)
+        fill_quantity_combo(self.compare_combo, document, self.compare_name)
+
+    def compared(self, document: doc.Document) -> str:
+        """The quantity the left view shows: the one chosen, else the ground truth, else none ("")."""
+        for name in (self.compare_name, doc.GROUND_TRUTH):
+            if name in document.quantities:
+                return name
+        return ""
 
     def show_current(self, name: str) -> None:
         index = self.quantity_combo.findData(name)

@@ -222,6 +222,8 @@ class MainWindow(QtWidgets.QMainWindow):
         dp.quantity_combo.currentIndexChanged.connect(self._on_quantity_chosen)
         dp.edges_check.toggled.connect(self._on_edges)
         dp.compare_check.toggled.connect(self.set_side_by_side)
+        dp.compare_combo.currentIndexChanged.connect(lambda _index: self._refresh_compare())
+        self.colour_panel.colouringChanged.connect(lambda *_: self._refresh_compare())  # the left view's too
         dp.reset_button.clicked.connect(self.viewport_reset)
         self.truth_panel.load_button.clicked.connect(lambda: self.ground_truth_dialog())
 
@@ -601,7 +603,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self.viewport.set_title("")
             return
         self.viewport.set_title(self.document.current or "surface")
-        view.show_quantity(self.document.quantities.get(doc.GROUND_TRUTH))
+        name = self.display_panel.compared(self.document)  # the ground truth unless another is chosen
+        view.set_title(name or "surface")
+        q = self.document.quantities.get(name)
+        view.show_quantity(q, self.colours.colouring_for(q))
         view.highlight_face(self.document.picked)
 
     # -- export ----------------------------------------------------------------------------

@@ -457,3 +457,24 @@ def test_docks_toolbar_geometry_and_folders_saved_between_runs(qtbot, settings, 
     restored = QtWidgets.QMainWindow()
     assert restored.restoreGeometry(again.settings.value("window/geometry"))
     assert (restored.width(), restored.height()) == size and size[1] == 520
+
+
+def test_side_by_side_with_any_quantity(qtbot, sample_window):
+    w = sample_window
+    values = add_signed_quantity(w)
+    w.set_side_by_side(True)
+    left, panel = w.compare_viewport, w.display_panel
+    assert left.quantity is w.document.quantities[doc.GROUND_TRUTH]  # the default
+    panel.compare_combo.setCurrentIndex(panel.compare_combo.findData(SIGNED))
+    assert left.quantity.name == SIGNED and left._title.text() == SIGNED
+    m = float(np.abs(values).max())
+    np.testing.assert_allclose(left.actor.GetMapper().GetScalarRange(), (-m, m), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(left.poly.cell_data[f"q:{SIGNED}"]), values)
+    # its colours follow the Colours panel when the main view shows the same quantity
+    w.document.set_current(SIGNED)
+    w.colour_panel.centred_check.setChecked(False)
+    np.testing.assert_allclose(left.actor.GetMapper().GetScalarRange(), (values.min(), values.max()), rtol=1e-5)
+    # the choice is kept while the quantities change
+    w.document.add_quantity("area", w.document.mesh.face_areas, doc.SCALAR, group="features")
+    assert left.quantity.name == SIGNED and panel.compare_combo.currentData() == SIGNED
+    w.set_side_by_side(False)
