@@ -16,6 +16,8 @@ def dock_panels(window: QtWidgets.QMainWindow, panels) -> dict[str, QtWidgets.QD
     Returns name -> dock (objectName ``dock_<name>``, what saveState keys them by)."""
     docks = {}
     for name, title, widget in panels:
+        if isinstance(widget, QtWidgets.QGroupBox):
+            widget.setTitle("")  # the dock's title says it
         scroll = QtWidgets.QScrollArea()
         scroll.setWidget(widget)
         scroll.setWidgetResizable(True)

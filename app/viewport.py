@@ -31,6 +31,7 @@ CLICK_TOLERANCE_PX = 4
 LEGEND_ENTRY_PX = 22  # height of one legend entry in logical pixels: text about as large as the panel's
 LEGEND_MIN_ENTRY_PX = 12  # the smallest it shrinks to, in a small view, before it may cover the mesh
 LEGEND_MARGIN_PX = 8
+LEGEND_HIDDEN_COLOUR = (0.45, 0.45, 0.45)  # a hidden label's legend entry while another is shown alone
 MARKER_POINT_PX = 11  # the picked face's centroid dot
 MARKER_LINE_PX = 4  # the picked face's outline
 SCALAR_BAR_WIDTH_PX = 90
@@ -178,6 +179,7 @@ class Viewport(QtWidgets.QWidget):
         self._render_timer.timeout.connect(self._render_now)
         self._locator: FaceLocator | None = None  # built on the first pick of a mesh, then kept
         self._legend_ids: list[int] = []  # the label id of each legend entry, top to bottom
+        self._legend_colours: list[tuple] = []  # and its colour (0..1)
         self.isolated: int | None = None  # the label id shown alone (legend click), or None
         self._isolated_array: str | None = None
         self._press_at = None
@@ -278,6 +280,7 @@ class Viewport(QtWidgets.QWidget):
             entries = [(strip_category(q.label_names[i]) if i < len(q.label_names) else f"label {i}",
                         colours[i] / 255.0) for i in present]
             self._legend_ids = [int(i) for i in present]
+            self._legend_colours = [tuple(float(c) for c in colour) for _, colour in entries]
             self._set_legend(entries)
         else:
             mapper.SelectColorArray(self._array_for(q))
@@ -402,6 +405,9 @@ class Viewport(QtWidgets.QWidget):
                 self._isolated_array = name
             mapper.SelectColorArray(name)
             self.actor.SetForceOpaque(label is not None)
+            for i, (entry_label, colour) in enumerate(zip(self._legend_ids, self._legend_colours)):
+                shown = label is None or entry_label == label  # the hidden labels' entries greyed
+                self._legend_box.SetEntryColor(i, colour if shown else LEGEND_HIDDEN_COLOUR)
         self.isolationChanged.emit(label)
         self.request_render()
 

@@ -164,6 +164,10 @@ def test_legend_click_isolates_a_label_and_again_shows_all(qtbot, sample_window)
     np.testing.assert_array_equal(view.shown_alpha(), np.where(truth == label, 255, 0))
     assert view.actor.GetMapper().GetArrayName().endswith(f"only:{label}|{id(view)}")
     assert view.legend_entries() == names  # every label stays listed, to click back
+    from app.viewport import LEGEND_HIDDEN_COLOUR
+
+    greyed = [np.allclose(view._legend_box.GetEntryColor(i), LEGEND_HIDDEN_COLOUR) for i in range(len(names))]
+    assert greyed == [i != entry for i in range(len(names))]
     # a click on the surface where a hidden face is in front picks the isolated label's face behind it
     face, fx, fy = visible_face(view, w.document.mesh)
     if truth[face] != label:
