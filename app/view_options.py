@@ -87,8 +87,7 @@ class ViewOptions(QtCore.QObject):
         view.set_backface_colour(self.backface_colour() if self.backface_action.isChecked() else None)
         view.set_background(self.current_background())
         view.set_orientation_axes(self.axes_action.isChecked())
-        view.plotter.renderer.GetActiveCamera().SetParallelProjection(self.parallel_action.isChecked())
-        view.request_render()
+        view.set_parallel_projection(self.parallel_action.isChecked())
 
     def apply_all(self) -> None:
         for view in self.views():

@@ -507,9 +507,14 @@ class Viewport(QtWidgets.QWidget):
         return self._background
 
     def set_parallel_projection(self, on: bool) -> None:
-        """Orthographic (parallel) projection, or perspective."""
-        self.plotter.renderer.GetActiveCamera().SetParallelProjection(bool(on))
-        self.plotter.renderer.ResetCamera()
+        """Orthographic (parallel) projection, or perspective; switching keeps the mesh's size on screen at
+        the focal point (the parallel scale is the perspective view's half-height there)."""
+        camera = self.plotter.renderer.GetActiveCamera()
+        if bool(on) != bool(camera.GetParallelProjection()):
+            if on:
+                camera.SetParallelScale(camera.GetDistance() * np.tan(np.radians(camera.GetViewAngle()) / 2))
+            camera.SetParallelProjection(bool(on))
+            self.plotter.renderer.ResetCameraClippingRange()
         self.request_render()
         self._sync_partners()
 

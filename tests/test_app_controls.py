@@ -218,9 +218,11 @@ def test_shading_background_projection_presets_axes_kept_in_settings(qtbot, samp
     np.testing.assert_allclose(view.actor.GetBackfaceProperty().GetColor(),
                                np.array([0xc8, 0x55, 0x3d]) / 255, atol=1e-3)
     # orthographic and preset views
-    options.parallel_action.trigger()
     camera = view.plotter.renderer.GetActiveCamera()
+    half_height = camera.GetDistance() * np.tan(np.radians(camera.GetViewAngle()) / 2)
+    options.parallel_action.trigger()
     assert camera.GetParallelProjection()
+    assert camera.GetParallelScale() == pytest.approx(half_height)  # the mesh keeps its size on screen
     options.preset_actions["+x"].trigger()
     np.testing.assert_allclose(camera.GetDirectionOfProjection(), (-1, 0, 0), atol=1e-9)
     options.preset_actions["iso"].trigger()
