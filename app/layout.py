@@ -32,6 +32,21 @@ def dock_panels(window: QtWidgets.QMainWindow, panels) -> dict[str, QtWidgets.QD
     return docks
 
 
+def default_dock_sizes(window: QtWidgets.QMainWindow, docks: dict, fitted=("model", "display", "colours")) -> None:
+    """Give the ``fitted`` docks the height their panel asks for and share the rest among the others (Qt
+    would share the height evenly, scrolling every panel). Call once the window is shown."""
+    column = [d for d in docks.values() if window.dockWidgetArea(d) == QtCore.Qt.RightDockWidgetArea
+              and not d.isFloating() and d.isVisible()]
+    if not column:
+        return
+    wanted = {name: docks[name].widget().widget().sizeHint().height() + 30 for name in fitted if name in docks}
+    total = sum(d.height() for d in column)
+    rest = [d for d in column if d not in [docks[n] for n in wanted]]
+    spare = max(total - sum(wanted.values()), 100 * len(rest))
+    sizes = [wanted.get(name, spare // max(len(rest), 1)) for name, d in docks.items() if d in column]
+    window.resizeDocks(column, sizes, QtCore.Qt.Vertical)
+
+
 def make_toolbar(window: QtWidgets.QMainWindow, actions) -> QtWidgets.QToolBar:
     """A toolbar of ``actions`` (None: a separator) at the top of the window, text beside no icons."""
     bar = QtWidgets.QToolBar("Toolbar", window)

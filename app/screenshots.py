@@ -3,7 +3,9 @@
 Drives the real window (run it under a display, e.g. `xvfb-run -a -s "-screen 0 1600x1000x24"`; the
 Makefile's `screenshots` target does). Uses the bundled models; where none is bundled yet, a small Human
 model is trained first with `sfcn train` (stated in the output) so the pictures show a real segmentation.
-Writes 01_segmented.png, 02_feature_field.png, 03_picked_face.png, 04_ground_truth.png, 05_training.png.
+Writes 01_segmented.png, 02_feature_field.png, 03_picked_face.png, 04_ground_truth.png, 05_training.png,
+06_colours.png (a signed feature on a diverging map, percentile-clamped) and 07_isolated.png (one label shown
+alone, as a legend click does).
 """
 from __future__ import annotations
 
@@ -68,6 +70,26 @@ def main(argv=None) -> int:
         return _shoot(args, settings_dir)
 
 
+def _shoot_controls(app, window, out: Path) -> None:
+    """06_colours.png and 07_isolated.png, from a segmented window (issue #22's controls)."""
+    import numpy as np
+
+    from . import document as doc
+
+    if "mean_curvature" in window.document.quantities:  # signed: a diverging map centred at 0
+        window.document.set_current("mean_curvature")
+        panel = window.colour_panel
+        panel.mode_combo.setCurrentIndex(panel.mode_combo.findData("percentile"))
+        _wait(app, lambda: True)
+        _save(window, out / "06_colours.png")
+    window.document.set_current(doc.REFINED if window.document.refined is not None else doc.PREDICTED)
+    shown = window.document.quantities[window.document.current].values
+    window.viewport.isolate_label(int(np.bincount(shown[shown >= 0]).argmax()))
+    _wait(app, lambda: True)
+    _save(window, out / "07_isolated.png")
+    window.viewport.isolate_label(None)
+
+
 def _shoot(args, settings_dir: str) -> int:
     """Drive the window through its states and save each; the window keeps its settings in ``settings_dir``."""
     from PySide6 import QtCore, QtWidgets
@@ -120,6 +142,8 @@ def _shoot(args, settings_dir: str) -> int:
     window.document.set_picked(face)
     _wait(app, lambda: True)
     _save(window, args.out / "03_picked_face.png")
+
+    _shoot_controls(app, window, args.out)
 
     window.document.set_picked(-1)
     window.set_side_by_side(True)

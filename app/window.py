@@ -99,7 +99,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self._connect()
         self.chooser.fill()
         self._update_enabled()
-        layout.restore_layout(self, self.settings)  # where the user left the window, docks and toolbar
+        if not layout.restore_layout(self, self.settings):  # where the user left the window, docks, toolbar
+            QtCore.QTimer.singleShot(0, lambda: layout.default_dock_sizes(self, self.docks))
         if self.current_model_path():  # start the compute process while the user looks at the mesh
             QtCore.QTimer.singleShot(0, self._start_compute)
 
