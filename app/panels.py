@@ -228,7 +228,7 @@ class DisplayPanel(QtWidgets.QGroupBox):
         self.quantity_combo.setMinimumContentsLength(16)
         self.edges_check = QtWidgets.QCheckBox("Edges")
         self.compare_check = QtWidgets.QCheckBox("Side by side")
-        self.compare_check.setToolTip("Ground truth left, prediction right, one camera (Ctrl+D)")
+        self.compare_check.setToolTip("Left: the quantity chosen below (ground truth by default); one camera (Ctrl+D)")
         self.reset_button = QtWidgets.QPushButton("Reset camera")
         grid.addWidget(QtWidgets.QLabel("Show"), 0, 0)
         grid.addWidget(self.quantity_combo, 0, 1, 1, 2)
