@@ -11,12 +11,15 @@ from sfcn_core.errors import SFCNError
 from sfcn_core.resources import resource_path
 
 from . import document as doc
-from . import tasks
+from . import layout, tasks
 from .chooser import ModelChooser
+from .colour_panel import ColourController, ColourPanel
+from .colouring import ColouringStore
 from .export import FILTERS, LABEL_KINDS, export_labels, export_png, kind_for
 from .jobs import JobRunner
 from .panels import DisplayPanel, GroundTruthPanel, ModelPanel, PickPanel
 from .refine import RefineController
+from .view_options import ViewOptions
 from .viewport import Viewport
 from .workers import Job
 
@@ -71,23 +74,13 @@ class MainWindow(QtWidgets.QMainWindow):
         # side panels
         self.model_panel = ModelPanel()
         self.display_panel = DisplayPanel()
+        self.colour_panel = ColourPanel()
         self.pick_panel = PickPanel()
         self.truth_panel = GroundTruthPanel()
-        side = QtWidgets.QWidget()
-        side_layout = QtWidgets.QVBoxLayout(side)
-        for panel in (self.model_panel, self.display_panel, self.pick_panel, self.truth_panel):
-            side_layout.addWidget(panel)
-        side_layout.addStretch(1)
-        scroll = QtWidgets.QScrollArea()
-        scroll.setWidget(side)
-        scroll.setWidgetResizable(True)
-        scroll.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarAlwaysOff)
-        scroll.setMinimumWidth(390)
-        self.dock = QtWidgets.QDockWidget("Panels", self)
-        self.dock.setObjectName("panels")
-        self.dock.setWidget(scroll)
-        self.dock.setFeatures(QtWidgets.QDockWidget.DockWidgetMovable | QtWidgets.QDockWidget.DockWidgetFloatable)
-        self.addDockWidget(QtCore.Qt.RightDockWidgetArea, self.dock)
+        self.docks = layout.dock_panels(self, [
+            ("model", "Segment", self.model_panel), ("display", "Display", self.display_panel),
+            ("colours", "Colours", self.colour_panel), ("pick", "Picked face", self.pick_panel),
+            ("truth", "Ground truth", self.truth_panel)])
 
         # status line
         self.mesh_status = QtWidgets.QLabel("no mesh")
@@ -100,11 +93,14 @@ class MainWindow(QtWidgets.QMainWindow):
         self.runner = JobRunner(self)
         self.chooser = ModelChooser(self.model_panel, self.settings, self.runner, self)
         self.refine = RefineController(self.document, self.model_panel, self.runner, self)
+        self.colours = ColourController(self.colour_panel, ColouringStore(self.settings), self.viewport, self)
 
         self._make_actions()
         self._connect()
         self.chooser.fill()
         self._update_enabled()
+        if not layout.restore_layout(self, self.settings):  # where the user left the window, docks, toolbar
+            QtCore.QTimer.singleShot(0, lambda: layout.default_dock_sizes(self, self.docks))
         if self.current_model_path():  # start the compute process while the user looks at the mesh
             QtCore.QTimer.singleShot(0, self._start_compute)
 
@@ -137,6 +133,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.export_action = a("&Export labels…", lambda: self.export_dialog(self.export_kind), "Ctrl+E",
                                tip="The shown labels as PLY, VTK .vtp, OBJ or .seg")
         self.screenshot_action = a("Save screens&hot…", lambda: self.export_dialog("png"), "Ctrl+Shift+S")
+        self.capture_action = a("Screenshot &options…", self.capture_dialog, "Ctrl+Alt+S",
+                                tip="Resolution, background, legend; save or copy to the clipboard")
         self.quit_action = a("&Quit", self.close, QtGui.QKeySequence.Quit)
         self.segment_action = a("&Segment", self.segment, "Ctrl+R")
         self.cancel_action = a("&Cancel", self.cancel_segment, "Esc")
@@ -160,6 +158,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.next_action = a("&Next quantity", lambda: self.step_quantity(1), "]")
         self.prev_action = a("&Previous quantity", lambda: self.step_quantity(-1), "[")
         self.about_action = a("&About SFCN Viewer", self.about)
+        self.controls_action = a("&Controls", self.show_controls, QtGui.QKeySequence.HelpContents,
+                                 tip="Every mouse and key control")
+        self.view_options = ViewOptions(self.settings, self.views, self)
 
         menu = self.menuBar()
         file_menu = menu.addMenu("&File")
@@ -170,7 +171,7 @@ class MainWindow(QtWidgets.QMainWindow):
         for action in (self.truth_action, self.model_action):
             file_menu.addAction(action)
         file_menu.addSeparator()
-        for action in (self.export_action, self.screenshot_action):
+        for action in (self.export_action, self.screenshot_action, self.capture_action):
             file_menu.addAction(action)
         file_menu.addSeparator()
         file_menu.addAction(self.quit_action)
@@ -181,8 +182,17 @@ class MainWindow(QtWidgets.QMainWindow):
         for action in (self.reset_action, self.edges_action, self.surface_action, self.wireframe_action,
                        self.compare_action, self.next_action, self.prev_action):
             view_menu.addAction(action)
-        view_menu.addAction(self.dock.toggleViewAction())
+        panels_menu = view_menu.addMenu("&Panels")
+        for dock in self.docks.values():
+            panels_menu.addAction(dock.toggleViewAction())
+        self.toolbar = layout.make_toolbar(self, [
+            self.open_action, None, self.segment_action, self.cancel_action, None, self.reset_action,
+            self.edges_action, self.compare_action, None, self.capture_action, self.controls_action])
+        panels_menu.addAction(self.toolbar.toggleViewAction())
+        self.view_options.add_to(view_menu)
+        self.view_options.apply(self.viewport)
         help_menu = menu.addMenu("&Help")
+        help_menu.addAction(self.controls_action)
         help_menu.addAction(self.about_action)
         self._fill_recent()
 
@@ -194,6 +204,7 @@ class MainWindow(QtWidgets.QMainWindow):
         d.pickedChanged.connect(self._on_picked)
         d.comparisonChanged.connect(lambda: self.truth_panel.show_comparison(d))
         d.segmentationChanged.connect(lambda: self.pick_panel.show_face(d, d.picked))
+        d.quantitiesChanged.connect(lambda: self.pick_panel.show_face(d, d.picked))  # every quantity's value
         d.segmentationChanged.connect(self._update_enabled)
         d.groundTruthChanged.connect(self._update_enabled)
         self.viewport.facePicked.connect(d.set_picked)
@@ -212,6 +223,8 @@ class MainWindow(QtWidgets.QMainWindow):
         dp.quantity_combo.currentIndexChanged.connect(self._on_quantity_chosen)
         dp.edges_check.toggled.connect(self._on_edges)
         dp.compare_check.toggled.connect(self.set_side_by_side)
+        dp.compare_combo.currentIndexChanged.connect(lambda _index: self._refresh_compare())
+        self.colour_panel.colouringChanged.connect(lambda *_: self._refresh_compare())  # the left view's too
         dp.reset_button.clicked.connect(self.viewport_reset)
         self.truth_panel.load_button.clicked.connect(lambda: self.ground_truth_dialog())
 
@@ -233,6 +246,7 @@ class MainWindow(QtWidgets.QMainWindow):
         labels = self.document.shown_labels() is not None
         self.export_action.setEnabled(labels)
         self.screenshot_action.setEnabled(has_mesh)
+        self.capture_action.setEnabled(has_mesh)
         self.truth_action.setEnabled(has_mesh)
         self.truth_panel.load_button.setEnabled(has_mesh)
 
@@ -270,7 +284,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- opening meshes --------------------------------------------------------------------
     def open_dialog(self) -> None:
-        start = str(Path(self.document.mesh.path).parent) if self.document.mesh and self.document.mesh.path else ""
+        start = layout.last_folder(self.settings, "mesh")
         path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Open mesh", start, MESH_FILTER)
         if path:
             self.open_mesh(path)
@@ -290,6 +304,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.document.set_mesh(mesh)
         self._loaded_poly = None
         self._add_recent(mesh.path)
+        if mesh.path:
+            layout.remember_folder(self.settings, "mesh", mesh.path)
         self.statusBar().showMessage(f"opened {mesh.path}", 5000)
         if truth is not None:
             self._apply_ground_truth(truth)
@@ -363,9 +379,11 @@ class MainWindow(QtWidgets.QMainWindow):
     def ground_truth_dialog(self) -> None:
         if self.document.mesh is None:
             return
-        start = str(Path(self.document.mesh.path).parent) if self.document.mesh.path else ""
+        start = layout.last_folder(self.settings, "labels") or (
+            str(Path(self.document.mesh.path).parent) if self.document.mesh.path else "")
         path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Load ground truth", start, LABEL_FILTER)
         if path:
+            layout.remember_folder(self.settings, "labels", path)
             self.load_ground_truth(path)
 
     def load_ground_truth(self, path) -> Job | None:
@@ -395,8 +413,10 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- models ----------------------------------------------------------------------------
     def model_dialog(self) -> None:
-        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Load model", "", MODEL_FILTER)
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Load model", layout.last_folder(self.settings, "model"),
+                                                        MODEL_FILTER)
         if path:
+            layout.remember_folder(self.settings, "model", path)
             self.add_model(path)
 
     def add_model(self, path, remember: bool = True) -> None:
@@ -514,7 +534,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _on_current_changed(self, name: str) -> None:
         self.display_panel.show_current(name)
-        self.viewport.show_quantity(self.document.quantities.get(name))
+        self.colours.show(self.document.quantities.get(name))
         self._refresh_compare()
         self._update_enabled()
 
@@ -563,6 +583,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.compare_viewport.facePicked.connect(self.document.set_picked)
             self.compare_viewport.filesDropped.connect(self.open_dropped)
             self.compare_viewport.set_wireframe(self.wireframe_action.isChecked())
+            self.view_options.apply(self.compare_viewport)
         if self.compare_viewport is not None:
             self.compare_viewport.setVisible(on)
             if not on:
@@ -583,7 +604,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self.viewport.set_title("")
             return
         self.viewport.set_title(self.document.current or "surface")
-        view.show_quantity(self.document.quantities.get(doc.GROUND_TRUTH))
+        name = self.display_panel.compared(self.document)  # the ground truth unless another is chosen
+        view.set_title(name or "surface")
+        q = self.document.quantities.get(name)
+        view.show_quantity(q, self.colours.colouring_for(q))
         view.highlight_face(self.document.picked)
 
     # -- export ----------------------------------------------------------------------------
@@ -650,6 +674,27 @@ class MainWindow(QtWidgets.QMainWindow):
         self.training_dialog.raise_()
         return self.training_dialog
 
+    def capture_dialog(self):
+        """File > Screenshot options: resolution, background, legend; Save… or Copy (not blocking)."""
+        from .capture import CaptureDialog
+
+        if getattr(self, "capture_dialog_", None) is None:
+            self.capture_dialog_ = CaptureDialog(self, self.settings)
+        self.capture_dialog_.show()
+        self.capture_dialog_.raise_()
+        return self.capture_dialog_
+
+    def views(self) -> list[Viewport]:
+        """The 3D views: the main one first, then the side-by-side one once made."""
+        return [v for v in (self.viewport, self.compare_viewport) if v is not None]
+
+    def show_controls(self):
+        """Help > Controls: the mouse and key controls (a dialog that does not block)."""
+        from .controls_help import show_controls
+
+        self.controls_dialog = show_controls(self)
+        return self.controls_dialog
+
     def about(self) -> None:
         box = QtWidgets.QMessageBox(self)
         box.setWindowTitle("About SFCN Viewer")
@@ -661,6 +706,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- shutdown --------------------------------------------------------------------------
     def closeEvent(self, event):
+        layout.save_layout(self, self.settings)
         self.runner.stop_all(timeout_s=30)
         dialog = getattr(self, "training_dialog", None)
         if dialog is not None:
