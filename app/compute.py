@@ -151,8 +151,16 @@ def serve(conn, cancel_event) -> None:
                 def progress(stage, fraction):
                     conn.send_bytes(pack({"kind": "progress", "stage": stage, "fraction": fraction}))
 
-                seg = segment(mesh, models, category=meta["category"], graphcut=meta["graphcut"],
+                fork_cut = meta["graphcut"] and mesh.n_faces >= meta.get("fork_faces", FORK_CUT_FACES)
+                seg = segment(mesh, models, category=meta["category"], graphcut=meta["graphcut"] and not fork_cut,
                               smoothness=meta["smoothness"], progress=progress, cancel=cancel_event.is_set)
+                if fork_cut:  # a big mesh's cut in a fork, killed on cancel (`_cut_in_fork`); same labels
+                    progress("graphcut", 0.0)
+                    started = time.perf_counter()
+                    seg.refined = _cut_in_fork(seg.refiner, float(seg.smoothness), cancel_event)
+                    seg.seconds["graphcut"] = time.perf_counter() - started
+                    seg.seconds["total"] += seg.seconds["graphcut"]
+                    progress("graphcut", 1.0)
                 token = meta["token"]
                 kept[token] = seg
                 for old in sorted(kept)[:-KEEP_SEGMENTATIONS]:
@@ -356,7 +364,8 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
     token = client.next_token()
     meta = {"op": "segment", "token": token, "path": mesh.path, "n_source_faces": int(mesh.n_source_faces),
             "models": None if model_paths is None else [str(p) for p in model_paths], "category": category,
-            "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness)}
+            "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness),
+            "fork_faces": FORK_CUT_FACES}
     arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "source_face": mesh.source_face}
     reply, out = client.request(meta, arrays, progress=progress, cancel=cancel)
     from .document import summaries

@@ -101,6 +101,26 @@ def test_a_cut_in_a_fork_is_killed_when_superseded_and_cuts_as_in_the_child(qtbo
     np.testing.assert_array_equal(forked, w.document.segmentation.refiner.refine(wanted))
 
 
+def test_a_segments_cut_in_a_fork_is_the_childs_own(qtbot, tmp_path, sample_mesh_path, monkeypatch):
+    """From `compute.FORK_CUT_FACES` faces (here: every mesh) a Segment's own cut also runs in a fork (so
+    Cancel kills it); its labels are the ones the compute process's refiner gives at that smoothness."""
+    w = open_window(qtbot, settings_file(tmp_path))
+    w.open_mesh(sample_mesh_path)
+    wait_idle(qtbot, w)
+    qtbot.waitUntil(lambda: w.chooser.current_models() is not None, timeout=WAIT_MS)
+    monkeypatch.setattr(compute, "FORK_CUT_FACES", 0)
+    job = w.segment()
+    stages = []
+    job.progress.connect(lambda stage, fraction: stages.append((stage, fraction)))
+    wait_idle(qtbot, w)
+    assert job.outcome == "succeeded", w.last_error
+    assert ("graphcut", 0.0) in stages and ("graphcut", 1.0) in stages
+    monkeypatch.setattr(compute, "FORK_CUT_FACES", 10**9)
+    d = w.document
+    np.testing.assert_array_equal(d.refined, d.segmentation.refiner.refine(d.smoothness))
+    assert w.stage_seconds["graphcut"] > 0
+
+
 def test_cancel_stops_a_cut_and_the_slider_shows_the_shown_cut(qtbot, segmented):
     w = segmented
     d = w.document
