@@ -125,13 +125,20 @@ class Mesh:
     def _unique_edges(self) -> tuple[np.ndarray, np.ndarray]:
         """Unique undirected edges (E, 2) and, for each of the 3F face sides, its edge id (3F,)."""
         sides = self.faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
-        sides = np.sort(sides, axis=1).astype(np.int64)
-        # one int64 key per side (low * V + high sorts as the pair does): a 1-D unique is several times faster
-        # than np.unique(axis=0) and, unlike it, lets other threads run while it sorts
-        key = sides[:, 0] * max(self.n_vertices, 1) + sides[:, 1]
-        unique_keys, side_edge = np.unique(key, return_inverse=True)
-        edges = np.stack(np.divmod(unique_keys, max(self.n_vertices, 1)), axis=1)
-        return edges.astype(np.int64), side_edge.reshape(-1).astype(np.int64)
+        # one int64 key per side (low * V + high sorts as the pair does), uniqued by hand: several times faster
+        # than np.unique(axis=0), and every step lets other threads run (np.unique's inverse and a cumsum over
+        # bools hold the GIL for 0.1 s on millions of sides; the viewer's loader thread runs this)
+        n = max(self.n_vertices, 1)
+        key = np.minimum(sides[:, 0], sides[:, 1]).astype(np.int64) * n + np.maximum(sides[:, 0], sides[:, 1])
+        order = np.argsort(key, kind="stable")
+        sorted_key = key[order]
+        first = np.empty(key.size, dtype=bool)
+        first[:1] = True
+        np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
+        side_edge = np.empty(key.size, dtype=np.int64)
+        side_edge[order] = np.cumsum(first, dtype=np.int64) - 1
+        edges = np.stack(np.divmod(sorted_key[first], n), axis=1)
+        return edges.astype(np.int64), side_edge
 
     @property
     def edges(self) -> np.ndarray:
