@@ -114,6 +114,7 @@ def serve(conn, cancel_event) -> None:
                     "kind": "result", "token": token, "label_names": list(seg.label_names),
                     "label_ids": [int(i) for i in seg.label_ids], "category": seg.category,
                     "category_scores": {k: float(v) for k, v in seg.category_scores.items()},
+                    "category_confident": bool(seg.category_confident),
                     "seconds": {k: float(v) for k, v in seg.seconds.items()}, "smoothness": float(seg.smoothness),
                     "warning": seg.warning, "model": seg.model.path, "feature_names": list(seg.feature_names),
                 }, out))
@@ -278,6 +279,7 @@ class RemoteSegmentation:
     warning: str | None
     model_path: str | None
     refiner: RemoteRefiner = field(repr=False, default=None)
+    category_confident: bool = True
 
 
 def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=True, smoothness=None,
@@ -296,6 +298,7 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
         feature_names=reply["feature_names"], seconds=reply["seconds"],
         smoothness=reply["smoothness"], warning=reply["warning"], model_path=reply["model"],
         refiner=RemoteRefiner(client, token, int(mesh.n_faces)),
+        category_confident=reply["category_confident"],
     )
 
 

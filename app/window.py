@@ -12,6 +12,7 @@ from sfcn_core.resources import resource_path
 
 from . import document as doc
 from . import tasks
+from .category_prompt import CategoryPrompt, scores_text
 from .chooser import ModelChooser
 from .export import FILTERS, LABEL_KINDS, export_labels, export_png, kind_for
 from .jobs import JobRunner
@@ -75,7 +76,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.truth_panel = GroundTruthPanel()
         side = QtWidgets.QWidget()
         side_layout = QtWidgets.QVBoxLayout(side)
-        for panel in (self.model_panel, self.display_panel, self.pick_panel, self.truth_panel):
+        self.category_prompt = CategoryPrompt()  # asks when the automatic category is a guess
+        for panel in (self.model_panel, self.category_prompt, self.display_panel, self.pick_panel, self.truth_panel):
             side_layout.addWidget(panel)
         side_layout.addStretch(1)
         scroll = QtWidgets.QScrollArea()
@@ -99,6 +101,8 @@ class MainWindow(QtWidgets.QMainWindow):
         # the parts that do the work
         self.runner = JobRunner(self)
         self.chooser = ModelChooser(self.model_panel, self.settings, self.runner, self)
+        self.category_prompt.chosen.connect(self._segment_as)
+        self.meshLoaded.connect(lambda _path: self.category_prompt.hide())
         self.refine = RefineController(self.document, self.model_panel, self.runner, self)
 
         self._make_actions()
@@ -435,6 +439,7 @@ class MainWindow(QtWidgets.QMainWindow):
         smoothness = smoothness if graphcut else None
         mesh, paths, category = self.document.mesh, self.chooser.model_paths(), self.chooser.category()
         self.model_panel.set_running(True)
+        self.category_prompt.hide()
         job = self.runner.start("segment", tasks.segment, mesh, paths, category, graphcut, smoothness,
                                 tag=(mesh, paths, category), on_success=self._on_segmented,
                                 on_failure=self._on_segment_failed, on_cancel=self._on_segment_cancelled,
@@ -443,6 +448,11 @@ class MainWindow(QtWidgets.QMainWindow):
             return None
         self.statusBar().showMessage("segmenting…")
         return job
+
+    def _segment_as(self, category: str) -> None:
+        """The category prompt's answer: segment again as ``category``."""
+        self.set_category(category)
+        self.segment()
 
     def cancel_segment(self) -> None:
         if self.runner.cancel("segment"):
@@ -469,9 +479,11 @@ class MainWindow(QtWidgets.QMainWindow):
         self.document.set_current(doc.REFINED if self.document.refined is not None else doc.PREDICTED)
         seconds = dict(result.seconds)
         note = f"segmented as {result.category}"
-        if len(result.category_scores) > 1:
-            note += " (automatic: " + ", ".join(
-                f"{c} {v:.2f}" for c, v in sorted(result.category_scores.items(), key=lambda cv: -cv[1])[:3]) + ")"
+        if category is None and len(result.category_scores) > 1:
+            doubt = "" if result.category_confident else ", not confident"
+            note += f" (automatic{doubt}: {scores_text(result.category_scores)})"
+            if not result.category_confident:
+                self.category_prompt.ask(result.category, result.category_scores)
         if result.warning:
             note += f"; {result.warning}"
         self.statusBar().showMessage(note, 15000)

@@ -130,7 +130,8 @@ def is_complete(path) -> bool:
 # -- the jobs ----------------------------------------------------------------------------------------
 def segment_with_warnings(mesh, models, **options):
     """(`pipeline.segment`'s result, the one-line warnings it raised, each once), with one more for a mesh
-    with no depth (every vertex on one plane): no category's training shape is flat, so none reads it."""
+    with no depth (every vertex on one plane): no category's training shape is flat, so none reads it, and
+    one when the automatic category is not confident (`category.doubt_message`)."""
     import warnings
 
     import numpy as np
@@ -145,7 +146,12 @@ def segment_with_warnings(mesh, models, **options):
             warnings.warn(f"{mesh.path}: every vertex lies on one plane: no category can read a shape "
                           "without depth, the labels are a guess", stacklevel=2)
         seg = segment(mesh, models, **options)
-    return seg, list(dict.fromkeys(str(w.message) for w in caught))
+    messages = [str(w.message) for w in caught]
+    if not seg.category_confident:  # the automatic choice is a guess: say so, and what to do
+        from .category import doubt_message
+
+        messages.append(doubt_message(mesh.path or "<mesh>", seg.category_scores))
+    return seg, list(dict.fromkeys(messages))
 
 
 def _failure(exc: BaseException, mesh_path: str, out_path: str | None) -> str:

@@ -29,12 +29,18 @@ model metadata as ``category_index``.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+import scipy.optimize
 import scipy.special
 
 from .errors import SFCNError
 from .models import LoadedModel, ModelError
+
+FIT_QUANTILE = 0.95  # of the training shapes' leave-one-out nearest-shape distances ...
+FIT_MARGIN = 1.0  # ... times this: the farthest a mesh that fits a category is from its nearest shape
+MIN_PROBABILITY = 0.5  # the least top probability of a confident choice
 
 
 class CategoryIndexError(SFCNError, ValueError):
@@ -70,29 +76,130 @@ def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], ot
     }
 
 
-def classify(index: dict, descriptor) -> dict[str, float]:
-    """{category: score} for one descriptor (C,): scores in (0, 1] summing to 1, from each category's
-    nearest training shape (score ~ 1 / distance); the highest score is the 1-NN category."""
+@dataclass(frozen=True)
+class Calibration:
+    """How an index's distances become probabilities and a confidence (`calibrate`): ``temperature`` of the
+    softmax over minus each category's nearest-shape distance; ``max_distance``: the nearest training shape
+    of a mesh that fits a category is no farther than this (a training shape's own nearest other shape is,
+    for `FIT_QUANTILE` of them, times `FIT_MARGIN`); ``min_probability``: the least top probability of a
+    confident choice."""
+
+    temperature: float
+    max_distance: float
+    min_probability: float = MIN_PROBABILITY
+
+
+def _parse(index: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     try:
         mean = np.asarray(index["mean"], dtype=np.float64)
         std = np.asarray(index["std"], dtype=np.float64)
         train = np.asarray(index["descriptors"], dtype=np.float64)
-        cats = list(index["categories"])
+        cats = [str(c) for c in index["categories"]]
     except (KeyError, TypeError, ValueError) as exc:
         raise CategoryIndexError(f"category_index is malformed ({exc})") from None
+    if train.ndim != 2 or train.shape[0] != len(cats) or train.shape[1:] != mean.shape or mean.shape != std.shape:
+        raise CategoryIndexError(f"category_index does not fit: descriptors {train.shape}, mean {mean.shape}, "
+                                 f"std {std.shape}, {len(cats)} categories")
+    return mean, std, train, cats
+
+
+def _category_distances(z: np.ndarray, z_train: np.ndarray, cats: list[str], exclude_self: bool = False):
+    """(names [K], (M, K) the distance from each of z (M, C) to each category's nearest training shape)."""
+    names = list(dict.fromkeys(cats))
+    distance = np.sqrt(((z[:, None, :] - z_train[None, :, :]) ** 2).sum(axis=2))  # (M, N)
+    if exclude_self:
+        np.fill_diagonal(distance, np.inf)
+    of = np.array([names.index(c) for c in cats])
+    nearest = np.full((z.shape[0], len(names)), np.inf)
+    for k in range(len(names)):
+        if (of == k).any():
+            nearest[:, k] = distance[:, of == k].min(axis=1)
+    return names, nearest
+
+
+def _softmax_rows(distances: np.ndarray, temperature: float) -> np.ndarray:
+    finite = np.where(np.isfinite(distances), distances, np.nanmax(np.where(np.isfinite(distances), distances,
+                                                                              np.nan)) * 10 + 1)
+    return scipy.special.softmax(-finite / temperature, axis=1)
+
+
+_CALIBRATIONS: dict[int, tuple[dict, Calibration]] = {}
+
+
+def calibrate(index: dict) -> Calibration:
+    """The `Calibration` of an index, fitted on its own descriptors by leave-one-out (each training shape
+    classified by the others; deterministic, no data beyond the index): the temperature that maximises the
+    left-out shapes' likelihood of their own category, and the distance limit from the left-out shapes'
+    nearest-shape distances. Cached per index object. Raises `CategoryIndexError` for a malformed index."""
+    cached = _CALIBRATIONS.get(id(index))
+    if cached is not None and cached[0] is index:
+        return cached[1]
+    mean, std, train, cats = _parse(index)
+    z = (train - mean) / std
+    names, nearest = _category_distances(z, z, cats, exclude_self=True)
+    own = np.array([names.index(c) for c in cats])
+    nearest_any = nearest.min(axis=1)
+    usable = np.isfinite(nearest[np.arange(len(cats)), own])  # a category of one shape cannot be left out
+    if len(cats) < 2 or not np.isfinite(nearest_any).any():
+        calibration = Calibration(temperature=1.0, max_distance=np.inf)
+    else:
+        scale = float(np.median(nearest_any[np.isfinite(nearest_any)])) or 1.0
+        if usable.sum() >= 2 and len(names) >= 2:
+            rows = np.arange(len(cats))[usable]
+
+            def loss(log_t: float) -> float:
+                p = _softmax_rows(nearest[rows], scale * np.exp(log_t))
+                return -float(np.log(p[np.arange(len(rows)), own[rows]] + 1e-12).mean())
+
+            best = scipy.optimize.minimize_scalar(loss, bounds=(np.log(0.01), np.log(100.0)), method="bounded")
+            temperature = scale * float(np.exp(best.x))
+        else:
+            temperature = scale
+        limit = FIT_MARGIN * float(np.quantile(nearest_any[np.isfinite(nearest_any)], FIT_QUANTILE))
+        calibration = Calibration(temperature=temperature, max_distance=limit)
+    _CALIBRATIONS[id(index)] = (index, calibration)
+    return calibration
+
+
+@dataclass(frozen=True)
+class CategoryChoice:
+    """An automatic choice: ``scores`` {category: probability} summing to 1; ``confident`` False when no
+    category fits well (the nearest training shape is farther than any training shape's usually is from
+    another, or the top probability is low); ``distance`` to the nearest training shape and the
+    calibration's ``max_distance`` (inf where the choice reads no index)."""
+
+    scores: dict[str, float]
+    confident: bool
+    distance: float = float("nan")
+    max_distance: float = float("inf")
+
+    @property
+    def category(self) -> str:
+        return max(self.scores, key=self.scores.get)
+
+
+def judge(index: dict, descriptor) -> CategoryChoice:
+    """The `CategoryChoice` for one descriptor (C,) over the index's categories (its others included):
+    probabilities from a softmax over minus the distance to each category's nearest training shape
+    (channels standardised), at the temperature `calibrate` fitted; confident when the nearest shape is
+    within the calibration's distance and the top probability at least its minimum."""
+    mean, std, train, cats = _parse(index)
     descriptor = np.asarray(descriptor, dtype=np.float64)
-    if train.ndim != 2 or train.shape[0] != len(cats) or train.shape[1:] != mean.shape or mean.shape != std.shape \
-            or descriptor.shape != mean.shape:
+    if descriptor.shape != mean.shape:
         raise CategoryIndexError(f"category_index does not fit a descriptor of shape {descriptor.shape}")
-    z_train = (train - mean) / std
-    z = (descriptor - mean) / std
-    distance = np.sqrt(((z_train - z) ** 2).sum(axis=1))
-    nearest = {}
-    for c, dist in zip(cats, distance):
-        nearest[c] = min(nearest.get(c, np.inf), float(dist))
-    inverse = {c: 1.0 / (d + 1e-9) for c, d in nearest.items()}
-    total = sum(inverse.values())
-    return {c: v / total for c, v in inverse.items()}
+    calibration = calibrate(index)
+    names, nearest = _category_distances(((descriptor - mean) / std)[None], (train - mean) / std, cats)
+    p = _softmax_rows(nearest, calibration.temperature)[0]
+    scores = {c: float(v) for c, v in zip(names, p)}
+    distance = float(nearest.min())
+    confident = bool(distance <= calibration.max_distance and p.max() >= calibration.min_probability)
+    return CategoryChoice(scores, confident, distance, calibration.max_distance)
+
+
+def classify(index: dict, descriptor) -> dict[str, float]:
+    """{category: probability} for one descriptor (C,), summing to 1 over the index's categories (`judge`);
+    the highest is the category of the nearest training shape."""
+    return judge(index, descriptor).scores
 
 
 # -- the choice ------------------------------------------------------------------------------------
@@ -122,23 +229,41 @@ def scores_need_logits(model: LoadedModel) -> bool:
 
 
 def category_scores(model: LoadedModel, features: np.ndarray, work_areas: np.ndarray, logits: np.ndarray | None,
-                    weight: np.ndarray) -> dict[str, float]:
-    """{category: score} for one model and one work mesh (see the module doc): from its ``category_index``
-    (1-NN on the `shape_descriptor` of the network's input ``features`` (F_work, C) with the work mesh's
-    face areas ``work_areas`` (F_work,)) where it has one and several categories, else from its work-mesh
-    logits (F_work, L_model) with weights (F_work,) = the input area each work triangle stands for.
-    Raises `ModelError` for a malformed index."""
+                    weight: np.ndarray) -> CategoryChoice:
+    """The `CategoryChoice` of one model for one work mesh (see the module doc): from its
+    ``category_index`` (`judge` on the `shape_descriptor` of the network's input ``features`` (F_work, C)
+    with the work mesh's face areas ``work_areas`` (F_work,)) where it has one and several categories, else
+    from its work-mesh logits (F_work, L_model) with weights (F_work,) = the input area each work triangle
+    stands for (a choice between several categories that way is never confident: nothing calibrates it).
+    The scores are the model's own categories', summing to 1. Raises `ModelError` for a malformed index."""
     index = model.metadata.get("category_index")
     if not scores_need_logits(model):
         try:
-            scores = classify(index, shape_descriptor(features, work_areas))
+            choice = judge(index, shape_descriptor(features, work_areas))
         except CategoryIndexError as exc:
             raise ModelError(f"{model.path or '<model>'}: {exc}") from None
-        return {c: v for c, v in scores.items() if c in model.categories}
+        own = {c: v for c, v in choice.scores.items() if c in model.categories}
+        # a mesh nearest to another model's shapes (the index's others) fits none of this model's
+        confident = choice.confident and choice.category in model.categories
+        return CategoryChoice(own, confident, choice.distance, choice.max_distance)
     total = max(float(weight.sum()), 1e-300)
     if len(model.categories) == 1:
         (category, ids), = model.categories.items()
         top = scipy.special.softmax(logits[:, ids].astype(np.float64), axis=1).max(axis=1)
-        return {category: float((top * weight).sum() / total)}
+        return CategoryChoice({category: float((top * weight).sum() / total)}, True)
     p = scipy.special.softmax(logits.astype(np.float64), axis=1)
-    return {c: float((p[:, ids].sum(axis=1) * weight).sum() / total) for c, ids in model.categories.items()}
+    return CategoryChoice({c: float((p[:, ids].sum(axis=1) * weight).sum() / total)
+                           for c, ids in model.categories.items()}, False)
+
+
+def normalised_scores(scores: dict[str, float]) -> dict[str, float]:
+    """``scores`` divided by their sum (the several models' best scores per category, as probabilities)."""
+    total = sum(scores.values())
+    return {c: v / total for c, v in scores.items()} if total > 0 else dict(scores)
+
+
+def doubt_message(where: str, scores: dict[str, float], n: int = 3) -> str:
+    """The one line that says an automatic category is a guess: the top ``n`` and what to do."""
+    top = ", ".join(f"{c} {v:.2f}" for c, v in sorted(scores.items(), key=lambda cv: (-cv[1], cv[0]))[:n])
+    return f"{where}: no category fits this mesh well, the automatic choice is a guess ({top}); " \
+           "give --category C if it is wrong"

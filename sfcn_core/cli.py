@@ -165,8 +165,9 @@ def _add_segment(sub) -> None:
                    help=f"the labelled file to write ({', '.join(WRITE_SUFFIXES)}) for one mesh; for several "
                         "meshes or a folder, the folder to write OUT/<path relative to the folder given>.ply into")
     p.add_argument("--json", action="store_true",
-                   help='print one JSON object: {"faces", "category", "label_names", "labels", "seconds"}; '
-                        "no progress lines (one mesh)")
+                   help='print one JSON object: {"faces", "category", "category_given", "category_scores" '
+                        '({category: probability} of the automatic choice; null when given), "category_confident", '
+                        '"label_names", "labels", "seconds"}; no progress lines (one mesh)')
     _add_batch_options(p, "meshes")
     p.add_argument("--overwrite", action="store_true",
                    help="a batch segments every mesh again (default: it skips those whose output is complete)")
@@ -319,6 +320,11 @@ def _run_segment(args) -> int:
         print(json.dumps({
             "faces": int(mesh.n_source_faces),
             "category": seg.category,
+            # given: no choice was made, so no scores, and nothing to doubt
+            "category_given": args.category is not None,
+            "category_scores": None if args.category is not None else {
+                c: round(float(v), 4) for c, v in sorted(seg.category_scores.items(), key=lambda kv: -kv[1])},
+            "category_confident": bool(seg.category_confident),
             "label_names": list(seg.label_names),
             "labels": counts,
             "seconds": {k: round(v, 4) for k, v in seconds.items()},
@@ -328,7 +334,8 @@ def _run_segment(args) -> int:
     if args.category is None and len(seg.category_scores) > 1:
         ranked = sorted(seg.category_scores.items(), key=lambda kv: -kv[1])
         scores = ", ".join(f"{c} {s:.2f}" for c, s in ranked[:5])
-        print(f"category: {seg.category} (chosen automatically; scores {scores})")
+        doubt = "" if seg.category_confident else ", not confident"
+        print(f"category: {seg.category} (chosen automatically{doubt}; scores {scores})")
     else:
         print(f"category: {seg.category}")
     print("labels: " + ", ".join(f"{name} {n}" for name, n in counts.items()))

@@ -29,7 +29,8 @@ in the model's order, with the model's full names ("Human/head" for a joint mode
 
 Category: given a category, the model of that category alone is preferred over a joint one; with none
 given, every model scores its categories and the highest score wins, reported with all scores. Both rules
-live in `sfcn_core.category` (`model_for_category`, `category_scores`). When every model scores by its
+live in `sfcn_core.category` (`model_for_category`, `category_scores`, which also says whether the choice
+is confident). When every model scores by its
 category index (`category.scores_need_logits` is false for each), only the chosen model's network runs.
 """
 from __future__ import annotations
@@ -45,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from . import graphcut
-from .category import category_scores, model_for_category, scores_need_logits
+from .category import category_scores, model_for_category, normalised_scores, scores_need_logits
 from .errors import Cancelled
 from .features import channel_names
 from .labels import strip_category
@@ -82,7 +83,9 @@ class Segmentation:
     refined: (F,) int64 after the graph cut, or None when it was not run; variants: the number of
     preparations averaged; label_names: [L] str;
     label_ids: [L] the model's label ids of those columns; category: the category used;
-    category_scores: {category: score} of the automatic choice ({category: 1.0} when it was given);
+    category_scores: {category: probability} of the automatic choice, summing to 1 ({category: 1.0} when
+    it was given); category_confident: False when the automatic choice found no category that fits well
+    (`category.CategoryChoice`), True when it did or the category was given;
     features: (F, C) float32 work-mesh features carried to the input triangles, named by feature_names
     (the 95 thesis channels, then any extra groups the model reads); seconds: {features,
     pyramid, network, graphcut, total}; smoothness: the graph cut's weight; model: the model used;
@@ -102,6 +105,7 @@ class Segmentation:
     prepared: PreparedMesh
     warning: str | None = None
     variants: int = 1
+    category_confident: bool = True
     label_costs: np.ndarray | None = field(default=None, repr=False)  # (L, L) the cut's, None: Potts
     _refiner: graphcut.Refiner | None = field(default=None, repr=False)
     _features: np.ndarray | None = field(default=None, repr=False)
@@ -344,18 +348,19 @@ def segment(
     t0 = time.perf_counter()
     if category is not None:
         chosen, prepared, _, logits = results[0]
-        scores = {category: 1.0}
+        scores, confident = {category: 1.0}, True
     else:
         scores, best = {}, None
         for candidate, prepared, features, logits in results:
             weight = np.bincount(prepared.to_work, weights=mesh.face_areas, minlength=prepared.work_mesh.n_faces)
-            for cat, score in category_scores(candidate, features, prepared.work_mesh.face_areas, logits,
-                                              weight).items():
+            choice = category_scores(candidate, features, prepared.work_mesh.face_areas, logits, weight)
+            for cat, score in choice.scores.items():
                 if cat not in scores or score > scores[cat]:
                     scores[cat] = score
                 if best is None or score > best[0]:
-                    best = (score, cat, candidate, prepared, features, logits)
-        _, category, chosen, prepared, features, logits = best
+                    best = (score, cat, candidate, prepared, features, logits, choice.confident)
+        _, category, chosen, prepared, features, logits, confident = best
+        scores = normalised_scores(scores)  # several models: over all of their categories
         if logits is None or category in chosen.net.head_categories:  # the choice read the shared layers
             logits = _logits(chosen, features, prepared, category)
     label_ids = list(chosen.categories[category])
@@ -405,7 +410,7 @@ def segment(
     return Segmentation(
         mesh=mesh, probabilities=probabilities, predicted=predicted, refined=refined,
         label_names=[chosen.label_names[i] for i in label_ids], label_ids=label_ids, category=category,
-        category_scores=scores, seconds=seconds, smoothness=float(smoothness), model=chosen,
-        prepared=prepared, warning=prepared.warning, variants=int(variants), label_costs=label_costs,
+        category_scores=scores, category_confident=bool(confident), seconds=seconds, smoothness=float(smoothness),
+        model=chosen, prepared=prepared, warning=prepared.warning, variants=int(variants), label_costs=label_costs,
         _refiner=refiner,
     )
