@@ -29,18 +29,20 @@ model metadata as ``category_index``.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 import scipy.special
 
 from .errors import SFCNError
 from .models import LoadedModel, ModelError
 
-FIT_QUANTILE = 0.95  # of the training shapes' leave-one-out nearest-shape distances ...
+FIT_QUANTILE = 0.9  # of the training shapes' leave-one-out nearest-shape distances ...
 FIT_MARGIN = 1.0  # ... times this: the farthest a mesh that fits a category is from its nearest shape
-MIN_PROBABILITY = 0.5  # the least top probability of a confident choice
+MIN_PROBABILITY = 0.8  # the least top probability of a confident choice
+SHRINKAGE = 0.2  # of the within-category scatter towards its mean variance (`discriminant_projection`)
 
 
 class CategoryIndexError(SFCNError, ValueError):
@@ -78,12 +80,14 @@ def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], ot
 
 @dataclass(frozen=True)
 class Calibration:
-    """How an index's distances become probabilities and a confidence (`calibrate`): ``temperature`` of the
-    softmax over minus each category's nearest-shape distance; ``max_distance``: the nearest training shape
-    of a mesh that fits a category is no farther than this (a training shape's own nearest other shape is,
-    for `FIT_QUANTILE` of them, times `FIT_MARGIN`); ``min_probability``: the least top probability of a
-    confident choice."""
+    """What `calibrate` fits on an index. ``projection`` (C, D): the standardised descriptors to the
+    discriminant space the categories are told apart in (`discriminant_projection`); ``temperature`` of
+    the softmax over minus each category's nearest-shape distance there; ``max_distance``: in the
+    standardised space, a mesh that fits a category has a training shape no farther than this (`FIT_QUANTILE`
+    of the training shapes have another this near, times `FIT_MARGIN`); ``min_probability``: the least top
+    probability of a confident choice."""
 
+    projection: np.ndarray = field(repr=False)
     temperature: float
     max_distance: float
     min_probability: float = MIN_PROBABILITY
@@ -123,27 +127,51 @@ def _softmax_rows(distances: np.ndarray, temperature: float) -> np.ndarray:
     return scipy.special.softmax(-finite / temperature, axis=1)
 
 
+def discriminant_projection(z: np.ndarray, cats: Sequence[str], shrinkage: float = SHRINKAGE) -> np.ndarray:
+    """(C, D) the linear discriminant directions of standardised descriptors z (N, C) with categories (N,):
+    the D = (categories - 1) generalised eigenvectors of the between-category scatter against the
+    within-category scatter (shrunk towards its mean variance by ``shrinkage``, so a few shapes per
+    category in many channels stay well posed), scaled so the within-category scatter is the identity.
+    Identity (C, C) when there are fewer than two categories."""
+    names = list(dict.fromkeys(cats))
+    if len(names) < 2:
+        return np.eye(z.shape[1])
+    of = np.array([names.index(c) for c in cats])
+    centres = np.stack([z[of == k].mean(axis=0) for k in range(len(names))])
+    within = z - centres[of]
+    s_within = within.T @ within / len(z)
+    spread = np.trace(s_within) / len(s_within) or 1.0
+    s_within = (1 - shrinkage) * s_within + shrinkage * spread * np.eye(len(s_within))
+    counts = np.bincount(of).astype(np.float64)
+    between = (centres - z.mean(axis=0)) * np.sqrt(counts / len(z))[:, None]
+    values, vectors = scipy.linalg.eigh(between.T @ between, s_within)  # ascending; vectors' S_w-norm is 1
+    return np.ascontiguousarray(vectors[:, ::-1][:, :len(names) - 1])
+
+
 _CALIBRATIONS: dict[int, tuple[dict, Calibration]] = {}
 
 
 def calibrate(index: dict) -> Calibration:
-    """The `Calibration` of an index, fitted on its own descriptors by leave-one-out (each training shape
-    classified by the others; deterministic, no data beyond the index): the temperature that maximises the
-    left-out shapes' likelihood of their own category, and the distance limit from the left-out shapes'
-    nearest-shape distances. Cached per index object. Raises `CategoryIndexError` for a malformed index."""
+    """The `Calibration` of an index, fitted on its own descriptors (deterministic, no data beyond the
+    index; cached per index object): the discriminant projection, the temperature that maximises the
+    leave-one-out likelihood (each training shape scored by the others) of each shape's own category, and
+    the distance limit from the leave-one-out nearest-shape distances. Raises `CategoryIndexError` for a
+    malformed index."""
     cached = _CALIBRATIONS.get(id(index))
     if cached is not None and cached[0] is index:
         return cached[1]
     mean, std, train, cats = _parse(index)
     z = (train - mean) / std
-    names, nearest = _category_distances(z, z, cats, exclude_self=True)
+    projection = discriminant_projection(z, cats)
+    names, nearest = _category_distances(z @ projection, z @ projection, cats, exclude_self=True)
+    _, nearest_z = _category_distances(z, z, cats, exclude_self=True)
     own = np.array([names.index(c) for c in cats])
-    nearest_any = nearest.min(axis=1)
+    nearest_any = nearest_z.min(axis=1)
     usable = np.isfinite(nearest[np.arange(len(cats)), own])  # a category of one shape cannot be left out
     if len(cats) < 2 or not np.isfinite(nearest_any).any():
-        calibration = Calibration(temperature=1.0, max_distance=np.inf)
+        calibration = Calibration(projection, temperature=1.0, max_distance=np.inf)
     else:
-        scale = float(np.median(nearest_any[np.isfinite(nearest_any)])) or 1.0
+        scale = float(np.median(nearest.min(axis=1)[np.isfinite(nearest_any)])) or 1.0
         if usable.sum() >= 2 and len(names) >= 2:
             rows = np.arange(len(cats))[usable]
 
@@ -156,7 +184,7 @@ def calibrate(index: dict) -> Calibration:
         else:
             temperature = scale
         limit = FIT_MARGIN * float(np.quantile(nearest_any[np.isfinite(nearest_any)], FIT_QUANTILE))
-        calibration = Calibration(temperature=temperature, max_distance=limit)
+        calibration = Calibration(projection, temperature=temperature, max_distance=limit)
     _CALIBRATIONS[id(index)] = (index, calibration)
     return calibration
 
@@ -188,10 +216,12 @@ def judge(index: dict, descriptor) -> CategoryChoice:
     if descriptor.shape != mean.shape:
         raise CategoryIndexError(f"category_index does not fit a descriptor of shape {descriptor.shape}")
     calibration = calibrate(index)
-    names, nearest = _category_distances(((descriptor - mean) / std)[None], (train - mean) / std, cats)
+    z, z_train = ((descriptor - mean) / std)[None], (train - mean) / std
+    w = calibration.projection
+    names, nearest = _category_distances(z @ w, z_train @ w, cats)
     p = _softmax_rows(nearest, calibration.temperature)[0]
     scores = {c: float(v) for c, v in zip(names, p)}
-    distance = float(nearest.min())
+    distance = float(_category_distances(z, z_train, cats)[1].min())
     confident = bool(distance <= calibration.max_distance and p.max() >= calibration.min_probability)
     return CategoryChoice(scores, confident, distance, calibration.max_distance)
 
