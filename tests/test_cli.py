@@ -45,7 +45,9 @@ def test_segment_json_and_labelled_ply(tmp_path, model_path):
     done = sfcn("segment", mesh_path, "--model", model_path, "--category", "Plier", "-o", out, "--json")
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)  # exactly one JSON object on stdout
-    assert set(report) == {"faces", "category", "label_names", "labels", "seconds"}
+    assert set(report) == {"faces", "category", "category_given", "category_scores", "category_confident",
+                           "label_names", "labels", "seconds"}
+    assert report["category_given"] is True and report["category_scores"] is None
     assert set(report["seconds"]) == {"load", "features", "pyramid", "network", "graphcut", "total"}
     assert report["seconds"]["total"] >= report["seconds"]["network"] > 0
     assert report["category"] == "Plier" and report["faces"] == 7604
