@@ -31,7 +31,6 @@ from sfcn_core import category  # noqa: E402
 from sfcn_core.pipeline import load_models, network_input, prep_settings_for  # noqa: E402
 from sfcn_core.prepare import prepare_mesh  # noqa: E402
 
-
 VARIANT_SAMPLE = ("Airplane", "Chair", "Cup", "FourLeg", "Human", "Vase")  # the default run's PSB shapes to vary
 
 
