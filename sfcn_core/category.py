@@ -1,30 +1,36 @@
 """Which category a mesh belongs to and which model reads it: the one home of the category choice of
 `pipeline.segment` (`model_for_category` when a category is given, `category_scores` when it is not) and of
-the index `sfcn train` stores for it (`shape_descriptor`, `build_index`, `classify`).
+the index `sfcn train` stores for it (`shape_descriptor`, `build_index`, `calibrate`, `judge`, `classify`).
 
 Given a category and several models, the model trained on that category alone is preferred over a joint
 one (`model_for_category`; names match case-insensitively, `find_category`).
 
-Automatic category (no category given): every model scores the categories it has
-(`category_scores`) and the highest score over all models wins; `segment` reports every score. A model
-with several categories and a ``category_index`` scores each category by the nearest training shape of
-that category to this mesh's shape descriptor (below); without an index, by the area-weighted share of
-probability mass its label group gets from the unrestricted softmax (unreliable for a joint model, whose
-loss never made categories compete). A model of one category scores the area-weighted mean of its top
-probability (its confidence).
+Automatic category (no category given): every model scores the categories it has (`category_scores`, a
+`CategoryChoice`: probabilities and whether the choice is confident) and the highest score over all
+models wins; `segment` reports every score (over several models, the best per category, divided by their
+sum) and the winner's confidence. A model with several categories and a ``category_index`` scores by
+`judge` (below); without an index, by the area-weighted share of probability mass its label group gets
+from the unrestricted softmax (unreliable for a joint model, whose loss never made categories compete:
+never confident). A model of one category scores the area-weighted mean of its top probability.
 
 The shape descriptor and its index. A joint model is trained with its loss restricted to each shape's own
 category, so its logits are never asked to compete across categories, and the probability mass they give a
 category's labels says little about the category (on the bundled model it chose "Table" for a human).
 Instead, each shape gets a global descriptor, the area-weighted mean of its per-face input channels on the
 work mesh (a shape-level distribution of AGD, shape context and spin image values, and of any extra
-channels the model reads: invariant like the features), and a mesh is given the category of its nearest
-training shape (1-NN, channels standardised over the training shapes). Cross-validated on the development
-set with the training folds, 1-NN on this descriptor names the right category for most shapes, more often
-than the nearest class mean, 3-NN or the other descriptors tried (BENCHMARKS.md, "Segmentation accuracy").
+channels the model reads: invariant like the features). The index (descriptors of the training shapes,
+their categories and the standardisation) is stored in the model metadata as ``category_index``.
 
-The index (descriptors of the training shapes, their categories and the standardisation) is stored in the
-model metadata as ``category_index``.
+The classifier (`judge`) is fitted on the index alone, when it is first read (`calibrate`: deterministic,
+nothing stored beside the model). Channels are standardised over the training shapes; a shrunk linear
+discriminant projection (`discriminant_projection`) keeps the directions that tell the categories apart;
+there each category's score is a softmax over minus the distance to its nearest training shape, at the
+temperature that maximises the leave-one-out likelihood of the training shapes' own categories. The
+choice is confident when the top probability is at least `MIN_PROBABILITY` and the mesh lies within the
+training shapes' reach in the full standardised space: no farther from its nearest training shape than
+`FIT_QUANTILE` of the training shapes are from their nearest other one. A mesh unlike every training shape
+(a torus, a car) is far in that space whatever the projection makes of it. Measured on meshes from
+elsewhere in BENCHMARKS.md, "Automatic category (issue #19)".
 """
 from __future__ import annotations
 
