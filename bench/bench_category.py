@@ -3,13 +3,15 @@
 COSEG aliens and primitives that fit no PSB category), for the classifier of `sfcn_core.category` and for
 the rule before it (1-NN on the same descriptor, scores 1 / distance, no confidence).
 
-    SFCN_CACHE_DIR=/work/.sfcn_cache .venv/bin/python bench/bench_category.py [--all] [--model M]
+    SFCN_CACHE_DIR=/work/.sfcn_cache .venv/bin/python bench/bench_category.py [--n 10] [--all-variants] [--all]
+        [--model M] [--verbose]
 
 Per set: top-1 accuracy, mean top score and, for the classifier, the share confident, confident and right,
 confident and wrong; for the sets that fit none, the share not confident. PSB is scored by leave-one-out on
 the model's index (each shape's descriptor against the index without it, calibrated again), so no mesh is
 read for it; every other mesh is prepared as `pipeline.segment` prepares it (no forward pass: the choice
-reads only the network's input features). The default takes a sample of each set; ``--all`` every mesh.
+reads only the network's input features). The default takes 10 meshes of each set spread over it and
+varies one shape of six categories; ``--all`` takes every mesh.
 """
 from __future__ import annotations
 
@@ -80,18 +82,21 @@ def psb_leave_one_out(index: dict) -> tuple[list, list, list]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--all", action="store_true", help="every mesh of every set (default: a sample)")
+    parser.add_argument("--n", type=int, default=10, help="meshes per set of the sample (default 10)")
+    parser.add_argument("--all-variants", action="store_true",
+                        help="vary one shape of every category (default: of six)")
     parser.add_argument("--model", help="model file (default: the bundled model)")
     parser.add_argument("--verbose", action="store_true", help="one line per mesh")
     args = parser.parse_args()
     model = load_models([args.model] if args.model else None)[0]
     index = model.metadata["category_index"]
     settings = prep_settings_for(model)
-    n = None if args.all else 10
+    n = None if args.all else args.n
     groups = {
         "human_other": sets.human(n),
         "coseg_chairs": sets.coseg("Chairs", "Chair", n),
         "coseg_vases": sets.coseg("Vases", "Vase", n),
-        "psb_variants": [c for c in sets.variants(1) if args.all or c.expected in VARIANT_SAMPLE],
+        "psb_variants": [c for c in sets.variants(1) if args.all or args.all_variants or c.expected in VARIANT_SAMPLE],
         "coseg_aliens": sets.coseg("Aliens", None, n),
         "fits_none": sets.none(),
     }

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+import scipy.spatial.distance
 import scipy.special
 
 from .errors import SFCNError
@@ -116,7 +117,7 @@ def _parse(index: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
 def _category_distances(z: np.ndarray, z_train: np.ndarray, cats: list[str], exclude_self: bool = False):
     """(names [K], (M, K) the distance from each of z (M, C) to each category's nearest training shape)."""
     names = list(dict.fromkeys(cats))
-    distance = np.sqrt(((z[:, None, :] - z_train[None, :, :]) ** 2).sum(axis=2))  # (M, N)
+    distance = scipy.spatial.distance.cdist(z, z_train)  # (M, N)
     if exclude_self:
         np.fill_diagonal(distance, np.inf)
     of = np.array([names.index(c) for c in cats])
@@ -150,8 +151,13 @@ def discriminant_projection(z: np.ndarray, cats: Sequence[str], shrinkage: float
     s_within = (1 - shrinkage) * s_within + shrinkage * spread * np.eye(len(s_within))
     counts = np.bincount(of).astype(np.float64)
     between = (centres - z.mean(axis=0)) * np.sqrt(counts / len(z))[:, None]
-    values, vectors = scipy.linalg.eigh(between.T @ between, s_within)  # ascending; vectors' S_w-norm is 1
-    return np.ascontiguousarray(vectors[:, ::-1][:, :len(names) - 1])
+    # the generalised eigenproblem (between^T between) v = l S_w v through S_w = L L^T: the right singular
+    # vectors of between L^-T, carried back by L^-T (unit S_w-norm), largest first
+    lower = scipy.linalg.cholesky(s_within, lower=True)
+    whitened = scipy.linalg.solve_triangular(lower, between.T, lower=True).T  # (K, C)
+    _, _, vt = np.linalg.svd(whitened, full_matrices=False)
+    vectors = scipy.linalg.solve_triangular(lower.T, vt[:len(names) - 1].T, lower=False)
+    return np.ascontiguousarray(vectors)
 
 
 _CALIBRATIONS: dict[int, tuple[dict, Calibration]] = {}
