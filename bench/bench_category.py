@@ -9,9 +9,10 @@ the rule before it (1-NN on the same descriptor, scores 1 / distance, no confide
 Per set: top-1 accuracy, mean top score and, for the classifier, the share confident, confident and right,
 confident and wrong; for the sets that fit none, the share not confident. PSB is scored by leave-one-out on
 the model's index (each shape's descriptor against the index without it, calibrated again), so no mesh is
-read for it; every other mesh is prepared as `pipeline.segment` prepares it (no forward pass: the choice
-reads only the network's input features). The default takes 10 meshes of each set spread over it and
-varies one shape of six categories; ``--all`` takes every mesh.
+read for it; the PSB variants against the index without their original shape; every other mesh is
+prepared as `pipeline.segment` prepares it (no forward pass: the choice reads only the network's input
+features). The default takes 10 meshes of each set spread over it and varies one shape of six
+categories; ``--all`` takes every mesh.
 """
 from __future__ import annotations
 
@@ -48,6 +49,25 @@ def old_scores(index: dict, descriptor) -> dict[str, float]:
     return {c: v / total for c, v in inverse.items()}
 
 
+def trained_shapes(model) -> list[str]:
+    """The index's shapes as "Category/id" in the index's order (its training and validation shapes, an
+    ensemble's members in turn: as `sfcn train` and scripts/index_categories.py write it), or [] where the
+    metadata does not say."""
+    meta = model.metadata
+    trainings = [m["training"] for m in meta.get("ensemble", [])] or [meta.get("training", {})]
+    paths = list(dict.fromkeys(p for t in trainings for p in t.get("train_shapes", []) + t.get("val_shapes", [])))
+    index = meta["category_index"]
+    if len(paths) != len(index["categories"]) or any(p.split("/")[0] != c for p, c in zip(paths, index["categories"])):
+        return []
+    return [p.rsplit(".", 1)[0] for p in paths]
+
+
+def without(index: dict, k: int) -> dict:
+    """The index without its shape k (a new object: calibrated again)."""
+    return {**index, "descriptors": [d for i, d in enumerate(index["descriptors"]) if i != k],
+            "categories": [c for i, c in enumerate(index["categories"]) if i != k]}
+
+
 def row(name: str, expected: list, old: list[dict], new: list[category.CategoryChoice], seconds: float) -> str:
     expected = np.array([e or "" for e in expected])
     old_pred = np.array([max(s, key=s.get) for s in old])
@@ -70,8 +90,7 @@ def psb_leave_one_out(index: dict) -> tuple[list, list, list]:
     expected, old, new = [], [], []
     n = len(index["categories"])
     for k in range(n):
-        rest = {**index, "descriptors": [d for i, d in enumerate(index["descriptors"]) if i != k],
-                "categories": [c for i, c in enumerate(index["categories"]) if i != k]}
+        rest = without(index, k)
         descriptor = np.asarray(index["descriptors"][k])
         expected.append(index["categories"][k])
         old.append(old_scores(rest, descriptor))
@@ -100,6 +119,7 @@ def main() -> None:
         "coseg_aliens": sets.coseg("Aliens", None, n),
         "fits_none": sets.none(),
     }
+    indexed = trained_shapes(model)
     calibration = category.calibrate(index)
     print(f"model {model.path}: {len(index['categories'])} indexed shapes; temperature "
           f"{calibration.temperature:.3f}, max distance {calibration.max_distance:.2f}, min probability "
@@ -119,8 +139,13 @@ def main() -> None:
                 warnings.simplefilter("ignore")  # the preparation's repair notes
                 prepared = prepare_mesh(case.load(), settings)
             descriptor = category.shape_descriptor(network_input(prepared, model), prepared.work_mesh.face_areas)
-            old.append(old_scores(index, descriptor))
-            new.append(category.judge(index, descriptor))
+            # a variant of an indexed shape is scored without that shape (else it finds its own original)
+            base = case.name.split("~")[0] if "~" in case.name else None
+            scored = without(index, indexed.index(base)) if base in indexed else index
+            if base is not None and base not in indexed:
+                print(f"  {case.name}: its shape is not found in the index: scored with it", flush=True)
+            old.append(old_scores(scored, descriptor))
+            new.append(category.judge(scored, descriptor))
             if args.verbose:
                 top = ", ".join(f"{c} {v:.2f}" for c, v in sorted(new[-1].scores.items(), key=lambda cv: -cv[1])[:3])
                 print(f"  {case.name}: {new[-1].category} ({top}) confident {new[-1].confident} distance "
