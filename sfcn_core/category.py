@@ -11,7 +11,8 @@ models wins; `segment` reports every score (over several models, the best per ca
 sum) and the winner's confidence. A model with several categories and a ``category_index`` scores by
 `judge` (below); without an index, by the area-weighted share of probability mass its label group gets
 from the unrestricted softmax (unreliable for a joint model, whose loss never made categories compete:
-never confident). A model of one category scores the area-weighted mean of its top probability.
+never confident). A model of one category scores the area-weighted mean of its top probability
+(confident alone; `pipeline.segment` does not call a choice between such models' scores confident).
 
 The shape descriptor and its index. A joint model is trained with its loss restricted to each shape's own
 category, so its logits are never asked to compete across categories, and the probability mass they give a
@@ -76,7 +77,7 @@ def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], ot
         raise ValueError(f"expected N descriptors (N, C) for N categories, got {d.shape} and {len(categories)}")
     mean, std = d.mean(axis=0), d.std(axis=0) + 1e-9
     return {
-        "rule": "1-NN on the area-weighted mean of the work-mesh features, standardised",
+        "rule": "the area-weighted mean of the work-mesh features, standardised (read by category.judge)",
         "mean": [float(v) for v in mean],
         "std": [float(v) for v in std],
         "descriptors": [[round(float(v), 6) for v in row] for row in d],
@@ -94,7 +95,7 @@ class Calibration:
     of the training shapes have another this near, times `FIT_MARGIN`); ``min_probability``: the least top
     probability of a confident choice."""
 
-    projection: np.ndarray = field(repr=False)
+    projection: np.ndarray = field(repr=False, compare=False)
     temperature: float
     max_distance: float
     min_probability: float = MIN_PROBABILITY
@@ -160,7 +161,8 @@ def discriminant_projection(z: np.ndarray, cats: Sequence[str], shrinkage: float
     return np.ascontiguousarray(vectors)
 
 
-_CALIBRATIONS: dict[int, tuple[dict, Calibration]] = {}
+_CALIBRATIONS: dict[int, tuple[dict, Calibration]] = {}  # id(index) -> (index, its calibration), the latest few
+MAX_CALIBRATIONS = 8
 
 
 def calibrate(index: dict) -> Calibration:
@@ -198,6 +200,8 @@ def calibrate(index: dict) -> Calibration:
         limit = FIT_MARGIN * float(np.quantile(nearest_any[np.isfinite(nearest_any)], FIT_QUANTILE))
         calibration = Calibration(projection, temperature=temperature, max_distance=limit)
     _CALIBRATIONS[id(index)] = (index, calibration)
+    while len(_CALIBRATIONS) > MAX_CALIBRATIONS:  # dicts keep insertion order: the oldest first
+        del _CALIBRATIONS[next(iter(_CALIBRATIONS))]
     return calibration
 
 
@@ -220,9 +224,10 @@ class CategoryChoice:
 
 def judge(index: dict, descriptor) -> CategoryChoice:
     """The `CategoryChoice` for one descriptor (C,) over the index's categories (its others included):
-    probabilities from a softmax over minus the distance to each category's nearest training shape
-    (channels standardised), at the temperature `calibrate` fitted; confident when the nearest shape is
-    within the calibration's distance and the top probability at least its minimum."""
+    probabilities from a softmax over minus the distance to each category's nearest training shape in the
+    calibration's discriminant projection of the standardised channels, at the temperature `calibrate`
+    fitted; confident when the nearest training shape in the standardised space is within the
+    calibration's distance and the top probability at least its minimum. Raises `CategoryIndexError`."""
     mean, std, train, cats = _parse(index)
     descriptor = np.asarray(descriptor, dtype=np.float64)
     if descriptor.shape != mean.shape:

@@ -360,6 +360,8 @@ def segment(
                 if best is None or score > best[0]:
                     best = (score, cat, candidate, prepared, features, logits, choice.confident)
         _, category, chosen, prepared, features, logits, confident = best
+        if len(results) > 1 and scores_need_logits(chosen):  # uncalibrated scores of several models
+            confident = False
         scores = normalised_scores(scores)  # several models: over all of their categories
         if logits is None or category in chosen.net.head_categories:  # the choice read the shared layers
             logits = _logits(chosen, features, prepared, category)
