@@ -195,8 +195,8 @@ def calibrate(index: dict) -> Calibration:
 
             best = scipy.optimize.minimize_scalar(loss, bounds=(np.log(0.01), np.log(100.0)), method="bounded")
             temperature = scale * float(np.exp(best.x))
-        else:
-            temperature = scale
+        else:  # nothing to leave out (one shape per category): a shape itself scores e^4 times the typical next
+            temperature = scale / 4
         limit = FIT_MARGIN * float(np.quantile(nearest_any[np.isfinite(nearest_any)], FIT_QUANTILE))
         calibration = Calibration(projection, temperature=temperature, max_distance=limit)
     _CALIBRATIONS[id(index)] = (index, calibration)

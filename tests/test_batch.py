@@ -210,7 +210,9 @@ def test_local_workers_report_a_broken_mesh_and_write_the_others(tmp_path, model
     errors = [line for line in done.stderr.splitlines() if line.startswith("sfcn: error: ")]
     assert errors[0].startswith(f"sfcn: error: {broken}: ") and len(errors) == 2, done.stderr
     assert "1 of 4 meshes failed" in errors[1] and "Traceback" not in done.stderr
-    assert done.stderr.splitlines() == errors  # off a terminal: no progress bar
+    # off a terminal: no progress bar (the warnings are the meshes' own: glasses and octopus are neither of
+    # the tiny model's categories, so its automatic choice may say it is a guess)
+    assert [line for line in done.stderr.splitlines() if not line.startswith("sfcn: warning: ")] == errors
     _check_outputs(meshes, out)
     assert not (out / "x" / "broken.ply").exists() and not list(out.rglob("*.part"))
     rows = _report(report)
@@ -293,7 +295,9 @@ def test_progress_bar_on_a_terminal(tmp_path, model_path):
     (tmp_path / "out").mkdir()
     shutil.copy(tmp_path / "data" / "glasses_52.off", tmp_path / "glasses_52.off")
     first = sfcn("segment", tmp_path / "glasses_52.off", "--model", model_path, "-o", tmp_path / "out")
-    assert first.returncode == 0 and first.stderr == "", first.stderr
+    # off a terminal no bar; the one line is the glasses' own: it is neither of the tiny model's categories
+    assert first.returncode == 0, first.stderr
+    assert all("the automatic choice is a guess" in line for line in first.stderr.splitlines()), first.stderr
     rc, stdout, terminal = run_with_stderr_on_a_terminal("segment", tmp_path / "data", "-o", tmp_path / "out",
                                                          "--model", model_path, env=_env(), timeout=120)
     assert rc == 0, terminal
