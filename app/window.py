@@ -12,6 +12,7 @@ from sfcn_core.resources import resource_path
 
 from . import document as doc
 from . import layout, tasks
+from .category_prompt import CategoryPrompt, scores_text
 from .chooser import ModelChooser
 from .colour_panel import ColourController, ColourPanel
 from .colouring import ColouringStore
@@ -78,8 +79,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self.colour_panel = ColourPanel()
         self.pick_panel = PickPanel()
         self.truth_panel = GroundTruthPanel()
+        self.category_prompt = CategoryPrompt()  # asks when the automatic category is a guess
+        self.model_panel.setTitle("")  # the dock's title says it
+        segment_side = QtWidgets.QWidget()  # the Segment dock: the model panel and, under it, the prompt
+        segment_layout = QtWidgets.QVBoxLayout(segment_side)
+        segment_layout.setContentsMargins(0, 0, 0, 0)
+        segment_layout.addWidget(self.model_panel)
+        segment_layout.addWidget(self.category_prompt)
+        segment_layout.addStretch(1)
         self.docks = layout.dock_panels(self, [
-            ("model", "Segment", self.model_panel), ("display", "Display", self.display_panel),
+            ("model", "Segment", segment_side), ("display", "Display", self.display_panel),
             ("colours", "Colours", self.colour_panel), ("pick", "Picked face", self.pick_panel),
             ("truth", "Ground truth", self.truth_panel)])
 
@@ -96,6 +105,8 @@ class MainWindow(QtWidgets.QMainWindow):
         # the parts that do the work
         self.runner = JobRunner(self)
         self.chooser = ModelChooser(self.model_panel, self.settings, self.runner, self)
+        self.category_prompt.chosen.connect(self._segment_as)
+        self.meshLoaded.connect(lambda _path: self.category_prompt.hide())
         self.refine = RefineController(self.document, self.model_panel, self.runner, self)
         self.colours = ColourController(self.colour_panel, ColouringStore(self.settings), self.viewport, self)
 
@@ -463,6 +474,7 @@ class MainWindow(QtWidgets.QMainWindow):
         smoothness = smoothness if graphcut else None
         mesh, paths, category = self.document.mesh, self.chooser.model_paths(), self.chooser.category()
         self.model_panel.set_running(True)
+        self.category_prompt.hide()
         job = self.runner.start("segment", tasks.segment, mesh, paths, category, graphcut, smoothness,
                                 tag=(mesh, paths, category), on_success=self._on_segmented,
                                 on_failure=self._on_segment_failed, on_cancel=self._on_segment_cancelled,
@@ -471,6 +483,11 @@ class MainWindow(QtWidgets.QMainWindow):
             return None
         self.statusBar().showMessage("segmenting…")
         return job
+
+    def _segment_as(self, category: str) -> None:
+        """The category prompt's answer: segment again as ``category``."""
+        self.set_category(category)
+        self.segment()
 
     def cancel_segment(self) -> None:
         """Cancel: the running Segment, and a graph cut running or waiting."""
@@ -499,9 +516,11 @@ class MainWindow(QtWidgets.QMainWindow):
         self.document.set_current(doc.REFINED if self.document.refined is not None else doc.PREDICTED)
         seconds = dict(result.seconds)
         note = f"segmented as {result.category}"
-        if len(result.category_scores) > 1:
-            note += " (automatic: " + ", ".join(
-                f"{c} {v:.2f}" for c, v in sorted(result.category_scores.items(), key=lambda cv: -cv[1])[:3]) + ")"
+        if category is None and len(result.category_scores) > 1:
+            doubt = "" if result.category_confident else ", not confident"
+            note += f" (automatic{doubt}: {scores_text(result.category_scores)})"
+            if not result.category_confident:
+                self.category_prompt.ask(result.category, result.category_scores)
         if result.warning:
             note += f"; {result.warning}"
         self.statusBar().showMessage(note, 15000)
