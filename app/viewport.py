@@ -3,7 +3,8 @@
 The PolyData is built once per mesh, its cells in `Mesh.faces` order (cell id = face index). A quantity
 becomes one cell array the first time it is shown; switching only points the mapper at another array,
 so it is instant. Categorical quantities are stored as RGB colours (from `sfcn_core.labels.palette`) with
-a legend of label names; scalar ones as floats through a viridis lookup table with a scalar bar.
+a legend of label names; scalar ones as floats through a lookup table (the colormap and range of their
+`app.colouring.Colouring`) with a scalar bar of values.
 """
 from __future__ import annotations
 
@@ -12,16 +13,66 @@ import pyvista as pv
 from PySide6 import QtCore, QtWidgets
 from pyvistaqt import QtInteractor
 from vtkmodules.vtkRenderingAnnotation import vtkLegendBoxActor, vtkScalarBarActor
-from vtkmodules.vtkRenderingCore import vtkCellPicker
 
 from sfcn_core.labels import UNLABELLED_COLOUR, palette, strip_category  # the files' colours, grey for -1
 
+from .colouring import Colouring, colour_range
 from .document import CATEGORICAL, Quantity
+from .picking import FaceLocator, display_ray
 
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
-BACKGROUND = ("#3a3f4b", "#1c1e24")
+BACKGROUNDS = {"dark": ("#3a3f4b", "#1c1e24"), "white": ("white", None), "black": ("black", None)}
+BACKGROUND = BACKGROUNDS["dark"]
+# direction from the mesh to the camera, and the view's up
+VIEW_PRESETS = {"+x": ((1, 0, 0), (0, 1, 0)), "-x": ((-1, 0, 0), (0, 1, 0)), "+y": ((0, 1, 0), (0, 0, -1)),
+                "-y": ((0, -1, 0), (0, 0, 1)), "+z": ((0, 0, 1), (0, 1, 0)), "-z": ((0, 0, -1), (0, 1, 0)),
+                "iso": ((1, 1, 1), (0, 1, 0))}
 CLICK_TOLERANCE_PX = 4
-LEGEND_ENTRY_PX = 22  # height of one legend entry in pixels: text about as large as the panel's
+LEGEND_ENTRY_PX = 22  # height of one legend entry in logical pixels: text about as large as the panel's
+LEGEND_MIN_ENTRY_PX = 12  # the smallest it shrinks to, in a small view, before it may cover the mesh
+LEGEND_MARGIN_PX = 8
+LEGEND_HIDDEN_COLOUR = (0.45, 0.45, 0.45)  # a hidden label's legend entry while another is shown alone
+MARKER_POINT_PX = 11  # the picked face's centroid dot
+MARKER_LINE_PX = 4  # the picked face's outline
+SCALAR_BAR_WIDTH_PX = 90
+
+
+MESH_SAMPLE_POINTS = 4096  # vertices projected to find where the mesh is on screen
+
+
+def _covered(rect, points: np.ndarray | None) -> int:
+    """How many of ``points`` (N, 2) lie in rectangle (x0, y0, x1, y1)."""
+    if points is None:
+        return 0
+    x0, y0, x1, y1 = rect
+    return int(np.count_nonzero((points[:, 0] >= x0) & (points[:, 0] <= x1)
+                                & (points[:, 1] >= y0) & (points[:, 1] <= y1)))
+
+
+def legend_layout(view_px: tuple[float, float], n: int, chars: int, ratio: float,
+                  mesh_points: np.ndarray | None) -> tuple[float, float, float, float]:
+    """(x0, y0, width, height) in device pixels (origin bottom left) of a legend of ``n`` entries whose
+    longest name has ``chars`` characters, in a view of ``view_px`` (width, height) device pixels where one
+    logical pixel is ``ratio`` device pixels. Entries LEGEND_ENTRY_PX tall (logical) in the top-left corner
+    where that covers none of ``mesh_points`` (N, 2) (the mesh's vertices on screen); else the first other
+    corner that covers none (top right, bottom right, bottom left: the orientation axes sit there),
+    shrinking to LEGEND_MIN_ENTRY_PX until one does; where none does, the corner that covers fewest."""
+    width_px, height_px = view_px
+    margin = LEGEND_MARGIN_PX * ratio
+    best = None
+    sizes = np.linspace(LEGEND_ENTRY_PX, LEGEND_MIN_ENTRY_PX, 6) * ratio
+    for entry in sizes:
+        h = min(entry * n, 0.6 * height_px)
+        w = min(entry * (1.5 + 0.55 * chars), 0.45 * width_px)
+        corners = ((margin, height_px - margin - h), (width_px - margin - w, height_px - margin - h),
+                   (width_px - margin - w, margin), (margin, margin))
+        for x0, y0 in corners:
+            covered = _covered((x0, y0, x0 + w, y0 + h), mesh_points)
+            if covered == 0:
+                return x0, y0, w, h
+            if entry == sizes[-1] and (best is None or covered < best[0]):
+                best = (covered, (x0, y0, w, h))
+    return best[1]
 
 
 def quantity_colours(q: Quantity) -> np.ndarray:
@@ -33,15 +84,30 @@ def quantity_colours(q: Quantity) -> np.ndarray:
     return colours
 
 
+def vertex_normals(poly: pv.PolyData) -> np.ndarray:
+    """(V, 3) float32 unit vertex normals: the sum of the adjacent triangles' area-weighted normals (the
+    cross products), for smooth shading; 0 on vertices in no triangle."""
+    points = np.asarray(poly.points, dtype=np.float64)
+    faces = np.asarray(poly.regular_faces)
+    cross = np.cross(points[faces[:, 1]] - points[faces[:, 0]], points[faces[:, 2]] - points[faces[:, 0]])
+    corners = faces.ravel()
+    normals = np.stack([np.bincount(corners, weights=np.repeat(cross[:, k], 3), minlength=len(points))
+                        for k in range(3)], axis=1)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return (normals / np.where(length > 0, length, 1.0)).astype(np.float32)
+
+
 def make_polydata(mesh) -> pv.PolyData:
     """The PolyData of a mesh, cells in `Mesh.faces` order (no GL: may be built on a worker thread)."""
     return pv.PolyData.from_regular_faces(mesh.vertices, mesh.faces)
 
 
 class Viewport(QtWidgets.QWidget):
-    """A 3D view of the document's mesh. Emits `facePicked(face)` on a click (not a drag) on the surface."""
+    """A 3D view of the document's mesh. Emits `facePicked(face)` on a click (not a drag) on the surface,
+    `facePicked(-1)` on a click on empty space; a click on a legend entry shows that label alone (again: all)."""
 
-    facePicked = QtCore.Signal(int)
+    facePicked = QtCore.Signal(int)  # -1: a click on empty space (deselect)
+    isolationChanged = QtCore.Signal(object)  # the label id shown alone, or None
     filesDropped = QtCore.Signal(list)  # local paths dropped on the view, for the window to open
 
     def __init__(self, parent=None, title: str = ""):
@@ -65,6 +131,10 @@ class Viewport(QtWidgets.QWidget):
         self._arrays: dict[str, tuple] = {}  # cell-array name -> the (values, colours) it was made from
         self._edges = False
         self._wireframe = False
+        self._smooth = False
+        self._backface: str | None = None
+        self._background = "dark"
+        self._axes = False
         self._highlight = None
         self._marker = None
         self._partners: list[Viewport] = []
@@ -84,6 +154,8 @@ class Viewport(QtWidgets.QWidget):
         self._scalar_bar.VisibilityOff()
         self.plotter.renderer.AddViewProp(self._scalar_bar)
         self._lut = pv.LookupTable("viridis")
+        self._lut_cmap = "viridis"
+        self.colouring: Colouring | None = None
         self._legend_box = vtkLegendBoxActor()
         self._legend_box.SetNumberOfEntries(0)
         self._legend_box.UseBackgroundOn()
@@ -95,6 +167,7 @@ class Viewport(QtWidgets.QWidget):
         self._legend_box.VisibilityOff()
         self.plotter.renderer.AddViewProp(self._legend_box)
         self._legend_chars = 0
+        self.capture_scale = 1  # a screenshot's resolution multiplier while it is taken (`app.capture`)
         self.plotter.renderer.AddObserver("StartEvent", self._place_legend)
         # a square centred on the origin inside unused corner points at +-0.5: the legend scales the symbol by
         # its bounds, so the margin keeps the square off the text
@@ -104,10 +177,14 @@ class Viewport(QtWidgets.QWidget):
         self._render_timer.setSingleShot(True)
         self._render_timer.setInterval(0)
         self._render_timer.timeout.connect(self._render_now)
-        self._picker = vtkCellPicker()
-        self._picker.SetTolerance(0.0005)
-        self._picker.PickFromListOn()
+        self._locator: FaceLocator | None = None  # built on the first pick of a mesh, then kept
+        self._legend_ids: list[int] = []  # the label id of each legend entry, top to bottom
+        self._legend_colours: list[tuple] = []  # and its colour (0..1)
+        self.isolated: int | None = None  # the label id shown alone (legend click), or None
+        self._isolated_array: str | None = None
         self._press_at = None
+        # right-drag pans (as in Polyscope and MeshLab); the wheel and shift/ctrl + right-drag zoom
+        self.plotter.enable_custom_trackball_style(right="pan", shift_right="dolly", control_right="dolly")
         iren = self.plotter.iren
         iren.add_observer("LeftButtonPressEvent", self._on_press)
         iren.add_observer("LeftButtonReleaseEvent", self._on_release)
@@ -148,11 +225,14 @@ class Viewport(QtWidgets.QWidget):
         )
         if self._wireframe:
             self.actor.GetProperty().SetRepresentationToWireframe()
+        self.set_smooth_shading(self._smooth)
+        self.set_backface_colour(self._backface)
         mapper = self.actor.GetMapper()
         mapper.SetScalarModeToUseCellFieldData()
         mapper.ScalarVisibilityOff()
-        self._picker.InitializePickList()
-        self._picker.AddPickList(self.actor)
+        self._locator = None
+        self.isolated = None
+        self._isolated_array = None
         self._scalar_bar.VisibilityOff()
         for prop in (self._scalar_bar, self._legend_box):  # clearing may have taken them
             if not self.plotter.renderer.HasViewProp(prop):
@@ -174,12 +254,18 @@ class Viewport(QtWidgets.QWidget):
             self._arrays[name] = (q.values, q.colours)
         return name
 
-    def show_quantity(self, q: Quantity | None) -> None:
-        """Colour the surface by ``q`` (None: plain surface)."""
+    def show_quantity(self, q: Quantity | None, colouring: Colouring | None = None) -> None:
+        """Colour the surface by ``q`` (None: plain surface); a scalar one by ``colouring`` (its colormap and
+        range, `app.colouring`; None: the quantity's own map over its full range)."""
         if self.actor is None:
             return
         mapper = self.actor.GetMapper()
+        keep = self.isolated if (q is not None and self.quantity is not None and q.name == self.quantity.name
+                                 and q.kind == CATEGORICAL and np.any(q.values == self.isolated)) else None
+        if self.isolated is not None:
+            self.isolate_label(None)
         self.quantity = q
+        self.colouring = colouring
         self._legend_box.VisibilityOff()
         if q is None:
             mapper.ScalarVisibilityOff()
@@ -193,12 +279,18 @@ class Viewport(QtWidgets.QWidget):
             present = np.unique(q.values[q.values >= 0])
             entries = [(strip_category(q.label_names[i]) if i < len(q.label_names) else f"label {i}",
                         colours[i] / 255.0) for i in present]
+            self._legend_ids = [int(i) for i in present]
+            self._legend_colours = [tuple(float(c) for c in colour) for _, colour in entries]
             self._set_legend(entries)
         else:
             mapper.SelectColorArray(self._array_for(q))
             mapper.SetColorModeToMapScalars()
+            colouring = colouring or Colouring(cmap=q.cmap)
+            if self._lut_cmap != colouring.cmap:
+                self._lut = pv.LookupTable(colouring.cmap)
+                self._lut_cmap = colouring.cmap
             mapper.SetLookupTable(self._lut)
-            lo, hi = q.colour_range()
+            lo, hi = colour_range(q.values, colouring, q.colour_range())
             mapper.SetScalarRange(lo, hi)
             mapper.SetUseLookupTableScalarRange(False)
             mapper.ScalarVisibilityOn()
@@ -206,6 +298,8 @@ class Viewport(QtWidgets.QWidget):
             self._scalar_bar.SetLookupTable(self._lut)
             self._scalar_bar.SetTitle(q.name)
             self._scalar_bar.VisibilityOn()
+        if keep is not None:
+            self.isolate_label(keep)
         self.request_render()
 
     def _set_legend(self, entries) -> None:
@@ -217,22 +311,121 @@ class Viewport(QtWidgets.QWidget):
         self._place_legend()
         box.SetVisibility(bool(entries))
 
+    def pixel_ratio(self) -> float:
+        """Device pixels per logical pixel of the view (2 at 200% scaling), times a screenshot's
+        resolution multiplier while one is taken: the legend, scalar bar and pick marker are sized by it."""
+        return float(self.devicePixelRatioF()) * self.capture_scale
+
+    def mesh_screen_points(self) -> np.ndarray | None:
+        """(N, 2) display pixels (origin bottom left) of up to MESH_SAMPLE_POINTS of the mesh's vertices
+        (every k-th) in front of the camera, or None: one matrix product with the camera's projection."""
+        if self.poly is None or self.poly.n_points == 0:
+            return None
+        renderer = self.plotter.renderer
+        width_px, height_px = renderer.GetSize()
+        step = max(1, self.poly.n_points // MESH_SAMPLE_POINTS)
+        points = np.asarray(self.poly.points)[::step]
+        matrix = renderer.GetActiveCamera().GetCompositeProjectionTransformMatrix(
+            width_px / max(height_px, 1), -1.0, 1.0)
+        m = np.array([[matrix.GetElement(i, j) for j in range(4)] for i in range(4)])
+        clip = points @ m[:3, :3].T + m[:3, 3]
+        w = points @ m[3, :3] + m[3, 3]
+        front = w > 0
+        ndc = clip[front, :2] / w[front, None]
+        return np.column_stack([(ndc[:, 0] + 1) * 0.5 * width_px, (ndc[:, 1] + 1) * 0.5 * height_px])
+
     def _place_legend(self, *_) -> None:
-        """Keep the legend's entries LEGEND_ENTRY_PX tall in the top-left corner, whatever the view's size
-        (the box scales its text to fit, so a box sized in viewport fractions gave 37-pixel text on a large
-        view and 12-pixel text side by side). Runs at the start of every render, resizes included."""
+        """Size the legend in device pixels (`legend_layout`: LEGEND_ENTRY_PX logical pixels an entry, so the
+        same on a 200% screen) and put it where it leaves the mesh free, whatever the view's size (the box
+        scales its text to fit). Runs at the start of every render, resizes and camera moves included."""
         box = self._legend_box
+        ratio = self.pixel_ratio()
+        self._scalar_bar.SetMaximumWidthInPixels(int(round(SCALAR_BAR_WIDTH_PX * ratio)))
+        if self._marker is not None:  # a screenshot's multiplier changes the ratio after it was made
+            self._highlight.GetProperty().SetLineWidth(MARKER_LINE_PX * ratio)
+            self._marker.GetProperty().SetPointSize(MARKER_POINT_PX * ratio)
         n = box.GetNumberOfEntries()
         width_px, height_px = self.plotter.renderer.GetSize()
         if not n or width_px < 2 or height_px < 2:
             return
-        entries_px = min(LEGEND_ENTRY_PX * n, 0.6 * height_px)
-        box_width_px = min(LEGEND_ENTRY_PX * (1.5 + 0.55 * self._legend_chars), 0.45 * width_px)
-        height, width = entries_px / height_px, box_width_px / width_px
+        x0, y0, w, h = legend_layout((width_px, height_px), n, self._legend_chars, ratio, self.mesh_screen_points())
         box.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        box.GetPositionCoordinate().SetValue(8 / width_px, 1 - 8 / height_px - height)
+        box.GetPositionCoordinate().SetValue(x0 / width_px, y0 / height_px)
         box.GetPosition2Coordinate().SetCoordinateSystemToNormalizedViewport()
-        box.GetPosition2Coordinate().SetValue(width, height)
+        box.GetPosition2Coordinate().SetValue(w / width_px, h / height_px)
+
+    def legend_rect(self) -> tuple[float, float, float, float] | None:
+        """(x0, y0, x1, y1) of the legend box in display pixels (origin bottom left), None when hidden."""
+        box, renderer = self._legend_box, self.plotter.renderer
+        if not box.GetVisibility() or not box.GetNumberOfEntries():
+            return None
+        x0, y0 = box.GetPositionCoordinate().GetComputedDisplayValue(renderer)
+        x1, y1 = box.GetPosition2Coordinate().GetComputedDisplayValue(renderer)
+        return float(x0), float(y0), float(x1), float(y1)
+
+    def legend_entry_at(self, x: float, y: float) -> int:
+        """The index of the legend entry at display position (x, y), or -1 (the entries share the box's
+        height equally, the first at the top)."""
+        rect = self.legend_rect()
+        if rect is None:
+            return -1
+        x0, y0, x1, y1 = rect
+        if not (x0 <= x <= x1 and y0 <= y <= y1):
+            return -1
+        n = self._legend_box.GetNumberOfEntries()
+        return int(min(n - 1, max(0, (y1 - y) // ((y1 - y0) / n))))
+
+    def legend_entry_position(self, entry: int) -> tuple[int, int]:
+        """Display position of the middle of legend entry ``entry`` (tests and tools click there)."""
+        x0, y0, x1, y1 = self.legend_rect()
+        height = (y1 - y0) / self._legend_box.GetNumberOfEntries()
+        return int(round(x0 + 0.3 * (x1 - x0))), int(round(y1 - (entry + 0.5) * height))
+
+    # -- isolating a label -----------------------------------------------------------------
+    def isolate_label(self, label: int | None) -> None:
+        """Show only the faces of label id ``label`` of the shown categorical quantity (None: all). The
+        others get alpha 0 in an RGBA copy of the colours; the actor stays opaque, so the faces left are
+        depth-sorted as usual and a transparent fragment is discarded."""
+        q = self.quantity
+        if label is not None and (q is None or q.kind != CATEGORICAL):
+            label = None
+        self.isolated = label
+        mapper = self.actor.GetMapper() if self.actor is not None else None
+        if self._isolated_array is not None and self.poly is not None:
+            self.poly.cell_data.pop(self._isolated_array, None)
+            self._isolated_array = None
+        if mapper is not None and q is not None and q.kind == CATEGORICAL:
+            name = self._array_for(q)
+            if label is not None:
+                rgba = np.empty((self.poly.n_cells, 4), np.uint8)
+                rgba[:, :3] = self.poly.cell_data[name]
+                rgba[:, 3] = np.where(q.values == label, 255, 0)
+                name = f"{name}|only:{label}|{id(self)}"  # the dataset may be shared with another view
+                self.poly.cell_data[name] = rgba
+                self._isolated_array = name
+            mapper.SelectColorArray(name)
+            self.actor.SetForceOpaque(label is not None)
+            for i, (entry_label, colour) in enumerate(zip(self._legend_ids, self._legend_colours)):
+                shown = label is None or entry_label == label  # the hidden labels' entries greyed
+                self._legend_box.SetEntryColor(i, colour if shown else LEGEND_HIDDEN_COLOUR)
+        self.isolationChanged.emit(label)
+        self.request_render()
+
+    def hidden_faces(self) -> np.ndarray | None:
+        """(F,) bool of the faces an isolated label hides, or None."""
+        if self.isolated is None or self.quantity is None:
+            return None
+        return self.quantity.values != self.isolated
+
+    def shown_alpha(self) -> np.ndarray:
+        """(F,) uint8 opacity of each face as drawn (255 everywhere unless a label is isolated)."""
+        if self._isolated_array is None:
+            return np.full(self.poly.n_cells, 255, np.uint8)
+        return np.asarray(self.poly.cell_data[self._isolated_array])[:, 3]
+
+    def overlay_props(self) -> list:
+        """The 2D props drawn over the mesh: the legend and the scalar bar (a screenshot may leave them out)."""
+        return [self._legend_box, self._scalar_bar]
 
     def legend_entries(self) -> list[str]:
         """The legend's label names as shown (empty when there is no legend)."""
@@ -264,6 +457,105 @@ class Viewport(QtWidgets.QWidget):
             prop = self.actor.GetProperty()
             prop.SetRepresentationToWireframe() if on else prop.SetRepresentationToSurface()
             self.request_render()
+
+    def set_smooth_shading(self, on: bool) -> None:
+        """Smooth (Phong over area-weighted vertex normals, computed once per mesh) or flat shading."""
+        self._smooth = bool(on)
+        if self.actor is None:
+            return
+        prop = self.actor.GetProperty()
+        if on:
+            if "Normals" not in self.poly.point_data:
+                self.poly.point_data["Normals"] = vertex_normals(self.poly)
+                self.poly.GetPointData().SetActiveNormals("Normals")
+            prop.SetInterpolationToPhong()
+        else:
+            prop.SetInterpolationToFlat()  # VTK then ignores the point normals: one normal per triangle
+        self.request_render()
+
+    def smooth_shading(self) -> bool:
+        return self._smooth
+
+    def set_backface_colour(self, colour: str | None) -> None:
+        """Draw the back of the triangles in ``colour`` (a Qt/VTK colour name or #rrggbb) on the plain
+        surface (a quantity colours both sides), or as the front (None)."""
+        self._backface = colour
+        if self.actor is None:
+            return
+        if colour is None:
+            self.actor.SetBackfaceProperty(None)
+        else:
+            back = self.actor.GetProperty().NewInstance()
+            back.DeepCopy(self.actor.GetProperty())
+            back.SetColor(pv.Color(colour).float_rgb)
+            self.actor.SetBackfaceProperty(back)
+        self.request_render()
+
+    def set_background(self, kind: str) -> None:
+        """``kind``: "dark" (the default gradient), "white" or "black"."""
+        if kind not in BACKGROUNDS:
+            raise ValueError(f"background must be one of {', '.join(BACKGROUNDS)}, got {kind!r}")
+        self._background = kind
+        bottom, top = BACKGROUNDS[kind]
+        self.plotter.set_background(bottom, top=top)
+        dark = kind != "white"
+        for text in (self._scalar_bar.GetLabelTextProperty(), self._scalar_bar.GetTitleTextProperty()):
+            text.SetColor(*((0.92, 0.92, 0.92) if dark else (0.1, 0.1, 0.1)))
+        self.request_render()
+
+    def background(self) -> str:
+        return self._background
+
+    def set_parallel_projection(self, on: bool) -> None:
+        """Orthographic (parallel) projection, or perspective; switching keeps the mesh's size on screen at
+        the focal point (the parallel scale is the perspective view's half-height there)."""
+        camera = self.plotter.renderer.GetActiveCamera()
+        if bool(on) != bool(camera.GetParallelProjection()):
+            if on:
+                camera.SetParallelScale(camera.GetDistance() * np.tan(np.radians(camera.GetViewAngle()) / 2))
+            camera.SetParallelProjection(bool(on))
+            self.plotter.renderer.ResetCameraClippingRange()
+        self.request_render()
+        self._sync_partners()
+
+    def view_preset(self, name: str) -> None:
+        """Look along a preset direction (`VIEW_PRESETS`: "+x" looks from +X at the mesh, ... "iso"),
+        fitted to the view."""
+        if name not in VIEW_PRESETS:
+            raise ValueError(f"view must be one of {', '.join(VIEW_PRESETS)}, got {name!r}")
+        direction, up = VIEW_PRESETS[name]
+        self.plotter.view_vector(direction, viewup=up, render=False)
+        self.plotter.renderer.ResetCamera()
+        self.plotter.renderer.ResetCameraClippingRange()
+        self.request_render()
+        self._sync_partners()
+
+    def set_orientation_axes(self, on: bool) -> None:
+        """The small X/Y/Z axes in the lower-left corner that turn with the camera."""
+        self._axes = bool(on)
+        if on:
+            self.plotter.add_axes(interactive=False, line_width=2)
+        elif getattr(self.plotter.renderer, "axes_widget", None) is not None:
+            self.plotter.hide_axes()
+        self.request_render()
+
+    def orientation_axes(self) -> bool:
+        return self._axes
+
+    def recentre(self, x: int, y: int) -> bool:
+        """Turn about the surface point under display position (x, y): the camera's focal point moves there
+        and the camera with it (its direction and distance kept). False on empty space."""
+        face, point = self.pick_point(x, y)
+        if face < 0:
+            return False
+        camera = self.plotter.renderer.GetActiveCamera()
+        shift = point - np.array(camera.GetFocalPoint())
+        camera.SetFocalPoint(*point)
+        camera.SetPosition(*(np.array(camera.GetPosition()) + shift))
+        self.plotter.renderer.ResetCameraClippingRange()
+        self.request_render()
+        self._sync_partners()
+        return True
 
     def reset_camera(self) -> None:
         """A front view: up along the mesh's longest extent, looking along its thinnest, fitted to the view
@@ -316,11 +608,18 @@ class Viewport(QtWidgets.QWidget):
     # -- picking ---------------------------------------------------------------------------
     def pick_display(self, x: int, y: int) -> int:
         """The face under display position (x, y) (VTK pixels, origin bottom left), or -1."""
-        if self.actor is None:
-            return -1
-        if not self._picker.Pick(x, y, 0, self.plotter.renderer):
-            return -1
-        return int(self._picker.GetCellId())
+        return self.pick_point(x, y)[0]
+
+    def pick_point(self, x: int, y: int) -> tuple[int, np.ndarray | None]:
+        """(face, world point (3,)) of the first drawn face under display position (x, y), or (-1, None):
+        through a cell locator built once per mesh (`app.picking`); faces hidden by an isolated label are
+        passed through."""
+        if self.actor is None or self.poly is None:
+            return -1, None
+        if self._locator is None or self._locator.poly is not self.poly:
+            self._locator = FaceLocator(self.poly)
+        p0, p1 = display_ray(self.plotter.renderer, x, y)
+        return self._locator.first_hit(p0, p1, self.hidden_faces())
 
     def face_display_position(self, face: int) -> tuple[int, int]:
         """Display position (VTK pixels, origin bottom left) of a face's centroid: for tests and tools."""
@@ -336,6 +635,9 @@ class Viewport(QtWidgets.QWidget):
 
     def _on_press(self, _obj, _event):
         self._press_at = self._event_position()
+        if self.plotter.iren.interactor.GetRepeatCount():  # the second press of a double click
+            self._press_at = None
+            self.recentre(*self._event_position())
 
     def _on_release(self, _obj, _event):
         if self._press_at is None:
@@ -344,9 +646,12 @@ class Viewport(QtWidgets.QWidget):
         x, y = self._event_position()
         self._press_at = None
         if abs(x - x0) <= CLICK_TOLERANCE_PX and abs(y - y0) <= CLICK_TOLERANCE_PX:
-            face = self.pick_display(x, y)
-            if face >= 0:
-                self.facePicked.emit(face)
+            entry = self.legend_entry_at(x, y)
+            if entry >= 0:
+                label = self._legend_ids[entry]
+                self.isolate_label(None if self.isolated == label else label)
+                return
+            self.facePicked.emit(self.pick_display(x, y))  # -1 on empty space: deselect
 
     def highlight_face(self, face: int) -> None:
         """Outline ``face`` (-1: none)."""
@@ -360,12 +665,15 @@ class Viewport(QtWidgets.QWidget):
             normal /= max(np.linalg.norm(normal), 1e-300)
             corners = corners + normal * 1e-3 * self.poly.length  # lift the outline off the surface
             outline = pv.PolyData(corners, lines=np.array([4, 0, 1, 2, 0]))
-            self._highlight = self.plotter.add_mesh(outline, color="#ff2d55", line_width=4, pickable=False,
+            ratio = self.pixel_ratio()
+            self._highlight = self.plotter.add_mesh(outline, color="#ff2d55", line_width=MARKER_LINE_PX * ratio,
+                                                    pickable=False,
                                                     render_lines_as_tubes=False, reset_camera=False, name="picked",
                                                     render=False)
             # a dot at the centroid: a small triangle's outline alone is hard to find on a large mesh
             self._marker = self.plotter.add_mesh(pv.PolyData(corners.mean(axis=0, keepdims=True)), color="white",
-                                                 point_size=11, render_points_as_spheres=True, pickable=False,
+                                                 point_size=MARKER_POINT_PX * ratio, render_points_as_spheres=True,
+                                                 pickable=False,
                                                  reset_camera=False, name="picked_marker", render=False)
         self.request_render()
 
