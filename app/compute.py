@@ -6,7 +6,8 @@ GUI's Python never waits for them; the thread that talks to the child only block
 
 Messages are one JSON header plus an .npz of arrays (loaded with allow_pickle=False): nothing is pickled
 but the child's start-up. The child keeps the last few segmentations, so the slider's `refine` re-runs
-only the cut where the probabilities already are; one the viewer stops showing is released
+only the cut where the probabilities already are, and the edit mode's `correct` the constrained refinement of
+the user's strokes (one `Corrector` kept per segmentation); one the viewer stops showing is released
 (`RemoteRefiner.release`) and forgotten at the next request. If the child dies, the request in flight fails with a
 message and the next request starts a new one. Errors keep the library's rule (`sfcn_core.errors`): the
 child sends an `SFCNError`'s or OSError's message as it is and anything else with its type (a bug, whose
@@ -79,6 +80,7 @@ def serve(conn, cancel_event) -> None:
     from sfcn_core.pipeline import load_models, segment
 
     kept: dict[int, object] = {}
+    correctors: dict[int, tuple[int, object]] = {}  # token -> (n_labels, Corrector) of a kept segmentation
     while True:
         try:
             meta, arrays = unpack(conn.recv_bytes())
@@ -87,6 +89,7 @@ def serve(conn, cancel_event) -> None:
         op = meta.get("op")
         for token in meta.get("release", ()):  # segmentations the viewer no longer shows
             kept.pop(token, None)
+            correctors.pop(token, None)
         try:
             if op == "quit":
                 return
@@ -107,6 +110,7 @@ def serve(conn, cancel_event) -> None:
                 kept[token] = seg
                 for old in sorted(kept)[:-KEEP_SEGMENTATIONS]:
                     del kept[old]
+                    correctors.pop(old, None)
                 out = {"probabilities": seg.probabilities, "predicted": seg.predicted, "features": seg.features}
                 if seg.refined is not None:
                     out["refined"] = seg.refined
@@ -127,6 +131,13 @@ def serve(conn, cancel_event) -> None:
                 labels = seg.refiner.refine(float(meta["smoothness"]))
                 conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
                                      {"labels": labels}))
+            elif op == "correct":
+                import time
+
+                started = time.perf_counter()
+                labels = _correct(kept, correctors, meta, arrays)
+                conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
+                                     {"labels": labels}))
             else:
                 raise ComputeError(f"unknown request {op!r}")
         except Cancelled:
@@ -136,6 +147,22 @@ def serve(conn, cancel_event) -> None:
                 conn.send_bytes(pack({"kind": "error", "message": _error_text(exc)}))
             except (OSError, ValueError):
                 return
+
+
+def _correct(kept: dict, correctors: dict, meta: dict, arrays: dict) -> np.ndarray:
+    """The "correct" request: the constrained refinement of a kept segmentation with the user's scribbles
+    (faces (S,), labels (S,) in 0..n_labels-1), one `Corrector` kept per segmentation and label count."""
+    from sfcn_core.corrections import Corrector
+
+    token, n_labels = meta["token"], int(meta["n_labels"])
+    seg = kept.get(token)
+    if seg is None:
+        raise ComputeError("this segmentation is no longer held by the compute process: run Segment again")
+    held = correctors.get(token)
+    if held is None or held[0] != n_labels:
+        held = correctors[token] = (n_labels, Corrector.from_segmentation(seg, n_labels=n_labels))
+    return held[1].refine(arrays["faces"].astype(np.int64), arrays["labels"].astype(np.int64),
+                          float(meta["smoothness"]))
 
 
 # -- the GUI side ------------------------------------------------------------------------------------
@@ -261,6 +288,21 @@ class RemoteRefiner:
 
 
 @dataclass(eq=False)
+class RemoteCorrector:
+    """`sfcn_core.corrections.Corrector.refine` of a segmentation held in the compute process: the labels
+    (F,) of the constrained refinement that keeps every scribbled face's label."""
+
+    client: ComputeClient
+    token: int
+
+    def refine(self, faces, labels, smoothness: float, n_labels: int) -> np.ndarray:
+        meta = {"op": "correct", "token": self.token, "smoothness": float(smoothness), "n_labels": int(n_labels)}
+        _, out = self.client.request(meta, {"faces": np.asarray(faces, np.int64),
+                                            "labels": np.asarray(labels, np.int64)})
+        return out["labels"]
+
+
+@dataclass(eq=False)
 class RemoteSegmentation:
     """What the viewer needs of a `pipeline.Segmentation` (same attribute names)."""
 
@@ -278,6 +320,7 @@ class RemoteSegmentation:
     warning: str | None
     model_path: str | None
     refiner: RemoteRefiner = field(repr=False, default=None)
+    corrector: RemoteCorrector = field(repr=False, default=None)
 
 
 def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=True, smoothness=None,
@@ -295,7 +338,7 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
         category_scores=reply["category_scores"], features=out["features"],
         feature_names=reply["feature_names"], seconds=reply["seconds"],
         smoothness=reply["smoothness"], warning=reply["warning"], model_path=reply["model"],
-        refiner=RemoteRefiner(client, token, int(mesh.n_faces)),
+        refiner=RemoteRefiner(client, token, int(mesh.n_faces)), corrector=RemoteCorrector(client, token),
     )
 
 

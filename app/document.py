@@ -19,6 +19,8 @@ REFINED = "refined labels"
 GROUND_TRUTH = "ground truth"
 ERRORS_PREDICTED = "errors (predicted)"
 ERRORS_REFINED = "errors (refined)"
+EDITED = "edited labels"  # the edit mode's labels (`app.editing`), beside predicted and refined
+ERRORS_EDITED = "errors (edited)"
 CONFIDENCE = "confidence (max probability)"
 ENTROPY = "entropy"
 AGD = "agd"
@@ -136,6 +138,8 @@ class Document(QtCore.QObject):
         self.category: str | None = None
         self.ground_truth: GroundTruth | None = None
         self.comparison: dict[str, Comparison] = {}
+        self.edited: np.ndarray | None = None  # (F,) the edit session's labels, ids of edited_names
+        self.edited_names: list[str] = []
 
     # -- mesh ------------------------------------------------------------------------------
     def set_mesh(self, mesh) -> None:
@@ -153,6 +157,8 @@ class Document(QtCore.QObject):
         self.category = None
         self.ground_truth = None
         self.comparison = {}
+        self.edited = None
+        self.edited_names = []
         self.meshChanged.emit()
         self.quantitiesChanged.emit()
         self.currentChanged.emit("")
@@ -274,6 +280,51 @@ class Document(QtCore.QObject):
         self.currentChanged.emit(self.current)
         self.segmentationChanged.emit()
 
+    def set_edited(self, labels, names=(), colours=None, refresh_view: bool = True) -> None:
+        """The edit mode's labels (F,) (ids of ``names``, -1 = unlabelled; ``colours`` (n, 3) uint8 per id) as
+        the quantity EDITED, compared with the ground truth by name like the others; None removes them.
+        Cheap enough to call on every brush dab: one quantity and one comparison are rebuilt.
+        ``refresh_view`` False: no `currentChanged` (the caller recolours the view's changed faces itself)."""
+        if labels is None:
+            self.edited, self.edited_names = None, []
+            for name in (EDITED, ERRORS_EDITED):
+                self.quantities.pop(name, None)
+            self.comparison.pop(EDITED, None)
+            if self.current in (EDITED, ERRORS_EDITED):
+                self.current = next((n for n in (REFINED, PREDICTED) if n in self.quantities), "")
+            self.quantitiesChanged.emit()
+            self.comparisonChanged.emit()
+            self.currentChanged.emit(self.current)
+            return
+        labels = self._check_per_face(labels, EDITED).astype(np.int64)
+        added = EDITED not in self.quantities
+        self.edited, self.edited_names = labels, [str(n) for n in names]
+        self.add_quantity(EDITED, labels, CATEGORICAL, label_names=tuple(self.edited_names), colours=colours,
+                          emit=False)
+        self._compare_edited()
+        if added or (ERRORS_EDITED in self.quantities) != (self.ground_truth is not None):
+            self.quantitiesChanged.emit()
+        self.comparisonChanged.emit()
+        if self.current in (EDITED, ERRORS_EDITED) and (refresh_view or self.current == ERRORS_EDITED):
+            self.currentChanged.emit(self.current)
+
+    def _compare_edited(self) -> None:
+        """The edited labels' errors quantity and `Comparison` (ground truth matched to their names)."""
+        gt, labels = self.ground_truth, self.edited
+        if gt is None or labels is None:
+            self.quantities.pop(ERRORS_EDITED, None)
+            self.comparison.pop(EDITED, None)
+            return
+        n = len(self.edited_names)
+        truth = match_label_ids(gt.labels, gt.names, self.edited_names, self.category)  # unknown names: n
+        wrong = np.where(truth >= 0, (labels != truth).astype(np.int64), -1)
+        self.add_quantity(ERRORS_EDITED, wrong, CATEGORICAL, label_names=ERROR_NAMES, colours=ERROR_COLOURS,
+                          emit=False)
+        # an unlabelled edited face is wrong wherever the truth has a label: id n + 1 is in no truth
+        comp = compare(np.where(labels >= 0, labels, n + 1), truth, self.mesh, n + 1)
+        self.comparison[EDITED] = Comparison(comp.accuracy, comp.face_accuracy, comp.precision[:n],
+                                             comp.recall[:n], comp.truth_area[:n])
+
     def shown_labels(self) -> tuple[np.ndarray, list[str]] | None:
         """The labels an export writes: the shown label quantity if it is one, else refined, else predicted,
         else the ground truth. (F,) ids and their names."""
@@ -283,7 +334,7 @@ class Document(QtCore.QObject):
     def shown_label_quantity(self) -> Quantity | None:
         """The `Quantity` of `shown_labels` (its colours are the ones an export writes)."""
         q = self.quantities.get(self.current)
-        if q is not None and q.kind == CATEGORICAL and q.name in (PREDICTED, REFINED, GROUND_TRUTH):
+        if q is not None and q.kind == CATEGORICAL and q.name in (PREDICTED, REFINED, GROUND_TRUTH, EDITED):
             return q
         for name in (REFINED, PREDICTED, GROUND_TRUTH):
             if name in self.quantities:
@@ -357,6 +408,7 @@ class Document(QtCore.QObject):
             self.add_quantity(errors_name, wrong, CATEGORICAL, label_names=ERROR_NAMES, colours=ERROR_COLOURS,
                               emit=False)
             self.comparison[source] = compare(labels, truth, self.mesh, n_labels)
+        self._compare_edited()
         if emit:
             self.quantitiesChanged.emit()
             self.comparisonChanged.emit()

@@ -279,7 +279,7 @@ class PickPanel(QtWidgets.QGroupBox):
                  + (f" (file face {int(document.mesh.source_face[face])})"
                     if document.mesh.n_source_faces != document.mesh.n_faces else "")]
         self.label_text = ""
-        for name in (doc.REFINED, doc.PREDICTED, doc.GROUND_TRUTH):
+        for name in (doc.EDITED, doc.REFINED, doc.PREDICTED, doc.GROUND_TRUTH):
             q = document.quantities.get(name)
             if q is not None:
                 v = int(q.values[face])
@@ -351,7 +351,7 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
         self.face_accuracies = {k: c.face_accuracy for k, c in document.comparison.items()}
         rows = [f"<tr><td>{row}&nbsp;</td><td align='right'><b>{_percent(self.accuracies[source])}</b></td>"
                 f"<td align='right'>{_percent(self.face_accuracies[source])}</td></tr>"
-                for source, row in ((doc.PREDICTED, "predicted"), (doc.REFINED, "refined"))
+                for source, row in ((doc.PREDICTED, "predicted"), (doc.REFINED, "refined"), (doc.EDITED, "edited"))
                 if source in document.comparison]
         if rows:  # the area-weighted figure is the one `sfcn eval` reports first, hence in bold
             self.accuracy_label.setText("<table cellspacing='2'><tr><th align='left'>accuracy</th>"

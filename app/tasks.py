@@ -75,3 +75,11 @@ def refine(refiner, smoothness, progress, cancel):
 def warm_up(client, progress, cancel):
     """Start the compute process and wait until it is ready (starting one costs a few hundred ms)."""
     return client.warm_up()
+
+
+def correct(corrector, request, smoothness, progress, cancel):
+    """(request, labels (F,), seconds): the constrained refinement of an edit session's scribbles
+    (`app.editing.RefineRequest`) by ``corrector`` (`compute.RemoteCorrector`)."""
+    start = time.perf_counter()
+    labels = corrector.refine(request.faces, request.labels, smoothness, request.n_labels)
+    return request, labels, time.perf_counter() - start

@@ -43,6 +43,11 @@ class Viewport(QtWidgets.QWidget):
 
     facePicked = QtCore.Signal(int)
     filesDropped = QtCore.Signal(list)  # local paths dropped on the view, for the window to open
+    # the edit mode's brush (`set_painting`): the face and world point (3,) under the cursor as the left
+    # button goes down and while it is dragged (face -1: off the surface), then the release
+    paintPressed = QtCore.Signal(int, object)
+    paintMoved = QtCore.Signal(int, object)
+    paintReleased = QtCore.Signal()
 
     def __init__(self, parent=None, title: str = ""):
         super().__init__(parent)
@@ -108,6 +113,8 @@ class Viewport(QtWidgets.QWidget):
         self._picker.SetTolerance(0.0005)
         self._picker.PickFromListOn()
         self._press_at = None
+        self._painting = False  # the edit mode: the left button paints instead of turning the camera
+        self._paint_down = False
         iren = self.plotter.iren
         iren.add_observer("LeftButtonPressEvent", self._on_press)
         iren.add_observer("LeftButtonReleaseEvent", self._on_release)
@@ -122,6 +129,9 @@ class Viewport(QtWidgets.QWidget):
         kind = event.type()
         if kind in (QtCore.QEvent.KeyPress, QtCore.QEvent.KeyRelease):
             return True
+        if self._painting and kind in (QtCore.QEvent.MouseButtonPress, QtCore.QEvent.MouseMove,
+                                       QtCore.QEvent.MouseButtonRelease, QtCore.QEvent.MouseButtonDblClick):
+            return self._paint_event(event)
         if kind in (QtCore.QEvent.DragEnter, QtCore.QEvent.DragMove, QtCore.QEvent.Drop):
             paths = [u.toLocalFile() for u in event.mimeData().urls() if u.isLocalFile()]
             if paths:
@@ -132,6 +142,77 @@ class Viewport(QtWidgets.QWidget):
                 event.ignore()
             return True
         return False
+
+    # -- the edit mode's brush --------------------------------------------------------------
+    def set_painting(self, on: bool) -> None:
+        """Edit mode: a left-button press and drag emits `paintPressed`, `paintMoved` and `paintReleased`
+        instead of turning the camera (Alt + left button, the middle button and the wheel still move it)."""
+        self._painting = bool(on)
+        self._paint_down = False
+
+    def _paint_event(self, event) -> bool:
+        """A mouse event in edit mode: True when the brush took it (VTK does not see it)."""
+        kind = event.type()
+        if kind == QtCore.QEvent.MouseButtonRelease:
+            if self._paint_down and event.button() == QtCore.Qt.LeftButton:
+                self._paint_down = False
+                self.paintReleased.emit()
+                return True
+            return False
+        if kind == QtCore.QEvent.MouseMove:
+            if not self._paint_down:
+                return False
+            face, point = self.pick_point(*self._display_of(event))
+            self.paintMoved.emit(face, point)
+            return True
+        if event.button() != QtCore.Qt.LeftButton or event.modifiers() & QtCore.Qt.AltModifier:
+            return False
+        self._paint_down = True
+        face, point = self.pick_point(*self._display_of(event))
+        self.paintPressed.emit(face, point)
+        return True
+
+    def _display_of(self, event) -> tuple[int, int]:
+        """A Qt mouse event's position in VTK display pixels (origin bottom left), as pyvistaqt converts it."""
+        widget = self.plotter.interactor
+        ratio = widget.devicePixelRatioF()
+        pos = event.position()
+        return int(round(pos.x() * ratio)), int(round((widget.height() - pos.y() - 1) * ratio))
+
+    def pick_point(self, x: int, y: int) -> tuple[int, np.ndarray | None]:
+        """(face, world point (3,)) under display position (x, y) (VTK pixels, origin bottom left), or
+        (-1, None) off the surface."""
+        face = self.pick_display(x, y)
+        if face < 0:
+            return -1, None
+        return face, np.array(self._picker.GetPickPosition(), dtype=np.float64)
+
+    def update_labels(self, q: Quantity, faces: np.ndarray) -> bool:
+        """Recolour only ``faces`` (K,) of the shown categorical quantity after ``q`` (the same quantity
+        with new values) replaced it: a brush dab changes a few hundred faces, and copying all F colours to
+        VTK each time would cost more. False (nothing done) when ``q`` is not what is shown, or its colours
+        or legend changed: then `show_quantity`."""
+        shown = self.quantity
+        if (shown is None or shown.name != q.name or q.kind != CATEGORICAL or shown.colours is not q.colours
+                or shown.label_names != q.label_names):
+            return False
+        name = f"q:{q.name}"
+        if name not in self._arrays or self.poly is None:
+            return False
+        n = len(q.label_names) + 1
+        if not np.array_equal(np.bincount(q.values[q.values >= 0], minlength=n) > 0,
+                              np.bincount(shown.values[shown.values >= 0], minlength=n) > 0):
+            return False  # the legend lists another set of labels
+        array = self.poly.cell_data[name]  # a view of VTK's array
+        colours = quantity_colours(q)
+        values = q.values[faces]
+        array[faces] = np.where((values >= 0)[:, None], colours[np.clip(values, 0, len(colours) - 1)],
+                                UNLABELLED_COLOUR)
+        self.poly.GetCellData().GetArray(name).Modified()
+        self._arrays[name] = (q.values, q.colours)
+        self.quantity = q
+        self.request_render()
+        return True
 
     # -- mesh ------------------------------------------------------------------------------
     def set_mesh(self, mesh, poly: pv.PolyData | None = None) -> None:

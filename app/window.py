@@ -13,6 +13,8 @@ from sfcn_core.resources import resource_path
 from . import document as doc
 from . import tasks
 from .chooser import ModelChooser
+from .editor import EditController
+from .editpanel import EditPanel
 from .export import FILTERS, LABEL_KINDS, export_labels, export_png, kind_for
 from .jobs import JobRunner
 from .panels import DisplayPanel, GroundTruthPanel, ModelPanel, PickPanel
@@ -73,9 +75,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.display_panel = DisplayPanel()
         self.pick_panel = PickPanel()
         self.truth_panel = GroundTruthPanel()
+        self.edit_panel = EditPanel()
         side = QtWidgets.QWidget()
         side_layout = QtWidgets.QVBoxLayout(side)
-        for panel in (self.model_panel, self.display_panel, self.pick_panel, self.truth_panel):
+        for panel in (self.model_panel, self.display_panel, self.pick_panel, self.truth_panel, self.edit_panel):
             side_layout.addWidget(panel)
         side_layout.addStretch(1)
         scroll = QtWidgets.QScrollArea()
@@ -100,6 +103,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.runner = JobRunner(self)
         self.chooser = ModelChooser(self.model_panel, self.settings, self.runner, self)
         self.refine = RefineController(self.document, self.model_panel, self.runner, self)
+        self.editor = EditController(self.document, self.viewport, self.edit_panel, self.runner,
+                                     self.model_panel.smoothness, self.settings, self)
 
         self._make_actions()
         self._connect()
@@ -160,6 +165,14 @@ class MainWindow(QtWidgets.QMainWindow):
         self.next_action = a("&Next quantity", lambda: self.step_quantity(1), "]")
         self.prev_action = a("&Previous quantity", lambda: self.step_quantity(-1), "[")
         self.about_action = a("&About SFCN Viewer", self.about)
+        self.edit_action = a("&Edit labels", lambda on: self.edit_panel.edit_check.setChecked(on), "Ctrl+Shift+E",
+                             checkable=True, tip="Paint, fill and erase labels on the surface")
+        self.undo_action = a("&Undo", self.editor.undo, QtGui.QKeySequence.Undo)
+        self.redo_action = a("&Redo", self.editor.redo, "Ctrl+Shift+Z")
+        self.save_edits_action = a("&Save edited labels…", self.editor.save_dialog_open, "Ctrl+Shift+L",
+                                   tip="Labelled PLY, .seg or PSB _labels.txt")
+        self.dataset_action = a("&Add to dataset…", self.editor.dataset_dialog_open,
+                                tip="The mesh and its edited labels into a dataset folder for Train")
 
         menu = self.menuBar()
         file_menu = menu.addMenu("&File")
@@ -174,6 +187,10 @@ class MainWindow(QtWidgets.QMainWindow):
             file_menu.addAction(action)
         file_menu.addSeparator()
         file_menu.addAction(self.quit_action)
+        edit_menu = menu.addMenu("&Edit")
+        for action in (self.undo_action, self.redo_action, self.edit_action, self.save_edits_action,
+                       self.dataset_action):
+            edit_menu.addAction(action)
         seg_menu = menu.addMenu("&Segment")
         for action in (self.segment_action, self.cancel_action, self.graphcut_action, self.train_action):
             seg_menu.addAction(action)
@@ -214,6 +231,10 @@ class MainWindow(QtWidgets.QMainWindow):
         dp.compare_check.toggled.connect(self.set_side_by_side)
         dp.reset_button.clicked.connect(self.viewport_reset)
         self.truth_panel.load_button.clicked.connect(lambda: self.ground_truth_dialog())
+        self.editor.error.connect(self.show_error)
+        self.editor.message.connect(lambda text: self.statusBar().showMessage(text, 5000))
+        self.editor.changed.connect(self._update_enabled)
+        self.edit_panel.edit_check.toggled.connect(self.edit_action.setChecked)
 
     # -- jobs ------------------------------------------------------------------------------
     def busy(self, kind: str | None = None) -> bool:
@@ -235,6 +256,14 @@ class MainWindow(QtWidgets.QMainWindow):
         self.screenshot_action.setEnabled(has_mesh)
         self.truth_action.setEnabled(has_mesh)
         self.truth_panel.load_button.setEnabled(has_mesh)
+        session = self.editor.session
+        self.edit_action.setEnabled(has_mesh)
+        self.edit_panel.edit_check.setEnabled(has_mesh)
+        self.undo_action.setEnabled(session is not None and session.can_undo())
+        self.redo_action.setEnabled(session is not None and session.can_redo())
+        for action in (self.save_edits_action, self.dataset_action):
+            action.setEnabled(session is not None)
+        self.setWindowModified(session is not None and session.modified)
 
     def _make_room_for_message(self, message: str) -> None:
         """The mesh and timing labels step aside while a message does not fit beside them (a warning cut
@@ -278,6 +307,8 @@ class MainWindow(QtWidgets.QMainWindow):
     def open_mesh(self, path, labels_path=None) -> Job | None:
         """Load ``path`` off the GUI thread; on failure the loader's message is shown and the old mesh stays."""
         path = str(path)
+        if not self.editor.confirm_discard():  # unsaved edits: saved, discarded, or the open is cancelled
+            return None
         self.statusBar().showMessage(f"loading {path}…")
         return self.runner.start("load", tasks.load_mesh, path, str(labels_path) if labels_path else None,
                                  tag=path, on_success=self._on_mesh_loaded,
@@ -301,7 +332,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.viewport.set_mesh(mesh, poly=poly if poly is not None and poly.n_cells == mesh.n_faces else None)
         if self.compare_viewport is not None:
             self.compare_viewport.set_mesh(mesh, poly=self.viewport.poly)
-        self.setWindowTitle(f"{mesh.name} — SFCN Viewer")
+        self.setWindowTitle(f"{mesh.name}[*] — SFCN Viewer")  # [*]: a star while edits are unsaved
         comps = mesh.n_components
         self.mesh_status.setText(f"{mesh.name}  ·  {mesh.n_faces:,} faces  ·  {mesh.n_vertices:,} vertices  ·  "
                                  f"{comps:,} component{'s' if comps != 1 else ''}")
@@ -661,6 +692,9 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- shutdown --------------------------------------------------------------------------
     def closeEvent(self, event):
+        if not self.editor.confirm_discard():
+            event.ignore()
+            return
         self.runner.stop_all(timeout_s=30)
         dialog = getattr(self, "training_dialog", None)
         if dialog is not None:

@@ -1,6 +1,6 @@
 """Folders of labelled meshes: discovery, and deterministic seeded splits and folds stratified by category.
 
-Layouts found by `discover` (anywhere below the root, mixed freely):
+Layouts found by `discover` (anywhere below the root, mixed freely; `add_to_dataset` writes the PSB one):
 - PSB: `<Category>/<id>.off` + `<id>_labels.txt` beside it; category = the folder's name.
 - COSEG: `<Category>/shapes/<id>.off` + `<Category>/gt/<id>.seg`; category = the folder holding `shapes/`.
 - A mesh with `<id>.seg` beside it; category = the folder's name.
@@ -136,3 +136,74 @@ def kfold(shapes, k: int = 5, seed: int = 0) -> list[tuple[list[Shape], list[Sha
             folds[(offset + i) % k].append(shape)
         offset += len(group)  # the next category starts where this one stopped, so folds stay balanced
     return [([s for j, fold in enumerate(folds) if j != i for s in fold], folds[i]) for i in range(k)]
+
+
+def _check_name(what: str, text: str, root: Path) -> str:
+    """A category or shape id as one folder or file name: not empty, no path separator, not hidden."""
+    text = str(text).strip()
+    if not text or "/" in text or "\\" in text or text.startswith(".") or text != Path(text).name:
+        raise DatasetError(f"{root}: the {what} {text!r} cannot be a file or folder name "
+                           "(empty, a path separator or a leading dot)")
+    return text
+
+
+def shape_paths(root, category: str, shape_id: str) -> tuple[Path, Path]:
+    """(mesh, label file) that `add_to_dataset` writes for ``shape_id`` of ``category`` below ``root``:
+    `<root>/<category>/<shape_id>.off` and `<shape_id>_labels.txt`, the PSB layout `discover` reads."""
+    root = Path(root)
+    folder = root / _check_name("category", category, root)
+    shape_id = _check_name("shape id", shape_id, root)
+    return folder / f"{shape_id}.off", folder / f"{shape_id}_labels.txt"
+
+
+def free_shape_id(root, category: str, stem: str) -> str:
+    """``stem``, or ``stem_2``, ``stem_3``, ... : the first id whose files do not exist yet below ``root``."""
+    candidate, k = stem, 1
+    while any(p.exists() for p in shape_paths(root, category, candidate)):
+        k += 1
+        candidate = f"{stem}_{k}"
+    return candidate
+
+
+def add_to_dataset(root, mesh, labels, names, category: str, shape_id: str | None = None,
+                   overwrite: bool = False) -> tuple[Path, Path]:
+    """Write ``mesh`` (its triangles, as an ASCII OFF) and labels (F,) per triangle named ``names`` (a PSB
+    `_labels.txt`, names without the category) into the dataset folder ``root`` in the PSB layout, so
+    `discover(root)` finds the shape under ``category``; ``shape_id`` None = the mesh file's stem. Each file
+    is written atomically (the label file first; when the mesh cannot be written a label file this call
+    made is removed again). Returns (mesh path, label path). Raises `DatasetError` naming the file when one
+    of the two exists and ``overwrite`` is False, or for a category or id that is no file name;
+    `labels.LabelError` when the labels cannot be a PSB file (an unlabelled face)."""
+    from .atomic import atomic_write
+    from .labels import write_psb_labels
+
+    root = Path(root)
+    if shape_id is None:
+        shape_id = Path(mesh.path).stem if mesh.path else "shape"
+    mesh_path, label_path = shape_paths(root, category, shape_id)
+    if not overwrite:
+        for path in (mesh_path, label_path):
+            if path.exists():
+                raise DatasetError(f"{path}: already exists (choose another shape id, or replace it)")
+    labels = np.asarray(labels)
+    if labels.shape != (mesh.n_faces,):
+        raise DatasetError(f"{label_path}: expected {mesh.n_faces} labels (one per triangle), got {labels.shape}")
+    # the triangles are written, so the label file counts triangles: build the mesh the files describe
+    from .mesh import from_arrays
+
+    triangles = from_arrays(mesh.vertices, mesh.faces, path=str(mesh_path))
+    label_existed = label_path.exists()
+    write_psb_labels(label_path, triangles, labels, names, category)
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int64)
+    text = [f"OFF\n{len(v)} {len(f)} 0\n",
+            ("%r %r %r\n" * len(v)) % tuple(v.reshape(-1).tolist()),  # %r: the shortest text that reads back equal
+            ("3 %d %d %d\n" * len(f)) % tuple(f.reshape(-1).tolist())]
+    try:
+        with atomic_write(mesh_path, "wb") as out:
+            out.write("".join(text).encode("ascii"))
+    except BaseException:
+        if not label_existed:
+            label_path.unlink(missing_ok=True)
+        raise
+    return mesh_path, label_path

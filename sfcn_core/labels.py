@@ -1,4 +1,5 @@
-"""Per-face labels: read PSB `_labels.txt`, `.seg` and labelled PLY; write labelled PLY, VTK `.vtp`, OBJ and `.seg`.
+"""Per-face labels: read PSB `_labels.txt`, `.seg` and labelled PLY; write labelled PLY, VTK `.vtp`, OBJ, `.seg` and PSB
+`_labels.txt`.
 
 Label files describe the faces of the user's file (`Mesh.n_source_faces` of them); `Labels.labels` holds one
 label per triangle of `Mesh.faces` (polygons spread their label over their triangles). Writers go back to
@@ -407,7 +408,8 @@ def _file_faces(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray,
 def write_labels(path, mesh: Mesh, labels, names, category: str | None = None, colours=None) -> None:
     """Write labels (F,) per triangle in the format the suffix of ``path`` names (`WRITE_SUFFIXES`):
     `write_labelled_ply`, `write_vtp`, `write_obj` or `write_seg` (``colours``: see `label_colours`, for
-    the formats with colours). Raises ValueError for another suffix."""
+    the formats with colours), or `write_psb_labels` for a name ending in `_labels.txt`. Raises ValueError
+    for another suffix."""
     suffix = Path(path).suffix.lower()
     if suffix == ".ply":
         write_labelled_ply(path, mesh, labels, names, category, colours)
@@ -417,8 +419,11 @@ def write_labels(path, mesh: Mesh, labels, names, category: str | None = None, c
         write_obj(path, mesh, labels, names, category)
     elif suffix == ".seg":
         write_seg(path, mesh, labels)
+    elif Path(path).name.lower().endswith("_labels.txt"):
+        write_psb_labels(path, mesh, labels, names, category)
     else:
-        raise ValueError(f"{path}: cannot write labels as '{suffix}' (supported: {', '.join(WRITE_SUFFIXES)})")
+        raise ValueError(f"{path}: cannot write labels as '{suffix}' (supported: {', '.join(WRITE_SUFFIXES)}, "
+                         "_labels.txt)")
 
 
 def write_labelled_ply(path, mesh: Mesh, labels, names, category: str | None = None, colours=None) -> None:
@@ -555,3 +560,34 @@ def write_seg(path, mesh: Mesh, labels) -> None:
     text = "\n".join(map(str, per_face.tolist())) + "\n"
     with atomic_write(path, "wb") as f:
         f.write(text.encode("ascii"))
+
+
+def write_psb_labels(path, mesh: Mesh, labels, names, category: str | None = None) -> None:
+    """Write labels (F,) per triangle as a PSB `_labels.txt`, atomically: for each label id in order, its
+    name (without the category, as PSB files have them) and, unless it has no face, one line of its 1-based
+    file-face indices. Every name is written, so `read_labels` gives back the same ids and names. Raises
+    `LabelError` naming the file when a face is unlabelled (a PSB file lists every face) or a name would
+    read back as a line of indices (it starts with a digit, "+" or "-") or twice (two labels of one name)."""
+    labels = _check_labels(mesh, labels)
+    _, names = _split_category(names, category, labels)
+    per_face = mesh.to_source_faces(labels)
+    unlabelled = int(np.count_nonzero(per_face < 0))
+    if unlabelled:
+        raise LabelError(f"{path}: {unlabelled} faces are unlabelled, and a PSB label file lists every face")
+    for name in names:
+        if not _is_name_line(name):
+            raise LabelError(f"{path}: the label name {name!r} starts with a digit, '+' or '-' and would read "
+                             "back as face indices")
+    if len(set(names)) != len(names):
+        twice = sorted({n for n in names if names.count(n) > 1})
+        raise LabelError(f"{path}: the label name {twice[0]!r} is used by more than one label")
+    order = np.argsort(per_face, kind="stable")  # file faces grouped by label, in file order within one
+    bounds = np.searchsorted(per_face[order], np.arange(len(names) + 1))
+    faces_text = (order + 1).astype(str)
+    lines = []
+    for k, name in enumerate(names):
+        lines.append(name)
+        if bounds[k + 1] > bounds[k]:
+            lines.append(" ".join(faces_text[bounds[k]:bounds[k + 1]].tolist()))
+    with atomic_write(path, "wb") as f:
+        f.write(("\n".join(lines) + "\n").encode("utf-8"))
