@@ -451,7 +451,8 @@ def save_edited(session: EditSession, path) -> Path:
     """Write the session's labels (`EditSession.saved_labels`, one per file face) to ``path`` as a labelled
     PLY, `.seg` or PSB `_labels.txt` by its name, atomically; each reads back by `sfcn_core.labels.read_labels`
     as saved (a `.seg` keeps ids only). Returns the path. Raises `EditError` naming the file for another
-    name or a folder that is missing or not writable, `LabelError` for labels a PSB file cannot hold."""
+    name, a folder that is missing or not writable, or a `.seg` that would read back with shifted ids (no
+    face of label 0 and some of label 1: the COSEG rule); `LabelError` for labels a PSB file cannot hold."""
     from sfcn_core.atomic import output_problem
     from sfcn_core.labels import write_labels
 
@@ -464,6 +465,11 @@ def save_edited(session: EditSession, path) -> Path:
     if problem is not None:
         raise EditError(f"{path}: {problem}")
     labels, names = session.saved_labels()
+    labelled = labels[labels >= 0]
+    if path.suffix.lower() == ".seg" and labelled.size and labelled.min() == 1:
+        # a lone .seg with no 0 whose smallest id is 1 reads as 1-based (COSEG's): every id would shift
+        raise EditError(f"{path}: no face has the first label ({names[0]!r}), so this .seg would read back "
+                        "1-based with every id shifted; save as .ply or _labels.txt")
     try:
         write_labels(path, session.mesh, labels, names, session.category)
     except OSError as exc:

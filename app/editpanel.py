@@ -29,6 +29,8 @@ class EditPanel(QtWidgets.QGroupBox):
         self.edit_check.setToolTip("Paint labels on the surface (Ctrl+Shift+E); Alt + drag turns the camera")
         self.source_combo = QtWidgets.QComboBox()
         self.source_combo.setToolTip("The labels the edits start from")
+        self.chosen_source: str | None = None  # what the user picked in the list; None: the first offered
+        self.source_combo.activated.connect(lambda _i: setattr(self, "chosen_source", self.source()))
         grid.addWidget(self.edit_check, 0, 0)
         grid.addWidget(self.source_combo, 0, 1, 1, 3)
 
@@ -127,12 +129,12 @@ class EditPanel(QtWidgets.QGroupBox):
 
     # -- filling -----------------------------------------------------------------------------
     def set_sources(self, sources: list[tuple[str, str]]) -> None:
-        """(quantity name, text) pairs the edits may start from, the first chosen."""
-        current = self.source()
+        """(quantity name, text) pairs the edits may start from: the one the user picked if offered, else the
+        first."""
         self.source_combo.clear()
         for name, text in sources:
             self.source_combo.addItem(text, name)
-        index = self.source_combo.findData(current)
+        index = self.source_combo.findData(self.chosen_source) if self.chosen_source is not None else 0
         self.source_combo.setCurrentIndex(max(index, 0))
 
     def set_labels(self, ids, names, colours: np.ndarray, current: int) -> None:

@@ -194,6 +194,15 @@ def test_save_refuses_a_bad_name_or_folder(human, tmp_path):
         save_edited(s, tmp_path / "edited.obj")
     with pytest.raises(EditError, match="does not exist"):
         save_edited(s, tmp_path / "missing" / "edited.ply")
+    mesh, truth = human
+    s = EditSession(mesh, np.where(truth.labels == 0, 1, truth.labels), truth.names)  # no face of label 0
+    with pytest.raises(EditError, match="read back 1-based"):
+        save_edited(s, tmp_path / "edited.seg")
+    assert not (tmp_path / "edited.seg").exists()
+    s.begin_stroke(PAINT, 0)
+    s.stroke([7])
+    s.end_stroke()
+    np.testing.assert_array_equal(read_labels(save_edited(s, tmp_path / "edited.seg"), mesh).labels, s.labels)
 
 
 def test_psb_writer_keeps_polygons_and_refuses_unlabelled_faces(tmp_path):
