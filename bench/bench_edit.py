@@ -1,0 +1,141 @@
+"""The edit mode on a 50,000-face mesh: what one brush dab costs the GUI thread, and the longest stall of the
+event loop while strokes are painted and the constrained refinement runs in the compute process.
+
+The real window segments the mesh (bundled model), enters the edit mode and paints strokes with mouse
+events sent to the 3D view (press, moves, release at display positions of visible faces), so each dab
+runs the real path: the pick, the brush's KD-tree ball, the session, the document's edited quantity and
+accuracy, the view's recolouring, and a render. A QTimer ticking every 5 ms records the gaps of the event
+loop meanwhile. Reported: per-dab GUI time (median, 95th percentile, max, including the render), the longest
+event-loop gap and the count over 100 ms, and the refinement's seconds per request in the compute process.
+
+Run: `xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_edit.py [--mesh M] [--strokes N]`
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+PSB = ROOT.parent / "shared" / "data" / "psb"
+DEFAULT_MESH = PSB / "Armadillo" / "284.off"  # 50,984 faces
+TICK_MS = 5
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--mesh", type=Path, default=DEFAULT_MESH)
+    p.add_argument("--strokes", type=int, default=6)
+    p.add_argument("--dabs", type=int, default=25, help="mouse moves per stroke")
+    args = p.parse_args(argv)
+    cache = os.environ.get("SFCN_CACHE_DIR") or tempfile.mkdtemp(prefix="sfcn_bench_edit_cache_")
+    os.environ["SFCN_CACHE_DIR"] = cache
+    os.environ.setdefault("XDG_CACHE_HOME", tempfile.mkdtemp(prefix="sfcn_bench_edit_xdg_"))
+
+    from PySide6 import QtCore, QtGui, QtWidgets
+
+    from app.window import MainWindow
+
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+    settings = QtCore.QSettings(str(Path(tempfile.mkdtemp()) / "settings.ini"), QtCore.QSettings.IniFormat)
+    window = MainWindow(settings=settings)
+    window.resize(1400, 880)
+    window.show()
+
+    def spin(condition, timeout_s=1800):
+        end = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > end:
+                raise TimeoutError
+            app.processEvents(QtCore.QEventLoop.AllEvents, 5)
+            time.sleep(0.001)
+
+    spin(lambda: not window.busy())
+    window.open_mesh(args.mesh)
+    spin(lambda: not window.busy() and window.document.mesh is not None)
+    window.segment()
+    spin(lambda: not window.busy() and window.refine_settled())
+    if window.document.refined is None:
+        print(f"Segment failed: {window.last_error}")
+        return 1
+    window.edit_panel.edit_check.setChecked(True)
+    editor, view, mesh = window.editor, window.viewport, window.document.mesh
+    spin(lambda: editor.refinement_settled())
+    widget = view.plotter.interactor
+    width, height = widget.width(), widget.height()
+    rng = np.random.default_rng(0)
+    ratio = widget.devicePixelRatioF()
+
+    gaps, last = [], [time.perf_counter()]
+
+    def tick():
+        now = time.perf_counter()
+        gaps.append(now - last[0])
+        last[0] = now
+
+    timer = QtCore.QTimer()
+    timer.setInterval(TICK_MS)
+    timer.timeout.connect(tick)
+    dab_seconds, refine_seconds = [], []
+    original = editor.move
+
+    def timed_move(face, point):
+        start = time.perf_counter()
+        original(face, point)
+        view.render()  # the render the dab asked for, counted in the dab
+        dab_seconds.append(time.perf_counter() - start)
+
+    view.paintMoved.disconnect(editor.move)
+    view.paintMoved.connect(timed_move)
+    done_before = 0
+
+    def send(kind, x, y, buttons):
+        pos = QtCore.QPointF(x / ratio, height - 1 - y / ratio)
+        button = QtCore.Qt.LeftButton if kind != QtCore.QEvent.MouseMove else QtCore.Qt.NoButton
+        event = QtGui.QMouseEvent(kind, pos, widget.mapToGlobal(pos), button, buttons, QtCore.Qt.NoModifier)
+        QtWidgets.QApplication.sendEvent(widget, event)
+        app.processEvents()
+
+    timer.start()
+    last[0] = time.perf_counter()
+    for _stroke in range(args.strokes):
+        for _ in range(200):  # a visible face to start from
+            face = int(rng.integers(mesh.n_faces))
+            x, y = view.face_display_position(face)
+            if 50 < x < width * ratio - 50 and 50 < y < height * ratio - 50 and view.pick_display(x, y) == face:
+                break
+        editor.panel.choose_label(int(rng.choice(editor.session.visible_ids())))
+        send(QtCore.QEvent.MouseButtonPress, x, y, QtCore.Qt.LeftButton)
+        for k in range(args.dabs):
+            send(QtCore.QEvent.MouseMove, x + 2 * k, y + k, QtCore.Qt.LeftButton)
+        send(QtCore.QEvent.MouseButtonRelease, x + 2 * args.dabs, y + args.dabs, QtCore.Qt.NoButton)
+        spin(lambda: editor.refinement_settled())
+        job = window.runner.get("correct")
+        if job is not None and job.outcome == "succeeded" and len(editor.session.done) > done_before:
+            refine_seconds.append(job.result[2])
+        done_before = len(editor.session.done)
+    timer.stop()
+    dab_ms = np.array(dab_seconds) * 1000
+    gap_ms = np.array(gaps) * 1000
+    print(f"mesh {args.mesh.name}: {mesh.n_faces:,} faces; {args.strokes} strokes x {args.dabs} dabs, brush "
+          f"{100 * editor.panel.radius_fraction():.1f}% of the diagonal")
+    print(f"GUI time per dab (pick + brush + session + document + recolour + render): median "
+          f"{np.median(dab_ms):.1f} ms, p95 {np.percentile(dab_ms, 95):.1f} ms, max {dab_ms.max():.1f} ms")
+    print(f"event-loop gaps while painting and refining (tick {TICK_MS} ms): max {gap_ms.max():.1f} ms, "
+          f"p99 {np.percentile(gap_ms, 99):.1f} ms, over 100 ms: {int((gap_ms > 100).sum())} of {gap_ms.size}")
+    if refine_seconds:
+        print(f"refinement per request in the compute process (last answer of each stroke): median "
+              f"{np.median(refine_seconds):.2f} s, max {max(refine_seconds):.2f} s")
+    editor.session.mark_saved()  # no question on close
+    window.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
