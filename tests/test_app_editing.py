@@ -251,3 +251,37 @@ def test_add_to_dataset_is_found_by_discover_and_never_overwrites(human, tmp_pat
     assert np.all(read_labels(label_path, written).labels == 0)
     with pytest.raises(DatasetError, match="cannot be a file or folder name"):
         add_to_dataset(tmp_path, mesh, labels, names, "../up", "9")
+
+
+def test_a_dataset_of_edits_trains_a_model_of_its_new_category(tmp_path):
+    """Learning from corrections, the path that exists today: shapes added with new label names form a new
+    category that `sfcn train` (the Train dialog's command) learns, with exactly those label names."""
+    import subprocess
+    import sys
+
+    from sfcn_core.models import load_model
+
+    root = tmp_path / "corrections"
+    for stem in ("human_9", "plier_214"):
+        mesh = load_mesh(SAMPLES / f"{stem}.off")
+        s = EditSession(mesh, np.full(mesh.n_faces, -1), [])
+        upper = s.add_label("upper")
+        lower = s.add_label("lower")
+        z = mesh.face_centroids[:, 1]
+        s.begin_stroke(PAINT, upper)
+        s.stroke(np.flatnonzero(z >= np.median(z)))
+        s.end_stroke()
+        s.begin_stroke(PAINT, lower)
+        s.stroke(np.flatnonzero(z < np.median(z)))
+        s.end_stroke()
+        labels, names = s.saved_labels()
+        add_to_dataset(root, mesh, labels, names, "Halves", stem)
+    out = tmp_path / "model"
+    result = subprocess.run([sys.executable, "-m", "sfcn_core.cli", "train", str(root), "--out", str(out),
+                             "--epochs", "2", "--width", "0.125", "--work-faces", "600", "--threads", "1",
+                             "--progress", "none", "--val-fraction", "0.5"],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    model = load_model(out / "model.safetensors")
+    assert model.label_names == ["Halves/upper", "Halves/lower"]
+    assert model.categories == {"Halves": [0, 1]}
