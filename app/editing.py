@@ -149,6 +149,16 @@ class EditSession:
         self._saved_key = 0
         self._tree = None
         self._adjacency = None
+        self.diagonal = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0))) if mesh.n_vertices else 0.0
+
+    def prepare(self) -> None:
+        """Build what the brush searches (a KD-tree of face centroids, the face graph) now, not at the first
+        dab (a worker thread may call it)."""
+        from scipy.spatial import cKDTree
+
+        if self._tree is None:
+            self._tree = cKDTree(self.mesh.face_centroids)
+        self._face_graph()
 
     # -- what is shown -----------------------------------------------------------------------
     @property
@@ -190,10 +200,8 @@ class EditSession:
         (the face under the cursor) only those connected to it through faces of the ball, so a brush on one
         leg does not paint the other leg beside it. Whole file faces (a polygon's triangles go together)."""
         import scipy.sparse.csgraph as csgraph
-        from scipy.spatial import cKDTree
 
-        if self._tree is None:
-            self._tree = cKDTree(self.mesh.face_centroids)
+        self.prepare()
         faces = np.asarray(self._tree.query_ball_point(np.asarray(point, float), float(radius)), np.int64)
         if face is not None and face >= 0:
             faces = np.union1d(faces, [face])

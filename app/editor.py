@@ -121,6 +121,7 @@ class EditController(QtCore.QObject):
         self.panel.status.setText("" if refinable else "painted faces take the painted label (no segmentation "
                                   "to refine with)")
         self.viewport.set_painting(True)
+        self.runner.start("edit prepare", tasks.prepare_edit, self.session)  # the brush's KD-tree, off the GUI
         self._push(full=True)
         d.set_current(doc.EDITED)
         self._fill_palette()
@@ -190,8 +191,7 @@ class EditController(QtCore.QObject):
     # -- the brush -------------------------------------------------------------------------
     def brush_radius(self) -> float:
         """The brush radius in world units: the panel's fraction of the bounding-box diagonal."""
-        lo, hi = self.document.mesh.vertices.min(axis=0), self.document.mesh.vertices.max(axis=0)
-        return self.panel.radius_fraction() * float(np.linalg.norm(hi - lo))
+        return self.panel.radius_fraction() * self.session.diagonal
 
     def press(self, face: int, point) -> None:
         """The left button went down on ``face`` at ``point`` (3,) (face -1: off the surface)."""

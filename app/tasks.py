@@ -83,3 +83,8 @@ def correct(corrector, request, smoothness, progress, cancel):
     start = time.perf_counter()
     labels = corrector.refine(request.faces, request.labels, smoothness, request.n_labels)
     return request, labels, time.perf_counter() - start
+
+
+def prepare_edit(session, progress, cancel):
+    """Build the edit session's brush search structures (`EditSession.prepare`) off the GUI thread."""
+    session.prepare()

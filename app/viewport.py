@@ -11,6 +11,7 @@ import numpy as np
 import pyvista as pv
 from PySide6 import QtCore, QtWidgets
 from pyvistaqt import QtInteractor
+from vtkmodules.vtkCommonDataModel import vtkStaticCellLocator
 from vtkmodules.vtkRenderingAnnotation import vtkLegendBoxActor, vtkScalarBarActor
 from vtkmodules.vtkRenderingCore import vtkCellPicker
 
@@ -114,6 +115,7 @@ class Viewport(QtWidgets.QWidget):
         self._picker.PickFromListOn()
         self._press_at = None
         self._painting = False  # the edit mode: the left button paints instead of turning the camera
+        self._locator = None  # the picker's cell locator while painting (a pick per dab)
         self._paint_down = False
         iren = self.plotter.iren
         iren.add_observer("LeftButtonPressEvent", self._on_press)
@@ -149,6 +151,14 @@ class Viewport(QtWidgets.QWidget):
         instead of turning the camera (Alt + left button, the middle button and the wheel still move it)."""
         self._painting = bool(on)
         self._paint_down = False
+        if on and self._locator is None and self.poly is not None:
+            # a pick per mouse move: without a locator the picker tests every cell
+            locator = vtkStaticCellLocator()
+            locator.SetDataSet(self.poly)
+            locator.SetUseExistingSearchStructure(True)  # recolouring cells modifies the PolyData: keep it
+            locator.BuildLocator()
+            self._picker.AddLocator(locator)
+            self._locator = locator
 
     def _paint_event(self, event) -> bool:
         """A mouse event in edit mode: True when the brush took it (VTK does not see it)."""
@@ -234,6 +244,10 @@ class Viewport(QtWidgets.QWidget):
         mapper.ScalarVisibilityOff()
         self._picker.InitializePickList()
         self._picker.AddPickList(self.actor)
+        self._picker.RemoveAllLocators()
+        self._locator = None
+        if self._painting:
+            self.set_painting(True)
         self._scalar_bar.VisibilityOff()
         for prop in (self._scalar_bar, self._legend_box):  # clearing may have taken them
             if not self.plotter.renderer.HasViewProp(prop):

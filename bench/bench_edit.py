@@ -2,11 +2,12 @@
 event loop while strokes are painted and the constrained refinement runs in the compute process.
 
 The real window segments the mesh (bundled model), enters the edit mode and paints strokes with mouse
-events sent to the 3D view (press, moves, release at display positions of visible faces), so each dab
+events posted to the 3D view at 60 a second (press, moves, release over visible faces), so each dab
 runs the real path: the pick, the brush's KD-tree ball, the session, the document's edited quantity and
 accuracy, the view's recolouring, and a render. A QTimer ticking every 5 ms records the gaps of the event
-loop meanwhile. Reported: per-dab GUI time (median, 95th percentile, max, including the render), the longest
-event-loop gap and the count over 100 ms, and the refinement's seconds per request in the compute process.
+loop meanwhile. Reported: per-dab GUI work without the render, the render per frame (one per event-loop
+turn, however many dabs it shows), the event-loop gaps (the longest, the count over 100 ms), and the
+refinement's seconds per request in the compute process.
 
 Run: `xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_edit.py [--mesh M] [--strokes N]`
 """
@@ -82,28 +83,34 @@ def main(argv=None) -> int:
     timer = QtCore.QTimer()
     timer.setInterval(TICK_MS)
     timer.timeout.connect(tick)
-    dab_seconds, refine_seconds = [], []
-    original = editor.move
+    dab_seconds, render_seconds, refine_seconds = [], [], []
+    original_move, original_render = editor.move, view._render_now
 
     def timed_move(face, point):
         start = time.perf_counter()
-        original(face, point)
-        view.render()  # the render the dab asked for, counted in the dab
+        original_move(face, point)
         dab_seconds.append(time.perf_counter() - start)
+
+    def timed_render():
+        start = time.perf_counter()
+        original_render()
+        render_seconds.append(time.perf_counter() - start)
 
     view.paintMoved.disconnect(editor.move)
     view.paintMoved.connect(timed_move)
-    done_before = 0
+    view._render_timer.timeout.disconnect()
+    view._render_timer.timeout.connect(timed_render)
 
-    def send(kind, x, y, buttons):
+    def post(kind, x, y, buttons):
+        """A mouse event queued as the window system would (the event loop delivers and compresses it)."""
         pos = QtCore.QPointF(x / ratio, height - 1 - y / ratio)
         button = QtCore.Qt.LeftButton if kind != QtCore.QEvent.MouseMove else QtCore.Qt.NoButton
         event = QtGui.QMouseEvent(kind, pos, widget.mapToGlobal(pos), button, buttons, QtCore.Qt.NoModifier)
-        QtWidgets.QApplication.sendEvent(widget, event)
-        app.processEvents()
+        QtWidgets.QApplication.postEvent(widget, event)
 
     timer.start()
     last[0] = time.perf_counter()
+    done_before = 0
     for _stroke in range(args.strokes):
         for _ in range(200):  # a visible face to start from
             face = int(rng.integers(mesh.n_faces))
@@ -111,24 +118,30 @@ def main(argv=None) -> int:
             if 50 < x < width * ratio - 50 and 50 < y < height * ratio - 50 and view.pick_display(x, y) == face:
                 break
         editor.panel.choose_label(int(rng.choice(editor.session.visible_ids())))
-        send(QtCore.QEvent.MouseButtonPress, x, y, QtCore.Qt.LeftButton)
-        for k in range(args.dabs):
-            send(QtCore.QEvent.MouseMove, x + 2 * k, y + k, QtCore.Qt.LeftButton)
-        send(QtCore.QEvent.MouseButtonRelease, x + 2 * args.dabs, y + args.dabs, QtCore.Qt.NoButton)
-        spin(lambda: editor.refinement_settled())
+        post(QtCore.QEvent.MouseButtonPress, x, y, QtCore.Qt.LeftButton)
+        for k in range(args.dabs):  # a drag at 60 mouse events a second
+            due = time.monotonic() + 1 / 60
+            spin(lambda due=due: time.monotonic() >= due)
+            post(QtCore.QEvent.MouseMove, x + 2 * k, y + k, QtCore.Qt.LeftButton)
+        post(QtCore.QEvent.MouseButtonRelease, x + 2 * args.dabs, y + args.dabs, QtCore.Qt.NoButton)
+        spin(lambda: not editor._painting_tool)
+        spin(lambda: editor.refinement_settled() and not window.busy())
         job = window.runner.get("correct")
         if job is not None and job.outcome == "succeeded" and len(editor.session.done) > done_before:
             refine_seconds.append(job.result[2])
         done_before = len(editor.session.done)
     timer.stop()
-    dab_ms = np.array(dab_seconds) * 1000
-    gap_ms = np.array(gaps) * 1000
-    print(f"mesh {args.mesh.name}: {mesh.n_faces:,} faces; {args.strokes} strokes x {args.dabs} dabs, brush "
-          f"{100 * editor.panel.radius_fraction():.1f}% of the diagonal")
-    print(f"GUI time per dab (pick + brush + session + document + recolour + render): median "
-          f"{np.median(dab_ms):.1f} ms, p95 {np.percentile(dab_ms, 95):.1f} ms, max {dab_ms.max():.1f} ms")
+    dab_ms, render_ms, gap_ms = (np.array(v) * 1000 for v in (dab_seconds, render_seconds, gaps))
+    print(f"mesh {args.mesh.name}: {mesh.n_faces:,} faces; {args.strokes} strokes x {args.dabs} mouse moves at "
+          f"60/s, brush {100 * editor.panel.radius_fraction():.1f}% of the diagonal; window "
+          f"{window.width()}x{window.height()}")
+    print(f"GUI work per dab (pick + brush + session + document + accuracy + recolour; {dab_ms.size} dabs): "
+          f"median {np.median(dab_ms):.1f} ms, p95 {np.percentile(dab_ms, 95):.1f} ms, max {dab_ms.max():.1f} ms")
+    print(f"render per frame ({render_ms.size} frames): median {np.median(render_ms):.1f} ms, p95 "
+          f"{np.percentile(render_ms, 95):.1f} ms, max {render_ms.max():.1f} ms")
     print(f"event-loop gaps while painting and refining (tick {TICK_MS} ms): max {gap_ms.max():.1f} ms, "
-          f"p99 {np.percentile(gap_ms, 99):.1f} ms, over 100 ms: {int((gap_ms > 100).sum())} of {gap_ms.size}")
+          f"p99 {np.percentile(gap_ms, 99):.1f} ms, median {np.median(gap_ms):.1f} ms, over 100 ms: "
+          f"{int((gap_ms > 100).sum())} of {gap_ms.size}")
     if refine_seconds:
         print(f"refinement per request in the compute process (last answer of each stroke): median "
               f"{np.median(refine_seconds):.2f} s, max {max(refine_seconds):.2f} s")
