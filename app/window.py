@@ -173,6 +173,10 @@ class MainWindow(QtWidgets.QMainWindow):
                                    tip="Labelled PLY, .seg or PSB _labels.txt")
         self.dataset_action = a("&Add to dataset…", self.editor.dataset_dialog_open,
                                 tip="The mesh and its edited labels into a dataset folder for Train")
+        # the edit tools (enabled in the edit mode only, so their keys mean nothing else then)
+        self.tool_actions = {tool: a(text, lambda _=False, t=tool: self.edit_panel.set_tool(t), key)
+                             for tool, text, key in (("paint", "&Brush", "B"), ("fill", "&Fill", "F"),
+                                                     ("erase", "E&raser", "X"))}
 
         menu = self.menuBar()
         file_menu = menu.addMenu("&File")
@@ -188,8 +192,8 @@ class MainWindow(QtWidgets.QMainWindow):
         file_menu.addSeparator()
         file_menu.addAction(self.quit_action)
         edit_menu = menu.addMenu("&Edit")
-        for action in (self.undo_action, self.redo_action, self.edit_action, self.save_edits_action,
-                       self.dataset_action):
+        for action in (self.undo_action, self.redo_action, self.edit_action, *self.tool_actions.values(),
+                       self.save_edits_action, self.dataset_action):
             edit_menu.addAction(action)
         seg_menu = menu.addMenu("&Segment")
         for action in (self.segment_action, self.cancel_action, self.graphcut_action, self.train_action):
@@ -261,7 +265,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.edit_panel.edit_check.setEnabled(has_mesh)
         self.undo_action.setEnabled(session is not None and session.can_undo())
         self.redo_action.setEnabled(session is not None and session.can_redo())
-        for action in (self.save_edits_action, self.dataset_action):
+        for action in (self.save_edits_action, self.dataset_action, *self.tool_actions.values()):
             action.setEnabled(session is not None)
         self.setWindowModified(session is not None and session.modified)
 

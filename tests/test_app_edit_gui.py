@@ -21,7 +21,10 @@ SAMPLES = resource_path("samples")
 
 
 @pytest.fixture
-def segmented(qtbot, tmp_path, sample_mesh_path):
+def segmented(qtbot, tmp_path, sample_mesh_path, monkeypatch):
+    # pytest-qt closes the window after the test, before fixtures end: should a test fail with edits unsaved,
+    # the close is answered Discard rather than waiting for a click (tests patch their own answers)
+    monkeypatch.setattr(QtWidgets.QMessageBox, "question", lambda *a, **k: QtWidgets.QMessageBox.Discard)
     w = open_window(qtbot, settings_file(tmp_path))
     assert w.current_model_path(), "no bundled model in resources/models"
     w.open_mesh(sample_mesh_path)
@@ -173,6 +176,17 @@ def test_fill_new_label_merge_and_save_on_close(qtbot, segmented, tmp_path, monk
     assert w.viewport.legend_entries().count("elbow") == 1
     filled = np.flatnonzero(session.scribbled == elbow)
     assert filled.size > 10 and np.all(d.edited[filled] == elbow)
+    # the eraser (key X) takes a stroke back: those faces are no longer constraints
+    w.activateWindow()
+    qtbot.waitUntil(w.isActiveWindow)
+    qtbot.keyClick(w, QtCore.Qt.Key_X)
+    assert w.edit_panel.tool() == "erase"
+    w.editor.paint("erase", [(face, d.mesh.face_centroids[face])])
+    settle(qtbot, w)
+    assert session.scribbled[face] == -1 and np.count_nonzero(session.scribbled == elbow) < filled.size
+    qtbot.keyClick(w, QtCore.Qt.Key_Z, QtCore.Qt.ControlModifier)
+    settle(qtbot, w)
+    np.testing.assert_array_equal(np.flatnonzero(session.scribbled == elbow), filled)
     path = w.editor.save(tmp_path / "edits_labels.txt")
     assert path is not None, w.last_error
     assert "elbow" in read_labels(path, d.mesh).names
@@ -182,6 +196,15 @@ def test_fill_new_label_merge_and_save_on_close(qtbot, segmented, tmp_path, monk
     settle(qtbot, w)
     assert not np.any(d.edited == elbow) and "elbow" not in [w.edit_panel.label_list.item(i).text()
                                                              for i in range(w.edit_panel.label_list.count())]
+    # the compute process lost the segmentation: the refinement fails once, is switched off, painting goes on
+    from app import compute
+
+    compute.shared_client().release(d.segmentation.corrector.token)
+    other = int(next(i for i in session.visible_ids() if i != head))
+    w.editor.paint("paint", [(face, d.mesh.face_centroids[face])], label=other)
+    settle(qtbot, w)
+    assert "no longer held" in w.last_error and not w.edit_panel.live_check.isChecked()
+    assert d.edited[face] == other and w.editor.refinement_settled()
     monkeypatch.setattr(QtWidgets.QMessageBox, "question", lambda *a, **k: QtWidgets.QMessageBox.Save)
     w.close()
     assert not w.isVisible()
