@@ -93,6 +93,7 @@ class EditController(QtCore.QObject):
         self.panel.edit_check.blockSignals(True)
         self.panel.edit_check.setChecked(self.active())
         self.panel.edit_check.blockSignals(False)
+        self.changed.emit()  # the window's Edit action follows, also when leaving was cancelled
         return ok
 
     def start(self, source: str) -> bool:

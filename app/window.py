@@ -238,7 +238,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.editor.error.connect(self.show_error)
         self.editor.message.connect(lambda text: self.statusBar().showMessage(text, 5000))
         self.editor.changed.connect(self._update_enabled)
-        self.edit_panel.edit_check.toggled.connect(self.edit_action.setChecked)
+        # after the controller's own slot: the mode may have stayed on (leaving was cancelled)
+        self.edit_panel.edit_check.toggled.connect(lambda _on: self.edit_action.setChecked(self.editor.active()))
 
     # -- jobs ------------------------------------------------------------------------------
     def busy(self, kind: str | None = None) -> bool:
@@ -262,6 +263,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.truth_panel.load_button.setEnabled(has_mesh)
         session = self.editor.session
         self.edit_action.setEnabled(has_mesh)
+        self.edit_action.setChecked(session is not None)  # also when leaving was cancelled
         self.edit_panel.edit_check.setEnabled(has_mesh)
         self.undo_action.setEnabled(session is not None and session.can_undo())
         self.redo_action.setEnabled(session is not None and session.can_redo())

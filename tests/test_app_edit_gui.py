@@ -205,6 +205,10 @@ def test_fill_new_label_merge_and_save_on_close(qtbot, segmented, tmp_path, monk
     settle(qtbot, w)
     assert "no longer held" in w.last_error and not w.edit_panel.live_check.isChecked()
     assert d.edited[face] == other and w.editor.refinement_settled()
+    # leaving the edit mode with unsaved edits asks too: Cancel keeps the mode and its edits
+    monkeypatch.setattr(QtWidgets.QMessageBox, "question", lambda *a, **k: QtWidgets.QMessageBox.Cancel)
+    w.edit_action.trigger()
+    assert w.editor.session is session and w.edit_panel.edit_check.isChecked() and w.edit_action.isChecked()
     monkeypatch.setattr(QtWidgets.QMessageBox, "question", lambda *a, **k: QtWidgets.QMessageBox.Save)
     w.close()
     assert not w.isVisible()
