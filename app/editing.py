@@ -211,6 +211,19 @@ class EditSession:
                 faces = faces[component == component[np.searchsorted(faces, face)]]
         return self._whole_file_faces(faces)
 
+    def brush_path(self, start, end, radius: float, face: int | None = None) -> np.ndarray:
+        """(K,) the faces a brush of ``radius`` paints moving from ``start`` (3,) to ``end`` (3,), where the
+        pointer landed on ``face``: `brush_faces` at ``end`` and at points every half radius between, each
+        seeded at the face nearest to it (a fast drag jumps further than the brush is wide)."""
+        start, end = np.asarray(start, float), np.asarray(end, float)
+        faces = [self.brush_faces(end, radius, face)]
+        steps = int(np.ceil(np.linalg.norm(end - start) / max(0.5 * radius, 1e-300)))
+        if steps > 1:
+            points = start + np.linspace(0.0, 1.0, steps + 1)[1:-1, None] * (end - start)
+            _, nearest = self._tree.query(points)
+            faces += [self.brush_faces(self.mesh.face_centroids[f], radius, int(f)) for f in nearest]
+        return np.unique(np.concatenate(faces))
+
     def part_faces(self, face: int) -> np.ndarray:
         """(K,) the part under ``face``: the faces of its label connected to it through faces of that label."""
         import scipy.sparse.csgraph as csgraph

@@ -51,6 +51,7 @@ class EditController(QtCore.QObject):
         self.refine_seconds = 0.0
         self._pending = False
         self._painting_tool: str | None = None
+        self._last_point = None  # the open stroke's last dab (3,), so a fast drag paints the way between
         p = panel
         p.edit_check.toggled.connect(self.set_active)
         p.undo_button.clicked.connect(self.undo)
@@ -212,6 +213,7 @@ class EditController(QtCore.QObject):
             self.message.emit(str(exc))
             return
         self._painting_tool = tool
+        self._last_point = None
         self.move(face, point)
 
     def move(self, face: int, point) -> None:
@@ -219,7 +221,10 @@ class EditController(QtCore.QObject):
         s = self.session
         if s is None or self._painting_tool is None or face < 0 or point is None:
             return
-        changed = s.stroke(s.brush_faces(point, self.brush_radius(), face))
+        last, self._last_point = self._last_point, point
+        radius = self.brush_radius()
+        faces = s.brush_faces(point, radius, face) if last is None else s.brush_path(last, point, radius, face)
+        changed = s.stroke(faces)
         if changed.size:
             self._push(changed)
             self._request_refinement()

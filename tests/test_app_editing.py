@@ -61,6 +61,26 @@ def test_brush_paints_a_connected_ball_of_faces(human):
     np.testing.assert_array_equal(s.labels[untouched], truth.labels[untouched])
 
 
+def test_brush_path_covers_the_way_between_two_dabs(human):
+    mesh, truth = human
+    s = session_of(human)
+    centroids = mesh.face_centroids
+    torso = np.flatnonzero(truth.labels == truth.names.index("torso"))
+    a, b = torso[np.argmin(centroids[torso, 1])], torso[np.argmax(centroids[torso, 1])]  # far apart
+    radius = 0.2 * float(np.linalg.norm(centroids[a] - centroids[b]))
+    path = s.brush_path(centroids[a], centroids[b], radius, int(b))
+    ends = np.union1d(s.brush_faces(centroids[a], radius, int(a)), s.brush_faces(centroids[b], radius, int(b)))
+    middle = int(torso[np.argmin(np.linalg.norm(centroids[torso] - (centroids[a] + centroids[b]) / 2, axis=1))])
+    distance = np.linalg.norm(centroids[middle] - (centroids[a] + centroids[b]) / 2)
+    assert distance < radius / 2, "the torso's middle face lies near the chord"
+    assert middle in path and middle not in ends
+    # nothing far from the segment: every face lies within a radius of it (+ the seed snapping, half a radius)
+    t = np.clip((centroids[path] - centroids[a]) @ (centroids[b] - centroids[a])
+                / np.sum((centroids[b] - centroids[a]) ** 2), 0, 1)
+    closest = centroids[a] + t[:, None] * (centroids[b] - centroids[a])
+    assert np.all(np.linalg.norm(centroids[path] - closest, axis=1) <= 1.5 * radius + 1e-9)
+
+
 def test_fill_takes_the_connected_part_under_the_face(human):
     mesh, truth = human
     s = session_of(human)
