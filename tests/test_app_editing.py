@@ -282,7 +282,7 @@ def test_a_dataset_of_edits_trains_a_model_of_its_new_category(tmp_path):
     from sfcn_core.models import load_model
 
     root = tmp_path / "corrections"
-    for stem in ("human_9", "plier_214"):
+    for stem in ("octopus_125", "glasses_52"):  # the two smallest samples: a short training
         mesh = load_mesh(SAMPLES / f"{stem}.off")
         s = EditSession(mesh, np.full(mesh.n_faces, -1), [])
         upper = s.add_label("upper")
@@ -298,7 +298,7 @@ def test_a_dataset_of_edits_trains_a_model_of_its_new_category(tmp_path):
         add_to_dataset(root, mesh, labels, names, "Halves", stem)
     out = tmp_path / "model"
     result = subprocess.run([sys.executable, "-m", "sfcn_core.cli", "train", str(root), "--out", str(out),
-                             "--epochs", "2", "--width", "0.125", "--work-faces", "600", "--threads", "1",
+                             "--epochs", "1", "--width", "0.125", "--work-faces", "600", "--threads", "1",
                              "--progress", "none", "--val-fraction", "0.5"],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
