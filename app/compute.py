@@ -21,6 +21,7 @@ import json
 import multiprocessing as mp
 import sys
 import threading
+import time
 import traceback
 from dataclasses import dataclass, field
 
@@ -29,7 +30,8 @@ import numpy as np
 from sfcn_core.errors import Cancelled, SFCNError
 
 KEEP_SEGMENTATIONS = 4
-POLL_S = 0.05
+FORK_CUT_FACES = 200_000  # from this many faces a slider's cut runs in a fork of the child, killed on cancel
+POLL_S = 0.02  # how often a waiting request looks at its cancel(): part of the delay of a cancel
 
 
 class ComputeError(SFCNError):
@@ -63,6 +65,54 @@ def _error_text(exc: BaseException) -> str:
         traceback.print_exc(file=sys.stderr)
         text = f"{type(exc).__name__}: {text}"
     return text
+
+
+def _cut_in_fork(refiner, smoothness: float, cancel_event) -> np.ndarray:
+    """``refiner.refine(smoothness)`` in a forked process that is killed when ``cancel_event`` is set: on a
+    mesh of millions of faces one move of the cut (one max-flow, in C) can last a minute, so a cancel
+    checked between moves would come that late. The fork shares the refiner's arrays (copy on write) and
+    runs only numpy and PyMaxflow; it answers with `pack` on a pipe."""
+    import os
+    import select
+    import signal
+
+    read_end, write_end = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the fork: never returns
+        code = 0
+        try:
+            os.close(read_end)
+            try:
+                data = pack({"kind": "result"}, {"labels": refiner.refine(smoothness)})
+            except Exception as exc:  # noqa: BLE001 - sent to the parent as the message it raises
+                data, code = pack({"kind": "error", "message": _error_text(exc)}), 1
+            view = memoryview(data)
+            while view:
+                view = view[os.write(write_end, view):]
+        finally:
+            os._exit(code)
+    os.close(write_end)
+    chunks = []
+    try:
+        while True:
+            if cancel_event.is_set():
+                os.kill(pid, signal.SIGKILL)
+                raise Cancelled("cancelled")
+            ready, _, _ = select.select([read_end], [], [], POLL_S)
+            if ready:
+                chunk = os.read(read_end, 1 << 20)
+                if not chunk:
+                    break
+                chunks.append(chunk)
+    finally:
+        os.close(read_end)
+        _, status = os.waitpid(pid, 0)
+    if not chunks:
+        raise ComputeError(f"the graph cut's process stopped (status {status}) before it answered")
+    meta, arrays = unpack(b"".join(chunks))
+    if meta["kind"] == "error":
+        raise ComputeError(meta["message"])
+    return arrays["labels"]
 
 
 def serve(conn, cancel_event) -> None:
@@ -104,14 +154,25 @@ def serve(conn, cancel_event) -> None:
                 def progress(stage, fraction):
                     conn.send_bytes(pack({"kind": "progress", "stage": stage, "fraction": fraction}))
 
-                seg = segment(mesh, models, category=meta["category"], graphcut=meta["graphcut"],
+                fork_cut = meta["graphcut"] and mesh.n_faces >= meta.get("fork_faces", FORK_CUT_FACES)
+                seg = segment(mesh, models, category=meta["category"], graphcut=meta["graphcut"] and not fork_cut,
                               smoothness=meta["smoothness"], progress=progress, cancel=cancel_event.is_set)
+                if fork_cut:  # a big mesh's cut in a fork, killed on cancel (`_cut_in_fork`); same labels
+                    progress("graphcut", 0.0)
+                    started = time.perf_counter()
+                    seg.refined = _cut_in_fork(seg.refiner, float(seg.smoothness), cancel_event)
+                    seg.seconds["graphcut"] = time.perf_counter() - started
+                    seg.seconds["total"] += seg.seconds["graphcut"]
+                    progress("graphcut", 1.0)
                 token = meta["token"]
                 kept[token] = seg
                 for old in sorted(kept)[:-KEEP_SEGMENTATIONS]:
                     del kept[old]
                     correctors.pop(old, None)
-                out = {"probabilities": seg.probabilities, "predicted": seg.predicted, "features": seg.features}
+                # the work mesh's features and the map to it, not (F, C): on a mesh of millions of faces that is
+                # a GB through the pipe, and copying it into one bytes object holds the viewer's GIL for seconds
+                out = {"probabilities": seg.probabilities, "predicted": seg.predicted,
+                       "work_features": seg.prepared.features, "to_work": seg.prepared.to_work}
                 if seg.refined is not None:
                     out["refined"] = seg.refined
                 conn.send_bytes(pack({
@@ -125,15 +186,14 @@ def serve(conn, cancel_event) -> None:
                 seg = kept.get(meta["token"])
                 if seg is None:
                     raise ComputeError("this segmentation is no longer held by the compute process: run Segment again")
-                import time
-
                 started = time.perf_counter()
-                labels = seg.refiner.refine(float(meta["smoothness"]))
+                if meta.get("fork"):
+                    labels = _cut_in_fork(seg.refiner, float(meta["smoothness"]), cancel_event)
+                else:
+                    labels = seg.refiner.refine(float(meta["smoothness"]), cancel=cancel_event.is_set)
                 conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
                                      {"labels": labels}))
             elif op == "correct":
-                import time
-
                 started = time.perf_counter()
                 labels = _correct(kept, correctors, meta, arrays)
                 conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
@@ -177,6 +237,7 @@ class ComputeClient:
         self._cancel = None
         self._token = 0
         self._released: set[int] = set()  # tokens to forget, sent with the next request
+        self.cancel_seconds: list[float] = []  # per cancelled request: from the cancel seen to the child's answer
 
     def next_token(self) -> int:
         self._token += 1
@@ -229,10 +290,12 @@ class ComputeClient:
                 self._conn.send_bytes(pack(meta, arrays))
             except (OSError, ValueError):
                 raise self._stopped() from None
+            asked = None  # when the cancel was passed to the child
             while True:
                 if not self._conn.poll(POLL_S):
-                    if cancel is not None and cancel():
+                    if cancel is not None and asked is None and cancel():
                         self._cancel.set()
+                        asked = time.perf_counter()
                     if not self._proc.is_alive():
                         raise self._stopped()
                     continue
@@ -246,6 +309,8 @@ class ComputeClient:
                         progress(reply["stage"], reply["fraction"])
                     continue
                 if kind == "cancelled":
+                    if asked is not None:
+                        self.cancel_seconds.append(time.perf_counter() - asked)
                     raise Cancelled("cancelled")
                 if kind == "error":
                     raise ComputeError(reply["message"])
@@ -266,6 +331,13 @@ class ComputeClient:
             proc.terminate()
             proc.join(2.0)
 
+    def terminate(self) -> None:
+        """Stop the child now, without waiting (the window closes and the child did not answer a cancel
+        promptly); the request in flight fails and the next request starts a new child."""
+        proc = self._proc
+        if proc is not None and proc.is_alive():
+            proc.terminate()
+
     def pid(self) -> int | None:
         return self._proc.pid if self._proc is not None and self._proc.is_alive() else None
 
@@ -278,8 +350,11 @@ class RemoteRefiner:
     token: int
     n_faces: int
 
-    def refine(self, smoothness: float) -> np.ndarray:
-        _, out = self.client.request({"op": "refine", "token": self.token, "smoothness": float(smoothness)})
+    def refine(self, smoothness: float, cancel=None) -> np.ndarray:
+        """The cut at ``smoothness``; ``cancel()`` true stops it in the child (`Cancelled`): at its next move,
+        or at once from `FORK_CUT_FACES` faces, where the cut runs in a fork of the child that is killed."""
+        _, out = self.client.request({"op": "refine", "token": self.token, "smoothness": float(smoothness),
+                                      "fork": self.n_faces >= FORK_CUT_FACES}, cancel=cancel)
         return out["labels"]
 
     def release(self) -> None:
@@ -321,6 +396,7 @@ class RemoteSegmentation:
     model_path: str | None
     refiner: RemoteRefiner = field(repr=False, default=None)
     corrector: RemoteCorrector = field(repr=False, default=None)
+    summaries: dict | None = field(repr=False, default=None)  # `document.summaries`, made on the job's thread
 
 
 def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=True, smoothness=None,
@@ -329,16 +405,21 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
     token = client.next_token()
     meta = {"op": "segment", "token": token, "path": mesh.path, "n_source_faces": int(mesh.n_source_faces),
             "models": None if model_paths is None else [str(p) for p in model_paths], "category": category,
-            "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness)}
+            "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness),
+            "fork_faces": FORK_CUT_FACES}
     arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "source_face": mesh.source_face}
     reply, out = client.request(meta, arrays, progress=progress, cancel=cancel)
+    from .document import summaries
+
+    features = out["work_features"][out["to_work"]]  # (F, C) here, on the job's thread (numpy lets the GUI run)
     return RemoteSegmentation(
         probabilities=out["probabilities"], predicted=out["predicted"], refined=out.get("refined"),
         label_names=reply["label_names"], label_ids=reply["label_ids"], category=reply["category"],
-        category_scores=reply["category_scores"], features=out["features"],
+        category_scores=reply["category_scores"], features=features,
         feature_names=reply["feature_names"], seconds=reply["seconds"],
         smoothness=reply["smoothness"], warning=reply["warning"], model_path=reply["model"],
         refiner=RemoteRefiner(client, token, int(mesh.n_faces)), corrector=RemoteCorrector(client, token),
+        summaries=summaries(out["probabilities"], features),
     )
 
 

@@ -1,0 +1,275 @@
+"""The viewer's longest GUI stall while loading and segmenting, and how fast a superseded cut is cancelled.
+
+The real window runs under an X server (xvfb-run). A QTimer ticks every 10 ms on the GUI thread and the
+largest gap between ticks is the longest time the GUI could not react. Measured per mesh:
+
+- loading: from `open_mesh` until the mesh is shown (its first render included) and one second more, in a
+  window that showed the small sample before (a window's first mesh also compiles its shaders);
+- segmenting: from Segment until its result is shown, and half a second more;
+- per mesh, a superseded cut: the slider moved to a slow value, the cut running for 0.3 s, then moved
+  again; the time from the new value to the old cut's job ending cancelled, and (`compute.ComputeClient.
+  cancel_seconds`) from the cancel reaching the request to the compute process's "cancelled" answer;
+- closing the window during a slow cut: how long `close()` takes.
+
+Default meshes: PSB Armadillo 284 (50,984 faces) and PSB Armadillo 296 subdivided three times (2,026,240
+faces), written under .tmp/ on first use (never committed). The features cache is a fresh temporary folder.
+Memory over open + Segment cycles is bench/bench_viewer_memory.py's (``--memory`` runs it after this).
+``--loader-steps MESH`` times the loader's steps alone on a thread and says how long each froze the other.
+
+Run: `xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_viewer_stalls.py [--mesh M ...]
+[--memory]`
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+PSB = ROOT.parent / "shared" / "data" / "psb"
+TICK_MS = 10
+WARM_UP_MESH = ROOT / "resources" / "samples" / "human_9.off"
+SLOW_VALUES = (65, 75)  # slider positions: smoothness 12 and 30, cuts of seconds on the 50k mesh
+
+
+def big_mesh() -> Path:
+    """PSB Armadillo 296 (31,660 faces) subdivided three times: 2,026,240 faces, as OFF under .tmp/."""
+    path = ROOT / ".tmp" / "armadillo296_x64.off"
+    if path.exists():
+        return path
+    import numpy as np
+
+    from sfcn_core.prepare import subdivide
+    from sfcn_core.read_mesh import load_mesh
+
+    mesh = load_mesh(PSB / "Armadillo" / "296.off")
+    for _ in range(3):
+        mesh = subdivide(mesh)
+    path.parent.mkdir(exist_ok=True)
+    with open(path, "w") as f:
+        f.write(f"OFF\n{mesh.n_vertices} {mesh.n_faces} 0\n")
+        np.savetxt(f, mesh.vertices, fmt="%.7g")
+        np.savetxt(f, np.c_[np.full(mesh.n_faces, 3), mesh.faces], fmt="%d")
+    return path
+
+
+class StallMeter:
+    """Gaps between the ticks of a 10 ms timer on the GUI thread while running, and the time VTK spent
+    rendering inside each gap (software OpenGL draws on the GUI thread: a render of a big mesh is a stall
+    no job can avoid), so the longest stall is also given without its renders, and the GUI thread's own CPU
+    time in the longest gap (little of it: the thread waited, for the GIL or, on a loaded machine, a core)."""
+
+    def __init__(self):
+        from PySide6 import QtCore
+
+        self.ticks: list[float] = []
+        self.cpu: list[float] = []
+        self.renders: list[tuple[float, float]] = []
+        self._render_start = None
+        self._timer = QtCore.QTimer()
+        self._timer.setTimerType(QtCore.Qt.PreciseTimer)
+        self._timer.setInterval(TICK_MS)
+        self._timer.timeout.connect(self._tick)
+
+    def _tick(self):
+        self.ticks.append(time.perf_counter())
+        self.cpu.append(time.thread_time())  # the GUI thread's own CPU time: busy, or waiting (GIL, scheduler)
+
+    def watch(self, render_window) -> None:
+        def observe(_obj, event):
+            if event == "StartEvent":
+                self._render_start = time.perf_counter()
+            elif self._render_start is not None:
+                self.renders.append((self._render_start, time.perf_counter()))
+                self._render_start = None
+
+        render_window.AddObserver("StartEvent", observe)
+        render_window.AddObserver("EndEvent", observe)
+
+    def start(self):
+        self.ticks, self.cpu, self.renders = [], [], []
+        self._tick()
+        self._timer.start()
+
+    def stop(self) -> str:
+        self._timer.stop()
+        self._tick()  # a render after the last tick counts too
+        ticks = self.ticks
+        if len(ticks) < 2:
+            return "no ticks"
+        gaps, outside = [], []
+        for a, b in zip(ticks[:-1], ticks[1:]):
+            rendering = sum(max(0.0, min(b, r1) - max(a, r0)) for r0, r1 in self.renders if r1 > a and r0 < b)
+            gaps.append((b - a) * 1000)
+            outside.append((b - a - rendering) * 1000)
+        longest = max(range(len(gaps)), key=gaps.__getitem__)
+        busy = (self.cpu[longest + 1] - self.cpu[longest]) * 1000
+        ordered = sorted(gaps)
+        p99 = ordered[min(len(ordered) - 1, int(0.99 * (len(ordered) - 1)))]
+        render_ms = [(r1 - r0) * 1000 for r0, r1 in self.renders]
+        return (f"longest stall {gaps[longest]:6.0f} ms (of it rendering {gaps[longest] - outside[longest]:5.0f} ms, "
+                f"GUI thread on a CPU {busy:5.0f} ms), "
+                f"longest without renders {max(outside):5.0f} ms, p99 {p99:5.0f} ms, gaps > 100 ms: "
+                f"{sum(g > 100 for g in gaps)}, > 250 ms: {sum(g > 250 for g in gaps)}; renders {len(render_ms)}, "
+                f"longest {max(render_ms, default=0):.0f} ms")
+
+
+def loader_steps(path: Path) -> None:
+    """Each step of the viewer's loader (`app.tasks.load_mesh`) run on a thread while this thread wakes every
+    2 ms: the step's time and the longest this thread waited (a step that holds the GIL freezes the GUI)."""
+    import threading
+
+    from app.viewport import make_polydata
+    from sfcn_core.read_mesh import load_mesh
+
+    def probe(name, fn):
+        done, out, gaps = threading.Event(), {}, [0.0]
+
+        def work():
+            started = time.perf_counter()
+            out["result"] = fn()
+            out["seconds"] = time.perf_counter() - started
+            done.set()
+
+        thread = threading.Thread(target=work)
+        last = time.perf_counter()
+        thread.start()
+        while not done.is_set():
+            time.sleep(0.002)
+            now = time.perf_counter()
+            gaps.append(now - last)
+            last = now
+        thread.join()
+        print(f"  {name:34s} {out['seconds'] * 1000:7.0f} ms, longest wait of the other thread "
+              f"{max(gaps) * 1000:6.0f} ms", flush=True)
+        return out["result"]
+
+    print(f"loader steps on {path.name}:")
+    mesh = probe("read", lambda: load_mesh(path))
+    probe("edges (Mesh.edges, face_edges)", lambda: mesh.edges)
+    probe("face adjacency", lambda: mesh.face_adjacency)
+    probe("components (Mesh.n_components)", lambda: mesh.n_components)
+    probe("face areas", lambda: mesh.face_areas)
+    probe("PolyData", lambda: make_polydata(mesh))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--mesh", type=Path, action="append", help="mesh files (default: 50k and 2M faces)")
+    p.add_argument("--memory", action="store_true", help="then run bench_viewer_memory.py (ten cycles)")
+    p.add_argument("--loader-steps", type=Path, metavar="MESH", help="only time the loader's steps on MESH")
+    args = p.parse_args(argv)
+    if args.loader_steps:
+        loader_steps(args.loader_steps)
+        return 0
+    meshes = args.mesh or [PSB / "Armadillo" / "284.off", big_mesh()]
+    cache = tempfile.mkdtemp(prefix="sfcn_bench_stalls_cache_")
+    os.environ["SFCN_CACHE_DIR"] = cache
+    os.environ.setdefault("XDG_CACHE_HOME", cache)
+
+    from PySide6 import QtCore, QtWidgets
+
+    from app import compute
+    from app.window import MainWindow
+
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+    meter = StallMeter()
+
+    def spin(condition, timeout_s=1800.0):
+        end = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > end:
+                raise TimeoutError
+            app.processEvents(QtCore.QEventLoop.AllEvents, 5)
+            time.sleep(0.001)
+
+    def settle(seconds):
+        end = time.monotonic() + seconds
+        spin(lambda: time.monotonic() > end)
+
+    def new_window():
+        settings = QtCore.QSettings(str(Path(cache) / "settings.ini"), QtCore.QSettings.IniFormat)
+        w = MainWindow(settings=settings)
+        w.resize(1400, 880)
+        w.show()
+        spin(lambda: not w.busy() and w.chooser.current_models() is not None)  # model loaded, child warm
+        w.open_mesh(WARM_UP_MESH)  # the window's first mesh compiles its shaders: not what a later open costs
+        spin(lambda: not w.busy() and w.document.mesh is not None)
+        settle(1.0)
+        meter.watch(w.viewport.plotter.render_window)
+        return w
+
+    def idle(w):
+        return not w.busy() and w.refine_settled()
+
+    client = compute.shared_client()
+    for path in meshes:
+        window = new_window()
+        meter.start()
+        started = time.perf_counter()
+        window.open_mesh(path)
+        spin(lambda w=window: idle(w) and w.document.mesh is not None)
+        loaded = time.perf_counter() - started
+        settle(1.0)
+        stalls = meter.stop()
+        mesh = window.document.mesh
+        print(f"{path.name} ({mesh.n_faces:,} faces): loading {loaded:6.1f} s   {stalls}", flush=True)
+
+        meter.start()
+        started = time.perf_counter()
+        job = window.segment()
+        spin(lambda w=window: idle(w))
+        took = time.perf_counter() - started
+        settle(0.5)
+        stalls = meter.stop()
+        if job.outcome != "succeeded":
+            raise SystemExit(f"Segment {job.outcome}: {window.last_error}")
+        stages = ", ".join(f"{k} {v:.1f}s" for k, v in window.stage_seconds.items())
+        print(f"{path.name}: Segment {took:6.1f} s ({stages})   {stalls}", flush=True)
+
+        slider = window.model_panel.slider
+        for value in SLOW_VALUES:
+            slider.setValue(value)
+            spin(lambda w=window: w.busy("refine"))
+            cut = window.runner.get("refine")
+            settle(0.3)
+            if not cut.is_running():
+                print(f"{path.name}: the cut at slider {value} ended within 0.3 s: nothing to supersede", flush=True)
+                spin(lambda w=window: idle(w))
+                continue
+            n_cancelled = len(client.cancel_seconds)
+            moved = time.perf_counter()
+            slider.setValue(50)  # the default smoothness
+            spin(lambda c=cut: not c.is_running())
+            ended = time.perf_counter() - moved
+            child = client.cancel_seconds[-1] if len(client.cancel_seconds) > n_cancelled else float("nan")
+            smoothness = window.model_panel.default_smoothness * 10 ** ((value - 50) / 25)
+            print(f"{path.name}: superseded cut at smoothness {smoothness:.3g}: {cut.outcome} "
+                  f"{ended * 1000:6.0f} ms after the new value (the compute process answered "
+                  f"{child * 1000:6.0f} ms after the cancel reached it)", flush=True)
+            window.refine.cancel()  # the cut at the new value is not measured (on 2M faces it lasts minutes)
+            spin(lambda w=window: idle(w))
+
+        slider.setValue(100)  # the slowest cut
+        spin(lambda w=window: w.busy("refine"))
+        settle(0.3)
+        started = time.perf_counter()
+        window.close()
+        print(f"{path.name}: close() during a cut at smoothness 300: {(time.perf_counter() - started) * 1000:.0f} ms",
+              flush=True)
+        window.deleteLater()
+        settle(0.5)
+
+    client.close()
+    if args.memory:
+        subprocess.run([sys.executable, str(ROOT / "bench" / "bench_viewer_memory.py"), "--cycles", "10"], check=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
