@@ -229,6 +229,10 @@ class EditController(QtCore.QObject):
             self._push(changed)
             self._request_refinement()
 
+    def stroke_open(self) -> bool:
+        """A brush or eraser stroke is being dragged."""
+        return self._painting_tool is not None
+
     def release(self) -> None:
         s = self.session
         if s is None or self._painting_tool is None:

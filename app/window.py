@@ -85,6 +85,7 @@ class MainWindow(QtWidgets.QMainWindow):
             ("model", "Segment", self.model_panel), ("display", "Display", self.display_panel),
             ("colours", "Colours", self.colour_panel), ("pick", "Picked face", self.pick_panel),
             ("truth", "Ground truth", self.truth_panel), ("edit", "Edit labels", self.edit_panel)])
+        self.docks["edit"].hide()  # until Edit > Edit labels (or View > Panels) shows it
 
         # status line
         self.mesh_status = QtWidgets.QLabel("no mesh")
@@ -259,6 +260,11 @@ class MainWindow(QtWidgets.QMainWindow):
         self.editor.changed.connect(self._update_enabled)
         # after the controller's own slot: the mode may have stayed on (leaving was cancelled)
         self.edit_panel.edit_check.toggled.connect(lambda _on: self.edit_action.setChecked(self.editor.active()))
+        self.edit_action.triggered.connect(lambda on: on and self._show_dock("edit"))
+
+    def _show_dock(self, name: str) -> None:
+        self.docks[name].show()
+        self.docks[name].raise_()
 
     # -- jobs ------------------------------------------------------------------------------
     def busy(self, kind: str | None = None) -> bool:

@@ -84,22 +84,24 @@ def main(argv=None) -> int:
     timer.setInterval(TICK_MS)
     timer.timeout.connect(tick)
     dab_seconds, render_seconds, refine_seconds = [], [], []
-    original_move, original_render = editor.move, view._render_now
+    original_move = editor.move
+    render_started = [0.0]
 
     def timed_move(face, point):
         start = time.perf_counter()
         original_move(face, point)
         dab_seconds.append(time.perf_counter() - start)
 
-    def timed_render():
-        start = time.perf_counter()
-        original_render()
-        render_seconds.append(time.perf_counter() - start)
+    def render_start(*_):
+        render_started[0] = time.perf_counter()
+
+    def render_end(*_):
+        render_seconds.append(time.perf_counter() - render_started[0])
 
     view.paintMoved.disconnect(editor.move)
     view.paintMoved.connect(timed_move)
-    view._render_timer.timeout.disconnect()
-    view._render_timer.timeout.connect(timed_render)
+    view.plotter.render_window.AddObserver("StartEvent", render_start)  # VTK's own frame start and end
+    view.plotter.render_window.AddObserver("EndEvent", render_end)
 
     def post(kind, x, y, buttons):
         """A mouse event queued as the window system would (the event loop delivers and compresses it)."""
@@ -124,7 +126,7 @@ def main(argv=None) -> int:
             spin(lambda due=due: time.monotonic() >= due)
             post(QtCore.QEvent.MouseMove, x + 2 * k, y + k, QtCore.Qt.LeftButton)
         post(QtCore.QEvent.MouseButtonRelease, x + 2 * args.dabs, y + args.dabs, QtCore.Qt.NoButton)
-        spin(lambda: not editor._painting_tool)
+        spin(lambda: not editor.stroke_open())
         spin(lambda: editor.refinement_settled() and not window.busy())
         job = window.runner.get("correct")
         if job is not None and job.outcome == "succeeded" and len(editor.session.done) > done_before:

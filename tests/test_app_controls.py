@@ -440,7 +440,7 @@ def test_docks_toolbar_geometry_and_folders_saved_between_runs(qtbot, settings, 
     from app.layout import last_folder
 
     w = open_window(qtbot, settings)
-    assert set(w.docks) == {"model", "display", "colours", "pick", "truth"}
+    assert set(w.docks) == {"model", "display", "colours", "pick", "truth", "edit"}
     assert all(w.dockWidgetArea(d) == QtCore.Qt.RightDockWidgetArea for d in w.docks.values())
     assert w.toolbar.isVisible() and w.segment_action in w.toolbar.actions()
     w.open_mesh(sample_mesh_path)

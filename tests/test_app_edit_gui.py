@@ -69,6 +69,8 @@ def independent_accuracy(w, labels) -> float:
 def test_paint_refine_undo_redo_save_and_dataset(qtbot, segmented, tmp_path, monkeypatch):
     w = segmented
     d = w.document
+    assert not w.docks["edit"].isVisible()  # shown by Edit > Edit labels or View > Panels
+    w.docks["edit"].show()
     qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
     assert w.editor.active() and d.current == doc.EDITED
     np.testing.assert_array_equal(d.edited, d.refined)  # starts from the refined labels
@@ -159,7 +161,8 @@ def test_fill_new_label_merge_and_save_on_close(qtbot, segmented, tmp_path, monk
     """A new label filled into a part, merged back, saved by the close question to the file saved last."""
     w = segmented
     d = w.document
-    w.edit_panel.edit_check.setChecked(True)
+    w.edit_action.trigger()  # Edit > Edit labels: the mode, and its panel shown
+    assert w.editor.active() and w.docks["edit"].isVisible()
     settle(qtbot, w)
     qtbot.keyClicks(w.edit_panel.name_edit, "elbow")
     qtbot.mouseClick(w.edit_panel.add_button, QtCore.Qt.LeftButton)
