@@ -17,6 +17,8 @@ MOUSE_CONTROLS = (
     ("Click on a legend entry", "show that label alone; click it again to show all"),
     ("Drag the histogram's edges (Colours panel)", "set the colour range"),
     ("Drop mesh or label files on the window", "open them"),
+    ("Left-drag in the edit mode (Edit > Edit labels)", "paint with the brush, or erase (Alt + left-drag rotates)"),
+    ("Click in the edit mode with Fill", "fill the part under the cursor with the chosen label"),
 )
 
 
