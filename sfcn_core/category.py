@@ -1,40 +1,56 @@
 """Which category a mesh belongs to and which model reads it: the one home of the category choice of
 `pipeline.segment` (`model_for_category` when a category is given, `category_scores` when it is not) and of
-the index `sfcn train` stores for it (`shape_descriptor`, `build_index`, `classify`).
+the index `sfcn train` stores for it (`shape_descriptor`, `build_index`, `calibrate`, `judge`, `classify`).
 
 Given a category and several models, the model trained on that category alone is preferred over a joint
 one (`model_for_category`; names match case-insensitively, `find_category`).
 
-Automatic category (no category given): every model scores the categories it has
-(`category_scores`) and the highest score over all models wins; `segment` reports every score. A model
-with several categories and a ``category_index`` scores each category by the nearest training shape of
-that category to this mesh's shape descriptor (below); without an index, by the area-weighted share of
-probability mass its label group gets from the unrestricted softmax (unreliable for a joint model, whose
-loss never made categories compete). A model of one category scores the area-weighted mean of its top
-probability (its confidence).
+Automatic category (no category given): every model scores the categories it has (`category_scores`, a
+`CategoryChoice`: probabilities and whether the choice is confident) and the highest score over all
+models wins; `segment` reports every score (over several models, the best per category, divided by their
+sum) and the winner's confidence. A model with several categories and a ``category_index`` scores by
+`judge` (below); without an index, by the area-weighted share of probability mass its label group gets
+from the unrestricted softmax (unreliable for a joint model, whose loss never made categories compete:
+never confident). A model of one category scores the area-weighted mean of its top probability
+(confident alone; `pipeline.segment` does not call a choice between such models' scores confident).
 
 The shape descriptor and its index. A joint model is trained with its loss restricted to each shape's own
 category, so its logits are never asked to compete across categories, and the probability mass they give a
 category's labels says little about the category (on the bundled model it chose "Table" for a human).
 Instead, each shape gets a global descriptor, the area-weighted mean of its per-face input channels on the
 work mesh (a shape-level distribution of AGD, shape context and spin image values, and of any extra
-channels the model reads: invariant like the features), and a mesh is given the category of its nearest
-training shape (1-NN, channels standardised over the training shapes). Cross-validated on the development
-set with the training folds, 1-NN on this descriptor names the right category for most shapes, more often
-than the nearest class mean, 3-NN or the other descriptors tried (BENCHMARKS.md, "Segmentation accuracy").
+channels the model reads: invariant like the features). The index (descriptors of the training shapes,
+their categories and the standardisation) is stored in the model metadata as ``category_index``.
 
-The index (descriptors of the training shapes, their categories and the standardisation) is stored in the
-model metadata as ``category_index``.
+The classifier (`judge`) is fitted on the index alone, when it is first read (`calibrate`: deterministic,
+nothing stored beside the model). Channels are standardised over the training shapes; a shrunk linear
+discriminant projection (`discriminant_projection`) keeps the directions that tell the categories apart;
+there each category's score is a softmax over minus the distance to its nearest training shape, at the
+temperature that maximises the leave-one-out likelihood of the training shapes' own categories. The
+choice is confident when the top probability is at least `MIN_PROBABILITY` and the mesh lies within the
+training shapes' reach in the full standardised space: no farther from its nearest training shape than
+`FIT_QUANTILE` of the training shapes are from their nearest other one. A mesh unlike every training shape
+(a torus, a car) is far in that space whatever the projection makes of it. Measured on meshes from
+elsewhere in BENCHMARKS.md, "Automatic category (issue #19)".
 """
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
+import scipy.optimize
+import scipy.spatial.distance
 import scipy.special
 
 from .errors import SFCNError
 from .models import LoadedModel, ModelError
+
+FIT_QUANTILE = 0.9  # of the training shapes' leave-one-out nearest-shape distances ...
+FIT_MARGIN = 1.0  # ... times this: the farthest a mesh that fits a category is from its nearest shape
+MIN_PROBABILITY = 0.8  # the least top probability of a confident choice
+SHRINKAGE = 0.2  # of the within-category scatter towards its mean variance (`discriminant_projection`)
 
 
 class CategoryIndexError(SFCNError, ValueError):
@@ -61,7 +77,7 @@ def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], ot
         raise ValueError(f"expected N descriptors (N, C) for N categories, got {d.shape} and {len(categories)}")
     mean, std = d.mean(axis=0), d.std(axis=0) + 1e-9
     return {
-        "rule": "1-NN on the area-weighted mean of the work-mesh features, standardised",
+        "rule": "the area-weighted mean of the work-mesh features, standardised (read by category.judge)",
         "mean": [float(v) for v in mean],
         "std": [float(v) for v in std],
         "descriptors": [[round(float(v), 6) for v in row] for row in d],
@@ -70,29 +86,167 @@ def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], ot
     }
 
 
-def classify(index: dict, descriptor) -> dict[str, float]:
-    """{category: score} for one descriptor (C,): scores in (0, 1] summing to 1, from each category's
-    nearest training shape (score ~ 1 / distance); the highest score is the 1-NN category."""
+@dataclass(frozen=True)
+class Calibration:
+    """What `calibrate` fits on an index. ``projection`` (C, D): the standardised descriptors to the
+    discriminant space the categories are told apart in (`discriminant_projection`); ``temperature`` of
+    the softmax over minus each category's nearest-shape distance there; ``max_distance``: in the
+    standardised space, a mesh that fits a category has a training shape no farther than this (`FIT_QUANTILE`
+    of the training shapes have another this near, times `FIT_MARGIN`); ``min_probability``: the least top
+    probability of a confident choice."""
+
+    projection: np.ndarray = field(repr=False, compare=False)
+    temperature: float
+    max_distance: float
+    min_probability: float = MIN_PROBABILITY
+
+
+def _parse(index: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
     try:
         mean = np.asarray(index["mean"], dtype=np.float64)
         std = np.asarray(index["std"], dtype=np.float64)
         train = np.asarray(index["descriptors"], dtype=np.float64)
-        cats = list(index["categories"])
+        cats = [str(c) for c in index["categories"]]
     except (KeyError, TypeError, ValueError) as exc:
         raise CategoryIndexError(f"category_index is malformed ({exc})") from None
+    if train.ndim != 2 or train.shape[0] != len(cats) or train.shape[1:] != mean.shape or mean.shape != std.shape:
+        raise CategoryIndexError(f"category_index does not fit: descriptors {train.shape}, mean {mean.shape}, "
+                                 f"std {std.shape}, {len(cats)} categories")
+    return mean, std, train, cats
+
+
+def _category_distances(z: np.ndarray, z_train: np.ndarray, cats: list[str], exclude_self: bool = False):
+    """(names [K], (M, K) the distance from each of z (M, C) to each category's nearest training shape)."""
+    names = list(dict.fromkeys(cats))
+    distance = scipy.spatial.distance.cdist(z, z_train)  # (M, N)
+    if exclude_self:
+        np.fill_diagonal(distance, np.inf)
+    of = np.array([names.index(c) for c in cats])
+    nearest = np.full((z.shape[0], len(names)), np.inf)
+    for k in range(len(names)):
+        if (of == k).any():
+            nearest[:, k] = distance[:, of == k].min(axis=1)
+    return names, nearest
+
+
+def _softmax_rows(distances: np.ndarray, temperature: float) -> np.ndarray:
+    finite = np.where(np.isfinite(distances), distances, np.nanmax(np.where(np.isfinite(distances), distances,
+                                                                              np.nan)) * 10 + 1)
+    return scipy.special.softmax(-finite / temperature, axis=1)
+
+
+def discriminant_projection(z: np.ndarray, cats: Sequence[str], shrinkage: float = SHRINKAGE) -> np.ndarray:
+    """(C, D) the linear discriminant directions of standardised descriptors z (N, C) with categories (N,):
+    the D = (categories - 1) generalised eigenvectors of the between-category scatter against the
+    within-category scatter (shrunk towards its mean variance by ``shrinkage``, so a few shapes per
+    category in many channels stay well posed), scaled so the within-category scatter is the identity.
+    Identity (C, C) when there are fewer than two categories."""
+    names = list(dict.fromkeys(cats))
+    if len(names) < 2:
+        return np.eye(z.shape[1])
+    of = np.array([names.index(c) for c in cats])
+    centres = np.stack([z[of == k].mean(axis=0) for k in range(len(names))])
+    within = z - centres[of]
+    s_within = within.T @ within / len(z)
+    spread = np.trace(s_within) / len(s_within) or 1.0
+    s_within = (1 - shrinkage) * s_within + shrinkage * spread * np.eye(len(s_within))
+    counts = np.bincount(of).astype(np.float64)
+    between = (centres - z.mean(axis=0)) * np.sqrt(counts / len(z))[:, None]
+    # the generalised eigenproblem (between^T between) v = l S_w v through S_w = L L^T: the right singular
+    # vectors of between L^-T, carried back by L^-T (unit S_w-norm), largest first
+    lower = scipy.linalg.cholesky(s_within, lower=True)
+    whitened = scipy.linalg.solve_triangular(lower, between.T, lower=True).T  # (K, C)
+    _, _, vt = np.linalg.svd(whitened, full_matrices=False)
+    vectors = scipy.linalg.solve_triangular(lower.T, vt[:len(names) - 1].T, lower=False)
+    return np.ascontiguousarray(vectors)
+
+
+_CALIBRATIONS: dict[int, tuple[dict, Calibration]] = {}  # id(index) -> (index, its calibration), the latest few
+MAX_CALIBRATIONS = 8
+
+
+def calibrate(index: dict) -> Calibration:
+    """The `Calibration` of an index, fitted on its own descriptors (deterministic, no data beyond the
+    index; cached per index object): the discriminant projection, the temperature that maximises the
+    leave-one-out likelihood (each training shape scored by the others) of each shape's own category, and
+    the distance limit from the leave-one-out nearest-shape distances. Raises `CategoryIndexError` for a
+    malformed index."""
+    cached = _CALIBRATIONS.get(id(index))
+    if cached is not None and cached[0] is index:
+        return cached[1]
+    mean, std, train, cats = _parse(index)
+    z = (train - mean) / std
+    projection = discriminant_projection(z, cats)
+    names, nearest = _category_distances(z @ projection, z @ projection, cats, exclude_self=True)
+    _, nearest_z = _category_distances(z, z, cats, exclude_self=True)
+    own = np.array([names.index(c) for c in cats])
+    nearest_any = nearest_z.min(axis=1)
+    usable = np.isfinite(nearest[np.arange(len(cats)), own])  # a category of one shape cannot be left out
+    if len(cats) < 2 or not np.isfinite(nearest_any).any():
+        calibration = Calibration(projection, temperature=1.0, max_distance=np.inf)
+    else:
+        scale = float(np.median(nearest.min(axis=1)[np.isfinite(nearest_any)])) or 1.0
+        if usable.sum() >= 2 and len(names) >= 2:
+            rows = np.arange(len(cats))[usable]
+
+            def loss(log_t: float) -> float:
+                p = _softmax_rows(nearest[rows], scale * np.exp(log_t))
+                return -float(np.log(p[np.arange(len(rows)), own[rows]] + 1e-12).mean())
+
+            best = scipy.optimize.minimize_scalar(loss, bounds=(np.log(0.01), np.log(100.0)), method="bounded")
+            temperature = scale * float(np.exp(best.x))
+        else:  # nothing to leave out (one shape per category): a shape itself scores e^4 times the typical next
+            temperature = scale / 4
+        limit = FIT_MARGIN * float(np.quantile(nearest_any[np.isfinite(nearest_any)], FIT_QUANTILE))
+        calibration = Calibration(projection, temperature=temperature, max_distance=limit)
+    _CALIBRATIONS[id(index)] = (index, calibration)
+    while len(_CALIBRATIONS) > MAX_CALIBRATIONS:  # dicts keep insertion order: the oldest first
+        del _CALIBRATIONS[next(iter(_CALIBRATIONS))]
+    return calibration
+
+
+@dataclass(frozen=True)
+class CategoryChoice:
+    """An automatic choice: ``scores`` {category: probability} summing to 1; ``confident`` False when no
+    category fits well (the nearest training shape is farther than any training shape's usually is from
+    another, or the top probability is low); ``distance`` to the nearest training shape and the
+    calibration's ``max_distance`` (inf where the choice reads no index)."""
+
+    scores: dict[str, float]
+    confident: bool
+    distance: float = float("nan")
+    max_distance: float = float("inf")
+
+    @property
+    def category(self) -> str:
+        return max(self.scores, key=self.scores.get)
+
+
+def judge(index: dict, descriptor) -> CategoryChoice:
+    """The `CategoryChoice` for one descriptor (C,) over the index's categories (its others included):
+    probabilities from a softmax over minus the distance to each category's nearest training shape in the
+    calibration's discriminant projection of the standardised channels, at the temperature `calibrate`
+    fitted; confident when the nearest training shape in the standardised space is within the
+    calibration's distance and the top probability at least its minimum. Raises `CategoryIndexError`."""
+    mean, std, train, cats = _parse(index)
     descriptor = np.asarray(descriptor, dtype=np.float64)
-    if train.ndim != 2 or train.shape[0] != len(cats) or train.shape[1:] != mean.shape or mean.shape != std.shape \
-            or descriptor.shape != mean.shape:
+    if descriptor.shape != mean.shape:
         raise CategoryIndexError(f"category_index does not fit a descriptor of shape {descriptor.shape}")
-    z_train = (train - mean) / std
-    z = (descriptor - mean) / std
-    distance = np.sqrt(((z_train - z) ** 2).sum(axis=1))
-    nearest = {}
-    for c, dist in zip(cats, distance):
-        nearest[c] = min(nearest.get(c, np.inf), float(dist))
-    inverse = {c: 1.0 / (d + 1e-9) for c, d in nearest.items()}
-    total = sum(inverse.values())
-    return {c: v / total for c, v in inverse.items()}
+    calibration = calibrate(index)
+    z, z_train = ((descriptor - mean) / std)[None], (train - mean) / std
+    w = calibration.projection
+    names, nearest = _category_distances(z @ w, z_train @ w, cats)
+    p = _softmax_rows(nearest, calibration.temperature)[0]
+    scores = {c: float(v) for c, v in zip(names, p)}
+    distance = float(_category_distances(z, z_train, cats)[1].min())
+    confident = bool(distance <= calibration.max_distance and p.max() >= calibration.min_probability)
+    return CategoryChoice(scores, confident, distance, calibration.max_distance)
+
+
+def classify(index: dict, descriptor) -> dict[str, float]:
+    """{category: probability} for one descriptor (C,), summing to 1 over the index's categories (`judge`);
+    the highest is the category of the nearest training shape."""
+    return judge(index, descriptor).scores
 
 
 # -- the choice ------------------------------------------------------------------------------------
@@ -122,23 +276,41 @@ def scores_need_logits(model: LoadedModel) -> bool:
 
 
 def category_scores(model: LoadedModel, features: np.ndarray, work_areas: np.ndarray, logits: np.ndarray | None,
-                    weight: np.ndarray) -> dict[str, float]:
-    """{category: score} for one model and one work mesh (see the module doc): from its ``category_index``
-    (1-NN on the `shape_descriptor` of the network's input ``features`` (F_work, C) with the work mesh's
-    face areas ``work_areas`` (F_work,)) where it has one and several categories, else from its work-mesh
-    logits (F_work, L_model) with weights (F_work,) = the input area each work triangle stands for.
-    Raises `ModelError` for a malformed index."""
+                    weight: np.ndarray) -> CategoryChoice:
+    """The `CategoryChoice` of one model for one work mesh (see the module doc): from its
+    ``category_index`` (`judge` on the `shape_descriptor` of the network's input ``features`` (F_work, C)
+    with the work mesh's face areas ``work_areas`` (F_work,)) where it has one and several categories, else
+    from its work-mesh logits (F_work, L_model) with weights (F_work,) = the input area each work triangle
+    stands for (a choice between several categories that way is never confident: nothing calibrates it).
+    The scores are the model's own categories', summing to 1. Raises `ModelError` for a malformed index."""
     index = model.metadata.get("category_index")
     if not scores_need_logits(model):
         try:
-            scores = classify(index, shape_descriptor(features, work_areas))
+            choice = judge(index, shape_descriptor(features, work_areas))
         except CategoryIndexError as exc:
             raise ModelError(f"{model.path or '<model>'}: {exc}") from None
-        return {c: v for c, v in scores.items() if c in model.categories}
+        own = {c: v for c, v in choice.scores.items() if c in model.categories}
+        # a mesh nearest to another model's shapes (the index's others) fits none of this model's
+        confident = choice.confident and choice.category in model.categories
+        return CategoryChoice(own, confident, choice.distance, choice.max_distance)
     total = max(float(weight.sum()), 1e-300)
     if len(model.categories) == 1:
         (category, ids), = model.categories.items()
         top = scipy.special.softmax(logits[:, ids].astype(np.float64), axis=1).max(axis=1)
-        return {category: float((top * weight).sum() / total)}
+        return CategoryChoice({category: float((top * weight).sum() / total)}, True)
     p = scipy.special.softmax(logits.astype(np.float64), axis=1)
-    return {c: float((p[:, ids].sum(axis=1) * weight).sum() / total) for c, ids in model.categories.items()}
+    return CategoryChoice({c: float((p[:, ids].sum(axis=1) * weight).sum() / total)
+                           for c, ids in model.categories.items()}, False)
+
+
+def normalised_scores(scores: dict[str, float]) -> dict[str, float]:
+    """``scores`` divided by their sum (the several models' best scores per category, as probabilities)."""
+    total = sum(scores.values())
+    return {c: v / total for c, v in scores.items()} if total > 0 else dict(scores)
+
+
+def doubt_message(where: str, scores: dict[str, float], n: int = 3) -> str:
+    """The one line that says an automatic category is a guess: the top ``n`` and what to do."""
+    top = ", ".join(f"{c} {v:.2f}" for c, v in sorted(scores.items(), key=lambda cv: (-cv[1], cv[0]))[:n])
+    return f"{where}: no category fits this mesh well, the automatic choice is a guess ({top}); " \
+           "give --category C if it is wrong"
