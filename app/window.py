@@ -16,6 +16,8 @@ from .category_prompt import CategoryPrompt, scores_text
 from .chooser import ModelChooser
 from .colour_panel import ColourController, ColourPanel
 from .colouring import ColouringStore
+from .editor import EditController
+from .editpanel import EditPanel
 from .export import FILTERS, LABEL_KINDS, export_labels, export_png, kind_for
 from .jobs import JobRunner
 from .panels import DisplayPanel, GroundTruthPanel, ModelPanel, PickPanel
@@ -79,6 +81,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.colour_panel = ColourPanel()
         self.pick_panel = PickPanel()
         self.truth_panel = GroundTruthPanel()
+        self.edit_panel = EditPanel()
         self.category_prompt = CategoryPrompt()  # asks when the automatic category is a guess
         self.model_panel.setTitle("")  # the dock's title says it
         segment_side = QtWidgets.QWidget()  # the Segment dock: the model panel and, under it, the prompt
@@ -90,7 +93,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.docks = layout.dock_panels(self, [
             ("model", "Segment", segment_side), ("display", "Display", self.display_panel),
             ("colours", "Colours", self.colour_panel), ("pick", "Picked face", self.pick_panel),
-            ("truth", "Ground truth", self.truth_panel)])
+            ("truth", "Ground truth", self.truth_panel), ("edit", "Edit labels", self.edit_panel)])
+        self.docks["edit"].hide()  # until Edit > Edit labels (or View > Panels) shows it
 
         # status line
         self.mesh_status = QtWidgets.QLabel("no mesh")
@@ -109,6 +113,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.meshLoaded.connect(lambda _path: self.category_prompt.hide())
         self.refine = RefineController(self.document, self.model_panel, self.runner, self)
         self.colours = ColourController(self.colour_panel, ColouringStore(self.settings), self.viewport, self)
+        self.editor = EditController(self.document, self.viewport, self.edit_panel, self.runner,
+                                     self.model_panel.smoothness, self.settings, self)
 
         self._make_actions()
         self._connect()
@@ -176,6 +182,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self.controls_action = a("&Controls", self.show_controls, QtGui.QKeySequence.HelpContents,
                                  tip="Every mouse and key control")
         self.view_options = ViewOptions(self.settings, self.views, self)
+        self.edit_action = a("&Edit labels", lambda on: self.edit_panel.edit_check.setChecked(on), "Ctrl+Shift+E",
+                             checkable=True, tip="Paint, fill and erase labels on the surface")
+        self.undo_action = a("&Undo", self.editor.undo, QtGui.QKeySequence.Undo)
+        self.redo_action = a("&Redo", self.editor.redo, "Ctrl+Shift+Z")
+        self.save_edits_action = a("&Save edited labels…", self.editor.save_dialog_open, "Ctrl+Shift+L",
+                                   tip="Labelled PLY, .seg or PSB _labels.txt")
+        self.dataset_action = a("&Add to dataset…", self.editor.dataset_dialog_open,
+                                tip="The mesh and its edited labels into a dataset folder for Train")
+        # the edit tools (enabled in the edit mode only, so their keys mean nothing else then)
+        self.tool_actions = {tool: a(text, lambda _=False, t=tool: self.edit_panel.set_tool(t), key)
+                             for tool, text, key in (("paint", "&Brush", "B"), ("fill", "&Fill", "F"),
+                                                     ("erase", "E&raser", "X"))}
 
         menu = self.menuBar()
         file_menu = menu.addMenu("&File")
@@ -190,6 +208,10 @@ class MainWindow(QtWidgets.QMainWindow):
             file_menu.addAction(action)
         file_menu.addSeparator()
         file_menu.addAction(self.quit_action)
+        edit_menu = menu.addMenu("&Edit")
+        for action in (self.undo_action, self.redo_action, self.edit_action, *self.tool_actions.values(),
+                       self.save_edits_action, self.dataset_action):
+            edit_menu.addAction(action)
         seg_menu = menu.addMenu("&Segment")
         for action in (self.segment_action, self.cancel_action, self.graphcut_action, self.train_action):
             seg_menu.addAction(action)
@@ -244,6 +266,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self.colour_panel.colouringChanged.connect(lambda *_: self._refresh_compare())  # the left view's too
         dp.reset_button.clicked.connect(self.viewport_reset)
         self.truth_panel.load_button.clicked.connect(lambda: self.ground_truth_dialog())
+        self.editor.error.connect(self.show_error)
+        self.editor.message.connect(lambda text: self.statusBar().showMessage(text, 5000))
+        self.editor.changed.connect(self._update_enabled)
+        # after the controller's own slot: the mode may have stayed on (leaving was cancelled)
+        self.edit_panel.edit_check.toggled.connect(lambda _on: self.edit_action.setChecked(self.editor.active()))
+        self.edit_action.triggered.connect(lambda on: on and self._show_dock("edit"))
+
+    def _show_dock(self, name: str) -> None:
+        self.docks[name].show()
+        self.docks[name].raise_()
 
     # -- jobs ------------------------------------------------------------------------------
     def busy(self, kind: str | None = None) -> bool:
@@ -268,6 +300,15 @@ class MainWindow(QtWidgets.QMainWindow):
         self.capture_action.setEnabled(has_mesh)
         self.truth_action.setEnabled(has_mesh)
         self.truth_panel.load_button.setEnabled(has_mesh)
+        session = self.editor.session
+        self.edit_action.setEnabled(has_mesh)
+        self.edit_action.setChecked(session is not None)  # also when leaving was cancelled
+        self.edit_panel.edit_check.setEnabled(has_mesh)
+        self.undo_action.setEnabled(session is not None and session.can_undo())
+        self.redo_action.setEnabled(session is not None and session.can_redo())
+        for action in (self.save_edits_action, self.dataset_action, *self.tool_actions.values()):
+            action.setEnabled(session is not None)
+        self.setWindowModified(session is not None and session.modified)
 
     def _make_room_for_message(self, message: str) -> None:
         """The mesh and timing labels step aside while a message does not fit beside them (a warning cut
@@ -311,6 +352,8 @@ class MainWindow(QtWidgets.QMainWindow):
     def open_mesh(self, path, labels_path=None) -> Job | None:
         """Load ``path`` off the GUI thread; on failure the loader's message is shown and the old mesh stays."""
         path = str(path)
+        if not self.editor.confirm_discard():  # unsaved edits: saved, discarded, or the open is cancelled
+            return None
         self.statusBar().showMessage(f"loading {path}…")
         return self.runner.start("load", tasks.load_mesh, path, str(labels_path) if labels_path else None,
                                  tag=path, on_success=self._on_mesh_loaded,
@@ -336,7 +379,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.viewport.set_mesh(mesh, poly=poly if poly is not None and poly.n_cells == mesh.n_faces else None)
         if self.compare_viewport is not None:
             self.compare_viewport.set_mesh(mesh, poly=self.viewport.poly)
-        self.setWindowTitle(f"{mesh.name} — SFCN Viewer")
+        self.setWindowTitle(f"{mesh.name}[*] — SFCN Viewer")  # [*]: a star while edits are unsaved
         comps = mesh.n_components
         self.mesh_status.setText(f"{mesh.name}  ·  {mesh.n_faces:,} faces  ·  {mesh.n_vertices:,} vertices  ·  "
                                  f"{comps:,} component{'s' if comps != 1 else ''}")
@@ -739,6 +782,9 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- shutdown --------------------------------------------------------------------------
     def closeEvent(self, event):
+        if not self.editor.confirm_discard():
+            event.ignore()
+            return
         from . import compute
 
         layout.save_layout(self, self.settings)
