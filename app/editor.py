@@ -60,7 +60,6 @@ class EditController(QtCore.QObject):
         p.name_edit.returnPressed.connect(lambda: self._name_action(self.add_label))
         p.rename_button.clicked.connect(lambda: self._name_action(self.rename_label))
         p.merge_button.clicked.connect(self._merge_clicked)
-        p.label_list.currentRowChanged.connect(lambda _row: p._fill_merge_targets())
         p.live_check.toggled.connect(lambda on: on and self._request_refinement())
         p.save_button.clicked.connect(self.save_dialog_open)
         p.dataset_button.clicked.connect(self.dataset_dialog_open)

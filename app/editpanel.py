@@ -67,6 +67,7 @@ class EditPanel(QtWidgets.QGroupBox):
         self.label_list.setToolTip("The label to paint")
         self.label_list.setMinimumHeight(110)
         grid.addWidget(self.label_list, 3, 0, 1, 4)
+        self.label_list.currentRowChanged.connect(lambda _row: self._fill_merge_targets())  # never merge into itself
         self.name_edit = QtWidgets.QLineEdit()
         self.name_edit.setPlaceholderText("label name")
         self.add_button = QtWidgets.QPushButton("Add")
