@@ -168,8 +168,8 @@ def segment_file_job(mesh_path: str, out_path: str, model_paths: Sequence[str] |
     ``model_paths``: model files (None: the bundled ones), loaded once per process; ``options``: keyword
     arguments of `pipeline.segment` (category, graphcut, smoothness, variants).
 
-    Returns the report row {"path", "output", "category", "faces", "seconds", "error", "skipped",
-    "warnings"}; any error is in the row, not raised."""
+    Returns the report row {"path", "output", "category", "category_confident", "faces", "seconds", "error",
+    "skipped", "warnings"}; any error is in the row, not raised."""
     import warnings
 
     from .labels import write_labels
@@ -177,8 +177,8 @@ def segment_file_job(mesh_path: str, out_path: str, model_paths: Sequence[str] |
     from .read_mesh import load_mesh
 
     started = time.perf_counter()
-    row = {"path": mesh_path, "output": out_path, "category": None, "faces": None, "seconds": None,
-           "error": None, "skipped": False, "warnings": []}
+    row = {"path": mesh_path, "output": out_path, "category": None, "category_confident": None, "faces": None,
+           "seconds": None, "error": None, "skipped": False, "warnings": []}
     try:
         with warnings.catch_warnings(record=True) as caught:  # the reader's repairs, said once each
             warnings.simplefilter("always")
@@ -186,7 +186,8 @@ def segment_file_job(mesh_path: str, out_path: str, model_paths: Sequence[str] |
         seg, said = segment_with_warnings(mesh, load_models(model_paths), **options)
         row["warnings"] = list(dict.fromkeys([str(w.message) for w in caught] + said))
         write_labels(out_path, mesh, seg.labels, seg.label_names, seg.category)
-        row.update(category=seg.category, faces=int(mesh.n_source_faces))
+        row.update(category=seg.category, category_confident=bool(seg.category_confident),
+                   faces=int(mesh.n_source_faces))
     except Exception as exc:  # noqa: BLE001 - one mesh's failure, whatever it is, is its row and not the batch's
         row["error"] = _failure(exc, mesh_path, out_path)
     row["seconds"] = round(time.perf_counter() - started, 4)

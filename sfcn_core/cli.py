@@ -177,8 +177,8 @@ def _add_segment(sub) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="a batch segments every mesh again (default: it skips those whose output is complete)")
     p.add_argument("--report", metavar="OUT.jsonl",
-                   help="a batch writes one JSON line per mesh: path, output, category, faces, seconds, error, "
-                        "skipped")
+                   help="a batch writes one JSON line per mesh: path, output, category, category_confident "
+                        "(null when skipped), faces, seconds, error, skipped, warnings")
     p.set_defaults(run=_run_segment)
 
 
@@ -416,7 +416,8 @@ def _run_segment_batch(args) -> int:
     for k, ((mesh, _), output) in enumerate(zip(found, outputs)):
         if not args.overwrite and is_complete(output):
             faces, category = labelled_ply_header(output) or (None, None)
-            rows[k] = {"path": str(mesh), "output": str(output), "category": category, "faces": faces,
+            rows[k] = {"path": str(mesh), "output": str(output), "category": category, "category_confident": None,
+                       "faces": faces,
                        "seconds": 0.0, "error": None, "skipped": True, "warnings": []}
         else:
             calls.append((_job_path(mesh, args.scheduler), _job_path(output, args.scheduler), models, options))
@@ -426,7 +427,8 @@ def _run_segment_batch(args) -> int:
     try:
         for i, result in results:
             k = todo[i]
-            row = _batch_row(result, calls[i][0], {"output": calls[i][1], "category": None, "faces": None,
+            row = _batch_row(result, calls[i][0], {"output": calls[i][1], "category": None,
+                                                   "category_confident": None, "faces": None,
                                                    "seconds": None, "skipped": False, "warnings": []})
             row["path"], row["output"] = str(found[k][0]), str(outputs[k])  # as the user gave them
             rows[k] = row

@@ -68,7 +68,13 @@ def _check_outputs(meshes: dict[Path, Path], out: Path) -> None:
 def _report(path: Path) -> dict[str, dict]:
     rows = [json.loads(line) for line in path.read_text().splitlines()]
     for row in rows:
-        assert set(row) == {"path", "output", "category", "faces", "seconds", "error", "skipped", "warnings"}
+        assert set(row) == {"path", "output", "category", "category_confident", "faces", "seconds", "error",
+                            "skipped", "warnings"}
+        # the automatic choice's confidence for what was segmented here; nothing is known of a skipped output
+        if row["skipped"] or row["error"]:
+            assert row["category_confident"] is None
+        else:
+            assert isinstance(row["category_confident"], bool)
     return {Path(r["path"]).name: r for r in rows}
 
 
