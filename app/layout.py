@@ -4,10 +4,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from PySide6 import QtCore, QtWidgets
+from PySide6 import QtCore, QtGui, QtWidgets
 
 PANEL_MIN_WIDTH = 390
 LAYOUT_VERSION = 1  # bump when the docks change, so an old saved state is not applied to new docks
+
+
+def window_action(window: QtWidgets.QWidget, text: str, shortcut=None, checkable: bool = False,
+                  tip: str | None = None) -> QtGui.QAction:
+    """A QAction of ``window`` (added to it, so its shortcut works wherever the focus is), with an optional
+    shortcut, check state and status tip: the one way the window and its option groups make actions."""
+    action = QtGui.QAction(text, window)
+    if shortcut:
+        action.setShortcut(QtGui.QKeySequence(shortcut))
+    action.setCheckable(checkable)
+    if tip:
+        action.setStatusTip(tip)
+    window.addAction(action)
+    return action
 
 
 def dock_panels(window: QtWidgets.QMainWindow, panels) -> dict[str, QtWidgets.QDockWidget]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from .layout import window_action
 from .viewport import BACKGROUNDS, VIEW_PRESETS
 
 DEFAULT_BACKFACE = "#c8553d"
@@ -24,14 +25,7 @@ class ViewOptions(QtCore.QObject):
         self.settings, self.views, self.window = settings, views, window
 
         def action(text, shortcut=None, checkable=False, tip=None):
-            a = QtGui.QAction(text, window)
-            if shortcut:
-                a.setShortcut(QtGui.QKeySequence(shortcut))
-            a.setCheckable(checkable)
-            if tip:
-                a.setStatusTip(tip)
-            window.addAction(a)  # the shortcut works wherever the focus is
-            return a
+            return window_action(window, text, shortcut, checkable, tip)
 
         s = settings
         self.smooth_action = action("S&mooth shading", "Shift+S", True, "Smooth (vertex normals) or flat shading")

@@ -136,14 +136,8 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # -- construction ----------------------------------------------------------------------
     def _action(self, text, slot, shortcut=None, checkable=False, tip=None):
-        action = QtGui.QAction(text, self)
-        if shortcut:
-            action.setShortcut(QtGui.QKeySequence(shortcut))
-        action.setCheckable(checkable)
-        if tip:
-            action.setStatusTip(tip)
+        action = layout.window_action(self, text, shortcut, checkable, tip)
         action.triggered.connect(slot)
-        self.addAction(action)  # shortcuts work wherever the focus is
         return action
 
     def _make_actions(self) -> None:

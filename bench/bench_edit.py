@@ -49,13 +49,10 @@ def main(argv=None) -> int:
     window.resize(1400, 880)
     window.show()
 
-    def spin(condition, timeout_s=1800):
-        end = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() > end:
-                raise TimeoutError
-            app.processEvents(QtCore.QEventLoop.AllEvents, 5)
-            time.sleep(0.001)
+    from bench.qt_wait import spin_until
+
+    def spin(condition):
+        spin_until(app, condition, timeout_s=1800)
 
     spin(lambda: not window.busy())
     window.open_mesh(args.mesh)

@@ -66,13 +66,10 @@ def main(argv=None) -> int:
     if model is not None:
         window.add_model(model, remember=False)
 
-    def spin(condition, timeout_s=900):
-        end = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() > end:
-                raise TimeoutError
-            app.processEvents(QtCore.QEventLoop.AllEvents, 5)
-            time.sleep(0.001)
+    from bench.qt_wait import spin_until
+
+    def spin(condition):
+        spin_until(app, condition, timeout_s=900)
 
     spin(lambda: not window.busy())  # the model is loaded and the compute process is warm, as in use
     window.open_mesh(args.mesh)

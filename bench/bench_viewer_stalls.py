@@ -180,13 +180,10 @@ def main(argv=None) -> int:
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
     meter = StallMeter()
 
-    def spin(condition, timeout_s=1800.0):
-        end = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() > end:
-                raise TimeoutError
-            app.processEvents(QtCore.QEventLoop.AllEvents, 5)
-            time.sleep(0.001)
+    from bench.qt_wait import spin_until
+
+    def spin(condition):
+        spin_until(app, condition, timeout_s=1800.0)
 
     def settle(seconds):
         end = time.monotonic() + seconds
