@@ -40,23 +40,6 @@ def big_mesh(path: Path, splits: int):
     return mesh
 
 
-def exact_hit(triangles: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> int:
-    """Moller-Trumbore over every triangle (T, 3, 3): the nearest one the ray hits, or -1 (the reference)."""
-    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
-    e1, e2 = b - a, c - a
-    pvec = np.cross(direction, e2)
-    det = np.einsum("ij,ij->i", e1, pvec)
-    ok = np.abs(det) > 1e-18
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    tvec = origin - a
-    u = np.einsum("ij,ij->i", tvec, pvec) * inv
-    q = np.cross(tvec, e1)
-    v = (q @ direction) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
-    return int(np.flatnonzero(hit)[np.argmin(t[hit])]) if hit.any() else -1
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--mesh", type=Path, default=DEFAULT_MESH)
@@ -69,6 +52,7 @@ def main(argv=None) -> int:
 
     from app.picking import FaceLocator, display_ray
     from app.viewport import make_polydata
+    from tests._raycast import exact_first_hit
 
     mesh = big_mesh(args.mesh, args.splits)
     poly = make_polydata(mesh)
@@ -116,7 +100,7 @@ def main(argv=None) -> int:
     triangles = mesh.triangles
     for x, y in pixels:
         p0, p1 = display_ray(renderer, x, y)
-        reference.append(exact_hit(triangles, p0, (p1 - p0) / np.linalg.norm(p1 - p0)))
+        reference.append(exact_first_hit(triangles, p0, (p1 - p0) / np.linalg.norm(p1 - p0)))
     plotter.close()
 
     reference = np.array(reference)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _gui import open_window, settings_file, wait_idle
+from _raycast import camera_ray, exact_first_hit
 from PySide6 import QtCore, QtWidgets
 
 from app import document as doc
@@ -111,15 +112,13 @@ def click(qtbot, viewport, x, y) -> None:
 
 def visible_face(viewport, mesh, seed=0) -> tuple[int, int, int]:
     """(face, x, y): a large face that an independent ray cast hits first at its centroid's pixel."""
-    from test_app_window import _display_ray, first_hit
-
     width, height = viewport.plotter.interactor.width(), viewport.plotter.interactor.height()
     rng = np.random.default_rng(seed)
     for face in rng.choice(np.argsort(mesh.face_areas)[-500:], 80, replace=False):
         x, y = viewport.face_display_position(int(face))
         if 5 < x < width - 5 and 5 < y < height - 5 and viewport.legend_entry_at(x, y) < 0:
-            origin, direction = _display_ray(viewport, x, y)
-            if first_hit(mesh.triangles, origin, direction) == face:
+            origin, direction = camera_ray(viewport.plotter.renderer, x, y)
+            if exact_first_hit(mesh.triangles, origin, direction) == face:
                 return int(face), x, y
     raise AssertionError("no visible face found to click")
 

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _gui import WAIT_MS, open_window, settings_file, wait_idle
+from _raycast import camera_ray, exact_first_hit
 from PySide6 import QtCore, QtGui, QtWidgets  # noqa: E402
 
 from app import document as doc  # noqa: E402
@@ -108,34 +109,6 @@ def test_switch_every_quantity(qtbot, sample_window):
     assert w.viewport.poly is poly_before  # switching never rebuilt the mesh
 
 
-def _display_ray(viewport, x, y):
-    renderer = viewport.plotter.renderer
-    renderer.SetDisplayPoint(x, y, 0.0)
-    renderer.DisplayToWorld()
-    world = np.array(renderer.GetWorldPoint())
-    world = world[:3] / world[3]
-    origin = np.array(renderer.GetActiveCamera().GetPosition())
-    direction = world - origin
-    return origin, direction / np.linalg.norm(direction)
-
-
-def first_hit(triangles, origin, direction) -> int:
-    """Möller-Trumbore over all triangles (T, 3, 3): the index of the nearest one the ray hits, or -1."""
-    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
-    e1, e2 = b - a, c - a
-    p = np.cross(direction, e2)
-    det = np.einsum("ij,ij->i", e1, p)
-    ok = np.abs(det) > 1e-15
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    s = origin - a
-    u = np.einsum("ij,ij->i", s, p) * inv
-    q = np.cross(s, e1)
-    v = (q @ direction) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
-    return int(np.flatnonzero(hit)[np.argmin(t[hit])]) if hit.any() else -1
-
-
 def test_pick_face_shows_its_histograms(qtbot, sample_window):
     """A click on a face picks the triangle an independent ray cast hits first there."""
     w = features_window(qtbot, sample_window)
@@ -148,8 +121,8 @@ def test_pick_face_shows_its_histograms(qtbot, sample_window):
         x, y = w.viewport.face_display_position(int(face))
         if not (5 < x < width - 5 and 5 < y < height - 5):
             continue
-        origin, direction = _display_ray(w.viewport, x, y)
-        hit = first_hit(mesh.triangles, origin, direction)
+        origin, direction = camera_ray(w.viewport.plotter.renderer, x, y)
+        hit = exact_first_hit(mesh.triangles, origin, direction)
         if hit == face:
             chosen = (int(face), x, y)
             break
