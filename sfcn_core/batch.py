@@ -87,32 +87,23 @@ def labelled_ply_header(path) -> tuple[int, str | None] | None:
     header and size alone (no body parse), or None when ``path`` is not one: missing, not binary
     little-endian, no per-face ``label``, or a size that does not fit the header's counts (each vertex 12
     bytes, each face 12 bytes and 4 per corner, at least 3 corners)."""
+    from .mesh import MeshError
+    from .read_ply import read_ply_header
+
     try:
-        with open(path, "rb") as f:
-            head = f.read(1 << 16)
-            size = f.seek(0, 2)
-    except OSError:
+        header = read_ply_header(path)
+        size = Path(path).stat().st_size
+    except (MeshError, OSError):
         return None
-    end = head.find(b"end_header\n")
-    if not head.startswith(b"ply\n") or end < 0:
+    vertex, face = header.element("vertex"), header.element("face")
+    if header.format != "binary_little_endian" or vertex is None or face is None or not face[0]:
         return None
-    counts: dict[str, int] = {}
-    category, element, face_label, fmt = None, None, False, None
-    for line in head[:end].decode("utf-8", "replace").splitlines()[1:]:
-        words = line.split()
-        if words[:1] == ["format"]:
-            fmt = words[1:2]
-        elif words[:2] == ["comment", "category"] and len(words) >= 3:
-            category = line.split(None, 2)[2]
-        elif words[:1] == ["element"] and len(words) == 3 and words[2].isdigit():
-            element = words[1]
-            counts[element] = int(words[2])
-        elif words[:3] == ["property", "int", "label"] and element == "face":
-            face_label = True
-    n_vertices, n_faces = counts.get("vertex"), counts.get("face")
-    if fmt != ["binary_little_endian"] or not face_label or n_vertices is None or not n_faces:
+    if ("label", None, "i4") not in face[1]:
         return None
-    corner_bytes = size - (end + len(b"end_header\n")) - 12 * n_vertices - 12 * n_faces
+    n_vertices, n_faces = vertex[0], face[0]
+    categories = [c.split(None, 1) for c in header.comments if c.split(None, 1)[:1] == ["category"]]
+    category = categories[-1][1] if categories and len(categories[-1]) == 2 else None
+    corner_bytes = size - header.body_start - 12 * n_vertices - 12 * n_faces
     if corner_bytes < 12 * n_faces or corner_bytes % 4:
         return None
     return n_faces, category

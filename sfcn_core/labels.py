@@ -30,7 +30,7 @@ import numpy as np
 from .atomic import atomic_write
 from .errors import SFCNError
 from .mesh import Mesh, MeshError
-from .read_ply import read_ply_elements
+from .read_ply import read_ply_elements, read_ply_header
 
 LABEL_SUFFIXES = ("_labels.txt", ".seg", ".ply")
 WRITE_SUFFIXES = (".ply", ".vtp", ".obj", ".seg")  # `write_labels` picks the format from these
@@ -327,21 +327,10 @@ def find_labels_beside(mesh_path) -> Path | None:
 
 def _ply_has_face_labels(path: Path) -> bool:
     try:
-        with open(path, "rb") as f:
-            head = f.read(65536)
-    except OSError:
+        face = read_ply_header(path).element("face")
+    except MeshError:
         return False
-    end = head.find(b"end_header")
-    if end < 0:
-        return False
-    in_face = False
-    for line in head[:end].decode("latin-1").splitlines():
-        words = line.split()
-        if words[:1] == ["element"]:
-            in_face = len(words) > 1 and words[1] == "face"
-        elif in_face and words[:1] == ["property"] and words[-1] == "label" and "list" not in words:
-            return True
-    return False
+    return face is not None and any(name == "label" and size is None for name, size, _ in face[1])
 
 
 # -- writing ---------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@ the faces and triangle strips."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -16,7 +17,36 @@ _PLY_TYPES = {
 }
 
 
-def _ply_header(data: bytes, where: str):
+class PlyHeader(NamedTuple):
+    """A PLY header: ``format`` (ascii, binary_little_endian or binary_big_endian), ``elements`` in file order
+    as (name, count, properties) with each property (name, list size type or None, item type) in numpy
+    type codes, the ``comments`` (text after "comment"), and ``body_start``, the byte offset of the data."""
+    format: str
+    elements: list[tuple[str, int, list[tuple[str, str | None, str]]]]
+    comments: list[str]
+    body_start: int
+
+    def element(self, name: str) -> tuple[int, list[tuple[str, str | None, str]]] | None:
+        """(count, properties) of the first element called ``name``, or None."""
+        return next(((count, props) for element, count, props in self.elements if element == name), None)
+
+
+_HEADER_BYTES = 1 << 16  # a header longer than this is not a PLY anyone writes
+
+
+def read_ply_header(path) -> PlyHeader:
+    """The header of the PLY file ``path``, from its first bytes alone (the body is not read or checked).
+    Raises MeshError naming the file when it cannot be read or is not a PLY this reader knows."""
+    where = str(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(_HEADER_BYTES)
+    except OSError as exc:
+        raise MeshError(f"{where}: cannot read the file ({exc.strerror or exc})") from None
+    return _ply_header(head, where)
+
+
+def _ply_header(data: bytes, where: str) -> PlyHeader:
     end = data.find(b"end_header")
     if not data.startswith(b"ply") or end < 0:
         raise MeshError(f"{where}: not a PLY file (no 'ply' magic line or no 'end_header')")
@@ -51,7 +81,7 @@ def _ply_header(data: bytes, where: str):
         raise MeshError(f"{where}: PLY format '{fmt}' is not ascii, binary_little_endian or binary_big_endian")
     if any(count < 0 for _, count, _ in elements):
         raise MeshError(f"{where}: PLY header has a negative element count")
-    return fmt, elements, comments, body_start
+    return PlyHeader(fmt, elements, comments, body_start)
 
 
 def read_ply_elements(path) -> tuple[dict[str, dict[str, np.ndarray]], list[str]]:
