@@ -42,19 +42,16 @@ class BatchError(SFCNError, ValueError):
 # -- which files, which outputs --------------------------------------------------------------------
 def find_meshes(paths: Sequence) -> list[tuple[Path, Path]]:
     """(mesh file, its path relative to the folder it was found in) for each file or folder of ``paths``:
-    a folder is searched recursively for every suffix of `sfcn_core.mesh.MESH_SUFFIXES` (hidden files and
-    folders left out, sorted); a file given is itself, relative to its own folder. Raises `BatchError` for a
-    path that does not exist or a folder without meshes."""
+    a folder gives its `sfcn_core.read_mesh.mesh_files` (recursive, hidden files and folders left out,
+    sorted); a file given is itself, relative to its own folder. Raises `BatchError` for a path that does
+    not exist or a folder without meshes."""
     from .mesh import MESH_SUFFIXES
+    from .read_mesh import mesh_files
 
     found: list[tuple[Path, Path]] = []
     for given in map(Path, paths):
         if given.is_dir():
-            files = sorted(
-                f for f in given.rglob("*")
-                if f.suffix.lower() in MESH_SUFFIXES and f.is_file()
-                and not any(part.startswith(".") for part in f.relative_to(given).parts)
-            )
+            files = mesh_files(given)
             if not files:
                 raise BatchError(f"{given}: no mesh files ({', '.join(MESH_SUFFIXES)}) in this folder")
             found += [(f, f.relative_to(given)) for f in files]

@@ -19,7 +19,7 @@ import numpy as np
 
 from .errors import SFCNError
 from .labels import find_labels_beside, read_label_names, seg_folder_base
-from .mesh import MESH_SUFFIXES
+from .read_mesh import mesh_files
 
 
 class DatasetError(SFCNError, ValueError):
@@ -62,17 +62,14 @@ def _category_of(mesh_path: Path, label_path: Path) -> str:
 
 
 def discover(root) -> list[Shape]:
-    """Every labelled mesh below ``root`` (PSB, COSEG and labelled-PLY layouts), sorted by category then
-    shape id (numbers in natural order). Raises `DatasetError` for a missing folder or one with none."""
+    """Every labelled mesh of `read_mesh.mesh_files(root)` (PSB, COSEG and labelled-PLY layouts; hidden
+    files and folders left out), sorted by category then shape id (numbers in natural order). Raises
+    `DatasetError` for a missing folder or one with none."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetError(f"{root}: no such folder")
     shapes = []
-    for mesh_path in sorted(root.rglob("*")):
-        if mesh_path.suffix.lower() not in MESH_SUFFIXES or mesh_path.name.startswith("."):
-            continue
-        if not mesh_path.is_file() or mesh_path.name.endswith(".part"):
-            continue
+    for mesh_path in mesh_files(root):
         label_path = find_labels_beside(mesh_path)
         if label_path is None:
             continue

@@ -33,6 +33,18 @@ def _read_with_trimesh(path: Path, where: str, suffix: str):
     return vertices, faces
 
 
+def mesh_files(folder) -> list[Path]:
+    """Every file below ``folder`` (recursively) with a suffix of `MESH_SUFFIXES`, any case, sorted by path;
+    hidden files and everything in hidden folders below ``folder`` are left out (an atomic write's temporary
+    `.<name>.part`, a `.cache/`)."""
+    folder = Path(folder)
+    return sorted(
+        f for f in folder.rglob("*")
+        if f.suffix.lower() in MESH_SUFFIXES and f.is_file()
+        and not any(part.startswith(".") for part in f.relative_to(folder).parts)
+    )
+
+
 _READERS = {".off": read_off, ".ply": read_ply, ".obj": read_obj}  # the rest go through trimesh
 
 

@@ -45,6 +45,10 @@ def test_discover_coseg_and_labelled_ply_layouts(tmp_path):
         write_seg(coseg / "gt" / f"{name}.seg", mesh, lab.labels)
         write_labelled_ply(plys / f"{name}.ply", mesh, lab.labels, lab.names)
     (plys / "unlabelled.off").write_text((SAMPLES / "glasses_52.off").read_text())
+    # hidden files and folders are not shapes (the batch's walk, `read_mesh.mesh_files`, leaves them out too)
+    (tmp_path / ".trash").mkdir()
+    shutil.copy(plys / "human_9.ply", tmp_path / ".trash" / "human_9.ply")
+    shutil.copy(plys / "human_9.ply", plys / ".human_9.ply.x1.part.ply")
     shapes = discover(tmp_path)
     assert [(s.category, s.shape_id) for s in shapes] == [
         ("Humans", "human_9"), ("Humans", "octopus_125"), ("exports", "human_9"), ("exports", "octopus_125")]
