@@ -42,6 +42,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -50,6 +51,9 @@ from .atomic import atomic_write_bytes
 from .errors import SFCNError
 from .model import N_STAGES, SFCN, SFCNEnsemble
 from .resources import resource_path
+
+if TYPE_CHECKING:  # for the annotation only: the functions below import prepare where they use it
+    from .prepare import PrepSettings
 
 MODEL_FORMAT = "sfcn-model"
 MODEL_VERSION = 1
@@ -335,25 +339,45 @@ def _check_settings(meta: dict, where: str) -> None:
         _check_training(training, name, where)
 
 
+def preparation_metadata(meta: dict, where: str) -> tuple[object, str]:
+    """The preparation a model's metadata asks for, as `prepare.PrepSettings.from_dict` reads it: its
+    ``prep_settings``, else (older files) a dict of the split-out ``work_faces``, ``feature_settings`` and
+    ``pyramid_settings``' levels, n_neighbours and seed; and the names of those keys, for messages. Not
+    checked beyond ``pyramid_settings`` being an object (`load_model` checks the rest)."""
+    if "prep_settings" in meta:
+        return meta["prep_settings"], "prep_settings"
+    data = {}
+    pyramid = meta.get("pyramid_settings", {})
+    if not isinstance(pyramid, dict):
+        raise ModelError(f"{where}: pyramid_settings must be a JSON object, got {pyramid!r:.100}")
+    if "work_faces" in meta:
+        data["work_faces"] = meta["work_faces"]
+    if "feature_settings" in meta:
+        data["features"] = meta["feature_settings"]
+    data.update({k: pyramid[k] for k in ("levels", "n_neighbours", "seed") if k in pyramid})
+    return data, "feature_settings, pyramid_settings or work_faces"
+
+
+def prep_settings_for(model: LoadedModel) -> PrepSettings:
+    """The `prepare.PrepSettings` the model was trained with (`preparation_metadata`)."""
+    from .prepare import PrepSettings
+
+    where = model.path or "<model>"
+    data, _ = preparation_metadata(model.metadata, where)
+    try:
+        return PrepSettings.from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{where}: bad preparation settings in the metadata ({exc})") from None
+
+
 def _check_preparation(meta: dict, where: str) -> None:
-    """The preparation `pipeline.prep_settings_for` reads (``prep_settings``, else the split-out keys) must
-    parse, fit the network (its pyramid levels and neighbours, its input channels) and stay in range."""
+    """The preparation `prep_settings_for` reads (`preparation_metadata`) must parse, fit the network (its
+    pyramid levels and neighbours, its input channels) and stay in range."""
     from .features import channel_names
     from .prepare import PrepSettings
 
     arch = meta["architecture"]
-    if "prep_settings" in meta:
-        data, name = meta["prep_settings"], "prep_settings"
-    else:
-        data, name = {}, "feature_settings, pyramid_settings or work_faces"
-        pyramid = meta.get("pyramid_settings", {})
-        if not isinstance(pyramid, dict):
-            raise ModelError(f"{where}: pyramid_settings must be a JSON object, got {pyramid!r:.100}")
-        if "work_faces" in meta:
-            data["work_faces"] = meta["work_faces"]
-        if "feature_settings" in meta:
-            data["features"] = meta["feature_settings"]
-        data.update({k: pyramid[k] for k in ("levels", "n_neighbours", "seed") if k in pyramid})
+    data, name = preparation_metadata(meta, where)
     features = data.get("features", {}) if isinstance(data, dict) else {}
     problem = None
     if not isinstance(data, dict):

@@ -56,8 +56,16 @@ from .features import channel_names
 from .labels import strip_category
 from .mesh import Mesh
 from .model import mesh_logits
-from .models import BUNDLED_DIR, MAX_VARIANTS, LoadedModel, ModelError, bundled_model_paths, load_model
-from .prepare import PreparedMesh, PrepSettings, prepare_mesh, variant_settings
+from .models import (
+    BUNDLED_DIR,
+    MAX_VARIANTS,
+    LoadedModel,
+    ModelError,
+    bundled_model_paths,
+    load_model,
+    prep_settings_for,
+)
+from .prepare import PreparedMesh, prepare_mesh, variant_settings
 
 __all__ = ["Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for",
            "model_smoothness", "model_label_costs", "model_variants", "model_for_category", "network_input",
@@ -185,25 +193,6 @@ def load_default_models() -> list[LoadedModel]:
 
 def _where(model: LoadedModel) -> str:
     return model.path or "<model>"
-
-
-def prep_settings_for(model: LoadedModel) -> PrepSettings:
-    """The preparation the model was trained with (metadata ``prep_settings``)."""
-    meta = model.metadata
-    try:
-        if "prep_settings" in meta:
-            return PrepSettings.from_dict(meta["prep_settings"])
-        data = {}
-        if "work_faces" in meta:
-            data["work_faces"] = meta["work_faces"]
-        if "feature_settings" in meta:
-            data["features"] = meta["feature_settings"]
-        for key in ("levels", "n_neighbours", "seed"):
-            if key in meta.get("pyramid_settings", {}):
-                data[key] = meta["pyramid_settings"][key]
-        return PrepSettings.from_dict(data)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{_where(model)}: bad preparation settings in the metadata ({exc})") from None
 
 
 def model_smoothness(model: LoadedModel, category: str) -> float:
