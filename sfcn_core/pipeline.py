@@ -34,7 +34,7 @@ Category: given a category, the model of that category alone is preferred over a
 given, every model scores its categories and the highest score wins, reported with all scores. Both rules
 live in `sfcn_core.category` (`model_for_category`, `category_scores`, which also says whether the choice
 is confident). When every model scores by its
-category index (`category.scores_need_logits` is false for each), only the chosen model's network runs.
+category index (`category.scores_need_logits` is false for each), only the chosen model's network runs, once.
 """
 from __future__ import annotations
 
@@ -325,8 +325,8 @@ def segment(
     seconds = {"features": 0.0, "pyramid": 0.0, "network": 0.0, "graphcut": 0.0}
     prepared_by_settings: dict[str, PreparedMesh] = {}
     results = []  # (model, prepared, network input (F_work, C), logits (F_work, L_model) or None)
-    # the choice reads no logits: run the chosen model's network only
-    choose_first = category is None and len(candidates) > 1 and not any(map(scores_need_logits, candidates))
+    # the choice reads no logits: run the chosen model's network only, once, with the chosen category's head
+    choose_first = category is None and not any(map(scores_need_logits, candidates))
     for k, candidate in enumerate(candidates):
         settings = prep_settings_for(candidate)
         key = json.dumps(settings.to_dict(), sort_keys=True)
