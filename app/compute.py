@@ -8,11 +8,15 @@ Messages are one JSON header plus an .npz of arrays (loaded with allow_pickle=Fa
 but the child's start-up. The child keeps the last few segmentations, so the slider's `refine` re-runs
 only the cut where the probabilities already are, and the edit mode's `correct` the constrained refinement of
 the user's strokes (one `Corrector` kept per segmentation); one the viewer stops showing is released
-(`RemoteRefiner.release`) and forgotten at the next request. If the child dies, the request in flight fails with a
-message and the next request starts a new one. Errors keep the library's rule (`sfcn_core.errors`): the
-child sends an `SFCNError`'s or OSError's message as it is and anything else with its type (a bug, whose
-traceback goes to the child's stderr); the GUI side raises it as a `ComputeError`, itself an SFCNError, so
-the job shows the text unchanged. A cancelled run comes back as `sfcn_core.errors.Cancelled`.
+(`RemoteRefiner.release`) and forgotten at the next request. If the child dies, the request in flight fails
+with a message and the next request starts a new one. A request ends with the child's answer read or with
+the child stopped: an unread answer never waits in the pipe for the next request (which would take it for
+its own, or block writing its request while the child blocks writing that answer). The cancel flag is a
+byte of shared memory (`CancelFlag`), not a `multiprocessing.Event`, whose lock a child killed inside
+``is_set`` would keep for ever. Errors keep the library's rule (`sfcn_core.errors`): the child sends an
+`SFCNError`'s or OSError's message as it is and anything else with its type (a bug, whose traceback goes to
+the child's stderr); the GUI side raises it as a `ComputeError`, itself an SFCNError, so the job shows the
+text unchanged. A cancelled run comes back as `sfcn_core.errors.Cancelled`.
 """
 from __future__ import annotations
 
@@ -36,6 +40,25 @@ POLL_S = 0.02  # how often a waiting request looks at its cancel(): part of the 
 
 class ComputeError(SFCNError):
     """The compute process reported an error (the message is the pipeline's, as the user sees it) or stopped."""
+
+
+class CancelFlag:
+    """The GUI side's "cancel" for the request in flight, read by the child as often as the pipeline checks:
+    one shared byte, no lock (a `multiprocessing.Event` takes a lock in ``is_set``, which a child killed
+    there would keep locked, so the next ``clear`` or ``set`` would wait for ever). Made before the child
+    starts and passed to it."""
+
+    def __init__(self, ctx):
+        self._value = ctx.RawValue("b", 0)
+
+    def set(self) -> None:
+        self._value.value = 1
+
+    def clear(self) -> None:
+        self._value.value = 0
+
+    def is_set(self) -> bool:
+        return self._value.value != 0
 
 
 def pack(meta: dict, arrays: dict | None = None) -> bytes:
@@ -115,7 +138,7 @@ def _cut_in_fork(refiner, smoothness: float, cancel_event) -> np.ndarray:
     return arrays["labels"]
 
 
-def serve(conn, cancel_event) -> None:
+def serve(conn, cancel_event: CancelFlag) -> None:
     """The child's loop: one request at a time, answers and progress on ``conn``."""
     import os
 
@@ -259,63 +282,83 @@ class ComputeClient:
         self.request({"op": "ping"})
 
     def is_alive(self) -> bool:
-        return self._proc is not None and self._proc.is_alive()
+        return _alive(self._proc)
 
     def _ensure(self) -> None:
-        if self._proc is not None and self._proc.is_alive():
+        if _alive(self._proc):
             return
+        self._forget()  # a child that died between requests
         parent, child = self._ctx.Pipe()
-        self._cancel = self._ctx.Event()
+        self._cancel = CancelFlag(self._ctx)
         self._proc = self._ctx.Process(target=serve, args=(child, self._cancel), daemon=True, name="sfcn-compute")
         self._proc.start()
         child.close()
         self._conn = parent
 
+    def _forget(self, kill: bool = False):
+        """Let go of the child (killed first when ``kill``) and close our end of its pipe, so nothing it
+        wrote is read by a later request; its exit code, or None."""
+        proc, conn = self._proc, self._conn
+        self._proc = self._conn = None
+        if conn is not None:
+            conn.close()
+        if proc is None:
+            return None
+        if kill and _alive(proc):
+            proc.kill()
+        proc.join(1.0)
+        return proc.exitcode
+
     def _stopped(self) -> ComputeError:
-        proc = self._proc
-        self._proc = None
-        code = None
-        if proc is not None:
-            proc.join(1.0)
-            code = proc.exitcode
+        code = self._forget()
         return ComputeError(f"the compute process stopped (exit code {code}); the next run starts a new one")
 
     def request(self, meta: dict, arrays: dict | None = None, progress=None, cancel=None) -> tuple[dict, dict]:
         with self._lock:
+            if cancel is not None and cancel():  # e.g. a closing window's job that waited for the lock
+                raise Cancelled("cancelled")
             self._ensure()
             self._cancel.clear()
             released = sorted(self._released)
             self._released.difference_update(released)
             meta = {**meta, "release": released} if released else meta
+            answered = False
             try:
-                self._conn.send_bytes(pack(meta, arrays))
-            except (OSError, ValueError):
-                raise self._stopped() from None
-            asked = None  # when the cancel was passed to the child
-            while True:
-                if not self._conn.poll(POLL_S):
-                    if cancel is not None and asked is None and cancel():
-                        self._cancel.set()
-                        asked = time.perf_counter()
-                    if not self._proc.is_alive():
-                        raise self._stopped()
-                    continue
                 try:
-                    reply, out = unpack(self._conn.recv_bytes())
-                except (EOFError, OSError):
+                    self._conn.send_bytes(pack(meta, arrays))
+                except (OSError, ValueError):
                     raise self._stopped() from None
-                kind = reply.get("kind")
-                if kind == "progress":
-                    if progress is not None:
-                        progress(reply["stage"], reply["fraction"])
-                    continue
-                if kind == "cancelled":
-                    if asked is not None:
-                        self.cancel_seconds.append(time.perf_counter() - asked)
-                    raise Cancelled("cancelled")
-                if kind == "error":
-                    raise ComputeError(reply["message"])
-                return reply, out
+                asked = None  # when the cancel was passed to the child
+                while True:
+                    if not self._conn.poll(POLL_S):
+                        if cancel is not None and asked is None and cancel():
+                            self._cancel.set()
+                            asked = time.perf_counter()
+                        if not _alive(self._proc):
+                            raise self._stopped()
+                        continue
+                    try:
+                        reply, out = unpack(self._conn.recv_bytes())
+                    except (EOFError, OSError):
+                        raise self._stopped() from None
+                    kind = reply.get("kind")
+                    if kind == "progress":
+                        if progress is not None:
+                            progress(reply["stage"], reply["fraction"])
+                        continue
+                    answered = True
+                    if kind == "cancelled":
+                        if asked is not None:
+                            self.cancel_seconds.append(time.perf_counter() - asked)
+                        raise Cancelled("cancelled")
+                    if kind == "error":
+                        raise ComputeError(reply["message"])
+                    return reply, out
+            finally:
+                if not answered and self._proc is not None:
+                    # left before the answer (a progress callback raised, an interrupt): the child still
+                    # works on it and will write its answer, so it goes, and the next request starts anew
+                    self._forget(kill=True)
 
     def close(self) -> None:
         proc, conn = self._proc, self._conn
@@ -328,7 +371,7 @@ class ComputeClient:
         except (OSError, ValueError):
             pass
         proc.join(2.0)
-        if proc.is_alive():
+        if _alive(proc):
             proc.terminate()
             proc.join(2.0)
 
@@ -336,11 +379,21 @@ class ComputeClient:
         """Stop the child now, without waiting (the window closes and the child did not answer a cancel
         promptly); the request in flight fails and the next request starts a new child."""
         proc = self._proc
-        if proc is not None and proc.is_alive():
+        if _alive(proc):
             proc.terminate()
 
     def pid(self) -> int | None:
-        return self._proc.pid if self._proc is not None and self._proc.is_alive() else None
+        proc = self._proc  # read once: the worker thread may let go of it meanwhile
+        return proc.pid if _alive(proc) else None
+
+
+def _alive(proc) -> bool:
+    """Whether the child ``proc`` (or None) runs, from its sentinel (readable once it has ended): unlike
+    `Process.is_alive` this never reaps it, so the GUI thread and a worker may ask at once (two `waitpid`
+    calls racing make one of them see a dead child as alive)."""
+    from multiprocessing.connection import wait
+
+    return proc is not None and proc.sentinel is not None and not wait([proc.sentinel], 0)
 
 
 @dataclass(eq=False)
