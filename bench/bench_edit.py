@@ -41,15 +41,9 @@ def main(argv=None) -> int:
 
     from PySide6 import QtCore, QtGui, QtWidgets
 
-    from app.window import MainWindow
+    from bench.qt_wait import open_window, spin_until
 
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
-    settings = QtCore.QSettings(str(Path(tempfile.mkdtemp()) / "settings.ini"), QtCore.QSettings.IniFormat)
-    window = MainWindow(settings=settings)
-    window.resize(1400, 880)
-    window.show()
-
-    from bench.qt_wait import spin_until
+    app, window = open_window(tempfile.mkdtemp(), (1400, 880))
 
     def spin(condition):
         spin_until(app, condition, timeout_s=1800)

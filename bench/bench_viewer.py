@@ -54,19 +54,13 @@ def main(argv=None) -> int:
                         "--out", str(model.parent), "--progress", "none"], cwd=ROOT, check=True,
                        env={**os.environ, "SFCN_CACHE_DIR": str(Path(cache) / "training_cache")})  # keep the run cold
 
-    from PySide6 import QtCore, QtWidgets
+    from PySide6 import QtCore
 
-    from app.window import MainWindow
+    from bench.qt_wait import open_window, spin_until
 
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
-    settings = QtCore.QSettings(str(Path(cache) / "settings.ini"), QtCore.QSettings.IniFormat)
-    window = MainWindow(settings=settings)
-    window.resize(1400, 880)
-    window.show()
+    app, window = open_window(cache, (1400, 880))
     if model is not None:
         window.add_model(model, remember=False)
-
-    from bench.qt_wait import spin_until
 
     def spin(condition):
         spin_until(app, condition, timeout_s=900)

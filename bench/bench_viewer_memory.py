@@ -42,24 +42,18 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     os.environ["SFCN_CACHE_DIR"] = tempfile.mkdtemp(prefix="sfcn_bench_memory_cache_")
 
-    from PySide6 import QtCore, QtWidgets
+    from PySide6 import QtCore
 
     from app import compute
-    from app.window import MainWindow
+    from bench.qt_wait import open_window, spin_until
 
-    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
-    settings = QtCore.QSettings(str(Path(os.environ["SFCN_CACHE_DIR"]) / "settings.ini"), QtCore.QSettings.IniFormat)
-    window = MainWindow(settings=settings)
-    window.resize(1200, 800)
-    window.show()
+    app, window = open_window(os.environ["SFCN_CACHE_DIR"], (1200, 800))
 
     def wait(condition, timeout_s=600.0) -> None:
-        timer = QtCore.QElapsedTimer()
-        timer.start()
-        while not condition():
-            app.processEvents(QtCore.QEventLoop.AllEvents, 20)
-            if timer.elapsed() > 1000 * timeout_s:
-                raise SystemExit(f"timed out; last error: {window.last_error}")
+        try:
+            spin_until(app, condition, timeout_s)
+        except TimeoutError:
+            raise SystemExit(f"timed out; last error: {window.last_error}") from None
 
     def idle() -> bool:
         return not window.busy() and window.refine_settled()

@@ -172,15 +172,14 @@ def main(argv=None) -> int:
     os.environ["SFCN_CACHE_DIR"] = cache
     os.environ.setdefault("XDG_CACHE_HOME", cache)
 
-    from PySide6 import QtCore, QtWidgets
+    from PySide6 import QtWidgets
 
     from app import compute
-    from app.window import MainWindow
 
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
     meter = StallMeter()
 
-    from bench.qt_wait import spin_until
+    from bench.qt_wait import open_window, spin_until
 
     def spin(condition):
         spin_until(app, condition, timeout_s=1800.0)
@@ -190,10 +189,7 @@ def main(argv=None) -> int:
         spin(lambda: time.monotonic() > end)
 
     def new_window():
-        settings = QtCore.QSettings(str(Path(cache) / "settings.ini"), QtCore.QSettings.IniFormat)
-        w = MainWindow(settings=settings)
-        w.resize(1400, 880)
-        w.show()
+        _, w = open_window(cache, (1400, 880))
         spin(lambda: not w.busy() and w.chooser.current_models() is not None)  # model loaded, child warm
         w.open_mesh(WARM_UP_MESH)  # the window's first mesh compiles its shaders: not what a later open costs
         spin(lambda: not w.busy() and w.document.mesh is not None)
