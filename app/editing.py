@@ -396,29 +396,24 @@ class EditSession:
             self.end_stroke()
         if not self.done:
             return None
-        step = self.done.pop()
-        step.labels.undo(self.labels)
-        step.scribbled.undo(self.scribbled)
-        if step.names is not None:
-            self.names = list(step.names[0])
-        if step.merged is not None:
-            self.merged = step.merged[0].copy()
-        self.undone.append(step)
-        self.revision += 1
-        return step
+        return self._move_step(self.done, self.undone, after=False)
 
     def redo(self) -> Step | None:
         """Make the latest undone step again, with the labels it had. None: nothing to redo."""
         if not self.undone or self._open is not None:
             return None
-        step = self.undone.pop()
-        step.labels.redo(self.labels)
-        step.scribbled.redo(self.scribbled)
+        return self._move_step(self.undone, self.done, after=True)
+
+    def _move_step(self, source: list, target: list, after: bool) -> Step:
+        """The latest step of ``source`` taken back (``after`` False) or made again (True), onto ``target``."""
+        step = source.pop()
+        (step.labels.redo if after else step.labels.undo)(self.labels)
+        (step.scribbled.redo if after else step.scribbled.undo)(self.scribbled)
         if step.names is not None:
-            self.names = list(step.names[1])
+            self.names = list(step.names[int(after)])
         if step.merged is not None:
-            self.merged = step.merged[1].copy()
-        self.done.append(step)
+            self.merged = step.merged[int(after)].copy()
+        target.append(step)
         self.revision += 1
         return step
 
