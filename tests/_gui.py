@@ -27,3 +27,22 @@ def wait_idle(qtbot, window: MainWindow, timeout: int = WAIT_MS) -> None:
     """Until no job runs and no graph cut is pending, then the queued events."""
     qtbot.waitUntil(lambda: not window.busy() and window.refine_settled(), timeout=timeout)
     QtWidgets.QApplication.processEvents()
+
+
+def open_and_wait(qtbot, window: MainWindow, path) -> MainWindow:
+    """``window`` once the mesh file ``path`` is open and every job ended (fails with the window's error
+    when it did not open)."""
+    window.open_mesh(path)
+    wait_idle(qtbot, window)
+    assert window.document.mesh is not None, window.last_error
+    return window
+
+
+def segment_and_wait(qtbot, window: MainWindow):
+    """Segment the open mesh once the chosen model is loaded and wait until every job ended; the Segment
+    job, which succeeded (fails with the window's error otherwise)."""
+    qtbot.waitUntil(lambda: window.chooser.current_models() is not None, timeout=WAIT_MS)
+    job = window.segment()
+    wait_idle(qtbot, window)
+    assert job is not None and job.outcome == "succeeded", window.last_error
+    return job

@@ -63,3 +63,15 @@ def coseg_root() -> Path:
 @pytest.fixture(scope="session")
 def sample_mesh_path() -> Path:
     return SAMPLES / "human_9.off"
+
+
+@pytest.fixture
+def one_torch_thread():
+    """torch on one thread for the test, then as many as before (the network and training tests run
+    their small networks on one thread, as `_tiny_model` trains on one)."""
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _gui import open_window, settings_file, wait_idle
+from _gui import open_and_wait, open_window, settings_file, wait_idle
 from _raycast import camera_ray, exact_first_hit
 from PySide6 import QtCore, QtWidgets
 
@@ -27,11 +27,7 @@ def settings(tmp_path):
 
 @pytest.fixture
 def sample_window(qtbot, settings, sample_mesh_path):
-    w = open_window(qtbot, settings)
-    w.open_mesh(sample_mesh_path)
-    wait_idle(qtbot, w)
-    assert w.document.mesh is not None, w.last_error
-    return w
+    return open_and_wait(qtbot, open_window(qtbot, settings), sample_mesh_path)
 
 
 def add_signed_quantity(w) -> np.ndarray:

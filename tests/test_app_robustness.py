@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _gui import WAIT_MS, open_window, settings_file, wait_idle
+from _gui import WAIT_MS, open_and_wait, open_window, segment_and_wait, settings_file, wait_idle
 from PySide6 import QtCore, QtGui, QtWidgets  # noqa: E402
 
 from app import document as doc  # noqa: E402
@@ -27,13 +27,8 @@ def test_a_slider_move_during_segment_cuts_the_new_segmentation(qtbot, window, s
     done is the Ant segmentation cut at the slider's smoothness, its legend Ant's labels only."""
     from sfcn_core import pipeline
 
-    w = window
-    w.open_mesh(sample_mesh_path)
-    wait_idle(qtbot, w)
-    qtbot.waitUntil(lambda: w.chooser.current_models() is not None, timeout=WAIT_MS)
-    first = w.segment()
-    wait_idle(qtbot, w)
-    assert first.outcome == "succeeded", w.last_error
+    w = open_and_wait(qtbot, window, sample_mesh_path)
+    segment_and_wait(qtbot, w)
     assert w.document.category == "Human"
     w.set_category("Ant")
     second = w.segment()
@@ -58,10 +53,7 @@ def test_a_slider_move_during_segment_cuts_the_new_segmentation(qtbot, window, s
 
 @pytest.fixture
 def sample_window(qtbot, window, sample_mesh_path):
-    window.open_mesh(sample_mesh_path)
-    wait_idle(qtbot, window)
-    assert window.document.mesh is not None, window.last_error
-    return window
+    return open_and_wait(qtbot, window, sample_mesh_path)
 
 
 def _drop_on(widget, paths) -> QtGui.QDropEvent:
@@ -131,12 +123,8 @@ def test_vtks_own_keys_do_nothing_and_wireframe_is_a_menu_action(qtbot, sample_w
 
 @pytest.fixture
 def segmented(qtbot, sample_window):
-    w = sample_window
-    qtbot.waitUntil(lambda: w.chooser.current_models() is not None, timeout=WAIT_MS)
-    job = w.segment()
-    wait_idle(qtbot, w)
-    assert job.outcome == "succeeded", w.last_error
-    return w
+    segment_and_wait(qtbot, sample_window)
+    return sample_window
 
 
 def test_brackets_step_through_the_show_list_in_its_order(segmented):
@@ -268,14 +256,8 @@ def test_a_single_triangle_is_segmented_with_a_warning(qtbot, window, tmp_path):
 
     path = tmp_path / "triangle.off"
     atomic_write_bytes(path, b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
-    w = window
-    w.open_mesh(path)
-    wait_idle(qtbot, w)
-    assert w.document.mesh is not None, w.last_error
-    qtbot.waitUntil(lambda: w.chooser.current_models() is not None, timeout=WAIT_MS)
-    job = w.segment()
-    wait_idle(qtbot, w)
-    assert job.outcome == "succeeded", w.last_error
+    w = open_and_wait(qtbot, window, path)
+    segment_and_wait(qtbot, w)
     message = w.statusBar().currentMessage()
     assert f"{path}: only 1 triangle, fewer than the 1,024 slots" in message, message
 

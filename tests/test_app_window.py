@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _gui import WAIT_MS, open_window, settings_file, wait_idle
+from _gui import WAIT_MS, open_and_wait, open_window, settings_file, wait_idle
 from _raycast import camera_ray, exact_first_hit
 from PySide6 import QtCore, QtGui, QtWidgets  # noqa: E402
 
@@ -33,10 +33,7 @@ def window(qtbot, settings):
 
 @pytest.fixture
 def sample_window(qtbot, window, sample_mesh_path):
-    window.open_mesh(sample_mesh_path)
-    wait_idle(qtbot, window)
-    assert window.document.mesh is not None, window.last_error
-    return window
+    return open_and_wait(qtbot, window, sample_mesh_path)
 
 
 def features_window(qtbot, window):

@@ -14,12 +14,7 @@ from sfcn_core.train_loop import masked_loss
 SAMPLES = ("octopus_125.off", "glasses_52.off", "human_9.off")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def random_pyramid(h: int, n: int, n_real: int, seed: int = 0):

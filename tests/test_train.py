@@ -31,12 +31,7 @@ SAMPLES = resource_path("samples")
 TINY = [("Octopus", "125"), ("Glasses", "52"), ("Plier", "214")]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
