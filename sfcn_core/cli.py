@@ -584,12 +584,17 @@ def _add_finetune(sub) -> None:
         description="Per-category heads for a model over several categories: each category gets its own copy "
         "of the last two transposed convolutions and of the output layer, trained on that category's shapes "
         "(the ones the model was trained on, from its metadata) with the rest of the network frozen. Writes "
-        "a new model file; an ensemble is fine-tuned member by member.",
+        "a new model file; an ensemble is fine-tuned member by member. With --shapes DIR the heads learn "
+        "from the labelled shapes of DIR instead (the viewer's Add to dataset writes such a folder): a "
+        "category the model does not have becomes a new one, with the folder's labels.",
     )
     p.add_argument("model", help="the model file to start from (.safetensors)")
     p.add_argument("-o", "--out", required=True, metavar="OUT", help="the model file to write (.safetensors)")
     p.add_argument("--dataset", metavar="DIR",
                    help="where the model's training shapes are (default: the dataset its metadata names)")
+    p.add_argument("--shapes", metavar="DIR",
+                   help="train on the labelled shapes of this folder instead of the model's own; a category "
+                   "the model does not have gets a new head with the folder's label names")
     p.add_argument("--categories", nargs="+", metavar="C", help="give heads to these categories only (default: all)")
     p.add_argument("--epochs", type=int, default=10, help="passes over each category's shapes (default 10)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate for the heads (default 1e-3)")
@@ -605,7 +610,8 @@ def _run_finetune(args) -> int:
 
     from .finetune import FinetuneConfig, finetune
 
-    config = FinetuneConfig(model=args.model, out=args.out, dataset=args.dataset, categories=args.categories,
+    config = FinetuneConfig(model=args.model, out=args.out, dataset=args.dataset, shapes=args.shapes,
+                            categories=args.categories,
                             epochs=args.epochs, lr=args.lr, seed=args.seed, threads=args.threads,
                             progress=args.progress, command="sfcn " + shlex.join(sys.argv[1:]))
     report = finetune(config)

@@ -17,6 +17,16 @@ area-weighted cross-entropy of `train_loop.step_loss` (dropout on, as in trainin
 training uses (`train_loop.run_steps`). The last epoch's heads are kept. An ensemble is fine-tuned member
 by member, each on its own shapes.
 
+On a folder of labelled shapes (``shapes``: what the viewer's "Add to dataset" writes, any layout
+`datasets.discover` reads) the heads are trained on that folder's shapes instead. A category the model has
+gets its head trained in its own label space (a label the model's category does not have is an error that
+names the file); a category it does not have (matched case-insensitively, `category.find_category`) is a
+new category: its labels (the folder's, `train_data.label_space`) join the model's label space and it gets
+a head with an output layer of their number, starting at zero (`SFCN.with_heads`); the shared layers and
+every other head stay exactly what they were, so the other categories segment as before. The new shapes'
+descriptors join the ``category_index`` (the automatic category knows the new one) and their label pairs
+the ``label_adjacency``.
+
 The output file is the input model with heads added (a new file, its weights stored in the input's
 precision; the input is never written) and
 ``finetune`` in its metadata (settings, command, per category the training and held-out accuracy of the
@@ -24,6 +34,7 @@ last epoch before and after).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +47,7 @@ from .errors import SFCNError
 from .model import SFCN, SFCNEnsemble
 from .models import ModelError, load_model, save_model
 from .train_config import TrainConfig, TrainError
-from .train_data import prepare_samples
+from .train_data import label_space, prepare_samples
 from .train_loop import Progress, evaluate_samples, run_steps, seed_torch
 
 
@@ -50,6 +61,7 @@ class FinetuneConfig:
     model: str
     out: str
     dataset: str | None = None  # None: the dataset named in the model's training metadata
+    shapes: str | None = None  # a folder of labelled shapes to train on instead of the model's own (new categories)
     categories: list[str] | None = None  # None: every category of the model
     epochs: int = 10
     lr: float = 1e-3
@@ -65,6 +77,9 @@ class FinetuneConfig:
             raise FinetuneError(f"lr must be positive, got {self.lr}")
         if Path(self.out).resolve() == Path(self.model).resolve():
             raise FinetuneError(f"{self.out}: the output must be another file than the model it starts from")
+        if self.shapes is not None and self.dataset is not None:
+            raise FinetuneError("give the shapes to train on (a folder) or the dataset of the model's own "
+                                "training shapes, not both")
 
 
 def member_shapes(training: dict, dataset: str, where: str) -> tuple[list, list]:
@@ -102,6 +117,44 @@ def _prep_config(training: dict, dataset: str) -> TrainConfig:
     return config
 
 
+def _accuracy(net, samples) -> float | None:
+    return float(np.mean(evaluate_samples(net, samples, "cpu"))) if samples else None
+
+
+def _train_head(tuned: SFCN, category: str, train_samples: list, test_samples: list, config: FinetuneConfig,
+                seed: tuple[int, int], progress: Progress, bar) -> dict:
+    """Train ``category``'s head of ``tuned`` (every parameter frozen on entry and on return) on the
+    samples; ``seed``: (member, category number), with ``config.seed`` and the epoch, seeds the shape
+    order and dropout. Returns the category's report entry."""
+    member = seed[0]
+    head = tuned.head(category)
+    before = {"train": _accuracy(tuned, train_samples), "test": _accuracy(tuned, test_samples)}
+    params = list(head.parameters())
+    for p in params:
+        p.requires_grad_(True)
+    optimizer = torch.optim.Adam(params, lr=config.lr, betas=(0.9, 0.999))
+    tuned.train()
+    for epoch in range(config.epochs):
+        rng = np.random.default_rng([config.seed, *seed, epoch])
+        seed_torch(config.seed, *seed, epoch)
+        order = rng.permutation(len(train_samples))  # then one variant per step, drawn in step order
+        steps = [(train_samples[i], int(rng.integers(len(train_samples[i].variants)))) for i in order]
+        loss_sum, correct_sum, area_sum = run_steps(tuned, optimizer, steps, True, "cpu")
+        test = _accuracy(tuned, test_samples)
+        tuned.train()
+        train_acc = correct_sum / area_sum if area_sum > 0 else None
+        progress.emit("epoch", member=member, category=category, epoch=epoch + 1,
+                      loss=loss_sum / len(train_samples), train_accuracy=train_acc, test_accuracy=test)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(category=category, acc="-" if train_acc is None else f"{train_acc:.3f}")
+    for p in params:
+        p.requires_grad_(False)
+    tuned.eval()
+    return {"shapes": len(train_samples), "held_out": len(test_samples), "before": before,
+            "after": {"train": _accuracy(tuned, train_samples), "test": _accuracy(tuned, test_samples)}}
+
+
 def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_names: list[str],
                      categories: dict, member: int, progress: Progress, where: str) -> tuple[SFCN, dict]:
     dataset = config.dataset or training.get("dataset")
@@ -127,38 +180,119 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
         train_samples = prepare_samples(train_shapes, prep, categories, label_names, "cpu")
         test_samples = prepare_samples([s for s in held_out if s.category == category], prep, categories,
                                        label_names, "cpu", n_variants=1)
-        head = tuned.head(category)
-        before = {"train": float(np.mean(evaluate_samples(tuned, train_samples, "cpu"))),
-                  "test": float(np.mean(evaluate_samples(tuned, test_samples, "cpu"))) if test_samples else None}
-        params = list(head.parameters())
-        for p in params:
-            p.requires_grad_(True)
-        optimizer = torch.optim.Adam(params, lr=config.lr, betas=(0.9, 0.999))
-        tuned.train()
-        for epoch in range(config.epochs):
-            rng = np.random.default_rng([config.seed, member, ci, epoch])
-            seed_torch(config.seed, member, ci, epoch)
-            order = rng.permutation(len(train_samples))  # then one variant per step, drawn in step order
-            steps = [(train_samples[i], int(rng.integers(len(train_samples[i].variants)))) for i in order]
-            loss_sum, correct_sum, area_sum = run_steps(tuned, optimizer, steps, True, "cpu")
-            test = float(np.mean(evaluate_samples(tuned, test_samples, "cpu"))) if test_samples else None
-            tuned.train()
-            train_acc = correct_sum / area_sum if area_sum > 0 else None
-            progress.emit("epoch", member=member, category=category, epoch=epoch + 1,
-                          loss=loss_sum / len(train_samples), train_accuracy=train_acc, test_accuracy=test)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(category=category, acc="-" if train_acc is None else f"{train_acc:.3f}")
-        for p in params:
-            p.requires_grad_(False)
-        after = {"train": float(np.mean(evaluate_samples(tuned, train_samples, "cpu"))),
-                 "test": float(np.mean(evaluate_samples(tuned, test_samples, "cpu"))) if test_samples else None}
-        report[category] = {"shapes": len(train_samples), "held_out": len(test_samples),
-                            "before": before, "after": after}
+        report[category] = _train_head(tuned, category, train_samples, test_samples, config, (member, ci),
+                                       progress, bar)
     if bar is not None:
         bar.close()
     tuned.eval()
     return tuned, report
+
+
+@dataclass
+class FolderPlan:
+    """What a folder of labelled shapes adds to a model: its shapes (their categories spelled as the model
+    spells them), and the model's label space with the folder's new categories appended: label_names [L],
+    label_colours [L], categories {category: [label ids]}, new {category: [label ids]} (those not in the model)."""
+
+    shapes: list
+    label_names: list[str]
+    label_colours: list
+    categories: dict[str, list[int]]
+    new: dict[str, list[int]]
+
+
+def folder_plan(folder: str, loaded, only: list[str] | None = None) -> FolderPlan:
+    """The `FolderPlan` of fine-tuning ``loaded`` (a `LoadedModel`) on the labelled shapes below ``folder``
+    (those of the categories ``only``, where given). Raises `FinetuneError` naming the folder or the label
+    file: no labelled shapes, a category not in the folder, a shape of one of the model's categories with a
+    label that category does not have, a new category of fewer than two labels."""
+    from .category import find_category
+    from .labels import strip_category
+
+    try:
+        found = datasets.discover(folder)
+    except datasets.DatasetError as exc:
+        raise FinetuneError(str(exc)) from None
+    if only:
+        have = {s.category for s in found}
+        missing = [c for c in only if c not in have]
+        if missing:
+            raise FinetuneError(f"{folder}: no shapes of category {', '.join(missing)} "
+                                f"(it has {', '.join(sorted(have))})")
+        found = [s for s in found if s.category in only]
+    shapes, new_shapes = [], []
+    for shape in found:
+        known = find_category(loaded, shape.category)
+        if known is None:
+            new_shapes.append(shape)
+            continue
+        names = [strip_category(n, known) for n in loaded.label_names if n.startswith(f"{known}/")]
+        own = [strip_category(n, known) for n in shape.label_names]
+        unknown = [n for n in own if n not in names]
+        if unknown:
+            raise FinetuneError(f"{shape.label_path}: label {', '.join(unknown[:5])} is not a label of the "
+                                f"model's category {known} (it has {', '.join(names)}); relabel the shape, or "
+                                "put it under a new category name to give that category labels of its own")
+        shapes.append(dataclasses.replace(shape, category=known))
+    label_names, colours = list(loaded.label_names), [list(c) for c in loaded.metadata["label_colours"]]
+    categories, new = {c: list(ids) for c, ids in loaded.categories.items()}, {}
+    if new_shapes:
+        names, cats, cols = label_space(new_shapes)
+        for cat, ids in cats.items():
+            if len(ids) < 2:
+                where = next(s.label_path for s in new_shapes if s.category == cat)
+                raise FinetuneError(f"{where}: the new category {cat} has only the label "
+                                    f"{strip_category(names[ids[0]])}; a category needs two or more labels")
+            new[cat] = categories[cat] = [len(label_names) + i for i in ids]
+        label_names += names
+        colours += cols
+        shapes += new_shapes
+    return FolderPlan(shapes, label_names, colours, categories, new)
+
+
+def _finetune_member_on_folder(net: SFCN, training: dict, config: FinetuneConfig, plan: FolderPlan, samples: dict,
+                               member: int, progress: Progress) -> tuple[SFCN, dict]:
+    """One member's heads for the folder's categories, trained on its shapes; ``samples`` caches the
+    prepared shapes by preparation, for the next member."""
+    prep = _prep_config(training, config.shapes)
+    key = (prep.work_faces, prep.augment, prep.levels, prep.n_neighbours, tuple(prep.extra_features))
+    if key not in samples:
+        samples[key] = prepare_samples(plan.shapes, prep, plan.categories, plan.label_names, "cpu")
+    prepared = samples[key]
+    wanted = sorted({s.category for s in prepared})
+    tuned = net.with_heads(wanted, {c: plan.new[c] for c in wanted if c in plan.new})
+    for p in tuned.parameters():
+        p.requires_grad_(False)
+    bar = None
+    if progress.mode == "bar":
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(wanted) * config.epochs, desc=f"member {member}", unit="epoch", dynamic_ncols=True)
+    report = {category: _train_head(tuned, category, [s for s in prepared if s.category == category], [], config,
+                                    (member, ci), progress, bar) for ci, category in enumerate(wanted)}
+    if bar is not None:
+        bar.close()
+    return tuned, report
+
+
+def _folder_metadata(meta: dict, plan: FolderPlan, samples: list) -> dict:
+    """The model's metadata with the folder's new categories: label space, category index (the new
+    shapes' descriptors, variant 0) and label adjacency."""
+    from .category import build_index, shape_descriptor
+
+    meta = {**meta, "label_names": plan.label_names, "label_colours": plan.label_colours,
+            "categories": plan.categories}
+    if "label_adjacency" in meta:
+        met = {tuple(p) for p in meta["label_adjacency"]}.union(*[s.adjacent for s in samples])
+        meta["label_adjacency"] = [list(p) for p in sorted(met)]
+    index = meta.get("category_index")
+    if index is not None and plan.new:
+        added = [s for s in samples if s.category in plan.new]
+        descriptors = list(index["descriptors"]) + [
+            shape_descriptor(s.variants[0].features.numpy(), s.variants[0].areas).tolist() for s in added]
+        meta["category_index"] = build_index(descriptors, list(index["categories"]) + [s.category for s in added],
+                                             index.get("others", ()))
+    return meta
 
 
 def finetune(config: FinetuneConfig) -> dict:
@@ -174,7 +308,8 @@ def finetune(config: FinetuneConfig) -> dict:
     except ModelError as exc:
         raise FinetuneError(str(exc)) from None
     meta = loaded.metadata
-    if config.categories:
+    plan = folder_plan(config.shapes, loaded, config.categories) if config.shapes is not None else None
+    if config.categories and plan is None:
         unknown = [c for c in config.categories if c not in loaded.categories]
         if unknown:
             raise FinetuneError(f"{config.model}: no category {', '.join(unknown)} in the model "
@@ -182,10 +317,13 @@ def finetune(config: FinetuneConfig) -> dict:
     ensemble = isinstance(loaded.net, SFCNEnsemble)
     members = list(loaded.net.members) if ensemble else [loaded.net]
     trainings = [m.get("training") or {} for m in meta["ensemble"]] if ensemble else [meta.get("training") or {}]
-    tuned, reports = [], []
+    tuned, reports, samples = [], [], {}
     for k, (net, training) in enumerate(zip(members, trainings)):
-        net_k, report = _finetune_member(net, training, config, loaded.label_names, loaded.categories, k,
-                                         progress, config.model)
+        if plan is None:
+            net_k, report = _finetune_member(net, training, config, loaded.label_names, loaded.categories, k,
+                                             progress, config.model)
+        else:
+            net_k, report = _finetune_member_on_folder(net, training, config, plan, samples, k, progress)
         tuned.append(net_k)
         reports.append(report)
     result = tuned[0] if not ensemble else SFCNEnsemble(tuned)
@@ -197,9 +335,15 @@ def finetune(config: FinetuneConfig) -> dict:
             summary[f"{split}_{phase}"] = float(np.mean(list(per.values()))) if per else None
     report = {"epochs": config.epochs, "lr": config.lr, "seed": config.seed, "command": config.command,
               "dataset": config.dataset, "from": Path(config.model).name, "members": reports,
+              **({"shapes": config.shapes, "shape_files": [str(Path(s.mesh_path).relative_to(config.shapes))
+                                                          for s in plan.shapes],
+                  "new_categories": {c: [plan.label_names[i] for i in ids] for c, ids in plan.new.items()}}
+                 if plan is not None else {}),
               "summary": summary, "seconds": round(time.perf_counter() - started, 1),
               "metric": "area-weighted face accuracy on the work mesh, mean over shapes; the member's "
                         "heads before and after fine-tuning"}
+    if plan is not None:
+        meta = _folder_metadata(meta, plan, next(iter(samples.values())))
     out_meta = {**meta, "finetune": report}
     save_model(config.out, result, out_meta, half=meta.get("weights_dtype") == "float16")
     progress.emit("done", model=str(config.out), **summary)

@@ -30,6 +30,12 @@ category's shapes alone with the rest of the network frozen. ``forward(..., cate
 there is one, and the shared layers otherwise; the shared layers stay what they were, so a model with heads
 gives the joint model's logits when no category is named.
 
+A category the network was never trained on (new label names) gets a head with an output layer of its own
+size (``head_labels``: {category: its label ids}, ids ``shared_labels``..``n_labels``-1 of the label space,
+which the shared output layer does not give). The output is always (B, h, n_labels) over the whole label
+space: a head fills its category's columns, the shared output layer the first ``shared_labels``; the other
+columns are zero and mean nothing, as every caller restricts the logits to one category's labels.
+
 `SFCNEnsemble` holds several SFCNs (the same inputs and labels; widths may differ) trained on the same
 shapes from other seeds and averages their logits (after the caller's restriction to a category's labels
 and softmax, a renormalised product of the members' distributions); it is used wherever an SFCN is, for
@@ -147,11 +153,13 @@ class CategoryHead(nn.Module):
 
 class SFCN(nn.Module):
     """SFCN(in_channels, n_labels, n_neighbours, width=1.0, sort_neighbours=True, dropout=0.4,
-    head_categories=()).
+    head_categories=(), shared_labels=None, head_labels=None).
 
     forward(x (B, h, in_channels), neighbours [5 x (h / 4**s, n) long], real (h,) bool | None, category=None)
         -> logits (B, h, n_labels). ``real`` marks the real nodes (``pyramid.perm >= 0``); None = all real.
-    ``category``: run that category's head if ``head_categories`` has it (else the shared layers)."""
+    ``category``: run that category's head if ``head_categories`` has it (else the shared layers).
+    ``shared_labels``: the labels the shared output layer gives (0..shared_labels-1; None: all n_labels);
+    ``head_labels``: {category: [label ids]} of the heads whose output layer is their own (new labels)."""
 
     def __init__(
         self,
@@ -162,6 +170,8 @@ class SFCN(nn.Module):
         sort_neighbours: bool = True,
         dropout: float = 0.4,
         head_categories=(),
+        shared_labels: int | None = None,
+        head_labels: dict | None = None,
     ):
         super().__init__()
         if in_channels < 1 or n_labels < 1 or n_neighbours < 1:
@@ -187,12 +197,23 @@ class SFCN(nn.Module):
         # input of up_k: full2, then [up_{k-1}, pool_{5-k+1}]
         up_in = [ch["full"], up[0] + down[3], up[1] + down[2], up[2] + down[1], up[3] + down[0]]
         self.up = nn.ModuleList(UpConv(c_in, c_out) for c_in, c_out in zip(up_in, up))
-        self.out = nn.Linear(up[4], n_labels)
+        self.shared_labels = self.n_labels if shared_labels is None else int(shared_labels)
+        if not 1 <= self.shared_labels <= self.n_labels:
+            raise ValueError(f"shared_labels must be in 1..{self.n_labels}, got {shared_labels}")
+        self.out = nn.Linear(up[4], self.shared_labels)
         self.head_categories = [str(c) for c in head_categories]
         if len(set(self.head_categories)) != len(self.head_categories):
             raise ValueError(f"head_categories has duplicates: {self.head_categories}")
-        self.heads = nn.ModuleList(CategoryHead(up_in[-HEAD_STAGES:], up[-HEAD_STAGES:], n_labels)
-                                   for _ in self.head_categories)
+        self.head_labels = {str(c): [int(i) for i in ids] for c, ids in (head_labels or {}).items()}
+        own = [i for ids in self.head_labels.values() for i in ids]
+        if (any(c not in self.head_categories for c in self.head_labels) or len(set(own)) != len(own)
+                or not all(self.shared_labels <= i < self.n_labels for i in own)
+                or not all(self.head_labels.values())):
+            raise ValueError(f"head_labels must give heads of head_categories distinct label ids in "
+                             f"{self.shared_labels}..{self.n_labels - 1}, got {self.head_labels}")
+        self.heads = nn.ModuleList(CategoryHead(up_in[-HEAD_STAGES:], up[-HEAD_STAGES:],
+                                                len(self.head_labels.get(c, ())) or self.shared_labels)
+                                   for c in self.head_categories)
         self.register_buffer("input_mean", torch.zeros(in_channels))
         self.register_buffer("input_std", torch.ones(in_channels))
 
@@ -215,14 +236,27 @@ class SFCN(nn.Module):
             "sort_neighbours": self.sort_neighbours,
             "dropout": self.dropout_p,
             **({"head_categories": list(self.head_categories)} if self.head_categories else {}),
+            **({"shared_labels": self.shared_labels} if self.shared_labels != self.n_labels else {}),
+            **({"head_labels": {c: list(ids) for c, ids in self.head_labels.items()}} if self.head_labels else {}),
         }
 
-    def with_heads(self, categories) -> SFCN:
+    def with_heads(self, categories, new_labels: dict | None = None) -> SFCN:
         """A copy of this network with a head for each of ``categories``, each starting as a copy of the
-        shared layers it replaces (so its logits start equal to the shared ones); existing heads are kept."""
+        shared layers it replaces (so its logits start equal to the shared ones); existing heads are kept.
+
+        ``new_labels``: {category: [label ids]} for those of ``categories`` with labels of their own, ids
+        from ``n_labels`` on (the label space grows to cover them): their output layer is new, of their
+        size, zero (every label equally likely until trained)."""
+        new_labels = {str(c): [int(i) for i in ids] for c, ids in (new_labels or {}).items()}
         names = self.head_categories + [str(c) for c in categories if str(c) not in self.head_categories]
-        net = SFCN(self.in_channels, self.n_labels, self.n_neighbours, self.width, self.sort_neighbours,
-                   self.dropout_p, names)
+        if any(c not in names[len(self.head_categories):] for c in new_labels):
+            raise ValueError(f"new_labels names categories that are not new heads: {sorted(new_labels)}")
+        own = [i for ids in new_labels.values() for i in ids]
+        if own and min(own) < self.n_labels:
+            raise ValueError(f"new label ids must start at n_labels {self.n_labels}, got {sorted(own)[:4]}")
+        net = SFCN(self.in_channels, max([self.n_labels, *(i + 1 for i in own)]), self.n_neighbours, self.width,
+                   self.sort_neighbours, self.dropout_p, names, self.shared_labels,
+                   {**self.head_labels, **new_labels})
         state = net.state_dict()
         state.update(self.state_dict())  # shared layers and the existing heads (load_state_dict copies them)
         net.load_state_dict(state)
@@ -230,7 +264,11 @@ class SFCN(nn.Module):
             head = net.heads[k]
             for j, layer in enumerate(head.up):
                 layer.load_state_dict(self.up[N_STAGES - HEAD_STAGES + j].state_dict())
-            head.out.load_state_dict(self.out.state_dict())
+            if names[k] in new_labels:
+                nn.init.zeros_(head.out.weight)
+                nn.init.zeros_(head.out.bias)
+            else:
+                head.out.load_state_dict(self.out.state_dict())
         return net
 
     def head(self, category: str | None) -> CategoryHead | None:
@@ -291,7 +329,12 @@ class SFCN(nn.Module):
             y = layer(y)
             if k < N_STAGES - 1:
                 y = torch.cat([y, pools[N_STAGES - 2 - k]], dim=2)
-        return out(y)
+        logits = out(y)
+        if logits.shape[2] == self.n_labels:
+            return logits
+        own = self.head_labels.get(category) if head is not None else None
+        columns = torch.as_tensor(own if own is not None else range(self.shared_labels), device=logits.device)
+        return logits.new_zeros(*logits.shape[:2], self.n_labels).index_copy(2, columns, logits)
 
 
 class SFCNEnsemble(nn.Module):
@@ -314,7 +357,7 @@ class SFCNEnsemble(nn.Module):
     def __getattr__(self, name):
         # the members' common attributes (in_channels, n_labels, width, input_mean, ...) are the ensemble's
         if name in ("in_channels", "n_labels", "n_neighbours", "width", "dropout_p", "channels", "sort_neighbours",
-                    "input_mean", "input_std", "head_categories"):
+                    "input_mean", "input_std", "head_categories", "shared_labels", "head_labels"):
             return getattr(self.members[0], name)
         return super().__getattr__(name)
 

@@ -12,7 +12,10 @@ Metadata (version `MODEL_VERSION`):
   version           int
   architecture      {in_channels, n_labels, n_neighbours, width, sort_neighbours, dropout}: SFCN(**...);
                     with ``members: N`` (N >= 2) and ``member_widths: [N]`` an `SFCNEnsemble` of N such SFCNs
-                    of those widths (tensors "members.k.*")
+                    of those widths (tensors "members.k.*"); optional head_categories [str] (`sfcn finetune`),
+                    shared_labels (the labels the shared output layer gives, default n_labels) and
+                    head_labels {category: [label ids]} (heads of categories with labels of their own: ids
+                    shared_labels..n_labels-1, the category's own in ``categories``)
   label_names       [L] str, "Category/label" for joint models (index = label id)
   label_colours     [L] [r, g, b] in 0..255
   categories        {category: [label ids]}: the labels the model may give a mesh of that category
@@ -235,6 +238,21 @@ def _check_metadata(meta: dict, where: str) -> None:
             isinstance(h, str) and h in cats for h in heads):
         raise ModelError(f"{where}: architecture head_categories must be distinct categories of the model, "
                          f"got {heads!r:.200}")
+    shared = arch.get("shared_labels", n_labels)
+    if not _is_int(shared) or not 1 <= shared <= n_labels:
+        raise ModelError(f"{where}: architecture shared_labels must be an integer in 1..{n_labels}, "
+                         f"got {shared!r:.100}")
+    own = arch.get("head_labels", {})
+    if not isinstance(own, dict) or not all(c in heads and cats.get(c) == ids for c, ids in own.items()):
+        raise ModelError(f"{where}: architecture head_labels must give heads of the model their category's "
+                         f"label ids, got {own!r:.200}")
+    for cat, ids in cats.items():
+        if cat not in own and max(ids) >= shared:
+            raise ModelError(f"{where}: categories[{cat!r}] has labels the shared output layer does not give "
+                             f"(ids {shared}..) and no head_labels of its own")
+        if cat in own and min(ids) < shared:
+            raise ModelError(f"{where}: head_labels[{cat!r}] must be labels of its own (ids {shared}..), "
+                             f"got {ids!r:.100}")
     if not isinstance(arch["sort_neighbours"], bool):
         raise ModelError(f"{where}: architecture sort_neighbours must be true or false, "
                          f"got {arch['sort_neighbours']!r}")
@@ -453,7 +471,9 @@ def load_model(path, device=None) -> LoadedModel:
     try:
         arch = meta["architecture"]
         members = [SFCN(**{**{k: arch[k] for k in ARCHITECTURE_KEYS}, "width": w,
-                           "head_categories": arch.get("head_categories", [])}) for w in _member_widths(arch)]
+                           "head_categories": arch.get("head_categories", []),
+                           "shared_labels": arch.get("shared_labels"), "head_labels": arch.get("head_labels")})
+                   for w in _member_widths(arch)]
         net = members[0] if len(members) == 1 else SFCNEnsemble(members)
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{where}: cannot build the architecture {meta['architecture']!r} ({exc})") from None
