@@ -1,6 +1,10 @@
 """The Train dialog: runs `sfcn train DATASET --out DIR ... --progress jsonl` as a separate process
 (QProcess), plots its loss (log scale) and training and validation accuracy live against the step, can
-cancel it, survives it crashing, and hands the finished model to the main window's picker."""
+cancel it, survives it crashing, and hands the finished model to the main window's picker.
+
+Its other mode fine-tunes a model (the main window's current one) on a folder of corrected shapes (what Add
+to dataset writes): `sfcn finetune MODEL --shapes DATASET -o DIR/model.safetensors --progress jsonl`, which
+gives a category the model never saw a head of its own labels; the curves are then per epoch."""
 from __future__ import annotations
 
 import json
@@ -14,6 +18,8 @@ from .plots import CurvePlot
 
 KILL_AFTER_MS = 5000
 DATASET_KEY = "training/dataset"  # QSettings: the dataset folder of the last run started
+CORRECTED_KEY = "datasetFolder"  # QSettings: the folder Add to dataset wrote to last (app.editor)
+MODES = (("train", "Train a new model"), ("finetune", "Fine-tune a model on the folder"))
 MAX_LOG_LINES = 400
 
 
@@ -21,6 +27,16 @@ def train_arguments(dataset, out, categories, epochs, extra=()) -> list[str]:
     """The argument list after the Python interpreter: ``-m sfcn_core.cli train ...``."""
     args = ["-m", "sfcn_core.cli", "train", str(dataset), "--out", str(out), "--epochs", str(int(epochs)),
             "--progress", "jsonl"]
+    if categories:
+        args += ["--categories", *categories]
+    return args + [str(a) for a in extra]
+
+
+def finetune_arguments(model, dataset, out, categories, epochs, extra=()) -> list[str]:
+    """The argument list after the Python interpreter: ``-m sfcn_core.cli finetune MODEL --shapes ...``,
+    writing ``out``/model.safetensors."""
+    args = ["-m", "sfcn_core.cli", "finetune", str(model), "--shapes", str(dataset), "-o",
+            str(Path(out) / "model.safetensors"), "--epochs", str(int(epochs)), "--progress", "jsonl"]
     if categories:
         args += ["--categories", *categories]
     return args + [str(a) for a in extra]
@@ -117,8 +133,23 @@ class TrainingDialog(QtWidgets.QDialog):
         out_button.clicked.connect(self._browse_out)
         self.extra_edit = QtWidgets.QLineEdit()
         self.extra_edit.setPlaceholderText("more `sfcn train` options, e.g. --width 0.25")
+        self.mode_combo = QtWidgets.QComboBox()
+        for key, text in MODES:
+            self.mode_combo.addItem(text, key)
+        self.mode_combo.setToolTip("Fine-tune: the model learns the folder's shapes (a category it does not have "
+                                   "becomes a new one with the folder's labels); the rest of it stays as it is")
+        self.base_edit = QtWidgets.QLineEdit()
+        self.base_edit.setPlaceholderText("the model to fine-tune (.safetensors): the one chosen for Segment")
+        self.base_button = QtWidgets.QPushButton("Browse…")
+        self.base_button.clicked.connect(self._browse_base)
+        self.mode_combo.currentIndexChanged.connect(lambda _: self.set_mode(self.mode()))
 
         form = QtWidgets.QGridLayout()
+        form.addWidget(QtWidgets.QLabel("Mode"), 5, 0)
+        form.addWidget(self.mode_combo, 5, 1, 1, 2)
+        form.addWidget(QtWidgets.QLabel("Model"), 6, 0)
+        form.addWidget(self.base_edit, 6, 1)
+        form.addWidget(self.base_button, 6, 2)
         form.addWidget(QtWidgets.QLabel("Dataset"), 0, 0)
         form.addWidget(self.dataset_edit, 0, 1)
         form.addWidget(dataset_button, 0, 2)
@@ -165,6 +196,30 @@ class TrainingDialog(QtWidgets.QDialog):
         if default:
             self.dataset_edit.setText(default)
             self.fill_categories()
+        self.set_mode("train")
+
+    def mode(self) -> str:
+        """"train" (a new model) or "finetune" (the Model on the folder)."""
+        return self.mode_combo.currentData()
+
+    def set_mode(self, mode: str) -> None:
+        """Choose the mode; fine-tuning offers the folder Add to dataset wrote to last, where there is one."""
+        self.mode_combo.blockSignals(True)
+        self.mode_combo.setCurrentIndex(max(self.mode_combo.findData(mode), 0))
+        self.mode_combo.blockSignals(False)
+        tuning = self.mode() == "finetune"
+        self.base_edit.setEnabled(tuning)
+        self.base_button.setEnabled(tuning)
+        self.extra_edit.setPlaceholderText(f"more `sfcn {'finetune' if tuning else 'train'}` options, e.g. "
+                                           + ("--lr 3e-3" if tuning else "--width 0.25"))
+        corrected = str(self.settings.value(CORRECTED_KEY, "") or "")
+        if tuning and corrected and Path(corrected).is_dir() and self.folder(self.dataset_edit) != corrected:
+            self.dataset_edit.setText(corrected)
+            self.fill_categories()
+
+    def set_base_model(self, path) -> None:
+        """The model the fine-tuning starts from (the main window's current one)."""
+        self.base_edit.setText(str(path) if path else "")
 
     # -- form ------------------------------------------------------------------------------
     def _browse_dataset(self):
@@ -172,6 +227,12 @@ class TrainingDialog(QtWidgets.QDialog):
         if path:
             self.dataset_edit.setText(path)
             self.fill_categories()
+
+    def _browse_base(self):
+        path, _ = QtWidgets.QFileDialog.getOpenFileName(self, "Model to fine-tune", self.base_edit.text(),
+                                                        "SFCN models (*.safetensors)")
+        if path:
+            self.base_edit.setText(path)
 
     def _browse_out(self):
         path = QtWidgets.QFileDialog.getExistingDirectory(self, "Output folder", self.out_edit.text())
@@ -223,6 +284,10 @@ class TrainingDialog(QtWidgets.QDialog):
             extra = shlex.split(self.extra_edit.text())
         except ValueError as exc:
             raise ValueError(f"Options: {str(exc).lower()} in {self.extra_edit.text()}") from None
+        if self.mode() == "finetune":
+            return [sys.executable] + finetune_arguments(self.folder(self.base_edit), self.folder(self.dataset_edit),
+                                                         self.folder(self.out_edit), self.categories(),
+                                                         self.epochs_spin.value(), extra)
         return [sys.executable] + train_arguments(self.folder(self.dataset_edit), self.folder(self.out_edit),
                                                   self.categories(), self.epochs_spin.value(), extra)
 
@@ -231,6 +296,9 @@ class TrainingDialog(QtWidgets.QDialog):
             return False
         if not self.dataset_edit.text() or not self.out_edit.text():
             self._set_status("idle", "Choose a dataset folder and an output folder first.")
+            return False
+        if self.mode() == "finetune" and not self.base_edit.text():
+            self._set_status("idle", "Choose the model to fine-tune first (Model).")
             return False
         try:
             program, *args = self.command()
@@ -260,7 +328,7 @@ class TrainingDialog(QtWidgets.QDialog):
         process.start(program, args)
         self.start_button.setEnabled(False)
         self.cancel_button.setEnabled(True)
-        self._set_status("running", "Training…")
+        self._set_status("running", "Fine-tuning…" if self.mode() == "finetune" else "Training…")
         return True
 
     def cancel(self) -> None:
@@ -320,8 +388,9 @@ class TrainingDialog(QtWidgets.QDialog):
             return
         event = record.get("event")
         # steps carry the loss and training accuracy, epochs the validation accuracy (their loss and
-        # training accuracy are means of the steps already drawn)
-        if event in (None, "step"):
+        # training accuracy are means of the steps already drawn); `sfcn finetune` reports epochs only, with
+        # no step: those carry the loss and training accuracy themselves
+        if event in (None, "step") or (event == "epoch" and "step" not in record):
             loss = _number(record, "loss", "train_loss")
             if loss is not None:
                 self.loss_plot.add_point("loss", x, loss)

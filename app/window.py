@@ -740,6 +740,12 @@ class MainWindow(QtWidgets.QMainWindow):
         if getattr(self, "training_dialog", None) is None:
             self.training_dialog = TrainingDialog(self)
             self.training_dialog.modelReady.connect(lambda p: self.add_model(p))
+        if not self.training_dialog.is_running():  # fine-tuning starts from the model chosen for Segment
+            from sfcn_core.models import bundled_model_paths
+
+            bundled = [str(p) for p in bundled_model_paths()]
+            paths = self.chooser.model_paths() or (bundled if len(bundled) == 1 else [""])
+            self.training_dialog.set_base_model(paths[0])
         self.training_dialog.show()
         self.training_dialog.raise_()
         return self.training_dialog

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _gui import WAIT_MS, open_window, settings_file
+from _gui import WAIT_MS, open_window, settings_file, wait_idle
 from PySide6 import QtCore, QtWidgets  # noqa: E402
 
 pytestmark = pytest.mark.gui
@@ -226,3 +226,55 @@ def test_an_unbalanced_quote_in_the_options_is_reported_and_starts_nothing(qtbot
     assert dialog.state == "idle" and dialog.start_button.isEnabled()
     assert dialog.status_label.text() == 'Options: no closing quotation in --width "0.25: nothing started.'
     assert not (tmp_path / "run").exists()
+
+
+def test_finetune_on_corrected_shapes_offers_the_new_category_at_once(qtbot, tmp_path, coseg_root):
+    """Three COSEG vases in a folder as Add to dataset writes them (labels segment_k, a category the bundled
+    model never saw): the dialog, in its fine-tune mode, offers that folder and the window's current model,
+    runs `sfcn finetune --shapes` as a process, plots its epochs, and the new model is chosen for Segment
+    at once with its new category, which segments a fourth vase in its own label names."""
+    from sfcn_core import datasets
+    from sfcn_core.labels import read_labels
+    from sfcn_core.models import bundled_model_paths
+    from sfcn_core.read_mesh import load_mesh
+
+    vases = datasets.discover(coseg_root / "Vases")
+    corrected = tmp_path / "corrected"
+    for shape in vases[:3]:
+        mesh = load_mesh(shape.mesh_path)
+        truth = read_labels(shape.label_path, mesh, seg_base=shape.seg_base)
+        datasets.add_to_dataset(corrected, mesh, truth.labels, truth.names, "Vases", shape.shape_id)
+    settings = settings_file(tmp_path)
+    settings.setValue("datasetFolder", str(corrected))  # where the window's Add to dataset wrote last
+    window = open_window(qtbot, settings)
+    qtbot.waitUntil(lambda: not window.busy("model"), timeout=WAIT_MS)
+    dialog = window.open_training()
+    assert dialog.base_edit.text() == str(bundled_model_paths()[0]) and not dialog.base_edit.isEnabled()
+    dialog.set_mode("finetune")
+    assert dialog.base_edit.isEnabled() and dialog.dataset_edit.text() == str(corrected)
+    assert [dialog.category_list.item(i).text() for i in range(dialog.category_list.count())] == ["Vases"]
+    dialog.epochs_spin.setValue(4)
+    dialog.out_edit.setText(str(tmp_path / "tuned"))
+    dialog.extra_edit.setText("--threads 1 --lr 3e-3")
+    assert dialog.command()[1:5] == ["-m", "sfcn_core.cli", "finetune", str(bundled_model_paths()[0])]
+    with qtbot.waitSignal(dialog.modelReady, timeout=WAIT_MS) as blocker:
+        qtbot.mouseClick(dialog.start_button, QtCore.Qt.LeftButton)
+    model = Path(blocker.args[0])
+    assert model == tmp_path / "tuned" / "model.safetensors" and model.exists() and dialog.state == "finished"
+    epochs = [r for r in dialog.records if r.get("event") == "epoch"]
+    assert len(epochs) == 2 * 4  # two members, four epochs each
+    assert dialog.loss_plot.series["loss"] == [(float(k + 1), r["loss"]) for k, r in enumerate(epochs)]
+    assert dialog.accuracy_plot.series["train"][-1][1] == epochs[-1]["train_accuracy"] > 0.5
+    assert window.model_panel.model_combo.currentData() == str(model.resolve())
+    qtbot.waitUntil(lambda: not window.busy("model"), timeout=WAIT_MS)
+    combo = window.model_panel.category_combo
+    assert "Vases" in [combo.itemData(i) for i in range(combo.count())] and combo.count() == 1 + 19 + 1
+    window.set_category("Vases")
+    window.open_mesh(vases[3].mesh_path)
+    wait_idle(qtbot, window)
+    window.segment()
+    wait_idle(qtbot, window)
+    seg = window.document.segmentation
+    assert seg is not None and seg.category == "Vases" and seg.label_ids == [94, 95, 96, 97]
+    assert window.document.label_names == [f"Vases/segment_{k}" for k in range(4)]
+    assert np.unique(seg.predicted).size >= 2  # the head tells parts apart, not one label everywhere
