@@ -13,8 +13,10 @@ The shapes are the ones the model was trained on (its metadata's ``training.trai
 evaluated each epoch for the record only and choose nothing. A category the model has no training shapes
 of (a fold that holds all of them out) gets no head. Each head starts as a copy of the shared
 layers, then takes ``epochs`` passes over its category's shapes in a seeded order, Adam at ``lr``, with the
-area-weighted cross-entropy of `train_loop.step_loss` (dropout on, as in training), in the step loop
-training uses (`train_loop.run_steps`). The last epoch's heads are kept. An ensemble is fine-tuned member
+area-weighted cross-entropy of `train_loop.masked_loss`. Everything below the heads is frozen and the same
+for every category, so it runs once per shape variant (`SFCN.trunk`, eval mode: the heads learn from what
+inference gives them) and each step runs the head alone (`SFCN.head_logits`). The last epoch's heads are
+kept. An ensemble is fine-tuned member
 by member, each on its own shapes.
 
 On a folder of labelled shapes (``shapes``: what the viewer's "Add to dataset" writes, any layout
@@ -48,7 +50,7 @@ from .model import SFCN, SFCNEnsemble
 from .models import ModelError, load_model, save_model
 from .train_config import TrainConfig, TrainError
 from .train_data import label_space, prepare_samples
-from .train_loop import Progress, evaluate_samples, run_steps, seed_torch
+from .train_loop import Progress, evaluate_samples, masked_loss, seed_torch
 
 
 class FinetuneError(SFCNError, ValueError):
@@ -133,15 +135,31 @@ def _train_head(tuned: SFCN, category: str, train_samples: list, test_samples: l
     for p in params:
         p.requires_grad_(True)
     optimizer = torch.optim.Adam(params, lr=config.lr, betas=(0.9, 0.999))
-    tuned.train()
+    tuned.eval()  # the trunk as inference runs it; the head has no dropout
+    trunks: dict[tuple[int, int], tuple] = {}  # (sample, variant) -> `SFCN.trunk`'s output
     for epoch in range(config.epochs):
         rng = np.random.default_rng([config.seed, *seed, epoch])
         seed_torch(config.seed, *seed, epoch)
         order = rng.permutation(len(train_samples))  # then one variant per step, drawn in step order
-        steps = [(train_samples[i], int(rng.integers(len(train_samples[i].variants)))) for i in order]
-        loss_sum, correct_sum, area_sum = run_steps(tuned, optimizer, steps, True, "cpu")
+        loss_sum, correct_sum, area_sum = 0.0, 0.0, 0.0
+        for i in order:
+            k = int(rng.integers(len(train_samples[i].variants)))
+            x, neighbours, real, targets, weights, areas = train_samples[i].tensors(k, True, "cpu")
+            if (i, k) not in trunks:
+                with torch.no_grad():
+                    trunks[i, k] = tuned.trunk(x, neighbours, real)
+            optimizer.zero_grad(set_to_none=True)
+            logits = tuned.head_logits(*trunks[i, k], category)[0].index_select(1, train_samples[i].label_ids)
+            loss = masked_loss(logits, targets, weights)
+            loss.backward()
+            optimizer.step()
+            mask = targets >= 0
+            with torch.no_grad():
+                correct = (logits[mask].argmax(1) == targets[mask]).to(areas.dtype)
+                loss_sum += float(loss.detach())
+                correct_sum += float((correct * areas[mask]).sum())
+                area_sum += float(areas[mask].sum())
         test = _accuracy(tuned, test_samples)
-        tuned.train()
         train_acc = correct_sum / area_sum if area_sum > 0 else None
         progress.emit("epoch", member=member, category=category, epoch=epoch + 1,
                       loss=loss_sum / len(train_samples), train_accuracy=train_acc, test_accuracy=test)

@@ -308,6 +308,12 @@ class SFCN(nn.Module):
 
     def forward(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None,
                 category: str | None = None) -> torch.Tensor:
+        return self.head_logits(*self.trunk(x, neighbours, real), category)
+
+    def trunk(self, x: torch.Tensor, neighbours, real: torch.Tensor | None = None):
+        """What every head reads, the same for all categories: (y (B, h / 4**(HEAD_STAGES), C), skips), y the
+        input of the first up-path layer a head replaces, skips [HEAD_STAGES - 1] the pooling outputs
+        (finest first) concatenated after the head's layers but the last. forward = head_logits(*trunk(...))."""
         real = self.check_inputs(x, neighbours, real)
         x = (x - self.input_mean) / self.input_std
         x = x * real.view(1, -1, 1).to(x.dtype)  # fake nodes enter as zero
@@ -321,14 +327,21 @@ class SFCN(nn.Module):
         y = torch.relu(self.full1(x))
         y = self.dropout(y)
         y = torch.relu(self.full2(y))
-        up, out = list(self.up), self.out
+        for k, layer in enumerate(self.up[:N_STAGES - HEAD_STAGES]):
+            y = torch.cat([layer(y), pools[N_STAGES - 2 - k]], dim=2)
+        return y, pools[:HEAD_STAGES - 1]
+
+    def head_logits(self, y: torch.Tensor, skips, category: str | None = None) -> torch.Tensor:
+        """The logits (B, h, n_labels) from `trunk`'s output: ``category``'s head where it has one, else the
+        shared layers."""
+        up, out = list(self.up[N_STAGES - HEAD_STAGES:]), self.out
         head = self.head(category)
         if head is not None:
-            up[N_STAGES - HEAD_STAGES:], out = list(head.up), head.out
+            up, out = list(head.up), head.out
         for k, layer in enumerate(up):
             y = layer(y)
-            if k < N_STAGES - 1:
-                y = torch.cat([y, pools[N_STAGES - 2 - k]], dim=2)
+            if k < HEAD_STAGES - 1:
+                y = torch.cat([y, skips[HEAD_STAGES - 2 - k]], dim=2)
         logits = out(y)
         if logits.shape[2] == self.n_labels:
             return logits
