@@ -1,5 +1,6 @@
-"""The step loop that training and fine-tuning share: the loss, one pass of optimizer steps, evaluation,
-seeding and progress reports.
+"""The step loop of training and what fine-tuning shares with it: the loss, one pass of optimizer steps
+(training's; fine-tuning runs its heads on a cached trunk, `finetune`), evaluation, seeding and progress
+reports.
 
 Loss: cross-entropy over the real, labelled faces of the work mesh, weighted by face area (the metric is
 area-weighted accuracy) unless ``area_weighted`` is false; the logits are restricted to the shape's category
