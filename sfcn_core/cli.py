@@ -591,6 +591,9 @@ def _add_finetune(sub) -> None:
     p.add_argument("--dataset", metavar="DIR",
                    help="where the model's training shapes are (default: the dataset its metadata names)")
     p.add_argument("--categories", nargs="+", metavar="C", help="give heads to these categories only (default: all)")
+    p.add_argument("--add-shapes", nargs="+", metavar="DIR",
+                   help="more labelled folders: their shapes of the categories being fine-tuned (labels matched "
+                   "by name) join the training shapes")
     p.add_argument("--epochs", type=int, default=10, help="passes over each category's shapes (default 10)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate for the heads (default 1e-3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the shape order and dropout")
@@ -606,8 +609,8 @@ def _run_finetune(args) -> int:
     from .finetune import FinetuneConfig, finetune
 
     config = FinetuneConfig(model=args.model, out=args.out, dataset=args.dataset, categories=args.categories,
-                            epochs=args.epochs, lr=args.lr, seed=args.seed, threads=args.threads,
-                            progress=args.progress, command="sfcn " + shlex.join(sys.argv[1:]))
+                            add_shapes=args.add_shapes, epochs=args.epochs, lr=args.lr, seed=args.seed,
+                            threads=args.threads, progress=args.progress, command="sfcn " + shlex.join(sys.argv[1:]))
     report = finetune(config)
     if args.progress == "bar":
         s = report["summary"]

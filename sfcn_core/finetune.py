@@ -7,15 +7,18 @@ the rest of the network stays frozen. The heads are small (about 50k weights a c
 model with 19 of them grows by a few megabytes, and inference runs the category's head where the shared
 layers ran before (`SFCN.forward(..., category=c)`).
 
-The shapes are the ones the model was trained on (its metadata's ``training.train_shapes`` and
-``val_shapes``, found in ``dataset``, by default the dataset it was trained on), prepared as it was
-(`prepare.prepare_mesh`, cached; its augmentation variants); the held-out ``test_shapes`` of a fold model are
-evaluated each epoch for the record only and choose nothing. A category the model has no training shapes
-of (a fold that holds all of them out) gets no head. Each head starts as a copy of the shared
-layers, then takes ``epochs`` passes over its category's shapes in a seeded order, Adam at ``lr``, with the
-area-weighted cross-entropy of `train_loop.step_loss` (dropout on, as in training), in the step loop
-training uses (`train_loop.run_steps`). The last epoch's heads are kept. An ensemble is fine-tuned member
-by member, each on its own shapes.
+The shapes are the ones the model was trained on (its metadata's ``training.train_shapes`` and ``val_shapes``,
+found in ``dataset``, by default the dataset it was trained on), prepared as it was (`prepare.prepare_mesh`,
+cached; its augmentation variants); the held-out ``test_shapes`` of a fold model are evaluated each epoch for
+the record only and choose nothing. ``add_shapes`` folders add more labelled shapes of the fine-tuned
+categories (a folder's category is its name, as in `datasets.discover`) to every member's training shapes, for
+heads that should hold on shapes from other sources than the model's dataset; each added shape's label names
+must be names the model has for its category. A category the model has no training shapes of (a fold that
+holds all of them out) gets no head. Each head starts as a copy of the shared layers (or, where the model has
+one, as that head), then takes ``epochs`` passes over its category's shapes in a seeded order, Adam at ``lr``,
+with the area-weighted cross-entropy of `train_loop.step_loss` (dropout on, as in training), in the step loop
+training uses (`train_loop.run_steps`). The last epoch's heads are kept. An ensemble is fine-tuned member by
+member, each on its own shapes.
 
 The output file is the input model with heads added (a new file, its weights stored in the input's
 precision; the input is never written) and
@@ -51,6 +54,7 @@ class FinetuneConfig:
     out: str
     dataset: str | None = None  # None: the dataset named in the model's training metadata
     categories: list[str] | None = None  # None: every category of the model
+    add_shapes: list[str] | None = None  # more labelled folders whose shapes join each member's training shapes
     epochs: int = 10
     lr: float = 1e-3
     seed: int = 0
@@ -89,6 +93,30 @@ def member_shapes(training: dict, dataset: str, where: str) -> tuple[list, list]
     return trained, resolve("test_shapes")
 
 
+def added_shapes(folders, label_names: list[str], categories: dict, wanted) -> list:
+    """The labelled shapes below ``folders`` whose category is one of ``wanted`` (None: any of the model's),
+    each checked to carry only label names the model has for its category; raises `FinetuneError` naming
+    the file and the unknown names otherwise, or naming a folder with no such shape."""
+    known = set(label_names)
+    out = []
+    for folder in folders or []:
+        try:
+            found = datasets.discover(folder)
+        except datasets.DatasetError as exc:
+            raise FinetuneError(str(exc)) from None
+        found = [s for s in found if s.category in categories and (wanted is None or s.category in wanted)]
+        if not found:
+            raise FinetuneError(f"{folder}: no labelled shape of the categories being fine-tuned "
+                                f"({', '.join(sorted(wanted or categories))})")
+        for shape in found:
+            unknown = [n for n in shape.label_names if f"{shape.category}/{n}" not in known]
+            if unknown:
+                raise FinetuneError(f"{shape.label_path}: label names {', '.join(unknown)} are not labels of "
+                                    f"{shape.category} in the model")
+        out.extend(found)
+    return out
+
+
 def _prep_config(training: dict, dataset: str) -> TrainConfig:
     """The preparation the member was trained with, as a TrainConfig (only its preparation settings are used)."""
     config = TrainConfig(dataset=dataset, out="", work_faces=training.get("work_faces"),
@@ -103,11 +131,13 @@ def _prep_config(training: dict, dataset: str) -> TrainConfig:
 
 
 def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_names: list[str],
-                     categories: dict, member: int, progress: Progress, where: str) -> tuple[SFCN, dict]:
+                     categories: dict, member: int, progress: Progress, where: str,
+                     extra: list) -> tuple[SFCN, dict]:
     dataset = config.dataset or training.get("dataset")
     if not dataset:
         raise FinetuneError(f"{where}: its metadata names no dataset; pass --dataset")
     trained, held_out = member_shapes(training, dataset, where)
+    trained = trained + extra
     prep = _prep_config(training, dataset)
     # a category all of whose shapes a fold holds out keeps the shared layers
     wanted = config.categories or sorted(c for c in categories if any(s.category == c for s in trained))
@@ -153,7 +183,8 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
             p.requires_grad_(False)
         after = {"train": float(np.mean(evaluate_samples(tuned, train_samples, "cpu"))),
                  "test": float(np.mean(evaluate_samples(tuned, test_samples, "cpu"))) if test_samples else None}
-        report[category] = {"shapes": len(train_samples), "held_out": len(test_samples),
+        report[category] = {"shapes": len(train_samples), "added": sum(s.category == category for s in extra),
+                            "held_out": len(test_samples),
                             "before": before, "after": after}
     if bar is not None:
         bar.close()
@@ -182,10 +213,11 @@ def finetune(config: FinetuneConfig) -> dict:
     ensemble = isinstance(loaded.net, SFCNEnsemble)
     members = list(loaded.net.members) if ensemble else [loaded.net]
     trainings = [m.get("training") or {} for m in meta["ensemble"]] if ensemble else [meta.get("training") or {}]
+    extra = added_shapes(config.add_shapes, loaded.label_names, loaded.categories, config.categories)
     tuned, reports = [], []
     for k, (net, training) in enumerate(zip(members, trainings)):
         net_k, report = _finetune_member(net, training, config, loaded.label_names, loaded.categories, k,
-                                         progress, config.model)
+                                         progress, config.model, extra)
         tuned.append(net_k)
         reports.append(report)
     result = tuned[0] if not ensemble else SFCNEnsemble(tuned)
@@ -196,7 +228,8 @@ def finetune(config: FinetuneConfig) -> dict:
                    if all(r[c][phase][split] is not None for r in reports)}
             summary[f"{split}_{phase}"] = float(np.mean(list(per.values()))) if per else None
     report = {"epochs": config.epochs, "lr": config.lr, "seed": config.seed, "command": config.command,
-              "dataset": config.dataset, "from": Path(config.model).name, "members": reports,
+              "dataset": config.dataset, "add_shapes": [str(f) for f in config.add_shapes or []],
+              "from": Path(config.model).name, "members": reports,
               "summary": summary, "seconds": round(time.perf_counter() - started, 1),
               "metric": "area-weighted face accuracy on the work mesh, mean over shapes; the member's "
                         "heads before and after fine-tuning"}
