@@ -7,17 +7,19 @@ the rest of the network stays frozen. The heads are small (about 50k weights a c
 model with 19 of them grows by a few megabytes, and inference runs the category's head where the shared
 layers ran before (`SFCN.forward(..., category=c)`).
 
-The shapes are the ones the model was trained on (its metadata's ``training.train_shapes`` and
-``val_shapes``, found in ``dataset``, by default the dataset it was trained on), prepared as it was
-(`prepare.prepare_mesh`, cached; its augmentation variants); the held-out ``test_shapes`` of a fold model are
-evaluated each epoch for the record only and choose nothing. A category the model has no training shapes
-of (a fold that holds all of them out) gets no head. Each head starts as a copy of the shared
-layers, then takes ``epochs`` passes over its category's shapes in a seeded order, Adam at ``lr``, with the
-area-weighted cross-entropy of `train_loop.masked_loss`. Everything below the heads is frozen and the same
-for every category, so it runs once per shape variant (`SFCN.trunk`, eval mode: the heads learn from what
-inference gives them) and each step runs the head alone (`SFCN.head_logits`). The last epoch's heads are
-kept. An ensemble is fine-tuned member
-by member, each on its own shapes.
+The shapes are the ones the model was trained on (its metadata's ``training.train_shapes`` and ``val_shapes``,
+found in ``dataset``, by default the dataset it was trained on), prepared as it was (`prepare.prepare_mesh`,
+cached; its augmentation variants); the held-out ``test_shapes`` of a fold model are evaluated each epoch for
+the record only and choose nothing. ``add_shapes`` folders add more labelled shapes of the fine-tuned
+categories (a folder's category is its name, as in `datasets.discover`) to every member's training shapes, for
+heads that should hold on shapes from other sources than the model's dataset; each added shape's label names
+must be names the model has for its category. A category the model has no training shapes of (a fold that
+holds all of them out) gets no head. Each head starts as a copy of the shared layers (or, where the model has
+one, as that head), then takes ``epochs`` passes over its category's shapes in a seeded order, Adam at ``lr``,
+with the area-weighted cross-entropy of `train_loop.masked_loss`. Everything below the heads is frozen and the
+same for every category, so it runs once per shape variant (`SFCN.trunk`, eval mode: the heads learn from what
+inference gives them) and each step runs the head alone (`SFCN.head_logits`). The last epoch's heads are kept.
+An ensemble is fine-tuned member by member, each on its own shapes.
 
 On a folder of labelled shapes (``shapes``: what the viewer's "Add to dataset" writes, any layout
 `datasets.discover` reads) the heads are trained on that folder's shapes instead. A category the model has
@@ -65,6 +67,7 @@ class FinetuneConfig:
     dataset: str | None = None  # None: the dataset named in the model's training metadata
     shapes: str | None = None  # a folder of labelled shapes to train on instead of the model's own (new categories)
     categories: list[str] | None = None  # None: every category of the model
+    add_shapes: list[str] | None = None  # more labelled folders whose shapes join each member's training shapes
     epochs: int = 10
     lr: float = 1e-3
     seed: int = 0
@@ -104,6 +107,30 @@ def member_shapes(training: dict, dataset: str, where: str) -> tuple[list, list]
     if not trained:
         raise FinetuneError(f"{where}: its metadata lists no training shapes (training.train_shapes)")
     return trained, resolve("test_shapes")
+
+
+def added_shapes(folders, label_names: list[str], categories: dict, wanted) -> list:
+    """The labelled shapes below ``folders`` whose category is one of ``wanted`` (None: any of the model's),
+    each checked to carry only label names the model has for its category; raises `FinetuneError` naming
+    the file and the unknown names otherwise, or naming a folder with no such shape."""
+    known = set(label_names)
+    out = []
+    for folder in folders or []:
+        try:
+            found = datasets.discover(folder)
+        except datasets.DatasetError as exc:
+            raise FinetuneError(str(exc)) from None
+        found = [s for s in found if s.category in categories and (wanted is None or s.category in wanted)]
+        if not found:
+            raise FinetuneError(f"{folder}: no labelled shape of the categories being fine-tuned "
+                                f"({', '.join(sorted(wanted or categories))})")
+        for shape in found:
+            unknown = [n for n in shape.label_names if f"{shape.category}/{n}" not in known]
+            if unknown:
+                raise FinetuneError(f"{shape.label_path}: label names {', '.join(unknown)} are not labels of "
+                                    f"{shape.category} in the model")
+        out.extend(found)
+    return out
 
 
 def _prep_config(training: dict, dataset: str) -> TrainConfig:
@@ -174,11 +201,13 @@ def _train_head(tuned: SFCN, category: str, train_samples: list, test_samples: l
 
 
 def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_names: list[str],
-                     categories: dict, member: int, progress: Progress, where: str) -> tuple[SFCN, dict]:
+                     categories: dict, member: int, progress: Progress, where: str,
+                     extra: list) -> tuple[SFCN, dict]:
     dataset = config.dataset or training.get("dataset")
     if not dataset:
         raise FinetuneError(f"{where}: its metadata names no dataset; pass --dataset")
     trained, held_out = member_shapes(training, dataset, where)
+    trained = trained + extra
     prep = _prep_config(training, dataset)
     # a category all of whose shapes a fold holds out keeps the shared layers
     wanted = config.categories or sorted(c for c in categories if any(s.category == c for s in trained))
@@ -200,6 +229,7 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
                                        label_names, "cpu", n_variants=1)
         report[category] = _train_head(tuned, category, train_samples, test_samples, config, (member, ci),
                                        progress, bar)
+        report[category]["added"] = sum(s.category == category for s in extra)
     if bar is not None:
         bar.close()
     tuned.eval()
@@ -326,6 +356,9 @@ def finetune(config: FinetuneConfig) -> dict:
     except ModelError as exc:
         raise FinetuneError(str(exc)) from None
     meta = loaded.metadata
+    if config.shapes is not None and config.add_shapes:
+        raise FinetuneError("--add-shapes joins the model's own training shapes; with --shapes the folder's "
+                            "shapes are the training shapes: give one of the two")
     plan = folder_plan(config.shapes, loaded, config.categories) if config.shapes is not None else None
     if config.categories and plan is None:
         unknown = [c for c in config.categories if c not in loaded.categories]
@@ -335,11 +368,12 @@ def finetune(config: FinetuneConfig) -> dict:
     ensemble = isinstance(loaded.net, SFCNEnsemble)
     members = list(loaded.net.members) if ensemble else [loaded.net]
     trainings = [m.get("training") or {} for m in meta["ensemble"]] if ensemble else [meta.get("training") or {}]
+    extra = added_shapes(config.add_shapes, loaded.label_names, loaded.categories, config.categories)
     tuned, reports, samples = [], [], {}
     for k, (net, training) in enumerate(zip(members, trainings)):
         if plan is None:
             net_k, report = _finetune_member(net, training, config, loaded.label_names, loaded.categories, k,
-                                             progress, config.model)
+                                             progress, config.model, extra)
         else:
             net_k, report = _finetune_member_on_folder(net, training, config, plan, samples, k, progress)
         tuned.append(net_k)
@@ -352,7 +386,8 @@ def finetune(config: FinetuneConfig) -> dict:
                    if all(r[c][phase][split] is not None for r in reports)}
             summary[f"{split}_{phase}"] = float(np.mean(list(per.values()))) if per else None
     report = {"epochs": config.epochs, "lr": config.lr, "seed": config.seed, "command": config.command,
-              "dataset": config.dataset, "from": Path(config.model).name, "members": reports,
+              "dataset": config.dataset, "add_shapes": [str(f) for f in config.add_shapes or []],
+              "from": Path(config.model).name, "members": reports,
               **({"shapes": config.shapes, "shape_files": [str(Path(s.mesh_path).relative_to(config.shapes))
                                                           for s in plan.shapes],
                   "new_categories": {c: [plan.label_names[i] for i in ids] for c, ids in plan.new.items()}}
