@@ -35,6 +35,7 @@ class ModelChooser(QtCore.QObject):
         super().__init__(parent)
         self.panel, self.settings, self.runner = panel, settings, runner
         self.models: dict[str, list] = {}
+        self.bundled: list[str] = []  # the bundled model files listed, which the BUNDLED entry stands for
         panel.model_combo.currentIndexChanged.connect(self._on_chosen)
 
     def fill(self) -> None:
@@ -45,6 +46,7 @@ class ModelChooser(QtCore.QObject):
         combo.blockSignals(True)
         combo.clear()
         paths = list(bundled_model_paths())
+        self.bundled = [str(p) for p in paths]
         if len(paths) > 1:
             combo.addItem("bundled models (automatic)", BUNDLED)
         for path in paths:
@@ -87,9 +89,13 @@ class ModelChooser(QtCore.QObject):
         return None if path is None else self.models.get(path)
 
     def model_paths(self) -> list[str] | None:
-        """The chosen model files as `sfcn_core.pipeline.segment` takes them (None = every bundled model)."""
+        """The chosen model files as `sfcn_core.pipeline.segment` takes them: for BUNDLED the bundled files
+        this chooser listed (so the compute process reads the models whose categories the list shows);
+        None when there is no model."""
         path = self.current_path()
-        return None if path in (None, BUNDLED) else [path]
+        if path is None:
+            return None
+        return list(self.bundled) if path == BUNDLED else [path]
 
     def category(self) -> str | None:
         """The chosen category; None = automatic."""

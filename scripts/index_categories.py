@@ -27,7 +27,7 @@ def main() -> None:
     parser.add_argument("--others-from", nargs="+", default=[], metavar="MODEL",
                         help="models whose indexed shapes join the index under their own categories")
     args = parser.parse_args()
-    from sfcn_core.category import build_index, shape_descriptor
+    from sfcn_core.category import CategoryIndexError, build_index, shape_descriptor, with_others
     from sfcn_core.models import load_model, read_header, save_model
     from sfcn_core.pipeline import network_input, prep_settings_for
     from sfcn_core.prepare import prepare_mesh
@@ -45,20 +45,18 @@ def main() -> None:
         prepared = prepare_mesh(load_mesh(path), settings)
         descriptors.append(shape_descriptor(network_input(prepared, model), prepared.work_mesh.face_areas))
         categories.append(category)
+    index = build_index(descriptors, categories)
     for other in args.others_from:
         _, other_meta = read_header(other)
         for key in ("input_channels", "prep_settings"):
             if other_meta.get(key) != meta.get(key):
                 parser.error(f"{other}: its {key} differs from {args.model}'s: its descriptors do not compare")
-        index = other_meta["category_index"]
-        own = [k for k, c in enumerate(index["categories"]) if c not in index.get("others", ())]
-        clash = sorted({index["categories"][k] for k in own} & set(model.categories))
-        if clash:
-            parser.error(f"{other}: categories {clash} are {args.model}'s own")
-        descriptors += [index["descriptors"][k] for k in own]
-        categories += [index["categories"][k] for k in own]
-    others = sorted(set(categories) - set(model.categories))
-    meta["category_index"] = build_index(descriptors, categories, others)
+        try:
+            index = with_others(index, other_meta["category_index"], list(model.categories))
+        except CategoryIndexError as exc:
+            parser.error(f"{other}: {exc}")
+    meta["category_index"] = index
+    categories, others = index["categories"], index.get("others", [])
     tensors, _ = read_header(args.model)
     save_model(args.model, model.net, meta, half=any(t["dtype"] == "F16" for t in tensors.values()))
     print(f"{args.model}: category index of {len(categories)} shapes over {len(set(categories))} categories "

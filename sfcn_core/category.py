@@ -6,13 +6,16 @@ Given a category and several models, the model trained on that category alone is
 one (`model_for_category`; names match case-insensitively, `find_category`).
 
 Automatic category (no category given): every model scores the categories it has (`category_scores`, a
-`CategoryChoice`: probabilities and whether the choice is confident) and the highest score over all
-models wins; `segment` reports every score (over several models, the best per category, divided by their
-sum) and the winner's confidence. A model with several categories and a ``category_index`` scores by
-`judge` (below); without an index, by the area-weighted share of probability mass its label group gets
-from the unrestricted softmax (unreliable for a joint model, whose loss never made categories compete:
-never confident). A model of one category scores the area-weighted mean of its top probability
-(confident alone; `pipeline.segment` does not call a choice between such models' scores confident).
+`CategoryChoice`: probabilities and whether the choice is confident) and `joint_choice` makes one choice
+of them: where one model's index also holds the other models' shapes under their categories (its
+``others``: the `arbiter`), its probabilities decide between its own categories and the rest, and the
+other models' scores share out the rest; else the highest score over all models wins. `segment` reports
+the scores over every model's categories (summing to 1) and the winner's confidence. A model with
+several categories and a ``category_index`` scores by `judge` (below); without an index, by the
+area-weighted share of probability mass its label group gets from the unrestricted softmax (unreliable
+for a joint model, whose loss never made categories compete: never confident). A model of one category
+scores the area-weighted mean of its top probability (confident alone; a choice between such models'
+scores is not confident).
 
 The shape descriptor and its index. A joint model is trained with its loss restricted to each shape's own
 category, so its logits are never asked to compete across categories, and the probability mass they give a
@@ -84,6 +87,25 @@ def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], ot
         "categories": [str(c) for c in categories],
         **({"others": sorted({str(c) for c in others})} if len(others) else {}),
     }
+
+
+def with_others(index: dict, other: dict, own: Sequence[str]) -> dict:
+    """``index`` (of a model whose categories are ``own``) with the training shapes of another model's
+    index ``other`` (its own, not its others) added under their categories, as others (`build_index`).
+    The two must be descriptors of the same input channels and preparation. Raises `CategoryIndexError`
+    where a category of ``other``'s shapes is one of ``own``, or the channels differ."""
+    _, _, train, cats = _parse(index)
+    _, _, other_train, other_cats = _parse(other)
+    theirs = [k for k, c in enumerate(other_cats) if c not in other.get("others", ())]
+    clash = sorted({other_cats[k] for k in theirs} & set(own))
+    if clash:
+        raise CategoryIndexError(f"the other index's categories {clash} are this model's own")
+    if other_train.shape[1:] != train.shape[1:]:
+        raise CategoryIndexError(f"the other index's descriptors have {other_train.shape[1]} channels, "
+                                 f"this one's {train.shape[1]}")
+    added = [other_cats[k] for k in theirs]
+    return build_index(np.concatenate([train, other_train[theirs]]), cats + added,
+                       sorted(set(index.get("others", ())) | set(added)))
 
 
 @dataclass(frozen=True)
@@ -210,12 +232,14 @@ class CategoryChoice:
     """An automatic choice: ``scores`` {category: probability} summing to 1; ``confident`` False when no
     category fits well (the nearest training shape is farther than any training shape's usually is from
     another, or the top probability is low); ``distance`` to the nearest training shape and the
-    calibration's ``max_distance`` (inf where the choice reads no index)."""
+    calibration's ``max_distance`` (inf where the choice reads no index); ``index_scores``: a model's
+    choice from its index, the probabilities over every category of the index, its others included."""
 
     scores: dict[str, float]
     confident: bool
     distance: float = float("nan")
     max_distance: float = float("inf")
+    index_scores: dict[str, float] | None = field(default=None, compare=False)  # over the index's others too
 
     @property
     def category(self) -> str:
@@ -292,7 +316,7 @@ def category_scores(model: LoadedModel, features: np.ndarray, work_areas: np.nda
         own = {c: v for c, v in choice.scores.items() if c in model.categories}
         # a mesh nearest to another model's shapes (the index's others) fits none of this model's
         confident = choice.confident and choice.category in model.categories
-        return CategoryChoice(own, confident, choice.distance, choice.max_distance)
+        return CategoryChoice(own, confident, choice.distance, choice.max_distance, choice.scores)
     total = max(float(weight.sum()), 1e-300)
     if len(model.categories) == 1:
         (category, ids), = model.categories.items()
@@ -301,6 +325,57 @@ def category_scores(model: LoadedModel, features: np.ndarray, work_areas: np.nda
     p = scipy.special.softmax(logits.astype(np.float64), axis=1)
     return CategoryChoice({c: float((p[:, ids].sum(axis=1) * weight).sum() / total)
                            for c, ids in model.categories.items()}, False)
+
+
+def arbiter(models: Sequence[LoadedModel]) -> int | None:
+    """Of several models, the one whose ``category_index`` holds every category of all the others (as
+    its others: `build_index`), so that its choice between its own categories and theirs was fitted on
+    their shapes too; None where there is none (or several)."""
+    if len(models) < 2:
+        return None
+    found = []
+    for k, m in enumerate(models):
+        others = set((m.metadata.get("category_index") or {}).get("others", ()))
+        rest = {c for j, n in enumerate(models) if j != k for c in n.categories}
+        if not scores_need_logits(m) and rest <= others:
+            found.append(k)
+    return found[0] if len(found) == 1 else None
+
+
+def joint_choice(models: Sequence[LoadedModel], choices: Sequence[CategoryChoice]) -> tuple[int, CategoryChoice]:
+    """The automatic choice over several models from each one's `category_scores`: (the chosen model's
+    position, the choice over every model's categories, its scores summing to 1).
+
+    Where one model is the `arbiter`, its own categories get the probabilities its index gives them, and
+    what its index gives the other models' categories is shared out over those in proportion to the
+    other models' scores (their best per category); the most likely category wins, with the confidence of
+    the choice of the model it belongs to. Else each model's best score per category, divided by their
+    sum, and the highest wins (a choice between models that score by their logits is never confident:
+    nothing makes their scores comparable)."""
+    if len(models) != len(choices) or not models:
+        raise ValueError(f"expected one choice per model, got {len(choices)} for {len(models)}")
+    judge_k = arbiter(models)
+    own_k = judge_k if judge_k is not None and choices[judge_k].index_scores is not None else None
+    best: dict[str, float] = {}  # the other models' best score per category
+    owner: dict[str, int] = {}
+    for k, choice in enumerate(choices):
+        if k == own_k:
+            continue
+        for c, v in choice.scores.items():
+            if c not in best or v > best[c]:
+                best[c], owner[c] = v, k
+    if own_k is None:
+        scores = normalised_scores(best)
+    else:
+        mine = {c: v for c, v in choices[own_k].index_scores.items() if c in models[own_k].categories}
+        shared = normalised_scores(best)
+        rest = max(0.0, 1.0 - sum(mine.values()))
+        scores = normalised_scores({**{c: rest * v for c, v in shared.items()}, **mine})
+        owner.update(dict.fromkeys(mine, own_k))
+    category = max(scores, key=scores.get)
+    k = owner[category]
+    confident = choices[k].confident and not (len(models) > 1 and scores_need_logits(models[k]))
+    return k, CategoryChoice(scores, confident, choices[k].distance, choices[k].max_distance)
 
 
 def normalised_scores(scores: dict[str, float]) -> dict[str, float]:

@@ -192,11 +192,15 @@ class _SegmentHelp(argparse.Action):
 
 
 def _bundled_model_files() -> list:
-    # sfcn_core.models.bundled_model_paths() without importing torch (seconds), so --help stays fast;
-    # tests/test_export.py checks that the two agree
+    # sfcn_core.models.bundled_model_paths() ($SFCN_MODELS_DIR, else resources/models) without importing
+    # torch (seconds), so --help stays fast; tests/test_export.py checks that the two agree
+    import os
+    from pathlib import Path
+
     from .resources import resource_path
 
-    return sorted(resource_path("models").glob("*.safetensors"))
+    folder = os.environ.get("SFCN_MODELS_DIR") or resource_path("models")
+    return sorted(Path(folder).glob("*.safetensors"))
 
 
 def _bundled_categories_line() -> str:
@@ -594,6 +598,9 @@ def _add_finetune(sub) -> None:
     p.add_argument("--epochs", type=int, default=10, help="passes over each category's shapes (default 10)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam's learning rate for the heads (default 1e-3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the shape order and dropout")
+    p.add_argument("--loss", choices=("area", "uniform"),
+                   help="the heads' cross-entropy: area-weighted, or uniform (every face alike); default: the loss "
+                        "the model was trained with")
     p.add_argument("--threads", type=int, help="torch threads")
     p.add_argument("--progress", choices=("bar", "jsonl", "none"), default="bar",
                    help="jsonl: one JSON object per category and epoch on stdout")
@@ -606,7 +613,7 @@ def _run_finetune(args) -> int:
     from .finetune import FinetuneConfig, finetune
 
     config = FinetuneConfig(model=args.model, out=args.out, dataset=args.dataset, categories=args.categories,
-                            epochs=args.epochs, lr=args.lr, seed=args.seed, threads=args.threads,
+                            epochs=args.epochs, lr=args.lr, seed=args.seed, loss=args.loss, threads=args.threads,
                             progress=args.progress, command="sfcn " + shlex.join(sys.argv[1:]))
     report = finetune(config)
     if args.progress == "bar":

@@ -13,7 +13,8 @@ The shapes are the ones the model was trained on (its metadata's ``training.trai
 evaluated each epoch for the record only and choose nothing. A category the model has no training shapes
 of (a fold that holds all of them out) gets no head. Each head starts as a copy of the shared
 layers, then takes ``epochs`` passes over its category's shapes in a seeded order, Adam at ``lr``, with the
-area-weighted cross-entropy of `train_loop.step_loss` (dropout on, as in training), in the step loop
+cross-entropy of `train_loop.step_loss` the member was trained with (its ``training.loss``: area-weighted,
+or ``uniform``, every face alike; ``loss`` overrides it) (dropout on, as in training), in the step loop
 training uses (`train_loop.run_steps`). The last epoch's heads are kept. An ensemble is fine-tuned member
 by member, each on its own shapes.
 
@@ -54,6 +55,7 @@ class FinetuneConfig:
     epochs: int = 10
     lr: float = 1e-3
     seed: int = 0
+    loss: str | None = None  # "area" or "uniform"; None: each member's own training loss (else "area")
     threads: int | None = None
     progress: str = "bar"
     command: str = ""
@@ -63,6 +65,8 @@ class FinetuneConfig:
             raise FinetuneError(f"epochs must be >= 1, got {self.epochs}")
         if not self.lr > 0:
             raise FinetuneError(f"lr must be positive, got {self.lr}")
+        if self.loss not in (None, "area", "uniform"):
+            raise FinetuneError(f"loss must be 'area' or 'uniform', got {self.loss!r}")
         if Path(self.out).resolve() == Path(self.model).resolve():
             raise FinetuneError(f"{self.out}: the output must be another file than the model it starts from")
 
@@ -109,6 +113,9 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
         raise FinetuneError(f"{where}: its metadata names no dataset; pass --dataset")
     trained, held_out = member_shapes(training, dataset, where)
     prep = _prep_config(training, dataset)
+    loss = config.loss or training.get("loss") or "area"
+    if loss not in ("area", "uniform"):
+        raise FinetuneError(f"{where}: its training.loss is {loss!r}, expected 'area' or 'uniform'; pass --loss")
     # a category all of whose shapes a fold holds out keeps the shared layers
     wanted = config.categories or sorted(c for c in categories if any(s.category == c for s in trained))
     tuned = net.with_heads(wanted)
@@ -140,7 +147,7 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
             seed_torch(config.seed, member, ci, epoch)
             order = rng.permutation(len(train_samples))  # then one variant per step, drawn in step order
             steps = [(train_samples[i], int(rng.integers(len(train_samples[i].variants)))) for i in order]
-            loss_sum, correct_sum, area_sum = run_steps(tuned, optimizer, steps, True, "cpu")
+            loss_sum, correct_sum, area_sum = run_steps(tuned, optimizer, steps, loss == "area", "cpu")
             test = float(np.mean(evaluate_samples(tuned, test_samples, "cpu"))) if test_samples else None
             tuned.train()
             train_acc = correct_sum / area_sum if area_sum > 0 else None
@@ -153,7 +160,7 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
             p.requires_grad_(False)
         after = {"train": float(np.mean(evaluate_samples(tuned, train_samples, "cpu"))),
                  "test": float(np.mean(evaluate_samples(tuned, test_samples, "cpu"))) if test_samples else None}
-        report[category] = {"shapes": len(train_samples), "held_out": len(test_samples),
+        report[category] = {"shapes": len(train_samples), "held_out": len(test_samples), "loss": loss,
                             "before": before, "after": after}
     if bar is not None:
         bar.close()
@@ -195,7 +202,8 @@ def finetune(config: FinetuneConfig) -> dict:
             per = {c: float(np.mean([r[c][phase][split] for r in reports])) for c in reports[0]
                    if all(r[c][phase][split] is not None for r in reports)}
             summary[f"{split}_{phase}"] = float(np.mean(list(per.values()))) if per else None
-    report = {"epochs": config.epochs, "lr": config.lr, "seed": config.seed, "command": config.command,
+    report = {"epochs": config.epochs, "lr": config.lr, "seed": config.seed, "loss": config.loss,
+              "command": config.command,
               "dataset": config.dataset, "from": Path(config.model).name, "members": reports,
               "summary": summary, "seconds": round(time.perf_counter() - started, 1),
               "metric": "area-weighted face accuracy on the work mesh, mean over shapes; the member's "

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,6 +61,7 @@ MAX_VARIANTS = 8
 MAX_WORK_FACES = 200_000  # the thesis's meshes reach 200k faces; more is a broken file, not a setting
 MAX_SMOOTHNESS = 1e4  # the viewer's slider reaches 300
 BUNDLED_DIR = resource_path("models")
+MODELS_DIR_ENV = "SFCN_MODELS_DIR"  # a folder of models used in place of BUNDLED_DIR (a site's own set, a test's)
 
 
 class ModelError(SFCNError, ValueError):
@@ -88,9 +90,16 @@ class LoadedModel:
         return self.categories[category]
 
 
+def bundled_dir() -> Path:
+    """The folder of the bundled models: `BUNDLED_DIR`, or the folder ``$SFCN_MODELS_DIR`` names where it
+    is set (read on every call, so a child process and a test see the same folder)."""
+    value = os.environ.get(MODELS_DIR_ENV)
+    return Path(value) if value else BUNDLED_DIR
+
+
 def bundled_model_paths() -> list[Path]:
-    """The bundled models (`BUNDLED_DIR`), sorted by name."""
-    return sorted(BUNDLED_DIR.glob("*.safetensors"))
+    """The bundled models (the ``*.safetensors`` of `bundled_dir`), sorted by name."""
+    return sorted(bundled_dir().glob("*.safetensors"))
 
 
 def encode_metadata(metadata: dict) -> dict[str, str]:

@@ -31,9 +31,9 @@ Labels of a `Segmentation` are ids into its own ``label_names``: the chosen cate
 in the model's order, with the model's full names ("Human/head" for a joint model).
 
 Category: given a category, the model of that category alone is preferred over a joint one; with none
-given, every model scores its categories and the highest score wins, reported with all scores. Both rules
-live in `sfcn_core.category` (`model_for_category`, `category_scores`, which also says whether the choice
-is confident). When every model scores by its
+given, every model scores its categories and one choice is made of their scores, reported with all
+scores. Both rules live in `sfcn_core.category` (`model_for_category`; `category_scores` and
+`joint_choice`, which also say whether the choice is confident). When every model scores by its
 category index (`category.scores_need_logits` is false for each), only the chosen model's network runs.
 """
 from __future__ import annotations
@@ -50,13 +50,13 @@ import numpy as np
 
 from . import graphcut
 from .band import BAND_MIN_FACES, band_cut
-from .category import category_scores, model_for_category, normalised_scores, scores_need_logits
+from .category import category_scores, joint_choice, model_for_category, scores_need_logits
 from .errors import Cancelled
 from .features import channel_names
 from .labels import strip_category
 from .mesh import Mesh
 from .model import mesh_logits
-from .models import BUNDLED_DIR, MAX_VARIANTS, LoadedModel, ModelError, bundled_model_paths, load_model
+from .models import MAX_VARIANTS, LoadedModel, ModelError, bundled_dir, bundled_model_paths, load_model
 from .prepare import PreparedMesh, PrepSettings, prepare_mesh, variant_settings
 
 __all__ = ["Segmentation", "segment", "load_default_models", "load_models", "prep_settings_for",
@@ -157,7 +157,7 @@ def load_models(paths: Sequence | None = None) -> list[LoadedModel]:
     if paths is None:
         paths = bundled_model_paths()
         if not paths:
-            raise ModelError(f"{BUNDLED_DIR}: no bundled model "
+            raise ModelError(f"{bundled_dir()}: no bundled model "
                              "(train one with `sfcn train` or pass --model)")
     models = []
     for path in paths:
@@ -360,19 +360,13 @@ def segment(
         chosen, prepared, _, logits = results[0]
         scores, confident = {category: 1.0}, True
     else:
-        scores, best = {}, None
+        choices = []
         for candidate, prepared, features, logits in results:
             weight = np.bincount(prepared.to_work, weights=mesh.face_areas, minlength=prepared.work_mesh.n_faces)
-            choice = category_scores(candidate, features, prepared.work_mesh.face_areas, logits, weight)
-            for cat, score in choice.scores.items():
-                if cat not in scores or score > scores[cat]:
-                    scores[cat] = score
-                if best is None or score > best[0]:
-                    best = (score, cat, candidate, prepared, features, logits, choice.confident)
-        _, category, chosen, prepared, features, logits, confident = best
-        if len(results) > 1 and scores_need_logits(chosen):  # uncalibrated scores of several models
-            confident = False
-        scores = normalised_scores(scores)  # several models: over all of their categories
+            choices.append(category_scores(candidate, features, prepared.work_mesh.face_areas, logits, weight))
+        k, choice = joint_choice([r[0] for r in results], choices)
+        chosen, prepared, features, logits = results[k]
+        category, scores, confident = choice.category, choice.scores, choice.confident
         if logits is None or category in chosen.net.head_categories:  # the choice read the shared layers
             logits = _logits(chosen, features, prepared, category)
     label_ids = list(chosen.categories[category])

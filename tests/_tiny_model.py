@@ -84,3 +84,49 @@ def independent_accuracy(mesh_path, label_path, category, model, per_face=False)
         correct = names[predicted] == truth_names
         out.append(float(correct.mean()) if per_face else float(mesh.face_areas[correct].sum() / mesh.face_areas.sum()))
     return out
+
+
+COSEG = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "coseg"
+TINY_COSEG_SHAPES = {"Vases": ("0001", "0003"), "Chairs": ("0002", "0003")}  # each has every part
+
+
+def tiny_coseg_dataset(root: Path) -> Path:
+    """root/<Set>/shapes/<id>.obj + gt/<id>.seg: two shapes each of COSEG's Vases and Chairs."""
+    for category, ids in TINY_COSEG_SHAPES.items():
+        for sub, suffix in (("shapes", ".obj"), ("gt", ".seg")):
+            (root / category / sub).mkdir(parents=True, exist_ok=True)
+            for shape in ids:
+                if not (root / category / sub / f"{shape}{suffix}").exists():
+                    shutil.copy(COSEG / category / sub / f"{shape}{suffix}", root / category / sub / f"{shape}{suffix}")
+    return root
+
+
+def tiny_coseg_model_path() -> Path:
+    """A joint model of width 1/8 over COSEG's Vases and Chairs (trained once per session on the 4 shapes of
+    `tiny_coseg_dataset`, 10 epochs, the bundled psb19's preparation and input channels), its category
+    index holding psb19's shapes as others (`category.with_others`, as scripts/index_categories.py
+    --others-from writes it): a stand-in for a bundled COSEG model beside psb19."""
+    import torch
+
+    from sfcn_core.category import with_others
+    from sfcn_core.models import load_model, read_header, save_model
+    from sfcn_core.train import TrainConfig, train
+
+    base = Path(os.environ["SFCN_CACHE_DIR"]) / "tiny_coseg"
+    model = base / "coseg.safetensors"
+    if model.exists():
+        return model
+    dataset = tiny_coseg_dataset(base / "data")
+    threads = torch.get_num_threads()
+    try:
+        train(TrainConfig(dataset=str(dataset), out=str(base / "run"), epochs=10, width=0.125, work_faces=4000,
+                          val_fraction=0.0, progress="none", threads=1, seed=0, extra_features=["sdf", "curvature"]))
+    finally:
+        torch.set_num_threads(threads)
+    trained = load_model(base / "run" / "model.safetensors")
+    _, psb19 = read_header(resource_path("models", "psb19.safetensors"))
+    assert {k: trained.metadata[k] for k in ("input_channels", "prep_settings")} == \
+        {k: psb19[k] for k in ("input_channels", "prep_settings")}, "the tiny COSEG model must read psb19's input"
+    index = with_others(trained.metadata["category_index"], psb19["category_index"], list(trained.categories))
+    save_model(model, trained.net, {**trained.metadata, "category_index": index})
+    return model

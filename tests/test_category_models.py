@@ -1,0 +1,111 @@
+"""The automatic category over two models, as `sfcn segment` runs it with both bundled: the real psb19 beside
+a tiny real COSEG model (Vases, Chairs) whose category index holds psb19's shapes as others (the
+`category.arbiter`). A COSEG mesh goes to the COSEG model, a PSB mesh to psb19, a mesh of neither is not
+confident; `$SFCN_MODELS_DIR` stands in for resources/models in the library and the command line."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from _tiny_model import COSEG, SAMPLES, tiny_coseg_model_path
+
+from sfcn_core import category, models
+from sfcn_core.mesh import from_arrays
+from sfcn_core.pipeline import load_models, segment
+from sfcn_core.read_mesh import load_mesh
+from sfcn_core.resources import resource_path
+
+ROOT = Path(__file__).resolve().parents[1]
+PSB19 = resource_path("models", "psb19.safetensors")
+
+
+@pytest.fixture(scope="module")
+def both():
+    """[tiny COSEG, psb19], in the order bundled_model_paths lists coseg.safetensors and psb19.safetensors."""
+    return load_models([tiny_coseg_model_path(), PSB19])
+
+
+@pytest.fixture
+def models_dir(tmp_path, monkeypatch):
+    """A models folder holding both, named as $SFCN_MODELS_DIR (this process and those it starts)."""
+    folder = tmp_path / "models"
+    folder.mkdir()
+    (folder / "coseg.safetensors").symlink_to(tiny_coseg_model_path())
+    (folder / "psb19.safetensors").symlink_to(PSB19)
+    monkeypatch.setenv(models.MODELS_DIR_ENV, str(folder))
+    return folder
+
+
+def _torus():
+    t = trimesh.creation.torus(1.0, 0.3, major_sections=96, minor_sections=48)
+    return from_arrays(np.asarray(t.vertices, dtype=np.float64), np.asarray(t.faces, dtype=np.int64))
+
+
+def test_the_coseg_index_arbitrates_and_holds_psb19s_shapes(both):
+    coseg, psb19 = both
+    index = coseg.metadata["category_index"]
+    assert set(index["others"]) == set(psb19.categories) and len(index["others"]) == 19
+    assert index["categories"].count("Vases") == 2 and index["categories"].count("Human") == 16
+    assert category.arbiter(both) == 0 and category.arbiter(both[::-1]) == 1
+    assert category.arbiter([psb19]) is None and category.arbiter([psb19, psb19]) is None
+    with pytest.raises(category.CategoryIndexError, match="Chairs"):  # another model's own category
+        category.with_others(psb19.metadata["category_index"], index, ["Chairs"])
+
+
+def test_each_mesh_goes_to_the_model_of_its_category(both):
+    coseg, psb19 = both
+    vase = segment(load_mesh(COSEG / "Vases" / "shapes" / "0001.obj"), both, graphcut=False)
+    assert vase.category == "Vases" and vase.model is coseg and vase.category_confident
+    assert all(name.startswith("Vases/segment_") for name in vase.label_names) and len(vase.label_names) == 4
+    human = segment(load_mesh(SAMPLES / "human_9.off"), both, graphcut=False)
+    assert human.category == "Human" and human.model is psb19 and human.category_confident
+    for seg in (vase, human):  # one distribution over every category of both
+        assert set(seg.category_scores) == set(psb19.categories) | set(coseg.categories)
+        assert sum(seg.category_scores.values()) == pytest.approx(1.0, abs=1e-9)
+        assert seg.category == max(seg.category_scores, key=seg.category_scores.get)
+    torus = segment(_torus(), both, graphcut=False)
+    assert not torus.category_confident
+
+
+def test_the_joint_choice_is_the_arbiters_then_the_others_share(both):
+    """`joint_choice` by hand: the arbiter's probabilities for its own categories, the rest of its mass in
+    proportion to psb19's scores."""
+    coseg, psb19 = both
+    descriptor = np.asarray(coseg.metadata["category_index"]["descriptors"][0])  # a Chairs shape
+    choices = [category.category_scores(m, descriptor[None], np.ones(1), None, None) for m in both]
+    k, choice = category.joint_choice(both, choices)
+    full = category.judge(coseg.metadata["category_index"], descriptor).scores
+    rest = 1 - full["Chairs"] - full["Vases"]
+    expected = {"Chairs": full["Chairs"], "Vases": full["Vases"],
+                **{c: rest * v for c, v in choices[1].scores.items()}}
+    assert choice.scores == pytest.approx(expected, abs=1e-9)
+    assert (k, choice.category) == (0, "Chairs") and choice.confident == choices[0].confident
+    # without the arbiter (psb19 beside a copy of itself) the best score of each wins, as before
+    k, alone = category.joint_choice([psb19, psb19], [choices[1], choices[1]])
+    assert k == 0 and alone.scores == pytest.approx(choices[1].scores) and alone.confident == choices[1].confident
+
+
+def test_models_dir_replaces_the_bundled_folder(models_dir, tmp_path):
+    assert models.bundled_model_paths() == [models_dir / "coseg.safetensors", models_dir / "psb19.safetensors"]
+    from sfcn_core import cli
+
+    assert cli._bundled_model_files() == models.bundled_model_paths()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    vase = COSEG / "Vases" / "shapes" / "0003.obj"
+    done = subprocess.run([sys.executable, "-m", "sfcn_core.cli", "segment", str(vase), "--category", "vases",
+                           "-o", str(tmp_path / "v.ply"), "--json"], capture_output=True, text=True, env=env,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["category"] == "Vases" and report["label_names"] == [f"Vases/segment_{k}" for k in range(4)]
+    assert sum(report["labels"].values()) == load_mesh(vase).n_source_faces
+    helped = subprocess.run([sys.executable, "-m", "sfcn_core.cli", "segment", "--help"], capture_output=True,
+                            text=True, env=env, timeout=60)
+    line = " ".join(helped.stdout.split()).split("categories of the bundled models (--category): ")[1]
+    assert {"Vases", "Chairs", "Human", "Vase"} <= set(line.split(", "))
