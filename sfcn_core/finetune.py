@@ -16,7 +16,8 @@ heads that should hold on shapes from other sources than the model's dataset; ea
 must be names the model has for its category. A category the model has no training shapes of (a fold that
 holds all of them out) gets no head. Each head starts as a copy of the shared layers (or, where the model has
 one, as that head), then takes ``epochs`` passes over its category's shapes in a seeded order, Adam at ``lr``,
-with the area-weighted cross-entropy of `train_loop.masked_loss`. Everything below the heads is frozen and the
+with the cross-entropy of `train_loop.masked_loss` the member was trained with (its ``training.loss``:
+area-weighted, or ``uniform``, every face alike; ``loss`` overrides it). Everything below the heads is frozen and the
 same for every category, so it runs once per shape variant (`SFCN.trunk`, eval mode: the heads learn from what
 inference gives them) and each step runs the head alone (`SFCN.head_logits`). The last epoch's heads are kept.
 An ensemble is fine-tuned member by member, each on its own shapes.
@@ -71,6 +72,7 @@ class FinetuneConfig:
     epochs: int = 10
     lr: float = 1e-3
     seed: int = 0
+    loss: str | None = None  # "area" or "uniform"; None: each member's own training loss (else "area")
     threads: int | None = None
     progress: str = "bar"
     command: str = ""
@@ -80,6 +82,8 @@ class FinetuneConfig:
             raise FinetuneError(f"epochs must be >= 1, got {self.epochs}")
         if not self.lr > 0:
             raise FinetuneError(f"lr must be positive, got {self.lr}")
+        if self.loss not in (None, "area", "uniform"):
+            raise FinetuneError(f"loss must be 'area' or 'uniform', got {self.loss!r}")
         if Path(self.out).resolve() == Path(self.model).resolve():
             raise FinetuneError(f"{self.out}: the output must be another file than the model it starts from")
         if self.shapes is not None and self.dataset is not None:
@@ -151,7 +155,7 @@ def _accuracy(net, samples) -> float | None:
 
 
 def _train_head(tuned: SFCN, category: str, train_samples: list, test_samples: list, config: FinetuneConfig,
-                seed: tuple[int, int], progress: Progress, bar) -> dict:
+                seed: tuple[int, int], progress: Progress, bar, area_weighted: bool) -> dict:
     """Train ``category``'s head of ``tuned`` (every parameter frozen on entry and on return) on the
     samples; ``seed``: (member, category number), with ``config.seed`` and the epoch, seeds the shape
     order and dropout. Returns the category's report entry."""
@@ -171,7 +175,7 @@ def _train_head(tuned: SFCN, category: str, train_samples: list, test_samples: l
         loss_sum, correct_sum, area_sum = 0.0, 0.0, 0.0
         for i in order:
             k = int(rng.integers(len(train_samples[i].variants)))
-            x, neighbours, real, targets, weights, areas = train_samples[i].tensors(k, True, "cpu")
+            x, neighbours, real, targets, weights, areas = train_samples[i].tensors(k, area_weighted, "cpu")
             if (i, k) not in trunks:
                 with torch.no_grad():
                     trunks[i, k] = tuned.trunk(x, neighbours, real)
@@ -200,6 +204,14 @@ def _train_head(tuned: SFCN, category: str, train_samples: list, test_samples: l
             "after": {"train": _accuracy(tuned, train_samples), "test": _accuracy(tuned, test_samples)}}
 
 
+def _member_loss(config: FinetuneConfig, training: dict, where: str) -> str:
+    """The heads' loss: ``config.loss``, else the one the member was trained with, else "area"."""
+    loss = config.loss or training.get("loss") or "area"
+    if loss not in ("area", "uniform"):
+        raise FinetuneError(f"{where}: its training.loss is {loss!r}, expected 'area' or 'uniform'; pass --loss")
+    return loss
+
+
 def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_names: list[str],
                      categories: dict, member: int, progress: Progress, where: str,
                      extra: list) -> tuple[SFCN, dict]:
@@ -209,6 +221,7 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
     trained, held_out = member_shapes(training, dataset, where)
     trained = trained + extra
     prep = _prep_config(training, dataset)
+    loss = _member_loss(config, training, where)
     # a category all of whose shapes a fold holds out keeps the shared layers
     wanted = config.categories or sorted(c for c in categories if any(s.category == c for s in trained))
     tuned = net.with_heads(wanted)
@@ -228,8 +241,9 @@ def _finetune_member(net: SFCN, training: dict, config: FinetuneConfig, label_na
         test_samples = prepare_samples([s for s in held_out if s.category == category], prep, categories,
                                        label_names, "cpu", n_variants=1)
         report[category] = _train_head(tuned, category, train_samples, test_samples, config, (member, ci),
-                                       progress, bar)
+                                       progress, bar, loss == "area")
         report[category]["added"] = sum(s.category == category for s in extra)
+        report[category]["loss"] = loss
     if bar is not None:
         bar.close()
     tuned.eval()
@@ -316,8 +330,10 @@ def _finetune_member_on_folder(net: SFCN, training: dict, config: FinetuneConfig
         from tqdm import tqdm
 
         bar = tqdm(total=len(wanted) * config.epochs, desc=f"member {member}", unit="epoch", dynamic_ncols=True)
+    loss = _member_loss(config, training, config.model)
     report = {category: _train_head(tuned, category, [s for s in prepared if s.category == category], [], config,
-                                    (member, ci), progress, bar) for ci, category in enumerate(wanted)}
+                                    (member, ci), progress, bar, loss == "area") | {"loss": loss}
+              for ci, category in enumerate(wanted)}
     if bar is not None:
         bar.close()
     return tuned, report
@@ -385,7 +401,8 @@ def finetune(config: FinetuneConfig) -> dict:
             per = {c: float(np.mean([r[c][phase][split] for r in reports])) for c in reports[0]
                    if all(r[c][phase][split] is not None for r in reports)}
             summary[f"{split}_{phase}"] = float(np.mean(list(per.values()))) if per else None
-    report = {"epochs": config.epochs, "lr": config.lr, "seed": config.seed, "command": config.command,
+    report = {"epochs": config.epochs, "lr": config.lr, "seed": config.seed, "loss": config.loss,
+              "command": config.command,
               "dataset": config.dataset, "add_shapes": [str(f) for f in config.add_shapes or []],
               "from": Path(config.model).name, "members": reports,
               **({"shapes": config.shapes, "shape_files": [str(Path(s.mesh_path).relative_to(config.shapes))
