@@ -62,6 +62,14 @@ def trained_shapes(model) -> list[str]:
     return [p.rsplit(".", 1)[0] for p in paths]
 
 
+def case_descriptor(case, model, settings) -> np.ndarray:
+    """The category descriptor of a test case's mesh, prepared with ``settings`` (repair notes silenced)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the preparation's repair notes
+        prepared = prepare_mesh(case.load(), settings)
+    return category.shape_descriptor(network_input(prepared, model), prepared.work_mesh.face_areas)
+
+
 def without(index: dict, k: int) -> dict:
     """The index without its shape k (a new object: calibrated again)."""
     return {**index, "descriptors": [d for i, d in enumerate(index["descriptors"]) if i != k],
@@ -135,10 +143,7 @@ def main() -> None:
         started = time.perf_counter()
         old, new = [], []
         for case in cases:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # the preparation's repair notes
-                prepared = prepare_mesh(case.load(), settings)
-            descriptor = category.shape_descriptor(network_input(prepared, model), prepared.work_mesh.face_areas)
+            descriptor = case_descriptor(case, model, settings)
             # a variant of an indexed shape is scored without that shape (else it finds its own original)
             base = case.name.split("~")[0] if "~" in case.name else None
             scored = without(index, indexed.index(base)) if base in indexed else index

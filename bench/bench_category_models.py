@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -30,12 +29,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import category_sets as sets  # noqa: E402
-from bench_category import trained_shapes  # noqa: E402
+from bench_category import case_descriptor, trained_shapes  # noqa: E402
 
 from sfcn_core import category  # noqa: E402
 from sfcn_core.models import LoadedModel  # noqa: E402
-from sfcn_core.pipeline import load_models, network_input, prep_settings_for  # noqa: E402
-from sfcn_core.prepare import prepare_mesh  # noqa: E402
+from sfcn_core.pipeline import load_models, prep_settings_for  # noqa: E402
 
 PSB19 = ROOT / "resources" / "models" / "psb19.safetensors"
 RULES = ("psb19 alone", "before", "joint_choice")
@@ -104,10 +102,7 @@ def main() -> None:
     for name, group in meshes.items():
         cases[name] = []
         for case in group:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # the preparation's repair notes
-                prepared = prepare_mesh(case.load(), settings)
-            d = category.shape_descriptor(network_input(prepared, psb), prepared.work_mesh.face_areas)
+            d = case_descriptor(case, psb, settings)
             base = case.name.split("~")[0] if "~" in case.name else None
             original = psb.metadata["category_index"]["descriptors"][indexed.index(base)] if base in indexed else None
             cases[name].append((d, case.expected, original))
