@@ -2,9 +2,9 @@
 # Human heads that hold across sources (issue #19, item 1): the bundled psb19's Human heads (one per
 # member) trained further on PSB's 16 humans plus SCAPE and/or FAUST humans (../shared/data/human_other,
 # PSB Human label names), the rest of the network frozen (`sfcn finetune --categories Human --add-shapes`).
-# The bundled psb19 of 2026-12-23 is RUNS/psb_both.safetensors made from the one before it: to repeat that,
-# MODEL=<(git show 7964ff3:resources/models/psb19.safetensors) will not do (safetensors needs a file):
-# git show 7964ff3:resources/models/psb19.safetensors > runs/psb19_before.safetensors, then MODEL=that.
+# The bundled psb19 of 2026-12-23 is RUNS/psb_both.safetensors made from the file before it; to repeat it:
+#   git show 7964ff3:resources/models/psb19.safetensors > runs/psb19_before.safetensors
+#   MODEL=runs/psb19_before.safetensors bash scripts/train_human_head.sh
 # Three runs: PSB + SCAPE (scored on FAUST), PSB + FAUST (scored on SCAPE), and PSB + both, the candidate
 # (scored on PSB's humans, which the trunk and the heads were trained on: optimistic). Each run's
 # `sfcn eval` report is written beside it; bundled model's figures come from the same command.
