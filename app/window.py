@@ -24,7 +24,7 @@ from .panels import DisplayPanel, GroundTruthPanel, ModelPanel, PickPanel
 from .refine import RefineController
 from .view_options import ViewOptions
 from .viewport import Viewport
-from .workers import Job
+from .workers import Job, gui_thread_collector
 
 SAMPLE = resource_path("samples", "human_9.off")
 ICON = resource_path("icons", "sfcn.svg")
@@ -56,6 +56,8 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def __init__(self, settings: QtCore.QSettings | None = None, parent=None):
         super().__init__(parent)
+        gui_thread_collector.acquire()  # released when the window closes (closeEvent)
+        self._holds_collector = True
         self.settings = settings if settings is not None else QtCore.QSettings("sfcn", "sfcn-viewer")
         self.document = doc.Document(self)
         self.setWindowTitle("SFCN Viewer")
@@ -799,3 +801,6 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.compare_viewport is not None:
             self.compare_viewport.close_view()
         super().closeEvent(event)
+        if event.isAccepted() and self._holds_collector:
+            self._holds_collector = False
+            gui_thread_collector.release()

@@ -9,6 +9,7 @@ its message as it is (what the window shows), and anything else `failed` with it
 """
 from __future__ import annotations
 
+import gc
 import sys
 import threading
 import time
@@ -17,6 +18,60 @@ import traceback
 from PySide6 import QtCore
 
 from sfcn_core.errors import Cancelled, SFCNError
+
+GC_INTERVAL_MS = 250
+
+
+class GuiThreadCollector:
+    """Python's cyclic garbage collector run on the GUI thread only, while a window holds it.
+
+    A collection runs on whichever thread happens to allocate. When it frees a Qt object on a worker
+    thread, shiboken releases the GIL inside the C++ destructor and waits to take it back while holding
+    Qt's object lock; a GUI thread that deletes a widget at that moment waits for the lock with the GIL
+    held, and both wait for ever. So while any window is open (`acquire` .. `release`) automatic
+    collection is off and a timer on the GUI thread collects the generations that are due, as the
+    collector itself would; the last `release` puts it back as it was."""
+
+    def __init__(self):
+        self._holders = 0
+        self._was_enabled = True
+        self._timer: QtCore.QTimer | None = None
+
+    def acquire(self) -> None:
+        """Call on the GUI thread."""
+        if self._holders == 0:
+            self._was_enabled = gc.isenabled()
+            gc.disable()
+            self._timer = QtCore.QTimer()
+            self._timer.setInterval(GC_INTERVAL_MS)
+            self._timer.timeout.connect(collect_due_generations)
+            self._timer.start()
+        self._holders += 1
+
+    def release(self) -> None:
+        """Call on the GUI thread, once per `acquire`."""
+        if self._holders == 0:
+            return
+        self._holders -= 1
+        if self._holders == 0:
+            self._timer.stop()
+            self._timer = None
+            if self._was_enabled:
+                gc.enable()
+
+
+def collect_due_generations() -> int | None:
+    """Collect the oldest generation whose count passed its threshold (what automatic collection does);
+    the generation collected, or None when none was due."""
+    counts, thresholds = gc.get_count(), gc.get_threshold()
+    for generation in (2, 1, 0):
+        if thresholds[generation] and counts[generation] > thresholds[generation]:
+            gc.collect(generation)
+            return generation
+    return None
+
+
+gui_thread_collector = GuiThreadCollector()
 
 
 class _Thread(QtCore.QThread):

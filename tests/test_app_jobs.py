@@ -53,3 +53,62 @@ def test_outcomes_carry_their_tag(qtbot):
     assert runner.cancel("b")
     qtbot.waitUntil(lambda: not runner.busy(), timeout=10_000)
     assert cancelled == ["mesh 4"] and runner.get("b").outcome == "cancelled" and len(seen) == 1
+
+
+class _Cycle:
+    """An object in a reference cycle: only the cyclic collector frees it."""
+
+    def __init__(self):
+        self.me = self
+
+
+def test_garbage_cycles_are_collected_on_the_gui_thread_while_a_window_holds_the_collector(qtbot):
+    import gc
+    import weakref
+
+    from app.workers import GuiThreadCollector
+
+    collector = GuiThreadCollector()
+    assert gc.isenabled()
+    collector.acquire()
+    collector.acquire()  # a second window
+    try:
+        assert not gc.isenabled()
+        freed_where: list[str] = []
+
+        class Tracked(_Cycle):
+            def __del__(self):
+                freed_where.append(threading.current_thread().name)
+
+        probe = Tracked()
+        alive = weakref.ref(probe)
+        del probe
+
+        def make_garbage():  # a worker thread allocating: with automatic collection on, it would collect
+            for _ in range(3 * gc.get_threshold()[0]):
+                _Cycle()
+
+        worker = threading.Thread(target=make_garbage, name="worker")
+        worker.start()
+        worker.join()
+        assert alive() is not None  # nothing collected on the worker
+        qtbot.waitUntil(lambda: alive() is None, timeout=10_000)  # the GUI thread's timer collected it
+        assert freed_where == [threading.current_thread().name]
+        collector.release()
+        assert not gc.isenabled()  # the other window still holds it
+    finally:
+        collector.release()
+    assert gc.isenabled()
+    collector.release()  # a release too many changes nothing
+    assert gc.isenabled()
+
+
+def test_the_main_window_holds_the_collector_until_it_closes(qtbot, tmp_path):
+    import gc
+
+    from _gui import open_window, settings_file
+
+    window = open_window(qtbot, settings_file(tmp_path))
+    assert not gc.isenabled()
+    window.close()
+    assert gc.isenabled()
