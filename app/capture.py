@@ -47,9 +47,10 @@ def capture(viewport, options: CaptureOptions = CaptureOptions()) -> np.ndarray:
         if options.background == "transparent":
             window.SetAlphaBitPlanes(1)
         viewport.capture_scale = scale  # the legend and marker keep their share of the picture
-        viewport.render()
-        image = plotter.screenshot(return_img=True, scale=scale,
-                                   transparent_background=options.background == "transparent")
+        with viewport.full_detail():  # a big mesh too, at the picture's own size (not the view's proxy)
+            viewport.render()
+            image = plotter.screenshot(return_img=True, scale=scale,
+                                       transparent_background=options.background == "transparent")
     finally:
         viewport.capture_scale = 1
         for prop, visible in zip(props, shown):

@@ -9,14 +9,23 @@ from sfcn_core.errors import SFCNError
 BUNDLED = "<bundled>"  # the model picker's entry for all bundled models (the pipeline picks the category)
 
 
-def load_mesh(path, labels_path, progress, cancel):
-    """(mesh, polydata, ground truth): the ground truth is ``labels_path`` or the label file found beside
-    the mesh, read as (path, `Labels`), or (path, the reason it cannot be used), or None when there is none."""
+def load_mesh(path, labels_path, preview, progress, cancel):
+    """(mesh, polydata, proxy, ground truth): the proxy (`app.proxy`) of a mesh of more than
+    `proxy.PROXY_MIN_FACES` faces, else None, also handed to ``preview(proxy)`` (None: not) as soon as the
+    file is read, before the mesh's derived quantities; the ground truth is ``labels_path`` or the label file
+    found beside the mesh, read as (path, `Labels`), or (path, the reason it cannot be used), or None when
+    there is none."""
     from sfcn_core.labels import find_labels_beside
     from sfcn_core.read_mesh import load_mesh as read_mesh
 
+    from .proxy import PROXY_MIN_FACES, make_proxy
+
     progress("loading", 0.0)
     mesh = read_mesh(path)
+    progress("loading", 0.5)
+    proxy = make_proxy(mesh.vertices, mesh.faces) if mesh.n_faces > PROXY_MIN_FACES else None
+    if proxy is not None and preview is not None:
+        preview(proxy)
     progress("loading", 0.6)
     _ = mesh.n_components, mesh.face_areas  # derived here, not on the GUI thread
     from .viewport import make_polydata
@@ -28,7 +37,7 @@ def load_mesh(path, labels_path, progress, cancel):
         labels_path = str(found) if found else None
     truth = None if labels_path is None else read_ground_truth(labels_path, mesh)
     progress("loading", 1.0)
-    return mesh, poly, truth
+    return mesh, poly, proxy, truth
 
 
 def read_ground_truth(path, mesh):

@@ -5,6 +5,12 @@ becomes one cell array the first time it is shown; switching only points the map
 so it is instant. Categorical quantities are stored as RGB colours (from `sfcn_core.labels.palette`) with
 a legend of label names; scalar ones as floats through a lookup table (the colormap and range of their
 `app.colouring.Colouring`) with a scalar bar of values.
+
+A mesh of more than `proxy.PROXY_MIN_FACES` faces is never drawn on the GUI thread (with software OpenGL one
+frame of it would freeze the window): the view draws its light proxy (`app.proxy`) while the camera moves or
+the picture is out of date, and a worker (`app.still`) draws the full mesh off the thread once the view has
+rested for STILL_DELAY_MS; its picture is then shown behind the overlays. Picking, the legend and every
+array stay the full mesh's.
 """
 from __future__ import annotations
 
@@ -19,6 +25,8 @@ from sfcn_core.labels import UNLABELLED_COLOUR, palette, strip_category  # the f
 from .colouring import Colouring, colour_range
 from .document import CATEGORICAL, Quantity
 from .picking import FaceLocator, display_ray
+from .proxy import PROXY_MIN_FACES, Proxy
+from .still import Scene, StillRenderer
 
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
 BACKGROUNDS = {"dark": ("#3a3f4b", "#1c1e24"), "white": ("white", None), "black": ("black", None)}
@@ -35,6 +43,7 @@ LEGEND_HIDDEN_COLOUR = (0.45, 0.45, 0.45)  # a hidden label's legend entry while
 MARKER_POINT_PX = 11  # the picked face's centroid dot
 MARKER_LINE_PX = 4  # the picked face's outline
 SCALAR_BAR_WIDTH_PX = 90
+STILL_DELAY_MS = 150  # the view rests this long before the full mesh is drawn off the GUI thread
 
 
 MESH_SAMPLE_POINTS = 4096  # vertices projected to find where the mesh is on screen
@@ -115,6 +124,8 @@ class Viewport(QtWidgets.QWidget):
     paintMoved = QtCore.Signal(int, object)
     paintReleased = QtCore.Signal()
 
+    previewReady = QtCore.Signal(object)  # a `Proxy` of a mesh still loading (any thread may emit it)
+
     def __init__(self, parent=None, title: str = ""):
         super().__init__(parent)
         # no multisampling: with software OpenGL (llvmpipe) it multiplies each frame's cost (BENCHMARKS.md, "Viewer")
@@ -173,7 +184,27 @@ class Viewport(QtWidgets.QWidget):
         self.plotter.renderer.AddViewProp(self._legend_box)
         self._legend_chars = 0
         self.capture_scale = 1  # a screenshot's resolution multiplier while it is taken (`app.capture`)
-        self.plotter.renderer.AddObserver("StartEvent", self._place_legend)
+        self.plotter.renderer.AddObserver("StartEvent", self._before_render)
+        # drawing big meshes off the GUI thread (`app.still`): the proxy, the worker and its latest picture
+        self.proxy: Proxy | None = None
+        self._proxy_actor = None
+        self._preview_actor = None  # the proxy of a mesh still loading, shown alone
+        self._deferred = False  # the mesh is drawn by the worker, the proxy stands in on the GUI thread
+        self._full_detail = 0  # > 0: the GUI thread draws the full mesh (screenshots)
+        self._still: StillRenderer | None = None
+        self._still_ok = True
+        self._geometry_id = 0
+        self._geometry = None  # (points (V, 3), faces (F, 3)) of the deferred mesh, for the worker
+        self._requested = None  # the token of the latest picture asked for
+        self._picture = None  # (token, vtkTexture) of the latest picture received
+        self._proxy_key = None  # the colouring the proxy was last given
+        self._sent_colours = None  # (array name, its MTime) last sent to the worker
+        self.drawn: str = ""  # what the latest GUI render drew: "mesh", "proxy", "picture" or "preview"
+        self._still_timer = QtCore.QTimer(self)
+        self._still_timer.setSingleShot(True)
+        self._still_timer.setInterval(STILL_DELAY_MS)
+        self._still_timer.timeout.connect(self._request_still)
+        self.previewReady.connect(self.show_preview, QtCore.Qt.QueuedConnection)
         # a square centred on the origin inside unused corner points at +-0.5: the legend scales the symbol by
         # its bounds, so the margin keeps the square off the text
         square = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
@@ -284,11 +315,14 @@ class Viewport(QtWidgets.QWidget):
         return True
 
     # -- mesh ------------------------------------------------------------------------------
-    def set_mesh(self, mesh, poly: pv.PolyData | None = None) -> None:
-        """Build (or share) the PolyData of ``mesh``; the camera is reset."""
+    def set_mesh(self, mesh, poly: pv.PolyData | None = None, proxy: Proxy | None = None) -> None:
+        """Build (or share) the PolyData of ``mesh``; the camera is reset. ``proxy`` (`app.proxy`, built
+        with the PolyData off the GUI thread): a big mesh's stand-in; without one a big mesh is drawn on the
+        GUI thread."""
         self.plotter.clear_actors()
         self._legend_box.VisibilityOff()
         self._highlight = self._marker = None
+        self._preview_actor = self._proxy_actor = None
         self._arrays = {}
         self.quantity = None
         self.poly = poly if poly is not None else make_polydata(mesh)
@@ -296,6 +330,7 @@ class Viewport(QtWidgets.QWidget):
             self.poly, color=SURFACE_COLOUR, show_edges=self._edges, edge_color="#303030", line_width=0.5,
             lighting=True, pickable=True, reset_camera=False, name="mesh", render=False,
         )
+        self._set_deferred(mesh, proxy)
         if self._wireframe:
             self.actor.GetProperty().SetRepresentationToWireframe()
         self.set_smooth_shading(self._smooth)
@@ -311,6 +346,232 @@ class Viewport(QtWidgets.QWidget):
             if not self.plotter.renderer.HasViewProp(prop):
                 self.plotter.renderer.AddViewProp(prop)
         self.reset_camera()
+
+    def _set_deferred(self, mesh, proxy: Proxy | None) -> None:
+        """Draw the mesh off the GUI thread when it is big, a proxy is given and the worker can draw."""
+        self._geometry_id += 1
+        self._requested = self._picture = self._proxy_key = self._sent_colours = None
+        self._still_timer.stop()
+        self.plotter.renderer.TexturedBackgroundOff()
+        self._deferred = bool(proxy is not None and self._still_ok and mesh.n_faces > PROXY_MIN_FACES)
+        self.proxy = proxy if self._deferred else None
+        if not self._deferred:
+            self._geometry = None
+            return
+        self._geometry = (np.asarray(self.poly.points), np.asarray(mesh.faces))
+        self._proxy_actor = self.plotter.add_mesh(self.proxy.poly, color=SURFACE_COLOUR, lighting=True,
+                                                  pickable=False, reset_camera=False, name="proxy", render=False)
+        self._proxy_actor.SetProperty(self.actor.GetProperty())  # one surface look for both
+        self.actor.VisibilityOff()
+        if self._still is None:
+            self._still = StillRenderer(self)
+            self._still.imageReady.connect(self._on_still)
+            self._still.failed.connect(self._on_still_failed)
+
+    # -- drawing off the GUI thread -------------------------------------------------------
+    def show_preview(self, proxy: Proxy) -> None:
+        """Show ``proxy``, the stand-in of a mesh still loading, alone and fitted to the view; picking is off
+        until `set_mesh` (or `end_preview`, when the load failed)."""
+        self.end_preview()
+        self._preview_actor = self.plotter.add_mesh(proxy.poly, color=SURFACE_COLOUR, lighting=True,
+                                                    pickable=False, reset_camera=False, name="preview",
+                                                    render=False)
+        for prop in (self.actor, self._proxy_actor, self._highlight, self._marker):
+            if prop is not None:
+                prop.VisibilityOff()
+        self._legend_box.VisibilityOff()
+        self._scalar_bar.VisibilityOff()
+        self.plotter.renderer.TexturedBackgroundOff()
+        self.plotter.renderer.ResetCamera()
+        self.request_render()
+
+    def previewing(self) -> bool:
+        return self._preview_actor is not None
+
+    def end_preview(self) -> None:
+        """Drop a preview and show the open mesh again (its load failed)."""
+        if self._preview_actor is None:
+            return
+        self.plotter.remove_actor(self._preview_actor, render=False)
+        self._preview_actor = None
+        if self.actor is not None:
+            self.actor.SetVisibility(not self._deferred)
+        for prop in (self._highlight, self._marker):
+            if prop is not None:
+                prop.VisibilityOn()
+        if self.quantity is not None:
+            self.show_quantity(self.quantity, self.colouring)
+        self._picture = None
+        self.reset_camera()
+
+    def full_detail(self):
+        """A context in which the GUI thread draws the full mesh itself (screenshots at any size)."""
+        import contextlib
+
+        @contextlib.contextmanager
+        def context():
+            self._full_detail += 1
+            try:
+                yield
+            finally:
+                self._full_detail -= 1
+        return context()
+
+    def showing_full(self) -> bool:
+        """The latest render showed the full mesh: drawn here, or the worker's up-to-date picture."""
+        return self.drawn in ("mesh", "picture")
+
+    def _token(self):
+        """What a picture of the deferred mesh depends on: the colours and their mapping, the surface's
+        look, the camera, the view's size and background."""
+        mapper = self.actor.GetMapper()
+        name = mapper.GetArrayName() if mapper.GetScalarVisibility() else None
+        array = self.poly.GetCellData().GetArray(name) if name else None
+        lut = mapper.GetLookupTable() if name else None
+        renderer = self.plotter.renderer
+        camera = renderer.GetActiveCamera()
+        back = self.actor.GetBackfaceProperty()
+        colour = (name, array.GetMTime() if array is not None else 0, mapper.GetMTime(),
+                  lut.GetMTime() if lut is not None else 0)
+        look = (self.actor.GetProperty().GetMTime(), back.GetMTime() if back is not None else 0,
+                bool(self.actor.GetForceOpaque()), "Normals" in self.poly.point_data)
+        view = (camera.GetPosition(), camera.GetFocalPoint(), camera.GetViewUp(), camera.GetViewAngle(),
+                camera.GetParallelProjection(), camera.GetParallelScale(), tuple(renderer.GetSize()),
+                renderer.GetBackground(), renderer.GetBackground2(), renderer.GetGradientBackground())
+        return self._geometry_id, colour, look, view
+
+    def _before_render(self, *args) -> None:
+        """At the start of every render of the view: what to draw of a deferred mesh (its picture when it is
+        up to date, else the proxy coloured as the mesh is, and a picture asked for once the view rests),
+        then the legend's place."""
+        if self._deferred and self.actor is not None and self._preview_actor is None:
+            renderer = self.plotter.renderer
+            if self._full_detail:
+                self.actor.VisibilityOn()
+                self._proxy_actor.VisibilityOff()
+                renderer.TexturedBackgroundOff()
+                self.drawn = "mesh"
+            else:
+                token = self._token()
+                self.actor.VisibilityOff()
+                if self._picture is not None and self._picture[0] == token:
+                    self._proxy_actor.VisibilityOff()
+                    renderer.SetBackgroundTexture(self._picture[1])
+                    renderer.TexturedBackgroundOn()
+                    self.drawn = "picture"
+                else:
+                    renderer.TexturedBackgroundOff()
+                    self._sync_proxy(token[1])
+                    self._proxy_actor.VisibilityOn()
+                    self.drawn = "proxy"
+                    if token != self._requested:
+                        self._still_timer.start()
+        elif self._preview_actor is not None:
+            self.drawn = "preview"
+        else:
+            self.drawn = "mesh" if self.actor is not None else ""
+        self._place_legend()
+
+    def _sync_proxy(self, colour_key) -> None:
+        """Give the proxy the full mesh's colours (one take of the shown cell array), mapping and look."""
+        actor = self._proxy_actor
+        actor.SetBackfaceProperty(self.actor.GetBackfaceProperty())
+        actor.SetForceOpaque(self.actor.GetForceOpaque())
+        if self._smooth and "Normals" not in self.proxy.poly.point_data:
+            self.proxy.poly.point_data["Normals"] = vertex_normals(self.proxy.poly)
+            self.proxy.poly.GetPointData().SetActiveNormals("Normals")
+        if colour_key == self._proxy_key:
+            return
+        self._proxy_key = colour_key
+        full, mapper = self.actor.GetMapper(), actor.GetMapper()
+        name = colour_key[0]
+        if name is None:
+            mapper.ScalarVisibilityOff()
+            return
+        self.proxy.poly.cell_data[name] = np.asarray(self.poly.cell_data[name])[self.proxy.source_face]
+        mapper.SetScalarModeToUseCellFieldData()
+        mapper.SelectColorArray(name)
+        mapper.SetColorMode(full.GetColorMode())
+        mapper.SetLookupTable(full.GetLookupTable())
+        mapper.SetScalarRange(full.GetScalarRange())
+        mapper.SetUseLookupTableScalarRange(False)
+        mapper.ScalarVisibilityOn()
+
+    def _scene(self) -> Scene:
+        """A snapshot of what the worker draws (copies: the GUI thread may change the originals)."""
+        from vtkmodules.vtkCommonCore import vtkLookupTable
+        from vtkmodules.vtkRenderingCore import vtkCamera, vtkLight, vtkProperty
+
+        renderer, mapper = self.plotter.renderer, self.actor.GetMapper()
+        name = mapper.GetArrayName() if mapper.GetScalarVisibility() else None
+        colours = None
+        if name:
+            array = self.poly.GetCellData().GetArray(name)
+            key = (name, array.GetMTime())
+            if key != self._sent_colours:
+                colours = (name, np.array(self.poly.cell_data[name], copy=True))
+                self._sent_colours = key
+        lut = None
+        if name and mapper.GetLookupTable() is not None:
+            lut = vtkLookupTable()
+            lut.DeepCopy(mapper.GetLookupTable())
+        prop = vtkProperty()
+        prop.DeepCopy(self.actor.GetProperty())
+        back = None
+        if self.actor.GetBackfaceProperty() is not None:
+            back = vtkProperty()
+            back.DeepCopy(self.actor.GetBackfaceProperty())
+        camera = vtkCamera()
+        camera.DeepCopy(renderer.GetActiveCamera())
+        lights = []
+        for light in renderer.GetLights():
+            copy = vtkLight()
+            copy.DeepCopy(light)
+            lights.append(copy)
+        normals = np.asarray(self.poly.point_data["Normals"]) if "Normals" in self.poly.point_data else None
+        top = renderer.GetBackground2() if renderer.GetGradientBackground() else None
+        return Scene(geometry_id=self._geometry_id, geometry=self._geometry, normals=normals, colour_id=name,
+                     colours=colours, colour_mode=mapper.GetColorMode(), lut=lut,
+                     scalar_range=tuple(mapper.GetScalarRange()), prop=prop, backface=back,
+                     force_opaque=bool(self.actor.GetForceOpaque()), camera=camera, lights=lights,
+                     size=tuple(renderer.GetSize()), background=(renderer.GetBackground(), top))
+
+    def _request_still(self) -> None:
+        if not self._deferred or self._preview_actor is not None or getattr(self.plotter, "_closed", False):
+            return
+        token = self._token()
+        if token == self._requested or (self._picture is not None and self._picture[0] == token):
+            return
+        self._requested = token
+        self._still.request(token, self._scene())
+
+    def _on_still(self, token, image) -> None:
+        """The worker's picture: shown when it still describes the view (else a newer one is on its way)."""
+        from vtkmodules.vtkRenderingCore import vtkTexture
+
+        if not self._deferred or token[0] != self._geometry_id:
+            return
+        texture = vtkTexture()
+        texture.SetInputData(image)
+        texture.InterpolateOff()
+        self._picture = (token, texture)
+        if token == self._token():
+            self._render_timer.start()
+
+    def _on_still_failed(self, message: str) -> None:
+        """No off-screen drawing here: draw big meshes on the GUI thread as before."""
+        import sys
+
+        print(f"sfcn-viewer: big meshes are drawn on the GUI thread ({message})", file=sys.stderr)
+        self._still_ok = False
+        if self._deferred:
+            self._deferred = False
+            self.actor.VisibilityOn()
+            self._proxy_actor.VisibilityOff()
+            self.request_render()
+
+    def still_renderer(self) -> StillRenderer | None:
+        return self._still
 
     # -- quantities ------------------------------------------------------------------------
     def _array_for(self, q: Quantity) -> str:
@@ -685,9 +946,9 @@ class Viewport(QtWidgets.QWidget):
 
     def pick_point(self, x: int, y: int) -> tuple[int, np.ndarray | None]:
         """(face, world point (3,)) of the first drawn face under display position (x, y), or (-1, None):
-        through a cell locator built once per mesh (`app.picking`); faces hidden by an isolated label are
-        passed through."""
-        if self.actor is None or self.poly is None:
+        through a cell locator built once per mesh (`app.picking`) on the full mesh (whatever stands in for
+        it on screen); faces hidden by an isolated label are passed through."""
+        if self.actor is None or self.poly is None or self._preview_actor is not None:
             return -1, None
         if self._locator is None or self._locator.poly is not self.poly:
             self._locator = FaceLocator(self.poly)
@@ -751,9 +1012,15 @@ class Viewport(QtWidgets.QWidget):
         self.request_render()
 
     def screenshot(self) -> np.ndarray:
-        """(H, W, 3) uint8 of the view as rendered."""
-        self.render()
-        return np.asarray(self.plotter.screenshot(return_img=True))
+        """(H, W, 3) uint8 of the view with the full mesh (drawn here, also when it is big)."""
+        with self.full_detail():
+            self.render()
+            image = np.asarray(self.plotter.screenshot(return_img=True))
+        self.request_render()
+        return image
 
     def close_view(self) -> None:
+        self._still_timer.stop()
+        if self._still is not None:
+            self._still.close()
         self.plotter.close()

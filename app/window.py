@@ -350,15 +350,19 @@ class MainWindow(QtWidgets.QMainWindow):
             return None
         self.statusBar().showMessage(f"loading {path}…")
         return self.runner.start("load", tasks.load_mesh, path, str(labels_path) if labels_path else None,
-                                 tag=path, on_success=self._on_mesh_loaded,
-                                 on_failure=lambda _path, message: self.show_error("Cannot open the mesh", message))
+                                 self.viewport.previewReady.emit, tag=path, on_success=self._on_mesh_loaded,
+                                 on_failure=self._on_load_failed)
+
+    def _on_load_failed(self, _path, message) -> None:
+        self.viewport.end_preview()
+        self.show_error("Cannot open the mesh", message)
 
     def _on_mesh_loaded(self, _path, loaded) -> None:
-        mesh, self._loaded_poly, truth = loaded
+        mesh, self._loaded_poly, self._loaded_proxy, truth = loaded
         self.cancel_segment()
         self.refine.reset()
         self.document.set_mesh(mesh)
-        self._loaded_poly = None
+        self._loaded_poly = self._loaded_proxy = None
         self._add_recent(mesh.path)
         if mesh.path:
             layout.remember_folder(self.settings, "mesh", mesh.path)
@@ -370,9 +374,11 @@ class MainWindow(QtWidgets.QMainWindow):
     def _on_mesh_changed(self) -> None:
         mesh = self.document.mesh
         poly = getattr(self, "_loaded_poly", None)
-        self.viewport.set_mesh(mesh, poly=poly if poly is not None and poly.n_cells == mesh.n_faces else None)
+        ours = poly is not None and poly.n_cells == mesh.n_faces
+        self.viewport.set_mesh(mesh, poly=poly if ours else None,
+                               proxy=getattr(self, "_loaded_proxy", None) if ours else None)
         if self.compare_viewport is not None:
-            self.compare_viewport.set_mesh(mesh, poly=self.viewport.poly)
+            self.compare_viewport.set_mesh(mesh, poly=self.viewport.poly, proxy=self.viewport.proxy)
         self.setWindowTitle(f"{mesh.name}[*] — SFCN Viewer")  # [*]: a star while edits are unsaved
         comps = mesh.n_components
         self.mesh_status.setText(f"{mesh.name}  ·  {mesh.n_faces:,} faces  ·  {mesh.n_vertices:,} vertices  ·  "
@@ -647,7 +653,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.splitter.insertWidget(0, self.compare_viewport)
             self.viewport.link_camera(self.compare_viewport)
             if self.document.mesh is not None:
-                self.compare_viewport.set_mesh(self.document.mesh, poly=self.viewport.poly)
+                self.compare_viewport.set_mesh(self.document.mesh, poly=self.viewport.poly, proxy=self.viewport.proxy)
                 self.viewport.link_camera(self.compare_viewport)
             self.compare_viewport.set_edges(self.viewport.edges_shown())
             self.compare_viewport.facePicked.connect(self.document.set_picked)

@@ -119,6 +119,67 @@ class StallMeter:
                 f"longest {max(render_ms, default=0):.0f} ms")
 
 
+# GUI-thread handlers timed by ``--trace`` (module, class, method): where a stall's time goes
+TRACED = [
+    ("app.window", "MainWindow", m) for m in ("_on_mesh_loaded", "_on_mesh_changed", "_on_segmented",
+                                              "_on_current_changed", "_update_enabled", "_refresh_compare")
+] + [
+    ("app.document", "Document", m) for m in ("set_mesh", "set_segmentation", "set_refined", "set_current",
+                                              "_update_comparison")
+] + [
+    ("app.viewport", "Viewport", m) for m in ("set_mesh", "show_quantity", "_array_for", "_place_legend",
+                                              "_render_now", "highlight_face")
+] + [
+    ("app.refine", "RefineController", "set_segmentation"), ("app.panels", "DisplayPanel", "set_quantities"),
+    ("app.panels", "PickPanel", "show_face"), ("app.panels", "GroundTruthPanel", "show_comparison"),
+    ("app.colour_panel", "ColourController", "show"),
+]
+
+
+class Trace:
+    """Wall time of each call of the `TRACED` handlers on the GUI thread (nested calls are counted in
+    their callers too), kept while ``on``; `report` lists the calls inside a stall."""
+
+    def __init__(self):
+        import importlib
+        import threading
+
+        self.calls: list[tuple[float, float, str, int]] = []  # (start, end, name, depth)
+        self.on = False
+        self._depth = 0
+        gui = threading.get_ident()
+        for module, cls, name in TRACED:
+            owner = getattr(importlib.import_module(module), cls, None)
+            fn = getattr(owner, name, None)
+            if fn is None:
+                continue
+
+            def wrapped(*args, _fn=fn, _label=f"{cls}.{name}", **kwargs):
+                if not self.on or threading.get_ident() != gui:
+                    return _fn(*args, **kwargs)
+                start, depth = time.perf_counter(), self._depth
+                self._depth += 1
+                try:
+                    return _fn(*args, **kwargs)
+                finally:
+                    self._depth -= 1
+                    self.calls.append((start, time.perf_counter(), _label, depth))
+
+            setattr(owner, name, wrapped)
+
+    def report(self, meter: StallMeter, top: int = 3) -> str:
+        """The calls that overlap each of the ``top`` longest gaps of ``meter``, longest first."""
+        ticks = meter.ticks
+        gaps = sorted(((b - a, a, b) for a, b in zip(ticks[:-1], ticks[1:])), reverse=True)[:top]
+        lines = []
+        for length, a, b in gaps:
+            inside = [(e - s, n, d) for s, e, n, d in self.calls if e > a and s < b and e - s > 0.002]
+            renders = sum(min(b, r1) - max(a, r0) for r0, r1 in meter.renders if r1 > a and r0 < b)
+            parts = ", ".join(f"{'  ' * d}{n} {t * 1000:.0f}" for t, n, d in sorted(inside, key=lambda x: -x[0])[:8])
+            lines.append(f"    gap {length * 1000:6.0f} ms (VTK render {renders * 1000:.0f} ms): {parts or '-'}")
+        return "\n".join(lines)
+
+
 def loader_steps(path: Path) -> None:
     """Each step of the viewer's loader (`app.tasks.load_mesh`) run on a thread while this thread wakes every
     2 ms: the step's time and the longest this thread waited (a step that holds the GIL freezes the GUI)."""
@@ -163,6 +224,8 @@ def main(argv=None) -> int:
     p.add_argument("--mesh", type=Path, action="append", help="mesh files (default: 50k and 2M faces)")
     p.add_argument("--memory", action="store_true", help="then run bench_viewer_memory.py (ten cycles)")
     p.add_argument("--loader-steps", type=Path, metavar="MESH", help="only time the loader's steps on MESH")
+    p.add_argument("--trace", action="store_true", help="time the window's handlers inside the longest stalls")
+    p.add_argument("--no-cuts", action="store_true", help="skip the superseded cuts and close during a cut")
     args = p.parse_args(argv)
     if args.loader_steps:
         loader_steps(args.loader_steps)
@@ -179,6 +242,13 @@ def main(argv=None) -> int:
 
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
     meter = StallMeter()
+    trace = Trace() if args.trace else None
+
+    def measure(on: bool) -> None:
+        if trace is not None:
+            trace.on = on
+            if on:
+                trace.calls = []
 
     from bench.qt_wait import spin_until
 
@@ -208,26 +278,39 @@ def main(argv=None) -> int:
     for path in meshes:
         window = new_window()
         meter.start()
+        measure(True)
         started = time.perf_counter()
         window.open_mesh(path)
         spin(lambda w=window: idle(w) and w.document.mesh is not None)
         loaded = time.perf_counter() - started
         settle(1.0)
         stalls = meter.stop()
+        measure(False)
         mesh = window.document.mesh
         print(f"{path.name} ({mesh.n_faces:,} faces): loading {loaded:6.1f} s   {stalls}", flush=True)
+        if trace is not None:
+            print(trace.report(meter), flush=True)
 
         meter.start()
+        measure(True)
         started = time.perf_counter()
         job = window.segment()
         spin(lambda w=window: idle(w))
         took = time.perf_counter() - started
         settle(0.5)
         stalls = meter.stop()
+        measure(False)
         if job.outcome != "succeeded":
             raise SystemExit(f"Segment {job.outcome}: {window.last_error}")
         stages = ", ".join(f"{k} {v:.1f}s" for k, v in window.stage_seconds.items())
         print(f"{path.name}: Segment {took:6.1f} s ({stages})   {stalls}", flush=True)
+        if trace is not None:
+            print(trace.report(meter), flush=True)
+        if args.no_cuts:
+            window.close()
+            window.deleteLater()
+            settle(0.5)
+            continue
 
         slider = window.model_panel.slider
         for value in SLOW_VALUES:
