@@ -93,6 +93,20 @@ def quantity_colours(q: Quantity) -> np.ndarray:
     return colours
 
 
+def label_rgb(values: np.ndarray, colours: np.ndarray) -> np.ndarray:
+    """(F, 3) uint8 colours of label ids ``values`` (F,) from ``colours`` (L, 3) uint8 (L above the largest
+    id), UNLABELLED_COLOUR for -1: one take from the table with the unlabelled colour appended."""
+    table = np.vstack([np.asarray(colours, dtype=np.uint8), np.asarray(UNLABELLED_COLOUR, np.uint8)[None]])
+    return np.take(table, np.where(values >= 0, values, len(table) - 1), axis=0)  # take: ~10x faster than []
+
+
+def present_labels(values: np.ndarray) -> np.ndarray:
+    """The sorted label ids >= 0 that occur in ``values`` (F,) (a count, not a sort: linear in F)."""
+    if values.size == 0:
+        return np.zeros(0, np.int64)
+    return np.flatnonzero(np.bincount(values + 1)[1:])
+
+
 def vertex_normals(poly: pv.PolyData) -> np.ndarray:
     """(V, 3) float32 unit vertex normals: the sum of the adjacent triangles' area-weighted normals (the
     cross products), for smooth shading; 0 on vertices in no triangle."""
@@ -415,6 +429,8 @@ class Viewport(QtWidgets.QWidget):
                 yield
             finally:
                 self._full_detail -= 1
+                if self._deferred and not self._full_detail:
+                    self.actor.VisibilityOff()
         return context()
 
     def showing_full(self) -> bool:
@@ -488,7 +504,7 @@ class Viewport(QtWidgets.QWidget):
         if name is None:
             mapper.ScalarVisibilityOff()
             return
-        self.proxy.poly.cell_data[name] = np.asarray(self.poly.cell_data[name])[self.proxy.source_face]
+        self.proxy.poly.cell_data[name] = np.take(np.asarray(self.poly.cell_data[name]), self.proxy.source_face, axis=0)
         mapper.SetScalarModeToUseCellFieldData()
         mapper.SelectColorArray(name)
         mapper.SetColorMode(full.GetColorMode())
@@ -579,10 +595,7 @@ class Viewport(QtWidgets.QWidget):
         made_of = self._arrays.get(name)
         if made_of is None or made_of[0] is not q.values or made_of[1] is not q.colours:
             if q.kind == CATEGORICAL:
-                colours = quantity_colours(q)
-                rgb = np.where((q.values >= 0)[:, None], colours[np.clip(q.values, 0, len(colours) - 1)],
-                               UNLABELLED_COLOUR)
-                self.poly.cell_data[name] = rgb.astype(np.uint8)
+                self.poly.cell_data[name] = label_rgb(q.values, quantity_colours(q))
             else:
                 self.poly.cell_data[name] = np.ascontiguousarray(q.values, dtype=np.float32)
             self._arrays[name] = (q.values, q.colours)
@@ -610,7 +623,7 @@ class Viewport(QtWidgets.QWidget):
             mapper.ScalarVisibilityOn()
             self._scalar_bar.VisibilityOff()
             colours = quantity_colours(q)
-            present = np.unique(q.values[q.values >= 0])
+            present = present_labels(q.values)
             entries = [(strip_category(q.label_names[i]) if i < len(q.label_names) else f"label {i}",
                         colours[i] / 255.0) for i in present]
             self._legend_ids = [int(i) for i in present]

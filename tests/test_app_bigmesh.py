@@ -1,0 +1,129 @@
+"""Issue #22, big meshes: a mesh above `proxy.PROXY_MIN_FACES` is shown as its proxy while it loads, the
+full mesh drawn off the GUI thread replaces it (the picture is the same as the full mesh drawn here), the
+proxy stands in again while the camera moves, and the labels, legend and picking are the full mesh's.
+Real window under Xvfb, a real 50,984-face PSB mesh with its ground truth."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _gui import WAIT_MS, open_window, settings_file, wait_idle
+from test_app_controls import click, visible_face
+
+from app import document as doc
+from app.proxy import PROXY_MIN_FACES, cluster, make_proxy, proxy_divisions
+from app.viewport import label_rgb, present_labels, quantity_colours
+from sfcn_core.read_mesh import load_mesh
+
+
+@pytest.fixture(scope="module")
+def armadillo(psb_root):
+    return psb_root / "Armadillo" / "284.off"
+
+
+def test_the_proxy_is_a_clustering_of_the_mesh_and_names_its_faces(armadillo):
+    mesh = load_mesh(armadillo)
+    divisions = proxy_divisions(mesh.n_faces)
+    points, triangles, source = cluster(mesh.vertices, mesh.faces, divisions)
+    assert 1000 < len(triangles) < mesh.n_faces / 3
+    assert np.all(np.diff(source) > 0) and source.min() >= 0 and source.max() < mesh.n_faces
+    assert np.all((triangles[:, 0] != triangles[:, 1]) & (triangles[:, 1] != triangles[:, 2])
+                  & (triangles[:, 0] != triangles[:, 2]))
+    # each proxy corner is the mean of its grid cell's vertices: within one cell of the source face's corner
+    cell = float((mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)).max()) / divisions
+    corner_gap = np.linalg.norm(points[triangles] - mesh.vertices[mesh.faces[source]], axis=2)
+    assert corner_gap.max() <= cell * np.sqrt(3) * 1.001
+    # the same surface, coarser: about the same area
+    proxy = make_proxy(mesh.vertices, mesh.faces)
+    assert proxy.n_faces == len(triangles)
+    assert abs(proxy.poly.area / mesh.face_areas.sum() - 1) < 0.15
+    with pytest.raises(IndexError):  # a mapping into the proxy's own faces would fit; the full mesh's ids do not
+        np.asarray(proxy.poly.regular_faces)[source.max()]
+
+
+def _record(viewport):
+    drawn = []
+    viewport.plotter.render_window.AddObserver("EndEvent", lambda *_: drawn.append(viewport.drawn))
+    return drawn
+
+
+def _picture_is_the_full_mesh(qtbot, viewport):
+    """Wait for the worker's picture; it is what the GUI thread draws of the full mesh, to the pixel."""
+    qtbot.waitUntil(lambda: viewport.drawn == "picture", timeout=WAIT_MS)
+    picture = np.asarray(viewport.plotter.screenshot(return_img=True)).astype(int)
+    assert viewport.drawn == "picture"
+    full = viewport.screenshot().astype(int)  # the GUI thread draws the full mesh itself
+    assert picture.shape == full.shape
+    assert np.abs(picture - full).mean() < 0.5, "the worker's picture differs from the full mesh drawn here"
+    assert (np.abs(picture - full).max(axis=2) > 40).mean() < 0.002
+    return picture
+
+
+def test_a_big_mesh_shows_its_proxy_then_the_full_mesh(qtbot, tmp_path, armadillo):
+    mesh = load_mesh(armadillo)
+    assert mesh.n_faces > PROXY_MIN_FACES
+    w = open_window(qtbot, settings_file(tmp_path))
+    view = w.viewport
+    drawn = _record(view)
+    order = []
+    view.previewReady.connect(lambda proxy: order.append(("preview", proxy.n_faces)))
+    w.meshLoaded.connect(lambda _path: order.append(("loaded", w.document.mesh.n_faces)))
+    w.open_mesh(armadillo)
+    wait_idle(qtbot, w)
+    assert [kind for kind, _ in order] == ["preview", "loaded"]  # the preview came before the mesh
+    assert order[0][1] == view.proxy.n_faces < mesh.n_faces and order[1][1] == mesh.n_faces
+    qtbot.waitUntil(lambda: view.drawn == "picture", timeout=WAIT_MS)
+    # preview, then the proxy with the ground truth's colours, then the full mesh's picture; the GUI thread
+    # never drew the full mesh itself
+    assert "preview" in drawn and "proxy" in drawn and "mesh" not in drawn
+    assert drawn.index("preview") < drawn.index("proxy") < drawn.index("picture")
+    picture = _picture_is_the_full_mesh(qtbot, view)
+    assert not view.actor.GetVisibility()  # after the screenshot, too
+
+    # the shown labels are the full mesh's: every face, the ground truth's colours, its legend
+    assert w.document.current == doc.GROUND_TRUTH
+    q = w.document.quantities[doc.GROUND_TRUTH]
+    colours = view.shown_colours()
+    assert colours.shape == (mesh.n_faces, 3)
+    np.testing.assert_array_equal(colours, label_rgb(q.values, quantity_colours(q)))
+    assert len(view.legend_entries()) == len(present_labels(q.values)) > 3
+    # the proxy stands in with those colours, one take of them
+    proxy_colours = np.asarray(view.proxy.poly.cell_data[view.actor.GetMapper().GetArrayName()])
+    np.testing.assert_array_equal(proxy_colours, colours[view.proxy.source_face])
+
+    # picking goes to the full mesh's face under the cursor (an independent ray cast says which)
+    for seed in (0, 1):
+        face, x, y = visible_face(view, mesh, seed=seed)
+        click(qtbot, view, x, y)
+        qtbot.waitUntil(lambda f=face: w.document.picked == f, timeout=5000)
+    assert view.drawn == "picture"  # the pick marker alone does not redraw the mesh
+
+    # the camera moves: the proxy at once, then a new picture of the full mesh
+    before = len(drawn)
+    view.plotter.renderer.GetActiveCamera().Azimuth(40)
+    view.render()
+    assert view.drawn == "proxy"
+    moved = _picture_is_the_full_mesh(qtbot, view)
+    assert np.abs(moved - picture).mean() > 1  # another view indeed
+    assert "proxy" in drawn[before:]
+    w.close()
+
+
+def test_new_labels_on_a_big_mesh_reach_the_picture(qtbot, tmp_path, armadillo):
+    """Segment's labels: the full mesh's colours change in place of the old ones, the proxy shows them
+    until the worker's picture of them arrives, and that picture is the full mesh drawn here."""
+    w = open_window(qtbot, settings_file(tmp_path))
+    view = w.viewport
+    w.open_mesh(armadillo)
+    wait_idle(qtbot, w)
+    _picture_is_the_full_mesh(qtbot, view)
+    drawn = _record(view)
+    labels = (np.arange(w.document.mesh.n_faces) // 5000) % 4  # four bands of labels
+    w.document.set_edited(labels, names=("a", "b", "c", "d"))
+    w.document.set_current(doc.EDITED)
+    qtbot.waitUntil(lambda: "proxy" in drawn, timeout=5000)
+    _picture_is_the_full_mesh(qtbot, view)
+    q = w.document.quantities[doc.EDITED]
+    np.testing.assert_array_equal(view.shown_colours(), label_rgb(labels, quantity_colours(q)))
+    assert view.legend_entries() == ["a", "b", "c", "d"]
+    wait_idle(qtbot, w)
+    w.close()
