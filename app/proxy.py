@@ -11,8 +11,8 @@ import numpy as np
 import pyvista as pv
 
 PROXY_MIN_FACES = 20_000  # bigger meshes get a proxy and are drawn off the GUI thread (BENCHMARKS.md)
-PROXY_FACES = 15_000  # about how many faces a proxy has (a quarter of the mesh's at most)
-FACES_PER_DIVISION2 = 3.5  # a closed surface's clustered faces over the grid's divisions squared, about
+PROXY_FACES = 8_000  # about how many faces a proxy has (a quarter of the mesh's at most): light to draw
+FACES_PER_DIVISION2 = 4.0  # a closed surface's clustered faces over the grid's divisions squared, about
 
 
 @dataclass(frozen=True, eq=False)

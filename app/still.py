@@ -81,11 +81,14 @@ class StillRenderer(QtCore.QObject):
         self._pending = None  # (token, scene): the latest request not yet taken
         self._thread: threading.Thread | None = None
         self._stop = False
+        self._drawing = False
         self.seconds = 0.0
         self.drawn = 0  # pictures made (tests)
 
     def request(self, token, scene: Scene) -> None:
         with self._lock:
+            if self._pending is not None and scene.colours is None:  # the dropped request's colours are new
+                scene.colours = self._pending[1].colours
             self._pending = (token, scene)
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="still-render", daemon=True)
@@ -95,7 +98,7 @@ class StillRenderer(QtCore.QObject):
     def busy(self) -> bool:
         """A request is waiting or being drawn."""
         with self._lock:
-            return self._pending is not None or getattr(self, "_drawing", False)
+            return self._pending is not None or self._drawing
 
     def close(self) -> None:
         with self._lock:
@@ -135,8 +138,11 @@ class StillRenderer(QtCore.QObject):
                 with self._lock:
                     self._drawing = False
                     superseded = self._pending is not None
-                if not superseded:
-                    self.imageReady.emit(token, image)
+                if not superseded and not self._stop:
+                    try:
+                        self.imageReady.emit(token, image)
+                    except RuntimeError:  # the view went while this was drawn
+                        return
         finally:
             pipeline.close()
 

@@ -434,8 +434,10 @@ class Viewport(QtWidgets.QWidget):
         return context()
 
     def showing_full(self) -> bool:
-        """The latest render showed the full mesh: drawn here, or the worker's up-to-date picture."""
-        return self.drawn in ("mesh", "picture")
+        """The view shows the full mesh as it is now: drawn here, or the worker's up-to-date picture."""
+        if not self._deferred:
+            return self.drawn == "mesh"
+        return self.drawn == "picture" and self._picture is not None and self._picture[0] == self._token()
 
     def _token(self):
         """What a picture of the deferred mesh depends on: the colours and their mapping, the surface's

@@ -180,11 +180,75 @@ class Trace:
         return "\n".join(lines)
 
 
+class FirstShown:
+    """When the view first drew the preview, the proxy, and the full mesh (on the GUI thread or the
+    worker's picture), in seconds from ``started``."""
+
+    def __init__(self, viewport, started: float):
+        self.at: dict[str, float] = {}
+        self._viewport, self._started = viewport, started
+        self._tag = viewport.plotter.render_window.AddObserver("EndEvent", self._seen)
+
+    def _seen(self, *_):
+        self.at.setdefault(self._viewport.drawn, time.perf_counter() - self._started)
+
+    def __str__(self):
+        self._viewport.plotter.render_window.RemoveObserver(self._tag)
+        return ", ".join(f"{kind} shown at {self.at[kind]:.1f} s" for kind in ("preview", "proxy", "picture", "mesh")
+                         if kind in self.at)
+
+
+class Watchdog:
+    """A thread that looks, every 20 ms, whether the GUI thread's timer is late by more than ``late_ms``,
+    and if so notes where every other Python thread is (it runs only when it gets the GIL, so what it sees
+    is the code that held the GIL, or the line right after the call that did)."""
+
+    def __init__(self, meter: StallMeter, late_ms: float = 150.0):
+        import threading
+
+        self.meter, self.late = meter, late_ms / 1000
+        self.seen: dict[str, int] = {}
+        self._stop = threading.Event()
+        self._gui = threading.get_ident()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        import sys
+        import threading
+        import traceback
+
+        noted_for = None
+        while not self._stop.wait(0.02):
+            ticks = self.meter.ticks
+            try:
+                if not ticks or not self.meter._timer.isActive():
+                    continue
+            except RuntimeError:  # the application is gone
+                return
+            last = ticks[-1]
+            if time.perf_counter() - last < self.late or noted_for == last:
+                continue
+            noted_for = last
+            for ident, frame in sys._current_frames().items():
+                if ident in (threading.get_ident(), self._gui):
+                    continue
+                stack = traceback.extract_stack(frame)[-3:]
+                where = " < ".join(f"{Path(f.filename).name}:{f.lineno} {f.name}" for f in reversed(stack))
+                self.seen[where] = self.seen.get(where, 0) + 1
+
+    def report(self) -> str:
+        seen, self.seen = self.seen, {}
+        top = sorted(seen.items(), key=lambda kv: -kv[1])[:6]
+        return "\n".join(f"    late GUI, another thread at ({n}x): {where}" for where, n in top)
+
+
 def loader_steps(path: Path) -> None:
     """Each step of the viewer's loader (`app.tasks.load_mesh`) run on a thread while this thread wakes every
     2 ms: the step's time and the longest this thread waited (a step that holds the GIL freezes the GUI)."""
     import threading
 
+    from app.proxy import make_proxy
     from app.viewport import make_polydata
     from sfcn_core.read_mesh import load_mesh
 
@@ -217,6 +281,7 @@ def loader_steps(path: Path) -> None:
     probe("components (Mesh.n_components)", lambda: mesh.n_components)
     probe("face areas", lambda: mesh.face_areas)
     probe("PolyData", lambda: make_polydata(mesh))
+    probe("proxy (app.proxy.make_proxy)", lambda: make_proxy(mesh.vertices, mesh.faces))
 
 
 def main(argv=None) -> int:
@@ -243,6 +308,7 @@ def main(argv=None) -> int:
     app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
     meter = StallMeter()
     trace = Trace() if args.trace else None
+    watchdog = Watchdog(meter) if args.trace else None
 
     def measure(on: bool) -> None:
         if trace is not None:
@@ -280,16 +346,19 @@ def main(argv=None) -> int:
         meter.start()
         measure(True)
         started = time.perf_counter()
+        shown = FirstShown(window.viewport, started)
         window.open_mesh(path)
         spin(lambda w=window: idle(w) and w.document.mesh is not None)
         loaded = time.perf_counter() - started
+        spin(lambda w=window: w.viewport.showing_full())  # a big mesh: until the worker's picture shows
         settle(1.0)
         stalls = meter.stop()
         measure(False)
         mesh = window.document.mesh
-        print(f"{path.name} ({mesh.n_faces:,} faces): loading {loaded:6.1f} s   {stalls}", flush=True)
+        print(f"{path.name} ({mesh.n_faces:,} faces): loading {loaded:6.1f} s ({shown})   {stalls}", flush=True)
         if trace is not None:
             print(trace.report(meter), flush=True)
+            print(watchdog.report(), flush=True)
 
         meter.start()
         measure(True)
@@ -297,6 +366,7 @@ def main(argv=None) -> int:
         job = window.segment()
         spin(lambda w=window: idle(w))
         took = time.perf_counter() - started
+        spin(lambda w=window: w.viewport.showing_full())
         settle(0.5)
         stalls = meter.stop()
         measure(False)
@@ -306,6 +376,7 @@ def main(argv=None) -> int:
         print(f"{path.name}: Segment {took:6.1f} s ({stages})   {stalls}", flush=True)
         if trace is not None:
             print(trace.report(meter), flush=True)
+            print(watchdog.report(), flush=True)
         if args.no_cuts:
             window.close()
             window.deleteLater()

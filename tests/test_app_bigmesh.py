@@ -10,6 +10,7 @@ from _gui import WAIT_MS, open_window, settings_file, wait_idle
 from test_app_controls import click, visible_face
 
 from app import document as doc
+from app.capture import CaptureOptions, capture
 from app.proxy import PROXY_MIN_FACES, cluster, make_proxy, proxy_divisions
 from app.viewport import label_rgb, present_labels, quantity_colours
 from sfcn_core.read_mesh import load_mesh
@@ -125,5 +126,11 @@ def test_new_labels_on_a_big_mesh_reach_the_picture(qtbot, tmp_path, armadillo):
     q = w.document.quantities[doc.EDITED]
     np.testing.assert_array_equal(view.shown_colours(), label_rgb(labels, quantity_colours(q)))
     assert view.legend_entries() == ["a", "b", "c", "d"]
+    # a screenshot (File > Screenshot) draws the full mesh here, as the picture shows it, and then the
+    # picture is shown again
+    image = capture(view, CaptureOptions(scale=1))
+    assert np.abs(image.astype(int) - view.screenshot().astype(int)).mean() < 0.5
+    view.render()
+    assert view.drawn == "picture" and not view.actor.GetVisibility()
     wait_idle(qtbot, w)
     w.close()
