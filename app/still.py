@@ -157,6 +157,11 @@ class _Pipeline:
         self.window = vtkEGLRenderWindow()
         self.window.SetOffScreenRendering(1)
         self.window.SetMultiSamples(0)
+        # without a usable EGL (no libEGL vendor, no device) VTK only warns here and its first Render()
+        # crashes the process: ask for the context now and refuse without one
+        self.window.Initialize()
+        if self.window.GetGenericContext() is None or not self.window.SupportsOpenGL():
+            raise RuntimeError("no EGL context for off-screen drawing")
         self.renderer = vtkRenderer()
         self.renderer.SetAutomaticLightCreation(False)
         self.window.AddRenderer(self.renderer)

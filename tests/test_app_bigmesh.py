@@ -4,6 +4,11 @@ proxy stands in again while the camera moves, and the labels, legend and picking
 Real window under Xvfb, a real 50,984-face PSB mesh with its ground truth."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from _gui import WAIT_MS, open_window, settings_file, wait_idle
@@ -134,3 +139,46 @@ def test_new_labels_on_a_big_mesh_reach_the_picture(qtbot, tmp_path, armadillo):
     assert view.drawn == "picture" and not view.actor.GetVisibility()
     wait_idle(qtbot, w)
     w.close()
+
+
+FALLBACK_SCRIPT = """
+import sys
+import numpy as np
+from bench.qt_wait import spin_until
+from app.window import MainWindow
+
+app = QtWidgets.QApplication([])
+settings = QtCore.QSettings(sys.argv[2] + "/settings.ini", QtCore.QSettings.IniFormat)
+w = MainWindow(settings=settings)
+w.resize(790, 580)
+w.show()
+w.open_mesh(sys.argv[1])
+spin_until(app, lambda: w.document.mesh is not None and not w.busy(), timeout_s=180)
+view = w.viewport
+spin_until(app, lambda: not view._still_ok, timeout_s=60)
+view.render()
+image = np.asarray(view.plotter.screenshot(return_img=True))
+print("drawn", view.drawn, "actor", view.actor.GetVisibility(), "proxy", view._proxy_actor.GetVisibility(),
+      "full", view.showing_full(), "background", view.plotter.renderer.GetTexturedBackground(),
+      "spread", float(image.std()), "pictures", view.still_renderer().drawn, flush=True)
+w.close()
+"""
+
+
+def test_without_egl_big_meshes_are_drawn_on_the_gui_thread(tmp_path, armadillo):
+    """Where off-screen EGL cannot start (here: libEGL finds no vendor library), the worker says so instead
+    of crashing the process in its first render, and the view draws the big mesh itself, as for a small one.
+    A process of its own: libEGL reads the variable when it loads."""
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, __EGL_VENDOR_LIBRARY_FILENAMES=str(tmp_path / "no_vendor.json"),
+               PYTHONPATH=os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")]))
+    done = subprocess.run([sys.executable, "-c", FALLBACK_SCRIPT, str(armadillo), str(tmp_path)], env=env,
+                          cwd=root, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "big meshes are drawn on the GUI thread (RuntimeError: no EGL context" in done.stderr
+    line = next(line for line in done.stdout.splitlines() if line.startswith("drawn"))
+    fields = line.split()
+    values = dict(zip(fields[::2], fields[1::2]))
+    assert values["drawn"] == "mesh" and values["actor"] == "1" and values["proxy"] == "0"
+    assert values["full"] == "True" and values["background"] == "False" and values["pictures"] == "0"
+    assert float(values["spread"]) > 5  # the mesh is on screen, not a blank view
