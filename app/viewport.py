@@ -6,11 +6,13 @@ so it is instant. Categorical quantities are stored as RGB colours (from `sfcn_c
 a legend of label names; scalar ones as floats through a lookup table (the colormap and range of their
 `app.colouring.Colouring`) with a scalar bar of values.
 
-A mesh of more than `proxy.PROXY_MIN_FACES` faces is never drawn on the GUI thread (with software OpenGL one
+A mesh of more than `proxy.PROXY_MIN_FACES` faces is not drawn on the GUI thread (with software OpenGL one
 frame of it would freeze the window): the view draws its light proxy (`app.proxy`) while the camera moves or
 the picture is out of date, and a worker (`app.still`) draws the full mesh off the thread once the view has
 rested for STILL_DELAY_MS; its picture is then shown behind the overlays. Picking, the legend and every
-array stay the full mesh's.
+array stay the full mesh's. Exceptions: screenshots (`full_detail`), the edit mode on a mesh of at most
+PAINT_DIRECT_FACES faces (the brush's strokes at full detail as they are painted), and a machine where the
+worker cannot get an off-screen EGL context (its `failed` signal: every mesh is then drawn here).
 """
 from __future__ import annotations
 
@@ -44,6 +46,9 @@ MARKER_POINT_PX = 11  # the picked face's centroid dot
 MARKER_LINE_PX = 4  # the picked face's outline
 SCALAR_BAR_WIDTH_PX = 90
 STILL_DELAY_MS = 150  # the view rests this long before the full mesh is drawn off the GUI thread
+# in edit mode a mesh up to this size is drawn on the GUI thread: the brush's strokes show at full detail
+# as they are painted (a proxy's cells are coarser than the brush)
+PAINT_DIRECT_FACES = 300_000
 
 
 MESH_SAMPLE_POINTS = 4096  # vertices projected to find where the mesh is on screen
@@ -271,6 +276,7 @@ class Viewport(QtWidgets.QWidget):
         instead of turning the camera (Alt + left button, the middle button and the wheel still move it)."""
         self._painting = bool(on)
         self._paint_down = False
+        self.request_render()  # a big mesh is drawn here while painting (PAINT_DIRECT_FACES), else not
 
     def _paint_event(self, event) -> bool:
         """A mouse event in edit mode: True when the brush took it (VTK does not see it)."""
@@ -435,7 +441,7 @@ class Viewport(QtWidgets.QWidget):
 
     def showing_full(self) -> bool:
         """The view shows the full mesh as it is now: drawn here, or the worker's up-to-date picture."""
-        if not self._deferred:
+        if not self._deferred or self.drawn == "mesh":
             return self.drawn == "mesh"
         return self.drawn == "picture" and self._picture is not None and self._picture[0] == self._token()
 
@@ -464,7 +470,7 @@ class Viewport(QtWidgets.QWidget):
         then the legend's place."""
         if self._deferred and self.actor is not None and self._preview_actor is None:
             renderer = self.plotter.renderer
-            if self._full_detail:
+            if self._full_detail or (self._painting and self.poly.n_cells <= PAINT_DIRECT_FACES):
                 self.actor.VisibilityOn()
                 self._proxy_actor.VisibilityOff()
                 renderer.TexturedBackgroundOff()

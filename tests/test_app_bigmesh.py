@@ -12,9 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from _gui import WAIT_MS, open_window, settings_file, wait_idle
+from PySide6 import QtCore, QtWidgets
 from test_app_controls import click, visible_face
 
 from app import document as doc
+from app import viewport as viewport_module
 from app.capture import CaptureOptions, capture
 from app.proxy import PROXY_MIN_FACES, cluster, make_proxy, proxy_divisions
 from app.viewport import label_rgb, present_labels, quantity_colours
@@ -141,9 +143,94 @@ def test_new_labels_on_a_big_mesh_reach_the_picture(qtbot, tmp_path, armadillo):
     w.close()
 
 
+def _stroke(qtbot, w, face, x, y) -> None:
+    """A brush stroke dragged with the left button over display position (x, y) (VTK pixels)."""
+    interactor = w.viewport.plotter.interactor
+    qy = interactor.height() - 1 - y
+    qtbot.mousePress(interactor, QtCore.Qt.LeftButton, pos=QtCore.QPoint(x, qy))
+    for dx in (1, 2, 3):
+        qtbot.mouseMove(interactor, QtCore.QPoint(x + dx, qy))
+    qtbot.mouseRelease(interactor, QtCore.Qt.LeftButton, pos=QtCore.QPoint(x + 3, qy))
+    QtWidgets.QApplication.processEvents()
+    assert face in np.flatnonzero(w.editor.session.scribbled >= 0)
+
+
+def _other_label(w, face) -> int:
+    return int((w.document.edited[face] + 1) % len(w.document.edited_names))
+
+
+def test_painting_a_big_mesh_draws_it_here_up_to_a_size(qtbot, tmp_path, armadillo, monkeypatch):
+    """Edit mode on a big mesh of at most `viewport.PAINT_DIRECT_FACES` faces: the GUI thread draws the full
+    mesh, so a stroke shows at once at full detail (a proxy's cells are coarser than the brush); leaving the
+    mode, the worker's picture again. Above that size the proxy stands in while painting, with the stroke's
+    colours, and the worker's picture of the stroke follows."""
+    monkeypatch.setattr(QtWidgets.QMessageBox, "question", lambda *a, **k: QtWidgets.QMessageBox.Discard)
+    w = open_window(qtbot, settings_file(tmp_path))
+    view, d = w.viewport, w.document
+    w.open_mesh(armadillo)
+    wait_idle(qtbot, w)
+    mesh = d.mesh
+    assert PROXY_MIN_FACES < mesh.n_faces <= viewport_module.PAINT_DIRECT_FACES
+    _picture_is_the_full_mesh(qtbot, view)
+
+    w.docks["edit"].show()
+    qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
+    assert w.editor.active() and d.current == doc.EDITED
+    wait_idle(qtbot, w)
+    view.render()
+    assert view.drawn == "mesh" and view.actor.GetVisibility() and view.showing_full()
+    drawn = _record(view)
+    face, x, y = visible_face(view, mesh)
+    before = np.asarray(view.plotter.screenshot(return_img=True)).astype(int)
+    label = _other_label(w, face)
+    w.edit_panel.choose_label(label)
+    _stroke(qtbot, w, face, x, y)
+    assert d.edited[face] == label
+    np.testing.assert_array_equal(view.shown_colours(), w.editor.colours[d.edited])
+    view.render()
+    assert drawn and set(drawn) == {"mesh"}  # every render while painting drew the full mesh, here
+    shown = np.asarray(view.plotter.screenshot(return_img=True)).astype(int)
+    assert view.drawn == "mesh"
+    row = shown.shape[0] - 1 - y  # the screenshot's first row is the top
+    assert np.abs(shown[row - 2:row + 3, x - 2:x + 3] - before[row - 2:row + 3, x - 2:x + 3]).mean() > 10
+    assert np.abs(shown - view.screenshot().astype(int)).mean() < 0.5  # as the full mesh is drawn
+
+    # leaving the mode (the edits discarded): the proxy, then the worker's picture
+    del drawn[:]
+    qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
+    assert not w.editor.active()
+    _picture_is_the_full_mesh(qtbot, view)
+    assert "proxy" in drawn and "mesh" not in drawn[:drawn.index("picture")]
+    assert not view.actor.GetVisibility()
+
+    # a mesh above the size: the proxy while painting, with the stroke's colours, then the picture
+    monkeypatch.setattr(viewport_module, "PAINT_DIRECT_FACES", mesh.n_faces - 1)
+    qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
+    assert w.editor.active()
+    wait_idle(qtbot, w)
+    view.render()
+    assert view.drawn in ("proxy", "picture") and not view.actor.GetVisibility()
+    _picture_is_the_full_mesh(qtbot, view)
+    del drawn[:]
+    label = _other_label(w, face)
+    w.edit_panel.choose_label(label)
+    _stroke(qtbot, w, face, x, y)
+    assert d.edited[face] == label
+    qtbot.waitUntil(lambda: "proxy" in drawn, timeout=5000)
+    assert "mesh" not in drawn
+    colours = view.shown_colours()
+    np.testing.assert_array_equal(colours, w.editor.colours[d.edited])
+    proxy_colours = np.asarray(view.proxy.poly.cell_data[view.actor.GetMapper().GetArrayName()])
+    np.testing.assert_array_equal(proxy_colours, colours[view.proxy.source_face])
+    _picture_is_the_full_mesh(qtbot, view)
+    wait_idle(qtbot, w)
+    w.close()
+
+
 FALLBACK_SCRIPT = """
 import sys
 import numpy as np
+from PySide6 import QtCore, QtWidgets
 from bench.qt_wait import spin_until
 from app.window import MainWindow
 
