@@ -58,6 +58,17 @@ def big_mesh() -> Path:
     return path
 
 
+def queued_seconds() -> float:
+    """The calling thread's time so far runnable but waiting for a core (the scheduler's run-queue wait,
+    /proc/thread-self/schedstat; 0 where the kernel does not say). A stall that is mostly this is the
+    machine's load, not the viewer's work nor the GIL."""
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            return int(f.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 class StallMeter:
     """Gaps between the ticks of a 10 ms timer on the GUI thread while running, and the time VTK spent
     rendering inside each gap (software OpenGL draws on the GUI thread: a render of a big mesh is a stall
@@ -69,6 +80,7 @@ class StallMeter:
 
         self.ticks: list[float] = []
         self.cpu: list[float] = []
+        self.queued: list[float] = []
         self.renders: list[tuple[float, float]] = []
         self._render_start = None
         self._timer = QtCore.QTimer()
@@ -79,6 +91,7 @@ class StallMeter:
     def _tick(self):
         self.ticks.append(time.perf_counter())
         self.cpu.append(time.thread_time())  # the GUI thread's own CPU time: busy, or waiting (GIL, scheduler)
+        self.queued.append(queued_seconds())
 
     def watch(self, render_window) -> None:
         def observe(_obj, event):
@@ -92,7 +105,7 @@ class StallMeter:
         render_window.AddObserver("EndEvent", observe)
 
     def start(self):
-        self.ticks, self.cpu, self.renders = [], [], []
+        self.ticks, self.cpu, self.queued, self.renders = [], [], [], []
         self._tick()
         self._timer.start()
 
@@ -109,11 +122,12 @@ class StallMeter:
             outside.append((b - a - rendering) * 1000)
         longest = max(range(len(gaps)), key=gaps.__getitem__)
         busy = (self.cpu[longest + 1] - self.cpu[longest]) * 1000
+        queued = (self.queued[longest + 1] - self.queued[longest]) * 1000
         ordered = sorted(gaps)
         p99 = ordered[min(len(ordered) - 1, int(0.99 * (len(ordered) - 1)))]
         render_ms = [(r1 - r0) * 1000 for r0, r1 in self.renders]
         return (f"longest stall {gaps[longest]:6.0f} ms (of it rendering {gaps[longest] - outside[longest]:5.0f} ms, "
-                f"GUI thread on a CPU {busy:5.0f} ms), "
+                f"GUI thread on a CPU {busy:5.0f} ms, runnable waiting for a core {queued:5.0f} ms), "
                 f"longest without renders {max(outside):5.0f} ms, p99 {p99:5.0f} ms, gaps > 100 ms: "
                 f"{sum(g > 100 for g in gaps)}, > 250 ms: {sum(g > 250 for g in gaps)}; renders {len(render_ms)}, "
                 f"longest {max(render_ms, default=0):.0f} ms")
@@ -180,6 +194,11 @@ class Trace:
         return "\n".join(lines)
 
 
+def shows_full(viewport) -> bool:
+    """The view shows the full mesh (a viewer that draws every mesh on the GUI thread: once it rendered)."""
+    return viewport.showing_full() if hasattr(viewport, "showing_full") else True
+
+
 class FirstShown:
     """When the view first drew the preview, the proxy, and the full mesh (on the GUI thread or the
     worker's picture), in seconds from ``started``."""
@@ -190,7 +209,7 @@ class FirstShown:
         self._tag = viewport.plotter.render_window.AddObserver("EndEvent", self._seen)
 
     def _seen(self, *_):
-        self.at.setdefault(self._viewport.drawn, time.perf_counter() - self._started)
+        self.at.setdefault(getattr(self._viewport, "drawn", "mesh"), time.perf_counter() - self._started)
 
     def __str__(self):
         self._viewport.plotter.render_window.RemoveObserver(self._tag)
@@ -350,7 +369,7 @@ def main(argv=None) -> int:
         window.open_mesh(path)
         spin(lambda w=window: idle(w) and w.document.mesh is not None)
         loaded = time.perf_counter() - started
-        spin(lambda w=window: w.viewport.showing_full())  # a big mesh: until the worker's picture shows
+        spin(lambda w=window: shows_full(w.viewport))  # a big mesh: until the worker's picture shows
         settle(1.0)
         stalls = meter.stop()
         measure(False)
@@ -366,7 +385,7 @@ def main(argv=None) -> int:
         job = window.segment()
         spin(lambda w=window: idle(w))
         took = time.perf_counter() - started
-        spin(lambda w=window: w.viewport.showing_full())
+        spin(lambda w=window: shows_full(w.viewport))
         settle(0.5)
         stalls = meter.stop()
         measure(False)
