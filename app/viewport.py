@@ -47,7 +47,9 @@ MARKER_LINE_PX = 4  # the picked face's outline
 SCALAR_BAR_WIDTH_PX = 90
 STILL_DELAY_MS = 150  # the view rests this long before the full mesh is drawn off the GUI thread
 # in edit mode a mesh up to this size is drawn on the GUI thread: the brush's strokes show at full detail
-# as they are painted (a proxy's cells are coarser than the brush)
+# as they are painted (a proxy's cells are coarser than the brush). Each frame then costs the full mesh's
+# render: about 105 ms at 51k faces and 205 ms at 300k under llvmpipe on the 2-core box, against 40-60 ms
+# for the proxy (bench_viewer_stalls.py --edit-renders, BENCHMARKS.md): above the 100 ms target there
 PAINT_DIRECT_FACES = 300_000
 
 

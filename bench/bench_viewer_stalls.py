@@ -15,6 +15,7 @@ Default meshes: PSB Armadillo 284 (50,984 faces) and PSB Armadillo 296 subdivide
 faces), written under .tmp/ on first use (never committed). The features cache is a fresh temporary folder.
 Memory over open + Segment cycles is bench/bench_viewer_memory.py's (``--memory`` runs it after this).
 ``--loader-steps MESH`` times the loader's steps alone on a thread and says how long each froze the other.
+``--edit-renders MESH`` times the GUI thread's renders in edit mode (the full mesh drawn here against the proxy).
 
 Run: `xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_viewer_stalls.py [--mesh M ...]
 [--memory]`
@@ -303,6 +304,62 @@ def loader_steps(path: Path) -> None:
     probe("proxy (app.proxy.make_proxy)", lambda: make_proxy(mesh.vertices, mesh.faces))
 
 
+def edit_renders(path: Path, repeats: int = 6) -> None:
+    """The GUI thread's render times in edit mode on ``path`` (a big mesh): the full mesh drawn here (up to
+    `viewport.PAINT_DIRECT_FACES` faces) against the proxy (the limit set to 0): a render after a small
+    camera turn and after a brush dab (one `Editor.paint` of the PAINT tool at the view's centre)."""
+    import statistics
+
+    from PySide6 import QtCore, QtWidgets
+
+    from app import viewport as viewport_module
+    from app.editing import PAINT
+    from app.window import MainWindow
+    from bench.qt_wait import spin_until
+
+    cache = tempfile.mkdtemp(prefix="sfcn_bench_edit_renders_")
+    app = QtWidgets.QApplication.instance() or QtWidgets.QApplication([])
+    w = MainWindow(settings=QtCore.QSettings(str(Path(cache) / "settings.ini"), QtCore.QSettings.IniFormat))
+    w.resize(1400, 880)
+    w.show()
+    w.open_mesh(path)
+    spin_until(app, lambda: not w.busy() and w.document.mesh is not None and shows_full(w.viewport), 1800.0)
+    view = w.viewport
+    w.docks["edit"].show()
+    w.editor.set_active(True)
+    spin_until(app, lambda: not w.busy(), 600.0)
+    size = view.plotter.interactor.size()
+    face, point = view.pick_point(size.width() // 2, size.height() // 2)
+    if face < 0:
+        raise SystemExit("no face at the view's centre")
+    limit = viewport_module.PAINT_DIRECT_FACES
+    for direct in (True, False):
+        viewport_module.PAINT_DIRECT_FACES = limit if direct else 0
+        timed = {"first": [], "camera": [], "dab": []}
+
+        def render(kind, timed=timed):
+            started = time.perf_counter()
+            view.render()
+            timed[kind].append((time.perf_counter() - started) * 1000)
+
+        view.plotter.renderer.GetActiveCamera().Azimuth(1)
+        render("first")
+        drawn = view.drawn
+        for i in range(repeats):
+            view.plotter.renderer.GetActiveCamera().Azimuth(2 if i % 2 else -2)
+            render("camera")
+            label = i % max(1, len(w.document.edited_names))
+            w.editor.paint(PAINT, [(face, point)], label=label)
+            render("dab")
+        print(f"{path.name} ({w.document.mesh.n_faces:,} faces), edit mode, drawn {drawn!r}: first render "
+              f"{timed['first'][0]:.0f} ms; after a camera turn median {statistics.median(timed['camera']):.0f} ms "
+              f"(max {max(timed['camera']):.0f}); after a dab median {statistics.median(timed['dab']):.0f} ms "
+              f"(max {max(timed['dab']):.0f}), {repeats} each", flush=True)
+    viewport_module.PAINT_DIRECT_FACES = limit
+    w.editor.stop()  # the edits go without the question about unsaved edits
+    w.close()
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--mesh", type=Path, action="append", help="mesh files (default: 50k and 2M faces)")
@@ -310,9 +367,14 @@ def main(argv=None) -> int:
     p.add_argument("--loader-steps", type=Path, metavar="MESH", help="only time the loader's steps on MESH")
     p.add_argument("--trace", action="store_true", help="time the window's handlers inside the longest stalls")
     p.add_argument("--no-cuts", action="store_true", help="skip the superseded cuts and close during a cut")
+    p.add_argument("--edit-renders", type=Path, metavar="MESH",
+                   help="only time the GUI thread's renders in edit mode on MESH (full mesh here against the proxy)")
     args = p.parse_args(argv)
     if args.loader_steps:
         loader_steps(args.loader_steps)
+        return 0
+    if args.edit_renders:
+        edit_renders(args.edit_renders)
         return 0
     meshes = args.mesh or [PSB / "Armadillo" / "284.off", big_mesh()]
     cache = tempfile.mkdtemp(prefix="sfcn_bench_stalls_cache_")
