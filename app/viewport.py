@@ -49,7 +49,7 @@ STILL_DELAY_MS = 150  # the view rests this long before the full mesh is drawn o
 # in edit mode a mesh up to this size is drawn on the GUI thread: the brush's strokes show at full detail
 # as they are painted (a proxy's cells are coarser than the brush). Each frame then costs the full mesh's
 # render: about 105 ms at 51k faces and 205 ms at 300k under llvmpipe on the 2-core box, against 40-60 ms
-# for the proxy (bench_viewer_stalls.py --edit-renders, BENCHMARKS.md): above the 100 ms target there
+# for the proxy (bench_viewer_stalls.py --edit-renders, BENCHMARKS.md): at this limit, twice the 100 ms target
 PAINT_DIRECT_FACES = 300_000
 
 
