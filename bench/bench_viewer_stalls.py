@@ -220,8 +220,9 @@ class FirstShown:
 
 class Watchdog:
     """A thread that looks, every 20 ms, whether the GUI thread's timer is late by more than ``late_ms``,
-    and if so notes where every other Python thread is (it runs only when it gets the GIL, so what it sees
-    is the code that held the GIL, or the line right after the call that did)."""
+    and if so notes where every Python thread is, the GUI thread too (it runs only when it gets the GIL, so
+    what it sees is the code that held the GIL, or the line right after the call that did; the GUI thread's
+    own line is the call it is blocked in when it is not waiting for the GIL)."""
 
     def __init__(self, meter: StallMeter, late_ms: float = 150.0):
         import threading
@@ -251,16 +252,17 @@ class Watchdog:
                 continue
             noted_for = last
             for ident, frame in sys._current_frames().items():
-                if ident in (threading.get_ident(), self._gui):
+                if ident == threading.get_ident():
                     continue
                 stack = traceback.extract_stack(frame)[-3:]
                 where = " < ".join(f"{Path(f.filename).name}:{f.lineno} {f.name}" for f in reversed(stack))
+                where = ("the GUI thread itself at " if ident == self._gui else "another thread at ") + where
                 self.seen[where] = self.seen.get(where, 0) + 1
 
     def report(self) -> str:
         seen, self.seen = self.seen, {}
         top = sorted(seen.items(), key=lambda kv: -kv[1])[:6]
-        return "\n".join(f"    late GUI, another thread at ({n}x): {where}" for where, n in top)
+        return "\n".join(f"    late GUI, {where} ({n}x)" for where, n in top)
 
 
 def loader_steps(path: Path) -> None:
