@@ -130,6 +130,13 @@ def _ply_binary(body: memoryview, elements, order: str, where: str):
             out[name] = {p: rows[p].astype(t) for p, _, t in props}
             pos += nbytes
             continue
+        uniform = _uniform_view(buf, pos, count, props, order)
+        if uniform is not None:  # every list of every row as long as the first row's (all triangles)
+            rows, n = uniform
+            out[name] = {p: (rows[p].reshape(-1).astype(t), np.full(count, n[p], dtype=np.int64)) if p in n
+                         else rows[p].astype(t) for p, _, t in props}
+            pos += rows.nbytes
+            continue
         row_start = _ply_row_starts(buf, pos, count, props, order, name, where)
         out[name] = {}
         col = row_start[:-1].copy()
@@ -146,6 +153,34 @@ def _ply_binary(body: memoryview, elements, order: str, where: str):
                 col = col + sizes * item
         pos = int(row_start[-1])
     return out
+
+
+def _uniform_view(buf: np.ndarray, pos: int, count: int, props, order: str):
+    """(rows, {list property: its size}) when every row of an element, from byte ``pos`` of buf, has
+    lists of the first row's sizes: the rows as one structured array (a view of buf, no copy), each list a
+    sub-array field; else None (mixed sizes, a file too short, no rows)."""
+    fields, sizes, p = [], {}, pos
+    for prop, size_type, item_type in props:
+        if size_type is None:
+            fields.append((prop, order + item_type))
+            p += np.dtype(item_type).itemsize
+            continue
+        head = np.dtype(size_type).itemsize
+        if count == 0 or p + head > buf.size:
+            return None
+        n = int(buf[p : p + head].view(order + size_type)[0])
+        if n < 0:
+            return None
+        sizes[prop] = n
+        fields += [(f"{prop} size", order + size_type), (prop, order + item_type, (n,))]  # no name has a space
+        p += head + n * np.dtype(item_type).itemsize
+    dtype = np.dtype(fields)
+    if pos + dtype.itemsize * count > buf.size:
+        return None
+    rows = buf[pos : pos + dtype.itemsize * count].view(dtype)
+    if not all(np.all(rows[f"{prop} size"] == n) for prop, n in sizes.items()):
+        return None
+    return rows, sizes
 
 
 def _gather(buf: np.ndarray, offsets: np.ndarray, dtype: str) -> np.ndarray:

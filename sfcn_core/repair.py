@@ -166,14 +166,20 @@ def orient_faces(mesh: Mesh) -> Mesh:
     Returns ``mesh`` itself when no triangle changes (a consistent, outward mesh keeps its cache keys)."""
     faces = mesh.faces
     n = mesh.n_faces
-    sides = faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)  # (3F, 2) directed sides
-    side_edge = mesh.face_edges.reshape(-1)  # (3F,) the edge of each directed side
-    on_edge = np.bincount(side_edge, minlength=int(side_edge.max()) + 1)
-    manifold = on_edge[side_edge] == 2
-    order = np.argsort(side_edge[manifold], kind="stable")
-    side_ids = np.flatnonzero(manifold)[order].reshape(-1, 2)  # (M, 2) the two sides of each manifold edge
-    f, g = side_ids[:, 0] // 3, side_ids[:, 1] // 3
-    same_direction = sides[side_ids[:, 0], 0] == sides[side_ids[:, 1], 0]  # (M,) one of f, g is flipped
+    side_edge = mesh.face_edges.reshape(-1)  # (3F,) the edge of each directed side ab, bc, ca
+    on_edge = np.bincount(side_edge, minlength=mesh.edges.shape[0])
+    # the two sides of each manifold edge, in edge order, the lower side id first: the least and the
+    # greatest side id on each edge (no sort)
+    side = np.arange(side_edge.size, dtype=np.int64)
+    first = np.full(on_edge.size, side_edge.size, dtype=np.int64)
+    np.minimum.at(first, side_edge, side)
+    last = np.full(on_edge.size, -1, dtype=np.int64)
+    np.maximum.at(last, side_edge, side)
+    manifold = np.flatnonzero(on_edge == 2)
+    s0, s1 = first[manifold], last[manifold]
+    f, g = s0 // 3, s1 // 3
+    # side 3t + k starts at corner k of triangle t: two sides that start at the same vertex run the same way
+    same_direction = faces.reshape(-1)[s0] == faces.reshape(-1)[s1]  # (M,) one of f, g is flipped
     keep = f != g
     f, g, same_direction = f[keep], g[keep], same_direction[keep]
     # orientation is decided per patch: triangles joined through manifold edges
@@ -200,8 +206,11 @@ def orient_faces(mesh: Mesh) -> Mesh:
     weighted = area[:, None] * mesh.face_centroids
     centre = np.stack([np.bincount(component, weighted[:, k], minlength=n_comp) for k in range(3)], axis=1)
     centre /= np.maximum(patch_area, 1e-300)[:, None]
-    rel = mesh.triangles - centre[component][:, None, :]
-    signed = np.einsum("ij,ij->i", rel[:, 0], np.cross(rel[:, 1], rel[:, 2])) * np.where(flip, -1.0, 1.0)
+    # six times the signed volume of the tetrahedron (centre, a, b, c): (a - centre) . ((b - a) x (c - a)),
+    # the cross product the areas were computed from
+    rel = mesh.vertices[faces[:, 0]] - centre[component]
+    signed = np.einsum("ij,ij->i", rel, mesh.triangles_cross)
+    signed[flip] *= -1.0
     volume = np.bincount(component, signed, minlength=n_comp)
     # a flat patch has no inside: rounding must not flip it
     inside_out = orientable & (volume < -1e-9 * patch_area ** 1.5)
@@ -212,4 +221,3 @@ def orient_faces(mesh: Mesh) -> Mesh:
     new_faces[flip] = faces[flip][:, ::-1]
     return Mesh(vertices=mesh.vertices, faces=new_faces, source_face=mesh.source_face,
                 n_source_faces=mesh.n_source_faces, path=mesh.path)
-

@@ -253,6 +253,26 @@ def test_source_face_round_trip_of_values(quad_case, tmp_path):
         loaded.from_source_faces(per_polygon[:-1])
 
 
+@pytest.mark.parametrize("big_endian", [False, True])
+def test_binary_ply_of_triangles_and_one_odd_row(tmp_path, octopus, big_endian):
+    """A binary PLY of triangles only (read as one block of equal rows) gives the file's triangles in order;
+    the same file with its last row a quad (rows of two sizes) and with its last byte cut off do not take
+    that way and give the fanned quad and an error."""
+    faces = octopus.faces.tolist()
+    loaded = load_mesh(write_ply_binary(tmp_path / "t.ply", octopus.vertices, faces, big_endian))
+    np.testing.assert_array_equal(loaded.faces, octopus.faces)
+    np.testing.assert_allclose(loaded.vertices, octopus.vertices, rtol=1e-6, atol=1e-6)
+    quad = faces[:-1] + [faces[-1] + [faces[0][0]]]
+    mixed = load_mesh(write_ply_binary(tmp_path / "q.ply", octopus.vertices, quad, big_endian))
+    np.testing.assert_array_equal(mixed.faces[:-2], octopus.faces[:-1])
+    np.testing.assert_array_equal(mixed.faces[-2:], [quad[-1][:3], [quad[-1][0], *quad[-1][2:]]])
+    np.testing.assert_array_equal(mixed.source_face[-3:], [len(quad) - 2, len(quad) - 1, len(quad) - 1])
+    cut = tmp_path / "cut.ply"
+    cut.write_bytes((tmp_path / "t.ply").read_bytes()[:-1])
+    with pytest.raises(MeshError, match="ends early"):
+        load_mesh(cut)
+
+
 def test_polygons_of_many_sizes(tmp_path):
     ring = 7
     angles = np.linspace(0, 2 * np.pi, ring, endpoint=False)
@@ -470,6 +490,83 @@ def test_orient_faces_leaves_what_it_cannot_orient():
     mixed[[1, 6]] = sheet[[1, 6]][:, ::-1]
     fixed = orient_faces(from_arrays(grid, mixed))
     np.testing.assert_array_equal(fixed.faces, sheet)  # made consistent with its first triangle
+
+
+def _orient_faces_before(mesh):
+    """`orient_faces` as it was written before it was sped up (a stable sort of the sides by edge; the
+    volume from the three corners about the patch centre), kept as the reference its result must equal."""
+    import scipy.sparse
+    import scipy.sparse.csgraph
+
+    faces, n = mesh.faces, mesh.n_faces
+    sides = faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2)
+    side_edge = mesh.face_edges.reshape(-1)
+    on_edge = np.bincount(side_edge, minlength=int(side_edge.max()) + 1)
+    manifold = on_edge[side_edge] == 2
+    order = np.argsort(side_edge[manifold], kind="stable")
+    side_ids = np.flatnonzero(manifold)[order].reshape(-1, 2)
+    f, g = side_ids[:, 0] // 3, side_ids[:, 1] // 3
+    same_direction = sides[side_ids[:, 0], 0] == sides[side_ids[:, 1], 0]
+    keep = f != g
+    f, g, same_direction = f[keep], g[keep], same_direction[keep]
+    n_comp, component = scipy.sparse.csgraph.connected_components(
+        scipy.sparse.coo_matrix((np.ones(f.size), (f, g)), shape=(n, n)), directed=False)
+    flip = np.zeros(n, dtype=bool)
+    orientable = np.ones(n_comp, dtype=bool)
+    if same_direction.any():
+        a = np.r_[f, f + n]
+        b = np.r_[np.where(same_direction, g + n, g), np.where(same_direction, g, g + n)]
+        graph = scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(2 * n, 2 * n))
+        _, node_label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+        root = np.full(n_comp, n, dtype=np.int64)
+        np.minimum.at(root, component, np.arange(n))
+        flip = node_label[n:] == node_label[root[component]]
+        orientable[component[node_label[:n] == node_label[n:]]] = False
+        flip &= orientable[component]
+    area = mesh.face_areas
+    patch_area = np.bincount(component, area, minlength=n_comp)
+    weighted = area[:, None] * mesh.face_centroids
+    centre = np.stack([np.bincount(component, weighted[:, k], minlength=n_comp) for k in range(3)], axis=1)
+    centre /= np.maximum(patch_area, 1e-300)[:, None]
+    rel = mesh.triangles - centre[component][:, None, :]
+    signed = np.einsum("ij,ij->i", rel[:, 0], np.cross(rel[:, 1], rel[:, 2])) * np.where(flip, -1.0, 1.0)
+    volume = np.bincount(component, signed, minlength=n_comp)
+    flip ^= (orientable & (volume < -1e-9 * patch_area ** 1.5))[component]
+    out = faces.copy()
+    out[flip] = faces[flip][:, ::-1]
+    return out
+
+
+@pytest.mark.parametrize("category", ["Ant", "Cup", "Glasses", "Mech", "Table", "Vase"])
+def test_orient_faces_equals_the_method_before_it_on_real_meshes(psb_root, category):
+    """The same windings as the sort-based method on PSB shapes broken several ways: mixed windings,
+    inside out, holes, a far-moved copy beside an inside-out one, non-manifold edges (a fin of triangles
+    on existing edges) and a duplicated triangle."""
+    path = sorted((psb_root / category).glob("*.off"), key=lambda f: int(f.stem))[0]
+    mesh = load_mesh(path)
+    rng = np.random.default_rng(4)
+    mixed, _ = _mixed_windings(mesh.faces, 0.4, seed=5)
+    holed = mixed[rng.random(mesh.n_faces) > 0.02]
+    n_v = mesh.n_vertices
+    two = np.r_[mesh.faces, mesh.faces[:, ::-1] + n_v]
+    fin = mesh.faces[rng.choice(mesh.n_faces, 40, replace=False)]
+    fin = np.c_[fin[:, 0], fin[:, 1], np.full(40, n_v)]  # a third triangle on 40 edges: non-manifold
+    cases = {
+        "as is": (mesh.vertices, mesh.faces),
+        "mixed": (mesh.vertices, mixed),
+        "inside out": (mesh.vertices, mesh.faces[:, ::-1]),
+        "holed": (mesh.vertices, holed),
+        "two parts, far away": (np.r_[mesh.vertices, mesh.vertices + 1e4] + 3e5, two),
+        "non-manifold": (np.r_[mesh.vertices, mesh.vertices.mean(axis=0, keepdims=True)], np.r_[mixed, fin]),
+        "duplicate": (mesh.vertices, np.r_[mixed, mixed[:1]]),
+    }
+    changed = 0
+    for name, (vertices, faces) in cases.items():
+        broken = from_arrays(vertices, faces)
+        fixed = orient_faces(broken)
+        np.testing.assert_array_equal(fixed.faces, _orient_faces_before(broken), err_msg=f"{path}: {name}")
+        changed += fixed is not broken
+    assert changed >= 4  # the broken copies were mended, not passed through
 
 
 def _with_noise(mesh, share_of_diagonal, seed=0):
