@@ -63,6 +63,11 @@ PREPARE_VERSION = 2  # bump when the simplification or the correspondence change
 AREA_TOLERANCE = 0.05  # the work mesh's total area may differ from the input's by this fraction
 MAX_GAP = 0.08  # no input centroid farther than this fraction of the bbox diagonal from its work triangle
 _AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in order until one passes
+# Meshes from this many triangles are decimated in two halves at once (`decimate_in_pieces`), each half to
+# PIECE_FACTOR times its share of work_faces, then joined and decimated to work_faces; below it (every PSB
+# mesh) the whole mesh is decimated in one call as before. BENCHMARKS.md, "Big meshes".
+PIECES_MIN_FACES = 400_000
+PIECE_FACTOR = 4.0
 # A safety net: the pyramid joins separate components by proximity edges, so h stays proportional to the
 # face count even for a triangle soup (BENCHMARKS.md, "Graph pyramid"); a pyramid far larger than the mesh would
 # run the network out of memory, so refuse it with a clear error rather than crash.
@@ -214,6 +219,163 @@ def _used_as_is(n_faces: int, work_faces: int | None) -> bool:
     return work_faces is None or work_faces // 2 <= n_faces <= work_faces
 
 
+def halves(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Two sets of triangle ids (each sorted) that split ``mesh`` in two of nearly equal face counts: by the
+    median of the centroids along the longest side of their bounding box."""
+    centroids = mesh.face_centroids
+    axis = int(np.argmax(np.ptp(centroids, axis=0)))
+    first = np.zeros(mesh.n_faces, dtype=bool)
+    first[np.argpartition(centroids[:, axis], mesh.n_faces // 2)[: mesh.n_faces // 2]] = True
+    return np.flatnonzero(first), np.flatnonzero(~first)
+
+
+def _decimate(vertices: np.ndarray, faces: np.ndarray, target: int, agg: float,
+              preserve_border: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """fast_simplification of (V, 3) vertices and (F, 3) faces to about ``target`` triangles: (points (P, 3)
+    float64, faces (T, 3) int64). With ``preserve_border`` no vertex of an open border moves or goes."""
+    import fast_simplification
+
+    points, out = fast_simplification.simplify(vertices, faces, target_count=min(int(target), faces.shape[0]),
+                                               agg=agg, preserve_border=preserve_border)
+    return np.asarray(points, dtype=np.float64), np.asarray(out, dtype=np.int64).reshape(-1, 3)
+
+
+def _piece(mesh: Mesh, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) of the triangles ``ids`` of ``mesh`` alone, their vertices renumbered in order."""
+    faces = mesh.faces[ids]
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[faces.reshape(-1)] = True
+    remap = np.cumsum(used) - 1
+    return mesh.vertices[used], remap[faces]
+
+
+# The helper process of `_Helper`: a bare interpreter with numpy and fast_simplification only (no torch, no
+# Qt: spawned, never forked from a process with threads). It reads the path of an .npy pair (vertices,
+# faces), the target and agg as one line from stdin, decimates with the border kept and writes the result
+# (points, faces) to stdout as two .npy arrays.
+_HELPER_SOURCE = """
+import io
+import sys
+sys.path = [p for p in sys.path if p not in ('', '.')]
+import numpy as np
+import fast_simplification
+from numpy.lib import format as npy
+path, target, agg = sys.stdin.readline().split()
+with open(path, 'rb') as f:
+    vertices, faces = npy.read_array(f), npy.read_array(f)
+points, out = fast_simplification.simplify(vertices, faces, target_count=min(int(target), faces.shape[0]),
+                                           agg=float(agg), preserve_border=True)
+answer = io.BytesIO()  # numpy writes to a real file by its descriptor and position: a pipe has none
+npy.write_array(answer, np.asarray(points, dtype=np.float64))
+npy.write_array(answer, np.asarray(out, dtype=np.int64).reshape(-1, 3))
+sys.stdout.buffer.write(answer.getvalue())
+sys.stdout.buffer.flush()
+"""
+
+
+class _Helper:
+    """A second process that decimates one piece while this one decimates the other (fast_simplification
+    holds the GIL and keeps its mesh in globals, so a thread cannot share the work). Started first, so that
+    its interpreter starts while the pieces are cut; `result` gives its (points, faces), or None when it
+    could not run or failed (the caller then decimates that piece itself, to the same result)."""
+
+    def __init__(self):
+        import os
+        import subprocess
+        import sys
+        import tempfile
+
+        self.proc, self.dir = None, None
+        if getattr(sys, "frozen", False) or not sys.executable:  # no plain interpreter to start
+            return
+        env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        try:
+            self.dir = tempfile.TemporaryDirectory(prefix="sfcn-decimate-")
+            self.proc = subprocess.Popen([sys.executable, "-c", _HELPER_SOURCE], stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
+        except OSError:
+            self.close()
+
+    def start(self, vertices: np.ndarray, faces: np.ndarray, target: int, agg: float) -> bool:
+        """Hand it a piece; False when it is not running (then nothing was handed)."""
+        if self.proc is None:
+            return False
+        from pathlib import Path
+
+        from numpy.lib import format as npy
+
+        try:
+            path = Path(self.dir.name) / "piece.npy"
+            with open(path, "wb") as f:
+                npy.write_array(f, np.ascontiguousarray(vertices, dtype=np.float64))
+                npy.write_array(f, np.ascontiguousarray(faces, dtype=np.int64))
+            self.proc.stdin.write(f"{path} {int(target)} {float(agg)!r}\n".encode())
+            self.proc.stdin.close()
+            return True
+        except OSError:  # it died already (a broken pipe), or the disk is full
+            self.close()
+            return False
+
+    def result(self) -> tuple[np.ndarray, np.ndarray] | None:
+        if self.proc is None:
+            return None
+        import io
+
+        from numpy.lib import format as npy
+
+        try:
+            answer = io.BytesIO(self.proc.stdout.read())  # small: the piece decimated
+            status = self.proc.wait()
+            points, faces = npy.read_array(answer), npy.read_array(answer)
+        except (OSError, ValueError, EOFError):  # it died half way: a short or missing answer
+            status, points, faces = 1, None, None
+        finally:
+            self.close()
+        if status != 0 or points.ndim != 2 or points.shape[1:] != (3,) or faces.ndim != 2 or faces.shape[1:] != (3,):
+            return None
+        return points, faces
+
+    def close(self) -> None:
+        """Stop it (when still running) and remove its file; safe to call twice."""
+        if self.proc is not None:
+            for stream in (self.proc.stdin, self.proc.stdout):
+                try:
+                    stream.close()
+                except OSError:
+                    pass
+            if self.proc.poll() is None:
+                self.proc.kill()
+            self.proc.wait()
+            self.proc = None
+        if self.dir is not None:
+            self.dir.cleanup()
+            self.dir = None
+
+
+def decimate_in_pieces(mesh: Mesh, target: int, agg: float, helper: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Decimation of a big mesh on two cores: each of its `halves` decimated alone to PIECE_FACTOR times
+    its share of ``target`` with its open border kept (the second half in a helper process at the same time
+    when ``helper``), the two joined at the cut (whose vertices neither moved), then decimated as a whole to
+    ``target``. Returns (points (P, 3) float64, faces (T, 3) int64), the same with or without the helper
+    (when it fails, its half is decimated here)."""
+    second_process = _Helper() if helper else None
+    try:
+        pieces = [_piece(mesh, ids) for ids in halves(mesh)]
+        shares = [max(4, int(round(PIECE_FACTOR * target * f.shape[0] / mesh.n_faces))) for _, f in pieces]
+        handed = second_process is not None and second_process.start(*pieces[1], shares[1], agg)
+        first = _decimate(*pieces[0], shares[0], agg, preserve_border=True)
+        second = second_process.result() if handed else None
+    finally:
+        if second_process is not None:
+            second_process.close()
+    if second is None:
+        second = _decimate(*pieces[1], shares[1], agg, preserve_border=True)
+    points = np.concatenate([first[0], second[0]])
+    faces = np.concatenate([first[1], second[1] + first[0].shape[0]])
+    joined = merge_coincident_vertices(from_arrays(points, faces))
+    return _decimate(joined.vertices, joined.faces, target, agg)
+
+
 def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]:
     """Bring ``mesh`` to about ``work_faces`` triangles: decimate a larger one; subdivide one under half of
     ``work_faces`` (`subdivide`, repeated) until it is at least half, then decimate what is above.
@@ -233,11 +395,14 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     problem = None
     for agg in _AGGRESSIVENESS:
         try:
-            points, faces = fast_simplification.simplify(
-                mesh.vertices, mesh.faces, target_reduction=1.0 - work_faces / mesh.n_faces, agg=agg
-            )
-            points = np.asarray(points, dtype=np.float64)
-            faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+            if mesh.n_faces >= PIECES_MIN_FACES:
+                points, faces = decimate_in_pieces(mesh, work_faces, agg)
+            else:
+                points, faces = fast_simplification.simplify(
+                    mesh.vertices, mesh.faces, target_reduction=1.0 - work_faces / mesh.n_faces, agg=agg
+                )
+                points = np.asarray(points, dtype=np.float64)
+                faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
             if not np.all(np.isfinite(points)):
                 problem = "decimation produced non-finite coordinates"
                 continue
@@ -260,7 +425,10 @@ def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) ->
     if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
     # no version bump for subdividing: meshes under work_faces / 2 had no cache entry before
-    key = cache.make_key("work_mesh", PREPARE_VERSION, mesh.content_hash, int(work_faces))
+    key_parts = ("work_mesh", PREPARE_VERSION, mesh.content_hash, int(work_faces))
+    if mesh.n_faces >= PIECES_MIN_FACES:  # decimated otherwise since then: a key of its own, the others stay
+        key_parts += ("pieces",)
+    key = cache.make_key(*key_parts)
     if use_cache:
         entry = cache.load("work_mesh", key)
         if entry is not None:

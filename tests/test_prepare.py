@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -264,3 +265,88 @@ def test_a_mesh_smaller_than_one_coarsest_pyramid_node_is_prepared_with_a_warnin
     with warnings.catch_warnings():
         warnings.simplefilter("error", PreparationWarning)
         assert prepare_mesh(load_mesh(SAMPLES / "octopus_125.off"), PrepSettings(features=FAST)).warning is None
+
+
+# -- big meshes: decimation in two halves at once ----------------------------------------------------
+def _border_vertices(vertices, faces):
+    """(B, 3) the coordinates of the vertices on open-border edges (edges of one triangle), sorted by row."""
+    piece = from_arrays(vertices, faces)
+    on_edge = np.bincount(piece.face_edges.reshape(-1), minlength=piece.edges.shape[0])
+    ids = np.unique(piece.edges[on_edge == 1])
+    return np.unique(piece.vertices[ids], axis=0)
+
+
+def test_halves_split_every_triangle_once_at_the_median():
+    mesh = load_mesh(SAMPLES / "chair_114.off")
+    first, second = prepare.halves(mesh)
+    assert abs(first.size - second.size) <= 1
+    np.testing.assert_array_equal(np.sort(np.r_[first, second]), np.arange(mesh.n_faces))
+    centroids = mesh.face_centroids
+    axis = int(np.argmax(np.ptp(centroids, axis=0)))
+    assert centroids[first, axis].max() <= centroids[second, axis].min()
+
+
+def test_a_half_decimated_in_the_helper_process_keeps_its_cut_and_equals_one_done_here():
+    mesh = load_mesh(SAMPLES / "chair_114.off")
+    vertices, faces = prepare._piece(mesh, prepare.halves(mesh)[1])
+    np.testing.assert_array_equal(np.unique(faces), np.arange(vertices.shape[0]))  # renumbered, none unused
+    helper = prepare._Helper()
+    assert helper.start(vertices, faces, 800, 7.0)
+    got = helper.result()
+    helper.close()  # closing twice is harmless
+    assert got is not None
+    here = prepare._decimate(vertices, faces, 800, 7.0, preserve_border=True)
+    np.testing.assert_array_equal(got[0], here[0])
+    np.testing.assert_array_equal(got[1], here[1])
+    assert here[1].shape[0] < faces.shape[0] / 2
+    # every vertex of the cut (and of the chair's own open borders) is still there, unmoved
+    border = _border_vertices(vertices, faces)
+    assert border.shape[0] > 20
+    kept = np.unique(here[0][np.unique(here[1])], axis=0)
+    assert np.isin(border.view([("", border.dtype)] * 3), kept.view([("", kept.dtype)] * 3)).all()
+
+
+def test_work_mesh_from_halves_passes_the_checks_and_keeps_the_labels(monkeypatch):
+    """chair_114 (11,588 faces) taken the big-mesh way: a work mesh of its own (its own cache entry, so not
+    the whole decimation's, found first), as good for the labels as the whole decimation's."""
+    mesh, truth = _labelled(SAMPLES / "chair_114.off")
+    settings = PrepSettings(work_faces=3000, features=FAST)
+    whole = prepare_mesh(mesh, settings)
+    monkeypatch.setattr(prepare, "PIECES_MIN_FACES", 10_000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PreparationWarning)
+        pieces = prepare_mesh(mesh, settings)
+    work = pieces.work_mesh
+    assert pieces.simplified and 2900 <= work.n_faces <= 3000
+    assert work.content_hash != whole.work_mesh.content_hash
+    assert abs(work.total_area / pieces.mesh.total_area - 1) < prepare.AREA_TOLERANCE
+    assert prepare._check_simplified(pieces.mesh, work, pieces.to_work) is None
+    key = cache.make_key("work_mesh", prepare.PREPARE_VERSION, pieces.mesh.content_hash, 3000, "pieces")
+    np.testing.assert_array_equal(cache.load("work_mesh", key)["faces"], work.faces)
+    assert prepare.transfer_accuracy(pieces, truth) > 0.97
+    assert prepare.transfer_accuracy(pieces, truth) > prepare.transfer_accuracy(whole, truth) - 0.01
+
+
+def test_halves_decimated_here_when_the_helper_fails(monkeypatch, tmp_path):
+    import sys
+    import tempfile
+
+    mesh = load_mesh(SAMPLES / "chair_114.off")
+    alone = prepare.decimate_in_pieces(mesh, 1000, 7.0, helper=False)
+    helped = prepare.decimate_in_pieces(mesh, 1000, 7.0)
+    assert 990 <= alone[1].shape[0] <= 1000
+    for a, b in zip(alone, helped):
+        np.testing.assert_array_equal(a, b)
+    # a helper that dies before it is handed its piece, one that fails on it, one that cannot start
+    dead = prepare._Helper()
+    dead.proc.kill()
+    dead.proc.wait()
+    assert not dead.start(*prepare._piece(mesh, prepare.halves(mesh)[1]), 500, 7.0)
+    assert dead.result() is None
+    monkeypatch.setattr(prepare, "_HELPER_SOURCE", "import sys; sys.stdin.readline(); sys.exit(3)")
+    for a, b in zip(alone, prepare.decimate_in_pieces(mesh, 1000, 7.0)):
+        np.testing.assert_array_equal(a, b)
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "no-python"))
+    for a, b in zip(alone, prepare.decimate_in_pieces(mesh, 1000, 7.0)):
+        np.testing.assert_array_equal(a, b)
+    assert not list(Path(tempfile.gettempdir()).glob("sfcn-decimate-*"))  # no piece file left behind
