@@ -352,13 +352,14 @@ class _Helper:
             self.dir = None
 
 
-def decimate_in_pieces(mesh: Mesh, target: int, agg: float, helper: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def decimate_in_pieces(mesh: Mesh, target: int, agg: float,
+                       helper: bool | _Helper = True) -> tuple[np.ndarray, np.ndarray]:
     """Decimation of a big mesh on two cores: each of its `halves` decimated alone to PIECE_FACTOR times
-    its share of ``target`` with its open border kept (the second half in a helper process at the same time
-    when ``helper``), the two joined at the cut (whose vertices neither moved), then decimated as a whole to
-    ``target``. Returns (points (P, 3) float64, faces (T, 3) int64), the same with or without the helper
-    (when it fails, its half is decimated here)."""
-    second_process = _Helper() if helper else None
+    its share of ``target`` with its open border kept (the second half in a helper process at the same time:
+    ``helper`` True starts one, a `_Helper` is one started earlier, used up here), the two joined at the cut
+    (whose vertices neither moved), then decimated as a whole to ``target``. Returns (points (P, 3) float64,
+    faces (T, 3) int64), the same with or without the helper (when it fails, its half is decimated here)."""
+    second_process = helper if isinstance(helper, _Helper) else _Helper() if helper else None
     try:
         pieces = [_piece(mesh, ids) for ids in halves(mesh)]
         shares = [max(4, int(round(PIECE_FACTOR * target * f.shape[0] / mesh.n_faces))) for _, f in pieces]
@@ -376,9 +377,12 @@ def decimate_in_pieces(mesh: Mesh, target: int, agg: float, helper: bool = True)
     return _decimate(joined.vertices, joined.faces, target, agg)
 
 
-def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]:
+def simplify(mesh: Mesh, work_faces: int, helper: _Helper | None = None) -> tuple[Mesh, np.ndarray, str | None]:
     """Bring ``mesh`` to about ``work_faces`` triangles: decimate a larger one; subdivide one under half of
     ``work_faces`` (`subdivide`, repeated) until it is at least half, then decimate what is above.
+
+    A mesh from PIECES_MIN_FACES triangles is decimated by `decimate_in_pieces` (with ``helper``, a
+    `_Helper` started earlier, on the first try; the caller closes it when it is not used).
 
     Returns (work_mesh, to_work (F,) int64, problem): ``problem`` is None on success; otherwise it says why
     decimation failed and work_mesh is ``mesh`` itself with the identity map."""
@@ -396,7 +400,8 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     for agg in _AGGRESSIVENESS:
         try:
             if mesh.n_faces >= PIECES_MIN_FACES:
-                points, faces = decimate_in_pieces(mesh, work_faces, agg)
+                points, faces = decimate_in_pieces(mesh, work_faces, agg, helper=True if helper is None else helper)
+                helper = None  # used up: a retry starts its own
             else:
                 points, faces = fast_simplification.simplify(
                     mesh.vertices, mesh.faces, target_reduction=1.0 - work_faces / mesh.n_faces, agg=agg
@@ -418,9 +423,11 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     return source, identity, problem
 
 
-def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) -> tuple[Mesh, np.ndarray, str | None]:
+def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True,
+                  helper: _Helper | None = None) -> tuple[Mesh, np.ndarray, str | None]:
     """`simplify` through the disk cache (kind "work_mesh", keyed by the content hash and work_faces).
-    A failed simplification is not cached (it is fast to find again and warns each time)."""
+    A failed simplification is not cached (it is fast to find again and warns each time). ``helper``: as
+    `simplify` takes it."""
     identity = np.arange(mesh.n_faces, dtype=np.int64)
     if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
@@ -439,7 +446,7 @@ def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) ->
                     return work_mesh, to_work, None
             except (KeyError, ValueError):
                 pass
-    work_mesh, to_work, problem = simplify(mesh, int(work_faces))
+    work_mesh, to_work, problem = simplify(mesh, int(work_faces), helper)
     if problem is None and use_cache:
         cache.save("work_mesh", key, {"vertices": work_mesh.vertices, "faces": work_mesh.faces, "to_work": to_work})
     return work_mesh, to_work, problem
@@ -497,24 +504,32 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
         raise MeshError(f"{where}: every triangle has zero area (the vertices lie on a line or at one point); "
                         "there is no surface to segment")
     notes = []
-    joined = merge_coincident_vertices(mesh)
-    _check_cancel(cancel)
-    if joined is not mesh:
-        n_joined = mesh.used_vertices.size - joined.n_vertices
-        notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
-    oriented = orient_faces(joined)
-    _check_cancel(cancel)
-    if oriented is not joined:
-        n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
-        notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
-    mesh = normalise_placement(oriented)
-    # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
-    smoothed, smoothing = denoise(mesh)
-    _check_cancel(cancel)
-    if smoothing is not None:
-        notes.append(smoothing)
-        mesh = normalise_placement(smoothed)  # smoothing changes the area a noisy surface had
-    work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
+    # a big mesh's helper process for the decimation (`decimate_in_pieces`) starts now, so that its
+    # interpreter is up when the repairs are done
+    big = settings.work_faces is not None and mesh.n_faces >= PIECES_MIN_FACES
+    helper = _Helper() if big else None
+    try:
+        joined = merge_coincident_vertices(mesh)
+        _check_cancel(cancel)
+        if joined is not mesh:
+            n_joined = mesh.used_vertices.size - joined.n_vertices
+            notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
+        oriented = orient_faces(joined)
+        _check_cancel(cancel)
+        if oriented is not joined:
+            n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
+            notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
+        mesh = normalise_placement(oriented)
+        # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
+        smoothed, smoothing = denoise(mesh)
+        _check_cancel(cancel)
+        if smoothing is not None:
+            notes.append(smoothing)
+            mesh = normalise_placement(smoothed)  # smoothing changes the area a noisy surface had
+        work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache, helper=helper)
+    finally:
+        if helper is not None:
+            helper.close()  # when it was not used (a cached work mesh, an error, a cancel), or already is
     seconds["simplify"] = time.perf_counter() - t0
     if problem is not None:
         notes.append(f"using all {mesh.n_faces} triangles unsimplified: {problem}")

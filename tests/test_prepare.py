@@ -325,6 +325,26 @@ def test_work_mesh_from_halves_passes_the_checks_and_keeps_the_labels(monkeypatc
     np.testing.assert_array_equal(cache.load("work_mesh", key)["faces"], work.faces)
     assert prepare.transfer_accuracy(pieces, truth) > 0.97
     assert prepare.transfer_accuracy(pieces, truth) > prepare.transfer_accuracy(whole, truth) - 0.01
+    # from the cache: the helper process started for it is not needed, and is gone
+    again = prepare_mesh(mesh, settings)
+    np.testing.assert_array_equal(again.work_mesh.faces, work.faces)
+    assert _helper_processes() == []
+
+
+def _helper_processes() -> list[str]:
+    """The ids of this process's children that run the decimation helper (Linux /proc; empty elsewhere;
+    other children, such as pytest-xvfb's X server, are left out)."""
+    import os
+
+    found = []
+    for children in Path(f"/proc/{os.getpid()}/task").glob("*/children"):
+        for pid in children.read_text().split():
+            try:
+                if b"fast_simplification" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    found.append(pid)
+            except OSError:  # it ended meanwhile
+                pass
+    return found
 
 
 def test_halves_decimated_here_when_the_helper_fails(monkeypatch, tmp_path):
@@ -350,3 +370,4 @@ def test_halves_decimated_here_when_the_helper_fails(monkeypatch, tmp_path):
     for a, b in zip(alone, prepare.decimate_in_pieces(mesh, 1000, 7.0)):
         np.testing.assert_array_equal(a, b)
     assert not list(Path(tempfile.gettempdir()).glob("sfcn-decimate-*"))  # no piece file left behind
+    assert _helper_processes() == []
