@@ -250,9 +250,9 @@ def _piece(mesh: Mesh, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # The helper process of `_Helper`: a bare interpreter with numpy and fast_simplification only (no torch, no
-# Qt: spawned, never forked from a process with threads). It reads the path of an .npy pair (vertices,
-# faces), the target and agg as one line from stdin, decimates with the border kept and writes the result
-# (points, faces) to stdout as two .npy arrays.
+# Qt: spawned, never forked from a process with threads). It reads the target, agg and the path of an .npy
+# pair (vertices, faces; the path last, it may hold spaces) as one line from stdin, decimates with the border
+# kept and writes the result (points, faces) to stdout as two .npy arrays.
 _HELPER_SOURCE = """
 import io
 import sys
@@ -260,7 +260,7 @@ sys.path = [p for p in sys.path if p not in ('', '.')]
 import numpy as np
 import fast_simplification
 from numpy.lib import format as npy
-path, target, agg = sys.stdin.readline().split()
+target, agg, path = sys.stdin.readline().rstrip('\\n').split(' ', 2)
 with open(path, 'rb') as f:
     vertices, faces = npy.read_array(f), npy.read_array(f)
 points, out = fast_simplification.simplify(vertices, faces, target_count=min(int(target), faces.shape[0]),
@@ -275,9 +275,10 @@ sys.stdout.buffer.flush()
 
 class _Helper:
     """A second process that decimates one piece while this one decimates the other (fast_simplification
-    holds the GIL and keeps its mesh in globals, so a thread cannot share the work). Started first, so that
-    its interpreter starts while the pieces are cut; `result` gives its (points, faces), or None when it
-    could not run or failed (the caller then decimates that piece itself, to the same result)."""
+    holds the GIL and keeps its mesh in globals, so a thread cannot share the work). Started before it is
+    needed (`prepare_mesh` starts it before the repairs), so that its interpreter is up by then; `start`
+    hands it a piece, `result` gives its (points, faces), or None when it could not run or failed (the
+    caller then decimates that piece itself, to the same result)."""
 
     def __init__(self):
         import os
@@ -309,7 +310,7 @@ class _Helper:
             with open(path, "wb") as f:
                 npy.write_array(f, np.ascontiguousarray(vertices, dtype=np.float64))
                 npy.write_array(f, np.ascontiguousarray(faces, dtype=np.int64))
-            self.proc.stdin.write(f"{path} {int(target)} {float(agg)!r}\n".encode())
+            self.proc.stdin.write(f"{int(target)} {float(agg)!r} {path}\n".encode())
             self.proc.stdin.close()
             return True
         except OSError:  # it died already (a broken pipe), or the disk is full

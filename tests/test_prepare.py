@@ -286,10 +286,14 @@ def test_halves_split_every_triangle_once_at_the_median():
     assert centroids[first, axis].max() <= centroids[second, axis].min()
 
 
-def test_a_half_decimated_in_the_helper_process_keeps_its_cut_and_equals_one_done_here():
+def test_a_half_decimated_in_the_helper_process_keeps_its_cut_and_equals_one_done_here(monkeypatch, tmp_path):
+    import tempfile
+
     mesh = load_mesh(SAMPLES / "chair_114.off")
     vertices, faces = prepare._piece(mesh, prepare.halves(mesh)[1])
     np.testing.assert_array_equal(np.unique(faces), np.arange(vertices.shape[0]))  # renumbered, none unused
+    (tmp_path / "a temp dir").mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "a temp dir"))  # its piece file's path has spaces
     helper = prepare._Helper()
     assert helper.start(vertices, faces, 800, 7.0)
     got = helper.result()
