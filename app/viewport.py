@@ -48,9 +48,9 @@ SCALAR_BAR_WIDTH_PX = 90
 STILL_DELAY_MS = 150  # the view rests this long before the full mesh is drawn off the GUI thread
 # in edit mode a mesh up to this size is drawn on the GUI thread: the brush's strokes show at full detail
 # as they are painted (a proxy's cells are coarser than the brush). Each frame then costs the full mesh's
-# render: about 105 ms at 51k faces and 205 ms at 300k under llvmpipe on the 2-core box, against 40-60 ms
-# for the proxy (bench_viewer_stalls.py --edit-renders, BENCHMARKS.md): at this limit, twice the 100 ms target
-PAINT_DIRECT_FACES = 300_000
+# render under software GL; at this size that is about the 100 ms a frame may take, and at 300k faces about
+# twice it (bench_viewer_stalls.py --edit-renders, BENCHMARKS.md), so bigger meshes paint on the proxy
+PAINT_DIRECT_FACES = 60_000
 
 
 MESH_SAMPLE_POINTS = 4096  # vertices projected to find where the mesh is on screen
