@@ -16,6 +16,8 @@ worker cannot get an off-screen EGL context (its `failed` signal: every mesh is 
 """
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pyvista as pv
 from PySide6 import QtCore, QtWidgets
@@ -426,20 +428,16 @@ class Viewport(QtWidgets.QWidget):
         self._picture = None
         self.reset_camera()
 
+    @contextlib.contextmanager
     def full_detail(self):
         """A context in which the GUI thread draws the full mesh itself (screenshots at any size)."""
-        import contextlib
-
-        @contextlib.contextmanager
-        def context():
-            self._full_detail += 1
-            try:
-                yield
-            finally:
-                self._full_detail -= 1
-                if self._deferred and not self._full_detail:
-                    self.actor.VisibilityOff()
-        return context()
+        self._full_detail += 1
+        try:
+            yield
+        finally:
+            self._full_detail -= 1
+            if self._deferred and not self._full_detail:
+                self.actor.VisibilityOff()
 
     def showing_full(self) -> bool:
         """The view shows the full mesh as it is now: drawn here, or the worker's up-to-date picture."""

@@ -16,7 +16,7 @@ heads that should hold on shapes from other sources than the model's dataset; ea
 must be names the model has for its category. A category the model has no training shapes of (a fold that
 holds all of them out) gets no head. Each head starts as a copy of the shared layers (or, where the model has
 one, as that head), then takes ``epochs`` passes over its category's shapes in a seeded order, Adam at ``lr``,
-with the cross-entropy of `train_loop.masked_loss` the member was trained with (its ``training.loss``:
+with the cross-entropy of `train_loop.scored_loss` the member was trained with (its ``training.loss``:
 area-weighted, or ``uniform``, every face alike; ``loss`` overrides it). Everything below the heads is frozen and the
 same for every category, so it runs once per shape variant (`SFCN.trunk`, eval mode: the heads learn from what
 inference gives them) and each step runs the head alone (`SFCN.head_logits`). The last epoch's heads are kept.
@@ -53,7 +53,7 @@ from .model import SFCN, SFCNEnsemble
 from .models import ModelError, load_model, save_model
 from .train_config import TrainConfig, TrainError
 from .train_data import label_space, prepare_samples
-from .train_loop import Progress, evaluate_samples, masked_loss, seed_torch
+from .train_loop import Progress, evaluate_samples, scored_loss, seed_torch
 
 
 class FinetuneError(SFCNError, ValueError):
@@ -113,28 +113,46 @@ def member_shapes(training: dict, dataset: str, where: str) -> tuple[list, list]
     return trained, resolve("test_shapes")
 
 
-def added_shapes(folders, label_names: list[str], categories: dict, wanted) -> list:
-    """The labelled shapes below ``folders`` whose category is one of ``wanted`` (None: any of the model's),
-    each checked to carry only label names the model has for its category; raises `FinetuneError` naming
-    the file and the unknown names otherwise, or naming a folder with no such shape."""
-    known = set(label_names)
+def added_shapes(folders, loaded, wanted) -> list:
+    """The labelled shapes below ``folders`` whose category is one of ``loaded``'s (a `LoadedModel`) and of
+    ``wanted`` (None: any), each spelled as the model spells it and checked to carry only label names the
+    model has for its category (`_as_model_category`); raises `FinetuneError` naming the file and the unknown
+    names otherwise, or naming a folder with no such shape."""
+    from .category import find_category
+
     out = []
     for folder in folders or []:
         try:
             found = datasets.discover(folder)
         except datasets.DatasetError as exc:
             raise FinetuneError(str(exc)) from None
-        found = [s for s in found if s.category in categories and (wanted is None or s.category in wanted)]
+        # only the shapes of the categories being fine-tuned are checked (and used)
+        found = [s for s in found if (known := find_category(loaded, s.category)) is not None
+                 and (wanted is None or known in wanted)]
         if not found:
             raise FinetuneError(f"{folder}: no labelled shape of the categories being fine-tuned "
-                                f"({', '.join(sorted(wanted or categories))})")
-        for shape in found:
-            unknown = [n for n in shape.label_names if f"{shape.category}/{n}" not in known]
-            if unknown:
-                raise FinetuneError(f"{shape.label_path}: label names {', '.join(unknown)} are not labels of "
-                                    f"{shape.category} in the model")
-        out.extend(found)
+                                f"({', '.join(sorted(wanted or loaded.categories))})")
+        out.extend(_as_model_category(s, loaded) for s in found)
     return out
+
+
+def _as_model_category(shape, loaded):
+    """``shape`` (a `datasets` shape) with its category spelled as ``loaded`` spells it (matched
+    case-insensitively, `category.find_category`), or None where the model has no such category; raises
+    `FinetuneError` naming the label file where a label is not one of that category's."""
+    from .category import find_category
+    from .labels import strip_category
+
+    known = find_category(loaded, shape.category)
+    if known is None:
+        return None
+    names = [strip_category(n, known) for n in loaded.label_names if n.startswith(f"{known}/")]
+    unknown = [n for n in (strip_category(n, known) for n in shape.label_names) if n not in names]
+    if unknown:
+        raise FinetuneError(f"{shape.label_path}: label {', '.join(unknown[:5])} is not a label of the "
+                            f"model's category {known} (it has {', '.join(names)}); relabel the shape, or "
+                            "put it under a new category name to give that category labels of its own")
+    return dataclasses.replace(shape, category=known)
 
 
 def _prep_config(training: dict, dataset: str) -> TrainConfig:
@@ -181,15 +199,10 @@ def _train_head(tuned: SFCN, category: str, train_samples: list, test_samples: l
                     trunks[i, k] = tuned.trunk(x, neighbours, real)
             optimizer.zero_grad(set_to_none=True)
             logits = tuned.head_logits(*trunks[i, k], category)[0].index_select(1, train_samples[i].label_ids)
-            loss = masked_loss(logits, targets, weights)
+            loss, correct, area = scored_loss(logits, targets, weights, areas)
             loss.backward()
             optimizer.step()
-            mask = targets >= 0
-            with torch.no_grad():
-                correct = (logits[mask].argmax(1) == targets[mask]).to(areas.dtype)
-                loss_sum += float(loss.detach())
-                correct_sum += float((correct * areas[mask]).sum())
-                area_sum += float(areas[mask].sum())
+            loss_sum, correct_sum, area_sum = loss_sum + float(loss.detach()), correct_sum + correct, area_sum + area
         test = _accuracy(tuned, test_samples)
         train_acc = correct_sum / area_sum if area_sum > 0 else None
         progress.emit("epoch", member=member, category=category, epoch=epoch + 1,
@@ -200,8 +213,9 @@ def _train_head(tuned: SFCN, category: str, train_samples: list, test_samples: l
     for p in params:
         p.requires_grad_(False)
     tuned.eval()
+    # the last epoch's test figure is the heads' as they are kept
     return {"shapes": len(train_samples), "held_out": len(test_samples), "before": before,
-            "after": {"train": _accuracy(tuned, train_samples), "test": _accuracy(tuned, test_samples)}}
+            "after": {"train": _accuracy(tuned, train_samples), "test": test}}
 
 
 def _member_loss(config: FinetuneConfig, training: dict, where: str) -> str:
@@ -268,7 +282,6 @@ def folder_plan(folder: str, loaded, only: list[str] | None = None) -> FolderPla
     (those of the categories ``only``, where given). Raises `FinetuneError` naming the folder or the label
     file: no labelled shapes, a category not in the folder, a shape of one of the model's categories with a
     label that category does not have, a new category of fewer than two labels."""
-    from .category import find_category
     from .labels import strip_category
 
     try:
@@ -284,18 +297,11 @@ def folder_plan(folder: str, loaded, only: list[str] | None = None) -> FolderPla
         found = [s for s in found if s.category in only]
     shapes, new_shapes = [], []
     for shape in found:
-        known = find_category(loaded, shape.category)
+        known = _as_model_category(shape, loaded)
         if known is None:
             new_shapes.append(shape)
-            continue
-        names = [strip_category(n, known) for n in loaded.label_names if n.startswith(f"{known}/")]
-        own = [strip_category(n, known) for n in shape.label_names]
-        unknown = [n for n in own if n not in names]
-        if unknown:
-            raise FinetuneError(f"{shape.label_path}: label {', '.join(unknown[:5])} is not a label of the "
-                                f"model's category {known} (it has {', '.join(names)}); relabel the shape, or "
-                                "put it under a new category name to give that category labels of its own")
-        shapes.append(dataclasses.replace(shape, category=known))
+        else:
+            shapes.append(known)
     label_names, colours = list(loaded.label_names), [list(c) for c in loaded.metadata["label_colours"]]
     categories, new = {c: list(ids) for c, ids in loaded.categories.items()}, {}
     if new_shapes:
@@ -384,7 +390,7 @@ def finetune(config: FinetuneConfig) -> dict:
     ensemble = isinstance(loaded.net, SFCNEnsemble)
     members = list(loaded.net.members) if ensemble else [loaded.net]
     trainings = [m.get("training") or {} for m in meta["ensemble"]] if ensemble else [meta.get("training") or {}]
-    extra = added_shapes(config.add_shapes, loaded.label_names, loaded.categories, config.categories)
+    extra = added_shapes(config.add_shapes, loaded, config.categories)
     tuned, reports, samples = [], [], {}
     for k, (net, training) in enumerate(zip(members, trainings)):
         if plan is None:

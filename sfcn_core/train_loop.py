@@ -45,6 +45,12 @@ def step_loss(net, sample: Sample, k: int, area_weighted: bool, device):
     (from its category's head, where the network has one)."""
     x, neighbours, real, targets, weights, areas = sample.tensors(k, area_weighted, device)
     logits = net(x, neighbours, real, sample.category)[0].index_select(1, sample.label_ids)  # (h, k)
+    return scored_loss(logits, targets, weights, areas)
+
+
+def scored_loss(logits: torch.Tensor, targets: torch.Tensor, weights: torch.Tensor, areas: torch.Tensor):
+    """(`masked_loss`, correct area, labelled area) of logits (h, k) restricted to a shape's category, with
+    `Sample.tensors`' targets, weights and areas (h,)."""
     loss = masked_loss(logits, targets, weights)
     mask = targets >= 0
     with torch.no_grad():

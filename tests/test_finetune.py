@@ -31,7 +31,7 @@ def other_humans(root: Path) -> Path:
 def test_human_other_shapes_read_as_psb_human_labels(tmp_path, psb_root):
     folder = other_humans(tmp_path / "other")
     model = load_model(tiny_model_path())
-    shapes = added_shapes([folder], model.label_names, model.categories, ["Human"])
+    shapes = added_shapes([folder], model, ["Human"])
     assert [s.shape_id for s in shapes] == sorted(HUMANS) and {s.category for s in shapes} == {"Human"}
     psb_names = set(read_label_names(psb_root / "Human" / "1_labels.txt"))
     for shape in shapes:
@@ -46,9 +46,9 @@ def test_human_other_shapes_read_as_psb_human_labels(tmp_path, psb_root):
     bad = folder / "Human" / f"{HUMANS[0]}_labels.txt"
     bad.write_text(bad.read_text().replace("upperarm", "arm", 1))
     with pytest.raises(FinetuneError, match=f"{HUMANS[0]}_labels.txt.*arm"):
-        added_shapes([folder], model.label_names, model.categories, ["Human"])
+        added_shapes([folder], model, ["Human"])
     with pytest.raises(FinetuneError, match="no labelled shape"):
-        added_shapes([folder], model.label_names, model.categories, ["Plier"])
+        added_shapes([folder], model, ["Plier"])
 
 
 def test_finetune_trains_the_head_on_the_added_shapes_too(tmp_path, capsys):
