@@ -753,7 +753,8 @@ class MainWindow(QtWidgets.QMainWindow):
 
             bundled = [str(p) for p in bundled_model_paths()]
             paths = self.chooser.model_paths() or (bundled if len(bundled) == 1 else [""])
-            self.training_dialog.set_base_model(paths[0])
+            used = getattr(self.document.segmentation, "model_path", None)  # of several: the one that segmented
+            self.training_dialog.set_base_model(used if used in paths else paths[0])
         self.training_dialog.show()
         self.training_dialog.raise_()
         return self.training_dialog

@@ -40,10 +40,10 @@ from bench_corrections import correct, coseg_name_map, strokes_to  # noqa: E402
 from sfcn_core import datasets, evaluate, metrics  # noqa: E402
 from sfcn_core.finetune import FinetuneConfig, finetune  # noqa: E402
 from sfcn_core.labels import read_labels  # noqa: E402
-from sfcn_core.models import bundled_model_paths  # noqa: E402
 from sfcn_core.pipeline import load_models, segment  # noqa: E402
 from sfcn_core.prepare import PreparationWarning  # noqa: E402
 from sfcn_core.read_mesh import load_mesh  # noqa: E402
+from sfcn_core.resources import resource_path  # noqa: E402
 
 COSEG = ROOT.parent / "shared" / "data" / "coseg"
 PSB_NAME = {"Chairs": "Chair", "Vases": "Vase"}  # the bundled model's category of the same kind, for "before"
@@ -85,7 +85,7 @@ def stroke_line(rows) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", default=str(bundled_model_paths()[0]) if bundled_model_paths() else None)
+    parser.add_argument("--model", default=str(resource_path("models", "psb19.safetensors")))
     parser.add_argument("--categories", nargs="+", default=["Aliens", "Vases", "Chairs"])
     parser.add_argument("--sizes", nargs="+", type=int, default=[1, 3, 5, 10])
     parser.add_argument("--draws", type=int, default=3)

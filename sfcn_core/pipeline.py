@@ -172,7 +172,8 @@ def load_models(paths: Sequence | None = None) -> list[LoadedModel]:
         path = Path(path)
         try:
             stat = path.stat()
-            key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+            # the name as given too: a model reports the path it was loaded by (a link's, not its target's)
+            key = (str(path), str(path.resolve()), stat.st_mtime_ns, stat.st_size)
         except OSError:
             key = None
         if key is not None and key in _LOADED:

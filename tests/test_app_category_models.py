@@ -47,3 +47,20 @@ def test_segment_as_vases_uses_the_coseg_model(qtbot, window):
     assert result.category == "Vases" and result.model_path == str(window.models_folder / "coseg.safetensors")
     assert result.label_names == [f"Vases/segment_{k}" for k in range(4)]
     assert result.probabilities.shape == (window.document.mesh.n_faces, 4)
+
+
+def test_fine_tuning_starts_from_the_model_that_segmented_the_mesh(qtbot, window):
+    """With every bundled model chosen, the Train dialog's fine-tune base is the one that made the shown
+    segmentation (a COSEG vase: the COSEG model; a PSB human: psb19), and the first listed before any."""
+    folder = window.models_folder
+    assert window.open_training().base_edit.text() == str(folder / "coseg.safetensors")
+    window.training_dialog.hide()
+    for mesh, model in ((COSEG / "Vases" / "shapes" / "0003.obj", "coseg.safetensors"),
+                        (resource_path("samples", "human_9.off"), "psb19.safetensors")):
+        window.open_mesh(mesh)
+        wait_idle(qtbot, window)
+        window.segment()
+        wait_idle(qtbot, window)
+        assert window.document.segmentation.model_path == str(folder / model), window.last_error
+        assert window.open_training().base_edit.text() == str(folder / model)
+        window.training_dialog.hide()

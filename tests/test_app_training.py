@@ -248,15 +248,19 @@ def test_finetune_on_corrected_shapes_offers_the_new_category_at_once(qtbot, tmp
     settings.setValue("datasetFolder", str(corrected))  # where the window's Add to dataset wrote last
     window = open_window(qtbot, settings)
     qtbot.waitUntil(lambda: not window.busy("model"), timeout=WAIT_MS)
+    psb19 = str(next(p for p in bundled_model_paths() if p.name == "psb19.safetensors"))
+    models = window.model_panel.model_combo
+    models.setCurrentIndex(models.findData(psb19))  # not the automatic entry, where another model is bundled
+    qtbot.waitUntil(lambda: not window.busy("model"), timeout=WAIT_MS)
     dialog = window.open_training()
-    assert dialog.base_edit.text() == str(bundled_model_paths()[0]) and not dialog.base_edit.isEnabled()
+    assert dialog.base_edit.text() == psb19 and not dialog.base_edit.isEnabled()
     dialog.set_mode("finetune")
     assert dialog.base_edit.isEnabled() and dialog.dataset_edit.text() == str(corrected)
     assert [dialog.category_list.item(i).text() for i in range(dialog.category_list.count())] == ["Vases"]
     dialog.epochs_spin.setValue(4)
     dialog.out_edit.setText(str(tmp_path / "tuned"))
     dialog.extra_edit.setText("--threads 1 --lr 3e-3")
-    assert dialog.command()[1:5] == ["-m", "sfcn_core.cli", "finetune", str(bundled_model_paths()[0])]
+    assert dialog.command()[1:5] == ["-m", "sfcn_core.cli", "finetune", psb19]
     with qtbot.waitSignal(dialog.modelReady, timeout=WAIT_MS) as blocker:
         qtbot.mouseClick(dialog.start_button, QtCore.Qt.LeftButton)
     model = Path(blocker.args[0])

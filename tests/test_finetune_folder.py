@@ -14,13 +14,14 @@ from sfcn_core import cli, datasets, evaluate, metrics
 from sfcn_core.finetune import FinetuneConfig, FinetuneError, finetune
 from sfcn_core.labels import read_labels
 from sfcn_core.model import SFCN, mesh_logits
-from sfcn_core.models import ModelError, bundled_model_paths, load_model, read_header
+from sfcn_core.models import ModelError, load_model, read_header
 from sfcn_core.pipeline import load_models, prep_settings_for, segment
 from sfcn_core.prepare import prepare_mesh
 from sfcn_core.read_mesh import load_mesh
 from sfcn_core.resources import resource_path
 
 SAMPLES = resource_path("samples")
+PSB19 = resource_path("models", "psb19.safetensors")  # the bundled PSB model, whatever else is bundled
 TRAIN_VASES = ["0001", "0002", "0003", "0004"]
 TEST_VASE = "0010"
 
@@ -49,7 +50,7 @@ def vases(coseg_root):
 
 @pytest.fixture(scope="module")
 def bundled():
-    return load_model(bundled_model_paths()[0])
+    return load_model(PSB19)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +59,7 @@ def tuned(tmp_path_factory, vases):
     base = tmp_path_factory.mktemp("new_category")
     folder = add_shapes(base / "corrected", [vases[i] for i in TRAIN_VASES])
     out = base / "vases.safetensors"
-    report = finetune(FinetuneConfig(model=str(bundled_model_paths()[0]), out=str(out), shapes=str(folder),
+    report = finetune(FinetuneConfig(model=str(PSB19), out=str(out), shapes=str(folder),
                                      epochs=12, lr=3e-3, progress="none", threads=1))
     return out, report
 
@@ -125,7 +126,7 @@ def test_a_category_the_model_has_is_tuned_in_its_own_label_space(tmp_path, bund
     human = [s for s in datasets.discover(psb_root / "Human")][:2]
     folder = add_shapes(tmp_path / "corrected", human)
     out = tmp_path / "human.safetensors"
-    report = finetune(FinetuneConfig(model=str(bundled_model_paths()[0]), out=str(out), shapes=str(folder),
+    report = finetune(FinetuneConfig(model=str(PSB19), out=str(out), shapes=str(folder),
                                      epochs=2, lr=1e-3, progress="none", threads=1))
     model = load_model(out)
     assert model.label_names == bundled.label_names and model.categories == bundled.categories
@@ -137,7 +138,7 @@ def test_a_category_the_model_has_is_tuned_in_its_own_label_space(tmp_path, bund
 
 
 def test_folders_that_do_not_fit_are_refused_in_one_line(tmp_path, vases, capsys):
-    model = str(bundled_model_paths()[0])
+    model = str(PSB19)
     out = str(tmp_path / "out.safetensors")
     # COSEG vases put under the model's Human: labels segment_k that Human does not have
     wrong = add_shapes(tmp_path / "wrong", [vases["0001"]], category="Human")

@@ -218,7 +218,7 @@ def test_automatic_category_by_the_index_runs_only_the_chosen_head():
     category gives."""
     from sfcn_core.category import scores_need_logits
 
-    model = pipeline.load_default_models()[0]
+    model = pipeline.load_models([SAMPLES.parent / "models" / "psb19.safetensors"])[0]
     assert not scores_need_logits(model) and "Human" in model.net.head_categories
     mesh = load_mesh(SAMPLES / "human_9.off")
     passes = []
