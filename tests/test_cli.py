@@ -208,3 +208,20 @@ def test_eval_on_workers_writes_the_serial_report(tmp_path, model_path):
     assert a == b and len(a["shapes"]) == 2
     bad = sfcn("eval", root, "--model", model_path, "--workers", "0")
     assert bad.returncode == 2 and bad.stderr.strip() == "sfcn: error: --workers must be at least 1, got 0"
+
+
+def test_segment_as_vases_uses_the_bundled_coseg_model(tmp_path, coseg_root):
+    """`sfcn segment MESH --category vases` without --model: the bundled COSEG model labels a COSEG vase in
+    its set's names, and its labels match the shape's COSEG ground truth (1-based ids: segment_<id-1>), read
+    without our reader, on most faces (a train-split shape: the ensemble's members saw it, all but one)."""
+    assert {"coseg.safetensors", "psb19.safetensors"} <= {p.name for p in models.bundled_model_paths()}
+    out = tmp_path / "vase.ply"
+    done = sfcn("segment", coseg_root / "Vases" / "shapes" / "0003.obj", "--category", "vases", "-o", out, "--json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["category"] == "Vases" and report["label_names"] == [f"Vases/segment_{k}" for k in range(4)]
+    loaded, face_labels, comments = _ply_labels(out)
+    assert comments == [[str(k), f"segment_{k}"] for k in range(4)]
+    truth = np.loadtxt(coseg_root / "Vases" / "gt" / "0003.seg", dtype=np.int64) - 1
+    assert face_labels.shape == truth.shape == (1000,)
+    assert np.mean(face_labels == truth) > 0.9
