@@ -1,4 +1,4 @@
-"""The automatic category of the bundled model on real meshes unlike its training shapes: a SCAPE human
+"""The automatic category of the bundled PSB model (psb19) on real meshes unlike its training shapes: a SCAPE human
 (another source, pose and resolution) is Human and confident, a shape of no PSB category is not confident;
 the scores are probabilities; the calibration is the index's own leave-one-out; `sfcn segment --json` and
 its one-line warning say the same."""
@@ -26,7 +26,8 @@ HUMAN = ROOT.parent / "shared" / "data" / "human_other" / "Human" / "scape__mesh
 
 @pytest.fixture(scope="module")
 def bundled():
-    return load_models()
+    """[psb19]: its own classifier (tests/test_category_models.py has it beside a COSEG model)."""
+    return load_models([ROOT / "resources" / "models" / "psb19.safetensors"])
 
 
 def _torus():

@@ -278,7 +278,7 @@ def test_help_lists_the_bundled_categories_without_torch():
     expected = set()
     for path in models.bundled_model_paths():
         expected |= set(models.read_header(path)[1]["categories"])
-    assert len(expected) == 19
+    assert len(expected) == 19 + 3  # psb19's and the COSEG model's
     code = ("import sys\nfrom sfcn_core import cli\ntry:\n    cli.main(['segment', '--help'])\n"
             "except SystemExit:\n    pass\nprint('torch imported' if 'torch' in sys.modules else 'no torch')")
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
