@@ -12,6 +12,7 @@ import numpy as np
 from sfcn_core.resources import resource_path
 
 SAMPLES = resource_path("samples")
+PSB19 = resource_path("models", "psb19.safetensors")  # the bundled PSB model, whatever else is bundled
 TINY_SHAPES = {"Human": "human_9", "Plier": "plier_214"}
 TINY_WORK_FACES = 2000
 
@@ -124,7 +125,7 @@ def tiny_coseg_model_path() -> Path:
     finally:
         torch.set_num_threads(threads)
     trained = load_model(base / "run" / "model.safetensors")
-    _, psb19 = read_header(resource_path("models", "psb19.safetensors"))
+    _, psb19 = read_header(PSB19)
     assert {k: trained.metadata[k] for k in ("input_channels", "prep_settings")} == \
         {k: psb19[k] for k in ("input_channels", "prep_settings")}, "the tiny COSEG model must read psb19's input"
     index = with_others(trained.metadata["category_index"], psb19["category_index"], list(trained.categories))

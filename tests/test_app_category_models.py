@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 from _gui import WAIT_MS, open_window, settings_file, wait_idle
-from _tiny_model import COSEG, tiny_coseg_model_path
+from _tiny_model import COSEG, PSB19, tiny_coseg_model_path
 from PySide6 import QtCore
 
 from app.tasks import BUNDLED
@@ -20,7 +20,7 @@ def window(qtbot, tmp_path, monkeypatch):
     folder = tmp_path / "models"
     folder.mkdir()
     (folder / "coseg.safetensors").symlink_to(tiny_coseg_model_path())
-    (folder / "psb19.safetensors").symlink_to(resource_path("models", "psb19.safetensors"))
+    (folder / "psb19.safetensors").symlink_to(PSB19)
     monkeypatch.setenv(models.MODELS_DIR_ENV, str(folder))
     w = open_window(qtbot, settings_file(tmp_path))
     qtbot.waitUntil(lambda: not w.busy("model") and w.chooser.current_models() is not None, timeout=WAIT_MS)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from _tiny_model import PSB19
 from scipy.spatial.distance import cdist
 
 from sfcn_core import category
@@ -27,7 +28,7 @@ HUMAN = ROOT.parent / "shared" / "data" / "human_other" / "Human" / "scape__mesh
 @pytest.fixture(scope="module")
 def bundled():
     """[psb19]: its own classifier (tests/test_category_models.py has it beside a COSEG model)."""
-    return load_models([ROOT / "resources" / "models" / "psb19.safetensors"])
+    return load_models([PSB19])
 
 
 def _torus():

@@ -13,16 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
-from _tiny_model import COSEG, SAMPLES, tiny_coseg_model_path
+from _tiny_model import COSEG, PSB19, SAMPLES, tiny_coseg_model_path
 
 from sfcn_core import category, models
 from sfcn_core.mesh import from_arrays
 from sfcn_core.pipeline import load_models, segment
 from sfcn_core.read_mesh import load_mesh
-from sfcn_core.resources import resource_path
 
 ROOT = Path(__file__).resolve().parents[1]
-PSB19 = resource_path("models", "psb19.safetensors")
 
 
 @pytest.fixture(scope="module")

@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from _tiny_model import PSB19, SAMPLES
 from safetensors.torch import load_file, save
 
 from sfcn_core import cli, datasets, evaluate, metrics
@@ -18,10 +19,7 @@ from sfcn_core.models import ModelError, load_model, read_header
 from sfcn_core.pipeline import load_models, prep_settings_for, segment
 from sfcn_core.prepare import prepare_mesh
 from sfcn_core.read_mesh import load_mesh
-from sfcn_core.resources import resource_path
 
-SAMPLES = resource_path("samples")
-PSB19 = resource_path("models", "psb19.safetensors")  # the bundled PSB model, whatever else is bundled
 TRAIN_VASES = ["0001", "0002", "0003", "0004"]
 TEST_VASE = "0010"
 

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from _tiny_model import SAMPLES, TINY_WORK_FACES, tiny_model_path
+from _tiny_model import PSB19, SAMPLES, TINY_WORK_FACES, tiny_model_path
 
 from sfcn_core import graphcut, labels, models, pipeline
 from sfcn_core.errors import Cancelled
@@ -218,7 +218,7 @@ def test_automatic_category_by_the_index_runs_only_the_chosen_head():
     category gives."""
     from sfcn_core.category import scores_need_logits
 
-    model = pipeline.load_models([SAMPLES.parent / "models" / "psb19.safetensors"])[0]
+    model = pipeline.load_models([PSB19])[0]
     assert not scores_need_logits(model) and "Human" in model.net.head_categories
     mesh = load_mesh(SAMPLES / "human_9.off")
     passes = []
