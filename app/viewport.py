@@ -407,7 +407,9 @@ class Viewport(QtWidgets.QWidget):
         self._scalar_bar.VisibilityOff()
         self.plotter.renderer.TexturedBackgroundOff()
         self.plotter.renderer.ResetCamera()
-        self.request_render()
+        # drawn now, not at the next turn of the event loop: the mesh's own arrival may be queued behind
+        # this call and would replace the preview before it was ever seen (a small mesh, cheap to draw)
+        self.render()
 
     def previewing(self) -> bool:
         return self._preview_actor is not None
