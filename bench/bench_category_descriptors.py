@@ -66,7 +66,7 @@ def moments(cases, model, settings, label: str) -> dict[str, np.ndarray]:
             prepared = prepare_mesh(case.load(), settings)
         x = network_input(prepared, model).astype(np.float64)
         w = prepared.work_mesh.face_areas / prepared.work_mesh.face_areas.sum()
-        mean = w @ x
+        mean = category.shape_descriptor(x, w)
         rows["name"].append(case.name)
         rows["expected"].append(case.expected or "")
         rows["mean"].append(mean)
@@ -129,7 +129,8 @@ def evaluate(name: str, data: dict, psb19: LoadedModel, coseg: LoadedModel, ever
             reduced = models
             for row in rows:
                 reduced = [without_rows(m, row) for m in reduced]
-            choices = [index_scores(m, descriptor) for m in reduced]
+            # a descriptor as the features of one face: `category_scores` of an index, the model's own categories
+            choices = [category.category_scores(m, descriptor[None], np.ones(1), None, None) for m in reduced]
             _, joint = category.joint_choice(reduced, choices)
             got.append((expected, joint.category, joint.confident, choices[0].category))
         labelled = group[0][1] is not None
@@ -140,14 +141,6 @@ def evaluate(name: str, data: dict, psb19: LoadedModel, coseg: LoadedModel, ever
         lines.append(f"{name:22s} {label:14s} {len(got):4d}  {right:6.3f}  {wrong:6.2f}  {unsure:6.2f}  {alone:6.3f}")
         print(lines[-1], flush=True)
     return lines
-
-
-def index_scores(model: LoadedModel, descriptor) -> category.CategoryChoice:
-    """What `category.category_scores` makes of a model's index for one descriptor (its own categories)."""
-    choice = category.judge(model.metadata["category_index"], descriptor)
-    own = {c: v for c, v in choice.scores.items() if c in model.categories}
-    return category.CategoryChoice(own, choice.confident and choice.category in model.categories,
-                                   choice.distance, choice.max_distance, choice.scores)
 
 
 def main() -> None:
