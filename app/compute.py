@@ -146,9 +146,6 @@ def serve(conn, cancel_event: CancelFlag) -> None:
         os.nice(5)
     except OSError:
         pass
-    import torch
-
-    torch.set_num_threads(max(1, (os.cpu_count() or 2) - 1))  # leave a core to the GUI thread
     from sfcn_core.mesh import from_arrays
     from sfcn_core.pipeline import load_models, segment
 
@@ -273,7 +270,8 @@ class ComputeClient:
         self._released.add(int(token))
 
     def start(self) -> None:
-        """Start the child now (it takes a few seconds to import torch), so Segment does not wait later."""
+        """Start the child now (importing the libraries and reading the models takes a second or two), so
+        Segment does not wait later."""
         with self._lock:
             self._ensure()
 

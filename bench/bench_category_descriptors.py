@@ -105,7 +105,7 @@ def evaluate(name: str, data: dict, psb19: LoadedModel, coseg: LoadedModel, ever
     psb_index = category.build_index(psb_rows, psb_cats)
     coseg_index = category.with_others(category.build_index(d["coseg"], list(data["coseg"]["expected"])),
                                        psb_index, list(coseg.categories))
-    models = [LoadedModel(net=m.net, metadata={**m.metadata, "category_index": index}, path=m.path)
+    models = [LoadedModel(weights=m.weights, metadata={**m.metadata, "category_index": index}, path=m.path)
               for m, index in ((psb19, psb_index), (coseg, coseg_index))]
 
     def own_rows(shape: str) -> list:

@@ -51,7 +51,7 @@ def without_rows(model: LoadedModel, descriptor) -> LoadedModel:
         return model
     reduced = {**index, "descriptors": [d for d, k in zip(index["descriptors"], keep) if k],
                "categories": [c for c, k in zip(index["categories"], keep) if k]}
-    return LoadedModel(net=model.net, metadata={**model.metadata, "category_index": reduced}, path=model.path)
+    return LoadedModel(weights=model.weights, metadata={**model.metadata, "category_index": reduced}, path=model.path)
 
 
 def choose(models: list[LoadedModel], descriptor) -> dict[str, tuple[str, bool]]:

@@ -47,26 +47,7 @@ import numpy as np
 import torch
 from torch import nn
 
-N_STAGES = 5
-POOL = 4
-BASE_CHANNELS = (64, 128, 256, 512, 1024)
-BASE_FULL = 1024
-BASE_LAST_UP = 32
-HEAD_STAGES = 2  # transposed convolutions a category head replaces (the last ones), besides the output layer
-
-
-def stage_channels(width: float) -> dict[str, object]:
-    """Channel widths for a width multiplier: {"down": [5], "full": int, "up": [5]}."""
-    if not (width > 0):
-        raise ValueError(f"width must be positive, got {width}")
-
-    def w(c):
-        return max(1, int(round(c * width)))
-
-    down = [w(c) for c in BASE_CHANNELS]
-    # up_k halves the channel count of the stage it lands on, as figure 14 ([up1,pool4] = 512 + 512)
-    up = [down[3], down[2], down[1], down[0], w(BASE_LAST_UP)]
-    return {"down": down, "full": w(BASE_FULL), "up": up}
+from .architecture import HEAD_STAGES, N_STAGES, POOL, check, stage_channels, up_inputs
 
 
 class GeneratingConv(nn.Module):
@@ -174,10 +155,8 @@ class SFCN(nn.Module):
         head_labels: dict | None = None,
     ):
         super().__init__()
-        if in_channels < 1 or n_labels < 1 or n_neighbours < 1:
-            raise ValueError(
-                f"in_channels, n_labels and n_neighbours must be >= 1, got {in_channels}, {n_labels}, {n_neighbours}"
-            )
+        shared, own_labels = check(in_channels, n_labels, n_neighbours, width, head_categories,
+                                   shared_labels, head_labels)
         ch = stage_channels(width)
         self.in_channels = int(in_channels)
         self.n_labels = int(n_labels)
@@ -194,23 +173,12 @@ class SFCN(nn.Module):
         self.dropout = nn.Dropout(dropout)
         self.full2 = nn.Linear(ch["full"], ch["full"])
         up = ch["up"]
-        # input of up_k: full2, then [up_{k-1}, pool_{5-k+1}]
-        up_in = [ch["full"], up[0] + down[3], up[1] + down[2], up[2] + down[1], up[3] + down[0]]
+        up_in = up_inputs(ch)
         self.up = nn.ModuleList(UpConv(c_in, c_out) for c_in, c_out in zip(up_in, up))
-        self.shared_labels = self.n_labels if shared_labels is None else int(shared_labels)
-        if not 1 <= self.shared_labels <= self.n_labels:
-            raise ValueError(f"shared_labels must be in 1..{self.n_labels}, got {shared_labels}")
+        self.shared_labels = shared
         self.out = nn.Linear(up[4], self.shared_labels)
         self.head_categories = [str(c) for c in head_categories]
-        if len(set(self.head_categories)) != len(self.head_categories):
-            raise ValueError(f"head_categories has duplicates: {self.head_categories}")
-        self.head_labels = {str(c): [int(i) for i in ids] for c, ids in (head_labels or {}).items()}
-        own = [i for ids in self.head_labels.values() for i in ids]
-        if (any(c not in self.head_categories for c in self.head_labels) or len(set(own)) != len(own)
-                or not all(self.shared_labels <= i < self.n_labels for i in own)
-                or not all(self.head_labels.values())):
-            raise ValueError(f"head_labels must give heads of head_categories distinct label ids in "
-                             f"{self.shared_labels}..{self.n_labels - 1}, got {self.head_labels}")
+        self.head_labels = own_labels
         self.heads = nn.ModuleList(CategoryHead(up_in[-HEAD_STAGES:], up[-HEAD_STAGES:],
                                                 len(self.head_labels.get(c, ())) or self.shared_labels)
                                    for c in self.head_categories)

@@ -44,19 +44,18 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
+from .architecture import N_STAGES, parameter_shapes
 from .atomic import atomic_write_bytes
 from .errors import SFCNError
-from .model import N_STAGES, SFCN, SFCNEnsemble
 from .resources import resource_path
 
-if TYPE_CHECKING:  # for the annotation only: the functions below import prepare where they use it
+if TYPE_CHECKING:  # for the annotations only: torch is imported where a torch network is built or saved
+    from .model import SFCN, SFCNEnsemble
     from .prepare import PrepSettings
 
 MODEL_FORMAT = "sfcn-model"
@@ -75,26 +74,67 @@ class ModelError(SFCNError, ValueError):
     """A model file that cannot be used; the message starts with the file path and says why."""
 
 
-@dataclass
 class LoadedModel:
-    """A network (an SFCN or an `SFCNEnsemble`) ready for inference (eval mode, float32) and the metadata
-    it was saved with."""
+    """A model ready for inference and the metadata it was saved with.
 
-    net: SFCN | SFCNEnsemble
-    metadata: dict
-    path: str | None = None
-    label_names: list[str] = field(init=False)
-    categories: dict[str, list[int]] = field(init=False)
+    ``weights`` {tensor name: float32 array}, the model file's tensors by their state-dict names, are what
+    inference runs (`forward.mesh_logits`, no torch); ``net`` is the same network as a torch module (an
+    `SFCN` or an `SFCNEnsemble`, eval mode) for training and fine-tuning, built on first use where the model
+    was loaded from a file. Give one of the two; the other is a view of the same memory, so a change to
+    one (``net.load_state_dict``, an optimizer step) is seen by the other."""
 
-    def __post_init__(self):
-        self.label_names = list(self.metadata["label_names"])
-        self.categories = {c: list(ids) for c, ids in self.metadata["categories"].items()}
+    def __init__(self, metadata: dict, path: str | None = None, *, net=None, weights: dict | None = None):
+        if (net is None) == (weights is None):
+            raise ValueError("give a LoadedModel its net or its weights (one of the two)")
+        self.metadata = metadata
+        self.path = path
+        self._net = net
+        self._weights = weights
+        self.label_names = list(metadata["label_names"])
+        self.categories = {c: list(ids) for c, ids in metadata["categories"].items()}
+
+    @property
+    def architecture(self) -> dict:
+        """The metadata's architecture (`SFCN`'s constructor arguments; ``members`` for an ensemble)."""
+        return self.metadata["architecture"]
+
+    @property
+    def head_categories(self) -> list[str]:
+        return list(self.architecture.get("head_categories") or [])
+
+    @property
+    def weights(self) -> dict[str, np.ndarray]:
+        if self._weights is not None:
+            return self._weights
+        return {name: t.detach().numpy() for name, t in self._net.state_dict().items()}
+
+    @property
+    def net(self) -> SFCN | SFCNEnsemble:
+        if self._net is None:
+            self._net = _build_net(self.architecture, self._weights)
+            self._weights = None  # from now on the views of the net's tensors
+        return self._net
 
     def category_label_ids(self, category: str) -> list[int]:
         """The label ids a mesh of ``category`` may take; KeyError names the model's categories."""
         if category not in self.categories:
             raise KeyError(f"category {category!r} is not in this model (it has {sorted(self.categories)})")
         return self.categories[category]
+
+
+def _build_net(arch: dict, weights: dict[str, np.ndarray]) -> SFCN | SFCNEnsemble:
+    """The torch network of a checked architecture with ``weights`` loaded (eval mode)."""
+    import torch
+
+    from .model import SFCN, SFCNEnsemble
+
+    members = [SFCN(**{**{k: arch[k] for k in ARCHITECTURE_KEYS}, "width": w,
+                       "head_categories": arch.get("head_categories", []),
+                       "shared_labels": arch.get("shared_labels"), "head_labels": arch.get("head_labels")})
+               for w in _member_widths(arch)]
+    net = members[0] if len(members) == 1 else SFCNEnsemble(members)
+    net.load_state_dict({k: torch.from_numpy(v) for k, v in weights.items()})
+    return net.eval()
 
 
 def bundled_dir() -> Path:
@@ -120,6 +160,7 @@ def save_model(path, net: SFCN | SFCNEnsemble, metadata: dict, half: bool = Fals
     ``metadata`` needs at least label_names, label_colours and categories; format, version and
     architecture are filled in from ``net``; input_mean/std from its buffers. ``half=True`` stores the
     weights as float16 (half the size; loading turns them back into float32)."""
+    import torch
     from safetensors.torch import save
 
     meta = dict(metadata)
@@ -155,7 +196,7 @@ def read_header(path) -> tuple[dict, dict]:
     if path.is_dir():
         raise ModelError(f"{where}: is a folder, not a model file")
     try:
-        with safe_open(where, framework="pt") as f:
+        with safe_open(where, framework="numpy") as f:
             raw_meta = f.metadata()
             header = {}
             for name in f.keys():  # noqa: SIM118 - a safe_open handle is no dict: keys() is its table
@@ -489,28 +530,23 @@ def _check_training(training, name: str, where: str) -> None:
         bad("work_faces", "null or an integer")
 
 
-def load_model(path, device=None) -> LoadedModel:
-    """Read a model file, check it in full and return the network (eval mode) and its metadata.
+def load_model(path) -> LoadedModel:
+    """Read a model file, check it in full and return its weights (float32) and metadata; torch is not
+    imported (`LoadedModel.net` builds the torch network when something asks for it).
 
     Refuses with ModelError naming the file and the problem: missing, not safetensors, truncated, metadata
     missing or of another version, tensors missing, extra or of the wrong shape for the architecture,
     non-finite weights, labels or colours absent."""
     from safetensors import SafetensorError
-    from safetensors.torch import load
 
     where = str(path)
     header, meta = read_header(path)
     _check_metadata(meta, where)
+    arch = meta["architecture"]
     try:
-        arch = meta["architecture"]
-        members = [SFCN(**{**{k: arch[k] for k in ARCHITECTURE_KEYS}, "width": w,
-                           "head_categories": arch.get("head_categories", []),
-                           "shared_labels": arch.get("shared_labels"), "head_labels": arch.get("head_labels")})
-                   for w in _member_widths(arch)]
-        net = members[0] if len(members) == 1 else SFCNEnsemble(members)
+        expected = parameter_shapes(arch, _member_widths(arch))
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{where}: cannot build the architecture {meta['architecture']!r} ({exc})") from None
-    expected = net.state_dict()
     names = set(header)
     missing = sorted(set(expected) - names)
     extra = sorted(names - set(expected))
@@ -518,23 +554,22 @@ def load_model(path, device=None) -> LoadedModel:
         raise ModelError(
             f"{where}: tensors do not match the architecture (missing {missing[:4]}, unexpected {extra[:4]})"
         )
-    for name, tensor in expected.items():
-        shape = tuple(header[name].get("shape", ()))
-        if shape != tuple(tensor.shape):
-            raise ModelError(f"{where}: tensor {name} has shape {shape}, the architecture needs {tuple(tensor.shape)}")
+    for name, shape in expected.items():
+        stored = tuple(header[name].get("shape", ()))
+        if stored != shape:
+            raise ModelError(f"{where}: tensor {name} has shape {stored}, the architecture needs {shape}")
         if header[name].get("dtype") not in ("F32", "F16", "BF16"):
             raise ModelError(f"{where}: tensor {name} has dtype {header[name].get('dtype')}, expected a float type")
     try:
-        tensors = load(Path(path).read_bytes())
+        tensors = _read_tensors(Path(path).read_bytes(), any(h.get("dtype") == "BF16" for h in header.values()))
     except (SafetensorError, ValueError, RuntimeError, OSError) as exc:
         raise ModelError(f"{where}: cannot read the tensors ({exc})") from None
     for name, tensor in tensors.items():
-        if not torch.isfinite(tensor).all():
+        if not np.isfinite(tensor).all():
             raise ModelError(f"{where}: tensor {name} has NaN or infinite values")
     for name, tensor in tensors.items():
         if name.rsplit(".", 1)[-1] == "input_std" and (tensor <= 0).any():
             raise ModelError(f"{where}: {name} has non-positive values")
-    net.load_state_dict({k: v.float() for k, v in tensors.items()})
     for name, tensor in tensors.items():
         key = name.rsplit(".", 1)[-1]
         if key not in ("input_mean", "input_std"):
@@ -544,12 +579,21 @@ def load_model(path, device=None) -> LoadedModel:
             k = int(name.split(".")[1])
             member = meta["ensemble"][k] if k < len(meta["ensemble"]) else {}
             stated = member.get(key, stated) if isinstance(member, dict) else stated  # older files: one for all
-        if stated is not None and not np.allclose(stated, tensor.numpy(), rtol=1e-5, atol=1e-7):
+        if stated is not None and not np.allclose(stated, tensor, rtol=1e-5, atol=1e-7):
             raise ModelError(f"{where}: metadata {key} disagrees with the tensor {name}")
-    net.eval()
-    if device is not None:
-        net.to(device)
-    return LoadedModel(net=net, metadata=meta, path=where)
+    return LoadedModel(meta, where, weights=tensors)
+
+
+def _read_tensors(data: bytes, bfloat16: bool) -> dict[str, np.ndarray]:
+    """A safetensors file's tensors as writable float32 arrays; numpy has no bfloat16, so a file with
+    such tensors is read through torch."""
+    if bfloat16:
+        from safetensors.torch import load
+
+        return {k: v.float().numpy() for k, v in load(data).items()}
+    from safetensors.numpy import load
+
+    return {k: np.array(v, dtype=np.float32) for k, v in load(data).items()}
 
 
 # metadata that must agree for models to be members of one ensemble (the architecture apart from members)
@@ -566,6 +610,8 @@ def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
     (their ``validation`` is no figure of the ensemble, so the top-level one is dropped), and its
     ``finetune`` report where it has heads. Raises
     ModelError naming the model that does not fit."""
+    from .model import SFCNEnsemble
+
     if len(models) < 2:
         raise ModelError(f"an ensemble needs at least 2 models, got {len(models)}")
     first = models[0]

@@ -21,11 +21,8 @@ simplification or forward pass runs to its end):
             a simplified mesh of `band.BAND_MIN_FACES` triangles or more is cut on its work mesh and only a
             band around those boundaries is re-cut at full resolution (`band.band_cut`).
 
-Threads: the forward pass runs with `INFERENCE_THREADS` torch threads (1 unless ``$SFCN_INFERENCE_THREADS``
-says otherwise), restored afterwards. At the working resolution the ops are too small to gain much from a
-second thread, and torch's threads spin-wait when other work holds the cores, so a second thread saves a
-little on an idle machine and costs many times over on a busy one: the worst case is the bigger risk
-(BENCHMARKS.md, "Network, training and inference" and "Preparation and inference").
+The network: `forward.mesh_logits`, numpy, so a process that segments never imports torch (BENCHMARKS.md,
+"Inference without torch").
 
 Labels of a `Segmentation` are ids into its own ``label_names``: the chosen category's labels of the model,
 in the model's order, with the model's full names ("Human/head" for a joint model).
@@ -38,9 +35,7 @@ category index (`category.scores_need_logits` is false for each), only the chose
 """
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,9 +48,9 @@ from .band import BAND_MIN_FACES, band_cut
 from .category import category_scores, joint_choice, model_for_category, scores_need_logits
 from .errors import Cancelled
 from .features import channel_names
+from .forward import mesh_logits
 from .labels import strip_category
 from .mesh import Mesh
-from .model import mesh_logits
 from .models import (
     MAX_VARIANTS,
     LoadedModel,
@@ -72,20 +67,6 @@ __all__ = ["Segmentation", "segment", "load_default_models", "load_models", "pre
            "strip_category"]
 
 STAGES = ("features", "pyramid", "network", "graphcut")
-INFERENCE_THREADS = max(1, int(os.environ.get("SFCN_INFERENCE_THREADS", "1") or 1))
-
-
-@contextlib.contextmanager
-def _torch_threads(n: int):
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
 
 @dataclass(eq=False)
 class Segmentation:
@@ -179,8 +160,7 @@ def load_models(paths: Sequence | None = None) -> list[LoadedModel]:
         if key is not None and key in _LOADED:
             models.append(_LOADED[key])
             continue
-        with _torch_threads(INFERENCE_THREADS):  # its checks are small ops, slowed by spinning threads (as inference)
-            model = load_model(path)
+        model = load_model(path)
         if key is not None:
             _LOADED[key] = model
         models.append(model)
@@ -242,7 +222,7 @@ def network_input(prepared: PreparedMesh, model: LoadedModel) -> np.ndarray:
     ``input_channels`` names, in that order. Raises `ModelError` when the channels do not fit."""
     names = channel_names(prepared.settings.features)
     channels = model.metadata.get("input_channels")
-    n_in = model.net.in_channels
+    n_in = model.architecture["in_channels"]
     if channels is None or list(channels) == list(names):
         if n_in != prepared.features.shape[1]:
             raise ModelError(f"{_where(model)}: the network takes {n_in} channels, the features have "
@@ -265,8 +245,7 @@ def _softmax(logits: np.ndarray) -> np.ndarray:
 # -- segmentation ----------------------------------------------------------------------------------
 def _logits(model: LoadedModel, features: np.ndarray, prepared: PreparedMesh, category: str | None) -> np.ndarray:
     """The model's logits (F_work, L_model) on a prepared mesh (its head for ``category`` where it has one)."""
-    with _torch_threads(INFERENCE_THREADS):
-        logits = mesh_logits(model.net, features, prepared.pyramid, category=category)
+    logits = mesh_logits(model.weights, model.architecture, features, prepared.pyramid, category=category)
     if logits.shape != (prepared.work_mesh.n_faces, len(model.label_names)):
         raise ModelError(f"{_where(model)}: the network gave logits of shape {logits.shape}, expected "
                          f"({prepared.work_mesh.n_faces}, {len(model.label_names)})")
@@ -357,7 +336,7 @@ def segment(
         k, choice = joint_choice([r[0] for r in results], choices)
         chosen, prepared, features, logits = results[k]
         category, scores, confident = choice.category, choice.scores, choice.confident
-        if logits is None or category in chosen.net.head_categories:  # the choice read the shared layers
+        if logits is None or category in chosen.head_categories:  # the choice read the shared layers
             logits = _logits(chosen, features, prepared, category)
     label_ids = list(chosen.categories[category])
     if variants is None:
@@ -376,9 +355,8 @@ def segment(
             seconds["pyramid"] += variant.seconds["pyramid"]
             check()
             t0 = time.perf_counter()
-            with _torch_threads(INFERENCE_THREADS):
-                variant_logits = mesh_logits(chosen.net, network_input(variant, chosen), variant.pyramid,
-                                             category=category)
+            variant_logits = mesh_logits(chosen.weights, chosen.architecture, network_input(variant, chosen),
+                                         variant.pyramid, category=category)
             summed += variant_logits[:, label_ids][variant.to_work]
             seconds["network"] += time.perf_counter() - t0
         t0 = time.perf_counter()

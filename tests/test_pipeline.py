@@ -2,8 +2,6 @@
 choice, graph cut, cancellation, model lookup."""
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 import torch
@@ -212,30 +210,34 @@ def test_automatic_category_across_models_with_other_shapes_in_an_index(tiny, tm
         models.save_model(tmp_path / "bad.safetensors", tiny.net, bad)
 
 
-def test_automatic_category_by_the_index_runs_only_the_chosen_head():
+def test_automatic_category_by_the_index_runs_only_the_chosen_head(monkeypatch):
     """The bundled model chooses by its category index (no logits read) and has a head per category: the
     automatic run does one forward pass, the chosen category's head, and gives what the run given that
     category gives."""
     from sfcn_core.category import scores_need_logits
 
     model = pipeline.load_models([PSB19])[0]
-    assert not scores_need_logits(model) and "Human" in model.net.head_categories
+    assert not scores_need_logits(model) and "Human" in model.head_categories
     mesh = load_mesh(SAMPLES / "human_9.off")
     passes = []
-    hook = model.net.register_forward_hook(lambda module, args, output: passes.append(args[3]))
-    try:
-        auto = segment(mesh, model, graphcut=False, variants=1)
-        auto_passes = list(passes)
-        given = segment(mesh, model, category=auto.category, graphcut=False, variants=1)
-    finally:
-        hook.remove()
+    run = pipeline.mesh_logits
+
+    def counted(*args, category=None):  # the real forward pass, each call recorded
+        passes.append(category)
+        return run(*args, category=category)
+
+    monkeypatch.setattr(pipeline, "mesh_logits", counted)
+    auto = segment(mesh, model, graphcut=False, variants=1)
+    auto_passes = list(passes)
+    given = segment(mesh, model, category=auto.category, graphcut=False, variants=1)
     assert auto.category == "Human" and auto_passes == ["Human"] and passes == ["Human", "Human"]
     np.testing.assert_array_equal(auto.probabilities, given.probabilities)
     np.testing.assert_array_equal(auto.predicted, given.predicted)
 
 
 def test_automatic_category_without_an_index_is_the_largest_label_group(tiny):
-    tiny = dataclasses.replace(tiny, metadata={k: v for k, v in tiny.metadata.items() if k != "category_index"})
+    tiny = models.LoadedModel({k: v for k, v in tiny.metadata.items() if k != "category_index"}, tiny.path,
+                              weights=tiny.weights)
     for stem in ("human_9", "plier_214"):
         mesh = load_mesh(SAMPLES / f"{stem}.off")
         seg = segment(mesh, tiny, graphcut=False)
