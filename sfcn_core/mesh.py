@@ -94,8 +94,16 @@ class Mesh:
     @cached_property
     def triangles_cross(self) -> np.ndarray:
         """(F, 3) cross product of each triangle's sides ab x ac: the normal times twice the area."""
-        tri = self.triangles
-        return np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        # written out from the corners, without the (F, 3, 3) corner array: half the time of np.cross on
+        # millions of faces, and the same numbers
+        a = self.vertices[self.faces[:, 0]]
+        ab = self.vertices[self.faces[:, 1]] - a
+        ac = self.vertices[self.faces[:, 2]] - a
+        cross = np.empty_like(ab)
+        cross[:, 0] = ab[:, 1] * ac[:, 2] - ab[:, 2] * ac[:, 1]
+        cross[:, 1] = ab[:, 2] * ac[:, 0] - ab[:, 0] * ac[:, 2]
+        cross[:, 2] = ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0]
+        return cross
 
     @cached_property
     def face_areas(self) -> np.ndarray:

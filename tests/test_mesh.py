@@ -1046,3 +1046,16 @@ def test_with_vertices_shares_the_connectivity_caches(octopus):
     assert np.allclose(moved.face_adjacency_angle, fresh.face_adjacency_angle)
     with pytest.raises(ValueError):
         mesh.with_vertices(mesh.vertices[:-1])
+
+
+@pytest.mark.parametrize("name", ["human_9.off", "plier_214.off"])
+def test_face_geometry_matches_trimesh(name):
+    """The corner cross products, areas, unit normals and centroids against trimesh's own, on real meshes."""
+    mesh = load_mesh(SAMPLES / name)
+    reference = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    triangles = mesh.vertices[mesh.faces]
+    np.testing.assert_array_equal(mesh.triangles_cross,
+                                  np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]))
+    np.testing.assert_allclose(mesh.face_areas, reference.area_faces, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(mesh.face_normals, reference.face_normals, atol=1e-9)
+    np.testing.assert_allclose(mesh.face_centroids, reference.triangles_center, rtol=1e-12, atol=1e-12)
