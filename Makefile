@@ -21,7 +21,7 @@ $(shell mkdir -p $(TMPDIR))
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || python3 -m venv $(VENV)
-	$(PY) -m pip install --quiet -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install --quiet -c constraints.txt -e '.[train,dev]'
 	@touch $(STAMP)
 
 setup: $(STAMP)

@@ -185,13 +185,9 @@ def segment_file_job(mesh_path: str, out_path: str, model_paths: Sequence[str] |
 def prepare_file_job(mesh_path: str, work_faces: int, augment: int, extra: Sequence[str]) -> dict:
     """Prepare one training shape into the shared cache, as `sfcn train` prepares it (work mesh, features,
     pyramid) for augmentation variants 0..augment-1. Returns {"path", "faces", "seconds", "error"}."""
-    import torch
-
-    from .read_mesh import load_mesh
-    from .train import TrainConfig
-
-    torch.set_num_threads(1)  # one mesh per process: the processes, not the threads, use the cores
     from .prepare import prepare_mesh
+    from .read_mesh import load_mesh
+    from .train_config import TrainConfig
 
     started = time.perf_counter()
     row = {"path": mesh_path, "faces": None, "seconds": None, "error": None}

@@ -10,7 +10,7 @@ import argparse
 import contextlib
 import sys
 
-from .errors import SFCNError
+from .errors import SFCNError, require_torch
 
 
 class UserError(SFCNError):
@@ -560,6 +560,7 @@ def _add_train(sub) -> None:
 def _run_train(args) -> int:
     import shlex
 
+    require_torch("sfcn train")
     from .train import TrainConfig, train
 
     config = TrainConfig(
@@ -618,6 +619,7 @@ def _add_finetune(sub) -> None:
 def _run_finetune(args) -> int:
     import shlex
 
+    require_torch("sfcn finetune")
     from .finetune import FinetuneConfig, finetune
 
     config = FinetuneConfig(model=args.model, out=args.out, dataset=args.dataset, shapes=args.shapes,
@@ -651,6 +653,7 @@ def _add_ensemble(sub) -> None:
 
 
 def _run_ensemble(args) -> int:
+    require_torch("sfcn ensemble")
     from .models import combine_models, load_model, save_model
 
     net, meta = combine_models([load_model(path) for path in args.models])

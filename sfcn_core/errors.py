@@ -9,12 +9,16 @@ line and exits 2 (`sfcn_core.cli.main`); the viewer shows its message as it is i
 (`app.workers.Job`), where anything else is shown with its type and its traceback goes to stderr: anything
 else that escapes is a bug.
 
+`NeedsTorch` is the error of a job that trains (`sfcn train`, `finetune`, `ensemble`, the viewer's Train
+dialog) where PyTorch is not installed: segmenting, evaluating and viewing do not need it (the `train` extra
+of the package brings it).
+
 `Cancelled` is not an error: a long job (features, training, evaluation) raises it when the user asked it
 to stop, from wherever the cancellation was checked.
 """
 from __future__ import annotations
 
-__all__ = ["SFCNError", "Cancelled"]
+__all__ = ["SFCNError", "NeedsTorch", "Cancelled", "require_torch"]
 
 
 class SFCNError(Exception):
@@ -23,3 +27,16 @@ class SFCNError(Exception):
 
 class Cancelled(Exception):
     """The user stopped the job; nothing was written."""
+
+
+class NeedsTorch(SFCNError, ImportError):
+    """PyTorch is needed for this job and is not installed."""
+
+
+def require_torch(job: str) -> None:
+    """Raise `NeedsTorch` naming ``job`` (e.g. "sfcn train") where torch cannot be imported."""
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise NeedsTorch(f"{job} needs PyTorch, which is not installed in this environment: install it with "
+                         "pip install 'sfcn-viewer[train]' (or pip install torch)") from None

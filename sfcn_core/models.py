@@ -124,6 +124,9 @@ class LoadedModel:
 
 def _build_net(arch: dict, weights: dict[str, np.ndarray]) -> SFCN | SFCNEnsemble:
     """The torch network of a checked architecture with ``weights`` loaded (eval mode)."""
+    from .errors import require_torch
+
+    require_torch("the model's torch network (training, fine-tuning)")
     import torch
 
     from .model import SFCN, SFCNEnsemble

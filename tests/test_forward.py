@@ -102,3 +102,32 @@ def test_segmenting_from_the_command_line_never_imports_torch(tmp_path):
     import trimesh
 
     assert len(trimesh.load(out, process=False).faces) == load_mesh(SAMPLES / "human_9.off").n_faces
+
+
+def _sfcn_without_torch(args: list[str]) -> subprocess.CompletedProcess:
+    """`sfcn ARGS` in a fresh process where `import torch` fails, as in an install without the train extra
+    (a None entry in sys.modules is Python's own way to make an import raise ImportError)."""
+    code = ("import sys\n"
+            "sys.modules['torch'] = None\n"
+            "from sfcn_core.cli import main\n"
+            f"sys.exit(main({args!r}))\n")
+    return subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def test_without_torch_segmenting_works_and_training_says_what_to_install(tmp_path):
+    out = tmp_path / "octopus.ply"
+    done = _sfcn_without_torch(["segment", str(SAMPLES / "octopus_125.off"), "-o", str(out)])
+    assert done.returncode == 0, done.stderr
+    import trimesh
+
+    labelled = trimesh.load(out, process=False)
+    assert len(labelled.faces) == load_mesh(SAMPLES / "octopus_125.off").n_faces
+    for args, job in ((["train", str(tmp_path), "--out", str(tmp_path / "run")], "sfcn train"),
+                      (["finetune", str(bundled_model_paths()[0]), "--shapes", str(tmp_path), "-o",
+                        str(tmp_path / "tuned.safetensors")], "sfcn finetune")):
+        done = _sfcn_without_torch(args)
+        assert done.returncode == 2
+        assert done.stderr.strip() == (f"sfcn: error: {job} needs PyTorch, which is not installed in this "
+                                       "environment: install it with pip install 'sfcn-viewer[train]' (or pip "
+                                       "install torch)")
+    assert not (tmp_path / "run").exists() and not (tmp_path / "tuned.safetensors").exists()
