@@ -7,6 +7,7 @@ to dataset writes): `sfcn finetune MODEL --shapes DATASET -o DIR/model.safetenso
 gives a category the model never saw a head of its own labels; the curves are then per epoch."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import sys
@@ -304,6 +305,12 @@ class TrainingDialog(QtWidgets.QDialog):
             program, *args = self.command()
         except ValueError as exc:
             self._set_status("idle", f"{exc}: nothing started.")
+            return False
+        # the run is this interpreter's: where it has no torch the process would only fail (found, not imported:
+        # importing torch here would hold the GUI for seconds)
+        if importlib.util.find_spec("torch") is None:
+            self._set_status("idle", "Training needs PyTorch, which is not installed here: pip install "
+                                     "'sfcn-viewer[train]' (or pip install torch). Nothing started.")
             return False
         self.records, self.log_lines, self._stdout_buffer = [], [], b""
         self.loss_plot.clear()

@@ -51,7 +51,7 @@ import numpy as np
 
 from .architecture import N_STAGES, parameter_shapes
 from .atomic import atomic_write_bytes
-from .errors import SFCNError
+from .errors import SFCNError, require_torch
 from .resources import resource_path
 
 if TYPE_CHECKING:  # for the annotations only: torch is imported where a torch network is built or saved
@@ -124,8 +124,6 @@ class LoadedModel:
 
 def _build_net(arch: dict, weights: dict[str, np.ndarray]) -> SFCN | SFCNEnsemble:
     """The torch network of a checked architecture with ``weights`` loaded (eval mode)."""
-    from .errors import require_torch
-
     require_torch("the model's torch network (training, fine-tuning)")
     import torch
 

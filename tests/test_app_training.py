@@ -228,6 +228,20 @@ def test_an_unbalanced_quote_in_the_options_is_reported_and_starts_nothing(qtbot
     assert not (tmp_path / "run").exists()
 
 
+def test_without_torch_the_dialog_says_what_to_install_and_starts_nothing(qtbot, window, psb_root, tmp_path,
+                                                                          monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "torch", None)  # Python's own "this module cannot be imported"
+    dialog = dialog_for(window, psb_root, tmp_path / "run", epochs=1)
+    qtbot.mouseClick(dialog.start_button, QtCore.Qt.LeftButton)
+    assert dialog.process is None and not dialog.is_running()
+    assert dialog.state == "idle" and dialog.start_button.isEnabled()
+    assert dialog.status_label.text() == ("Training needs PyTorch, which is not installed here: pip install "
+                                          "'sfcn-viewer[train]' (or pip install torch). Nothing started.")
+    assert not (tmp_path / "run").exists()
+
+
 def test_finetune_on_corrected_shapes_offers_the_new_category_at_once(qtbot, tmp_path, coseg_root):
     """Three COSEG vases in a folder as Add to dataset writes them (labels segment_k, a category the bundled
     model never saw): the dialog, in its fine-tune mode, offers that folder and the window's current model,

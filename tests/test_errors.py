@@ -62,8 +62,11 @@ def test_every_error_class_of_the_library_is_an_sfcn_error():
                  "sfcn_core.datasets.DatasetError", "sfcn_core.cli.UserError"):
         assert name in errors_found
     assert [n for n, c in errors_found.items() if not issubclass(c, SFCNError)] == []
-    # the library's own kept ValueError as a second base: an ``except ValueError`` still catches them
-    assert [n for n, c in errors_found.items() if n.startswith("sfcn_core.") and n != "sfcn_core.cli.UserError"
+    # the library's own kept ValueError as a second base: an ``except ValueError`` still catches them; a
+    # missing PyTorch is an ImportError instead, what an ``except ImportError`` around an optional import expects
+    assert issubclass(errors.NeedsTorch, ImportError)
+    assert [n for n, c in errors_found.items() if n.startswith("sfcn_core.")
+            and n not in ("sfcn_core.cli.UserError", "sfcn_core.errors.NeedsTorch")
             and not issubclass(c, ValueError)] == []
 
 
