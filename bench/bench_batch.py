@@ -2,8 +2,8 @@
 process each, as before batches), one batch process (`sfcn segment FOLDER -o OUTDIR`), `--workers 2`, and a
 local two-worker Dask cluster (`dask scheduler` + 2 `dask worker --nthreads 1`, `--scheduler`). The bundled
 models; each way gets an empty feature cache of its own, so none reads another's work. The cluster's start
-(until both workers have registered) is timed apart; its workers load torch and the models on their first
-mesh, inside the timed batch, as a fresh cluster does.
+(until both workers have registered) is timed apart; its workers import the library and load the models
+on their first mesh, inside the timed batch, as a fresh cluster does.
 
     .venv/bin/python bench/bench_batch.py [--meshes 24] [--ways call batch workers dask]
 """

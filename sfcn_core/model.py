@@ -38,8 +38,10 @@ columns are zero and mean nothing, as every caller restricts the logits to one c
 
 `SFCNEnsemble` holds several SFCNs (the same inputs and labels; widths may differ) trained on the same
 shapes from other seeds and averages their logits (after the caller's restriction to a category's labels
-and softmax, a renormalised product of the members' distributions); it is used wherever an SFCN is, for
-inference.
+and softmax, a renormalised product of the members' distributions); it is used wherever an SFCN is.
+
+This module is the network for training and fine-tuning; inference runs the same computation in numpy
+(`sfcn_core.forward`, no torch), both built from `sfcn_core.architecture`.
 """
 from __future__ import annotations
 

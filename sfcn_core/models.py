@@ -562,7 +562,10 @@ def load_model(path) -> LoadedModel:
         if header[name].get("dtype") not in ("F32", "F16", "BF16"):
             raise ModelError(f"{where}: tensor {name} has dtype {header[name].get('dtype')}, expected a float type")
     try:
-        tensors = _read_tensors(Path(path).read_bytes(), any(h.get("dtype") == "BF16" for h in header.values()))
+        bfloat16 = any(h.get("dtype") == "BF16" for h in header.values())
+        if bfloat16:
+            require_torch(f"{where}: reading its bfloat16 tensors")
+        tensors = _read_tensors(Path(path).read_bytes(), bfloat16)
     except (SafetensorError, ValueError, RuntimeError, OSError) as exc:
         raise ModelError(f"{where}: cannot read the tensors ({exc})") from None
     for name, tensor in tensors.items():
@@ -587,7 +590,7 @@ def load_model(path) -> LoadedModel:
 
 def _read_tensors(data: bytes, bfloat16: bool) -> dict[str, np.ndarray]:
     """A safetensors file's tensors as writable float32 arrays; numpy has no bfloat16, so a file with
-    such tensors is read through torch."""
+    such tensors is read through torch (where it is installed: `load_model` checks)."""
     if bfloat16:
         from safetensors.torch import load
 

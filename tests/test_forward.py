@@ -131,3 +131,33 @@ def test_without_torch_segmenting_works_and_training_says_what_to_install(tmp_pa
                                        "environment: install it with pip install 'sfcn-viewer[train]' (or pip "
                                        "install torch)")
     assert not (tmp_path / "run").exists() and not (tmp_path / "tuned.safetensors").exists()
+
+
+def test_a_bfloat16_model_file_loads_through_torch_and_says_so_without_it(tmp_path):
+    """numpy has no bfloat16: such a file is read through torch, and where torch is missing the refusal
+    names the file."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    source = bundled_model_paths()[0]
+    with safe_open(str(source), framework="numpy") as f:
+        metadata = f.metadata()
+    path = tmp_path / "bf16.safetensors"
+    save_file({k: v if k.endswith(("input_mean", "input_std")) else v.to(torch.bfloat16)
+               for k, v in load_file(str(source)).items()}, str(path), metadata=metadata)
+    model = load_model(path)
+    name = next(k for k in model.weights if k.endswith("out.weight"))
+    expected = load_file(str(path))[name].float().numpy()
+    assert model.weights[name].dtype == np.float32 and np.array_equal(model.weights[name], expected)
+    code = ("import sys\n"
+            "sys.modules['torch'] = None\n"
+            "from sfcn_core.models import load_model\n"
+            "from sfcn_core.errors import NeedsTorch\n"
+            "try:\n"
+            f"    load_model({str(path)!r})\n"
+            "except NeedsTorch as exc:\n"
+            "    print(exc)\n")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.stdout.strip() == (f"{path}: reading its bfloat16 tensors needs PyTorch, which is not installed in "
+                                   "this environment: install it with pip install 'sfcn-viewer[train]' (or pip "
+                                   "install torch)"), done.stderr
