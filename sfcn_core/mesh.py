@@ -144,7 +144,12 @@ class Mesh:
     @cached_property
     def face_centroids(self) -> np.ndarray:
         """(F, 3) triangle centroids."""
-        return self.triangles.mean(axis=1)
+        # summed corner by corner, without the (F, 3, 3) corner array: the numbers of triangles.mean(axis=1),
+        # several times faster on millions of faces
+        centroids = self.vertices[self.faces[:, 0]] + self.vertices[self.faces[:, 1]]
+        centroids += self.vertices[self.faces[:, 2]]
+        centroids /= 3.0
+        return centroids
 
     @property
     def total_area(self) -> float:
