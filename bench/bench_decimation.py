@@ -8,10 +8,17 @@ the decimation helper included) and peak RSS by os.wait4, and the load average a
     .venv/bin/python bench/bench_decimation.py --cold /work/.bigmeshes/Ant_90_1m.ply --trees OLD_TREE . [--rounds 3]
 
 Ways (this tree, in one process): the placed mesh (merged, oriented, placed as `prepare_mesh` does)
-decimated to 4,000 faces by one fast_simplification call, by `prepare.decimate_in_pieces` without the
-helper process and with it; wall and CPU here and in the helper:
+decimated to 4,000 faces by one fast_simplification call, and by `prepare.cluster_vertices` then one call on
+the clustered mesh (what `prepare.simplify` does from `prepare.CLUSTER_MIN_FACES`); wall and CPU:
 
     .venv/bin/python bench/bench_decimation.py --ways /work/.bigmeshes/Ant_90_1m.ply [--rounds 3]
+
+Labels (this tree): PSB shapes split by midpoint subdivision (CATEGORY/ID/LEVELS, each level x4 faces), each
+segmented with its category given, once with the work mesh of the whole mesh's decimation and once with the
+clustered one (`prepare.CLUSTER_MIN_FACES` set above and below the mesh's size): area-weighted accuracy
+after the cut and of the network against the PSB ground truth, seconds of `pipeline.segment`:
+
+    .venv/bin/python bench/bench_decimation.py --labels Hand/182/3 Bust/303/2 ...
 
 The big meshes are made by bench/big_meshes.py.
 """
@@ -20,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
 import shutil
 import subprocess
 import sys
@@ -57,28 +63,69 @@ def cold(mesh: str, trees: list[str], rounds: int) -> None:
 
 def ways(mesh_path: str, rounds: int) -> None:
     sys.path.insert(0, str(ROOT))
-    import fast_simplification
-
     from sfcn_core import prepare
     from sfcn_core.read_mesh import load_mesh
     from sfcn_core.repair import merge_coincident_vertices, normalise_placement, orient_faces
 
     mesh = normalise_placement(orient_faces(merge_coincident_vertices(load_mesh(mesh_path))))
-
-    def children() -> float:
-        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-        return usage.ru_utime + usage.ru_stime
-
+    _ = mesh.edges, mesh.vertex_areas  # built by the repairs in `prepare_mesh` before the decimation
     for _ in range(rounds):
-        for way in ("one call", "halves alone", "halves + helper"):
-            wall, cpu, helper = time.perf_counter(), time.process_time(), children()
+        for way in ("one call", "clustered"):
+            wall, cpu = time.perf_counter(), time.process_time()
             if way == "one call":
-                fast_simplification.simplify(mesh.vertices, mesh.faces, target_reduction=1 - 4000 / mesh.n_faces,
-                                             agg=7.0)
+                points, faces = prepare._decimate(mesh.vertices, mesh.faces, 4000, 7.0)
             else:
-                prepare.decimate_in_pieces(mesh, 4000, 7.0, helper=way.endswith("helper"))
-            print(f"{way:16s} wall {time.perf_counter() - wall:.2f} s, CPU {time.process_time() - cpu:.2f} s here "
-                  f"+ {children() - helper:.2f} s in the helper, load average {os.getloadavg()[0]:.1f}", flush=True)
+                clustered = prepare.cluster_vertices(mesh, prepare.CLUSTER_FACTOR * 4000)
+                points, faces = prepare._decimate(*clustered, 4000, 7.0)
+            note = f" (clustered: {clustered[1].shape[0]:,})" if way == "clustered" else ""
+            print(f"{way:10s} wall {time.perf_counter() - wall:.2f} s, CPU {time.process_time() - cpu:.2f} s, "
+                  f"{faces.shape[0]:,} faces{note}, load average {os.getloadavg()[0]:.1f}", flush=True)
+
+
+def labels(shapes: list[str]) -> None:
+    import warnings
+
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT))
+    from sfcn_core import metrics, pipeline, prepare
+    from sfcn_core.evaluate import truth_ids
+    from sfcn_core.labels import read_labels
+    from sfcn_core.read_mesh import load_mesh
+
+    psb = ROOT.parent / "shared" / "data" / "psb"
+    models = pipeline.load_models(None)
+    default_min = prepare.CLUSTER_MIN_FACES
+    rows = {"whole": [], "clustered": []}
+    print(f"{'shape':20s} {'faces':>9s}   whole: cut / network / s    clustered: cut / network / s")
+    for spec in shapes:
+        category, shape_id, levels = spec.split("/")
+        source = psb / category / f"{shape_id}.off"
+        mesh = load_mesh(source)
+        truth = read_labels(source.with_name(f"{shape_id}_labels.txt"), mesh)
+        truth_labels = truth.labels
+        for _ in range(int(levels)):
+            mesh = prepare.subdivide(mesh)
+            truth_labels = np.tile(truth_labels, 4)  # subdivide's children: four blocks in the parent order
+        line = f"{spec:20s} {mesh.n_faces:9,d}"
+        for way in ("whole", "clustered"):
+            prepare.CLUSTER_MIN_FACES = mesh.n_faces + 1 if way == "whole" else min(default_min, mesh.n_faces)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                t0 = time.perf_counter()
+                seg = pipeline.segment(mesh, models, category=category)
+                seconds = time.perf_counter() - t0
+            ids = truth_ids(truth_labels, truth.names, seg.label_names, category)
+            row = (metrics.area_accuracy(mesh, seg.labels, ids), metrics.area_accuracy(mesh, seg.predicted, ids),
+                   seconds)
+            rows[way].append(row)
+            line += f"   {way}: {row[0]:.4f} / {row[1]:.4f} / {row[2]:5.1f}"
+        print(line, flush=True)
+    prepare.CLUSTER_MIN_FACES = default_min
+    for way, got in rows.items():
+        if got:
+            print(f"mean over {len(got)}, {way}: cut {np.mean([r[0] for r in got]):.4f}, network "
+                  f"{np.mean([r[1] for r in got]):.4f}, {np.mean([r[2] for r in got]):.1f} s")
 
 
 def main() -> None:
@@ -87,13 +134,16 @@ def main() -> None:
     parser.add_argument("--trees", nargs="+", default=[str(ROOT)])
     parser.add_argument("--ways", metavar="MESH", help="the decimation ways on MESH, in this process")
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--labels", nargs="+", metavar="CATEGORY/ID/LEVELS", help="subdivided PSB shapes")
     args = parser.parse_args()
     if args.cold:
         cold(args.cold, args.trees, args.rounds)
     if args.ways:
         ways(args.ways, args.rounds)
-    if not (args.cold or args.ways):
-        parser.error("give --cold MESH or --ways MESH")
+    if args.labels:
+        labels(args.labels)
+    if not (args.cold or args.ways or args.labels):
+        parser.error("give --cold MESH, --ways MESH or --labels SHAPES")
 
 
 if __name__ == "__main__":

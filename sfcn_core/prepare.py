@@ -63,11 +63,11 @@ PREPARE_VERSION = 2  # bump when the simplification or the correspondence change
 AREA_TOLERANCE = 0.05  # the work mesh's total area may differ from the input's by this fraction
 MAX_GAP = 0.08  # no input centroid farther than this fraction of the bbox diagonal from its work triangle
 _AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in order until one passes
-# Meshes from this many triangles are decimated in two halves at once (`decimate_in_pieces`), each half to
-# PIECE_FACTOR times its share of work_faces, then joined and decimated to work_faces; below it (every PSB
-# mesh) the whole mesh is decimated in one call as before. BENCHMARKS.md, "Big meshes".
-PIECES_MIN_FACES = 400_000
-PIECE_FACTOR = 4.0
+# Meshes from this many triangles are first clustered (`cluster_vertices`) to CLUSTER_FACTOR times
+# work_faces, then decimated to work_faces: quadric decimation's time grows much faster than the face count,
+# clustering's linearly. Below it (every PSB mesh) the mesh is decimated in one call. BENCHMARKS.md, "Big meshes".
+CLUSTER_MIN_FACES = 400_000
+CLUSTER_FACTOR = 16
 # A safety net: the pyramid joins separate components by proximity edges, so h stays proportional to the
 # face count even for a triangle soup (BENCHMARKS.md, "Graph pyramid"); a pyramid far larger than the mesh would
 # run the network out of memory, so refuse it with a clear error rather than crash.
@@ -219,176 +219,63 @@ def _used_as_is(n_faces: int, work_faces: int | None) -> bool:
     return work_faces is None or work_faces // 2 <= n_faces <= work_faces
 
 
-def halves(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-    """Two sets of triangle ids (each sorted) that split ``mesh`` in two of nearly equal face counts: by the
-    median of the centroids along the longest side of their bounding box."""
-    centroids = mesh.face_centroids
-    axis = int(np.argmax(np.ptp(centroids, axis=0)))
-    first = np.zeros(mesh.n_faces, dtype=bool)
-    first[np.argpartition(centroids[:, axis], mesh.n_faces // 2)[: mesh.n_faces // 2]] = True
-    return np.flatnonzero(first), np.flatnonzero(~first)
-
-
-def _decimate(vertices: np.ndarray, faces: np.ndarray, target: int, agg: float,
-              preserve_border: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """fast_simplification of (V, 3) vertices and (F, 3) faces to about ``target`` triangles: (points (P, 3)
-    float64, faces (T, 3) int64). With ``preserve_border`` no vertex of an open border moves or goes."""
+def _decimate(points: np.ndarray, faces: np.ndarray, target: int, agg: float) -> tuple[np.ndarray, np.ndarray]:
+    """fast_simplification of (P, 3) points and (T, 3) faces (more than ``target``) to about ``target``
+    triangles: (points (P', 3) float64, faces (T', 3) int64)."""
     import fast_simplification
 
-    points, out = fast_simplification.simplify(vertices, faces, target_count=min(int(target), faces.shape[0]),
-                                               agg=agg, preserve_border=preserve_border)
+    points, out = fast_simplification.simplify(points, faces, target_reduction=1.0 - target / faces.shape[0], agg=agg)
     return np.asarray(points, dtype=np.float64), np.asarray(out, dtype=np.int64).reshape(-1, 3)
 
 
-def _piece(mesh: Mesh, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(vertices, faces) of the triangles ``ids`` of ``mesh`` alone, their vertices renumbered in order."""
-    faces = mesh.faces[ids]
-    used = np.zeros(mesh.n_vertices, dtype=bool)
-    used[faces.reshape(-1)] = True
-    remap = np.cumsum(used) - 1
-    return mesh.vertices[used], remap[faces]
+def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex clustering (Rossignac and Borrel) of ``mesh`` to roughly ``n_faces`` triangles, the cheap first
+    step of a big mesh's simplification: (points (P, 3) float64, faces (T, 3) int64).
+
+    Space is cut into cubes sized so that the surface crosses about n_faces / 2 of them; the vertices of a
+    cube become one point, at their area-weighted mean, but only where edges inside that cube join them: two
+    sheets through one cube (the sides of a thin part, fingers that nearly touch) stay apart, so the
+    surface keeps its topology at the scale of the cubes. Triangles left with fewer than three points go,
+    and so does a triangle on the same three points as an earlier one; so does a part thinner than a cube
+    (`simplify` checks for that). Points no triangle uses are dropped (the decimator stops short of its
+    target with them)."""
+    import scipy.sparse.csgraph
+
+    vertices = mesh.vertices
+    size = np.sqrt(mesh.total_area / max(n_faces / 2.0, 1.0))
+    cube = np.floor((vertices - vertices.min(axis=0)) / size).astype(np.int64)  # (V, 3)
+    extent = cube.max(axis=0) + 1
+    _, in_cube = np.unique((cube[:, 0] * extent[1] + cube[:, 1]) * extent[2] + cube[:, 2], return_inverse=True)
+    edges = mesh.edges
+    inside = edges[in_cube[edges[:, 0]] == in_cube[edges[:, 1]]]
+    n_points, point = scipy.sparse.csgraph.connected_components(
+        scipy.sparse.coo_matrix((np.ones(inside.shape[0]), (inside[:, 0], inside[:, 1])),
+                                shape=(mesh.n_vertices, mesh.n_vertices)), directed=False)
+    weight = mesh.vertex_areas + 1e-300  # a vertex of degenerate triangles alone still has a place
+    total = np.bincount(point, weight, minlength=n_points)
+    points = np.stack([np.bincount(point, weight * vertices[:, k], minlength=n_points) for k in range(3)], axis=1)
+    points /= total[:, None]
+    faces = point[mesh.faces]
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    corners = np.sort(faces, axis=1)
+    if float(n_points) ** 3 < 2.0 ** 62:
+        _, first = np.unique((corners[:, 0] * n_points + corners[:, 1]) * n_points + corners[:, 2], return_index=True)
+    else:
+        _, first = np.unique(corners, axis=0, return_index=True)
+    return _compact(points, faces[np.sort(first)])
 
 
-# The helper process of `_Helper`: a bare interpreter with numpy and fast_simplification only (no torch, no
-# Qt: spawned, never forked from a process with threads). It reads the target, agg and the path of an .npy
-# pair (vertices, faces; the path last, it may hold spaces) as one line from stdin, decimates with the border
-# kept and writes the result (points, faces) to stdout as two .npy arrays.
-_HELPER_SOURCE = """
-import io
-import sys
-sys.path = [p for p in sys.path if p not in ('', '.')]
-import numpy as np
-import fast_simplification
-from numpy.lib import format as npy
-target, agg, path = sys.stdin.readline().rstrip('\\n').split(' ', 2)
-with open(path, 'rb') as f:
-    vertices, faces = npy.read_array(f), npy.read_array(f)
-points, out = fast_simplification.simplify(vertices, faces, target_count=min(int(target), faces.shape[0]),
-                                           agg=float(agg), preserve_border=True)
-answer = io.BytesIO()  # numpy writes to a real file by its descriptor and position: a pipe has none
-npy.write_array(answer, np.asarray(points, dtype=np.float64))
-npy.write_array(answer, np.asarray(out, dtype=np.int64).reshape(-1, 3))
-sys.stdout.buffer.write(answer.getvalue())
-sys.stdout.buffer.flush()
-"""
-
-
-class _Helper:
-    """A second process that decimates one piece while this one decimates the other (fast_simplification
-    holds the GIL and keeps its mesh in globals, so a thread cannot share the work). Started before it is
-    needed (`prepare_mesh` starts it before the repairs), so that its interpreter is up by then; `start`
-    hands it a piece, `result` gives its (points, faces), or None when it could not run or failed (the
-    caller then decimates that piece itself, to the same result)."""
-
-    def __init__(self):
-        import os
-        import subprocess
-        import sys
-        import tempfile
-
-        self.proc, self.dir = None, None
-        if getattr(sys, "frozen", False) or not sys.executable:  # no plain interpreter to start
-            return
-        env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
-        try:
-            self.dir = tempfile.TemporaryDirectory(prefix="sfcn-decimate-")
-            self.proc = subprocess.Popen([sys.executable, "-c", _HELPER_SOURCE], stdin=subprocess.PIPE,
-                                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
-        except OSError:
-            self.close()
-
-    def start(self, vertices: np.ndarray, faces: np.ndarray, target: int, agg: float) -> bool:
-        """Hand it a piece; False when it is not running (then nothing was handed)."""
-        if self.proc is None:
-            return False
-        from pathlib import Path
-
-        from numpy.lib import format as npy
-
-        try:
-            path = Path(self.dir.name) / "piece.npy"
-            with open(path, "wb") as f:
-                npy.write_array(f, np.ascontiguousarray(vertices, dtype=np.float64))
-                npy.write_array(f, np.ascontiguousarray(faces, dtype=np.int64))
-            self.proc.stdin.write(f"{int(target)} {float(agg)!r} {path}\n".encode())
-            self.proc.stdin.close()
-            return True
-        except OSError:  # it died already (a broken pipe), or the disk is full
-            self.close()
-            return False
-
-    def result(self) -> tuple[np.ndarray, np.ndarray] | None:
-        if self.proc is None:
-            return None
-        import io
-
-        from numpy.lib import format as npy
-
-        try:
-            answer = io.BytesIO(self.proc.stdout.read())  # small: the piece decimated
-            status = self.proc.wait()
-            points, faces = npy.read_array(answer), npy.read_array(answer)
-        except (OSError, ValueError, EOFError):  # it died half way: a short or missing answer
-            status, points, faces = 1, None, None
-        finally:
-            self.close()
-        if status != 0 or points.ndim != 2 or points.shape[1:] != (3,) or faces.ndim != 2 or faces.shape[1:] != (3,):
-            return None
-        return points, faces
-
-    def close(self) -> None:
-        """Stop it (when still running) and remove its file; safe to call twice."""
-        if self.proc is not None:
-            for stream in (self.proc.stdin, self.proc.stdout):
-                try:
-                    stream.close()
-                except OSError:
-                    pass
-            if self.proc.poll() is None:
-                self.proc.kill()
-            self.proc.wait()
-            self.proc = None
-        if self.dir is not None:
-            self.dir.cleanup()
-            self.dir = None
-
-
-def decimate_in_pieces(mesh: Mesh, target: int, agg: float,
-                       helper: bool | _Helper = True) -> tuple[np.ndarray, np.ndarray]:
-    """Decimation of a big mesh on two cores: each of its `halves` decimated alone to PIECE_FACTOR times
-    its share of ``target`` with its open border kept (the second half in a helper process at the same time:
-    ``helper`` True starts one, a `_Helper` is one started earlier, used up here), the two joined at the cut
-    (whose vertices neither moved), then decimated as a whole to ``target``. Returns (points (P, 3) float64,
-    faces (T, 3) int64), the same with or without the helper (when it fails, its half is decimated here)."""
-    second_process = helper if isinstance(helper, _Helper) else _Helper() if helper else None
-    try:
-        pieces = [_piece(mesh, ids) for ids in halves(mesh)]
-        shares = [max(4, int(round(PIECE_FACTOR * target * f.shape[0] / mesh.n_faces))) for _, f in pieces]
-        handed = second_process is not None and second_process.start(*pieces[1], shares[1], agg)
-        first = _decimate(*pieces[0], shares[0], agg, preserve_border=True)
-        second = second_process.result() if handed else None
-    finally:
-        if second_process is not None:
-            second_process.close()
-    if second is None:
-        second = _decimate(*pieces[1], shares[1], agg, preserve_border=True)
-    points = np.concatenate([first[0], second[0]])
-    faces = np.concatenate([first[1], second[1] + first[0].shape[0]])
-    joined = merge_coincident_vertices(from_arrays(points, faces))
-    return _decimate(joined.vertices, joined.faces, target, agg)
-
-
-def simplify(mesh: Mesh, work_faces: int, helper: _Helper | None = None) -> tuple[Mesh, np.ndarray, str | None]:
+def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]:
     """Bring ``mesh`` to about ``work_faces`` triangles: decimate a larger one; subdivide one under half of
     ``work_faces`` (`subdivide`, repeated) until it is at least half, then decimate what is above.
 
-    A mesh from PIECES_MIN_FACES triangles is decimated by `decimate_in_pieces` (with ``helper``, a
-    `_Helper` started earlier, on the first try; the caller closes it when it is not used).
+    A mesh from CLUSTER_MIN_FACES triangles (and at least 4 x CLUSTER_FACTOR x work_faces, so that a cube
+    holds several of its triangles) is first brought to CLUSTER_FACTOR times work_faces by
+    `cluster_vertices`; when no decimation of that passes the checks (a thin part was lost), the whole mesh
+    is decimated, as a smaller one is.
 
     Returns (work_mesh, to_work (F,) int64, problem): ``problem`` is None on success; otherwise it says why
     decimation failed and work_mesh is ``mesh`` itself with the identity map."""
-    import fast_simplification
-
     identity = np.arange(mesh.n_faces, dtype=np.int64)
     if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
@@ -398,44 +285,45 @@ def simplify(mesh: Mesh, work_faces: int, helper: _Helper | None = None) -> tupl
     if mesh.n_faces <= work_faces:
         return mesh, nearest_work_faces(source, mesh), None
     problem = None
-    for agg in _AGGRESSIVENESS:
-        try:
-            if mesh.n_faces >= PIECES_MIN_FACES:
-                points, faces = decimate_in_pieces(mesh, work_faces, agg, helper=True if helper is None else helper)
-                helper = None  # used up: a retry starts its own
-            else:
-                points, faces = fast_simplification.simplify(
-                    mesh.vertices, mesh.faces, target_reduction=1.0 - work_faces / mesh.n_faces, agg=agg
-                )
-                points = np.asarray(points, dtype=np.float64)
-                faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-            if not np.all(np.isfinite(points)):
-                problem = "decimation produced non-finite coordinates"
+    inputs = [(mesh.vertices, mesh.faces)]
+    if mesh.n_faces >= max(CLUSTER_MIN_FACES, 4 * CLUSTER_FACTOR * work_faces):  # cubes of several triangles
+        inputs.insert(0, cluster_vertices(mesh, CLUSTER_FACTOR * work_faces))
+    for points_in, faces_in in inputs:
+        for agg in _AGGRESSIVENESS:
+            try:
+                points, faces = _decimate(points_in, faces_in, work_faces, agg)
+                # the decimator's rounds can run out before the target on a clustered mesh (the whole mesh's
+                # result stays what the development set's work meshes were)
+                if faces_in is not mesh.faces and faces.shape[0] > 1.25 * work_faces:
+                    points, faces = _decimate(points, faces, work_faces, agg)
+                    if faces.shape[0] > 1.25 * work_faces:
+                        problem = f"decimation stopped at {faces.shape[0]:,} triangles"
+                        continue
+                if not np.all(np.isfinite(points)):
+                    problem = "decimation produced non-finite coordinates"
+                    continue
+                points, faces = _compact(points, faces)
+                work_mesh = from_arrays(points, faces, path=mesh.path)
+            except Exception as exc:  # the compiled decimator and from_arrays each raise their own kinds
+                problem = f"decimation failed ({type(exc).__name__}: {exc})"
                 continue
-            points, faces = _compact(points, faces)
-            work_mesh = from_arrays(points, faces, path=mesh.path)
-        except Exception as exc:  # the compiled decimator and from_arrays each raise their own kinds
-            problem = f"decimation failed ({type(exc).__name__}: {exc})"
-            continue
-        to_work = nearest_work_faces(source, work_mesh)
-        problem = _check_simplified(source, work_mesh, to_work)
-        if problem is None:
-            return work_mesh, to_work, None
+            to_work = nearest_work_faces(source, work_mesh)
+            problem = _check_simplified(source, work_mesh, to_work)
+            if problem is None:
+                return work_mesh, to_work, None
     return source, identity, problem
 
 
-def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True,
-                  helper: _Helper | None = None) -> tuple[Mesh, np.ndarray, str | None]:
+def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) -> tuple[Mesh, np.ndarray, str | None]:
     """`simplify` through the disk cache (kind "work_mesh", keyed by the content hash and work_faces).
-    A failed simplification is not cached (it is fast to find again and warns each time). ``helper``: as
-    `simplify` takes it."""
+    A failed simplification is not cached (it is fast to find again and warns each time)."""
     identity = np.arange(mesh.n_faces, dtype=np.int64)
     if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
     # no version bump for subdividing: meshes under work_faces / 2 had no cache entry before
     key_parts = ("work_mesh", PREPARE_VERSION, mesh.content_hash, int(work_faces))
-    if mesh.n_faces >= PIECES_MIN_FACES:  # decimated otherwise since then: a key of its own, the others stay
-        key_parts += ("pieces",)
+    if mesh.n_faces >= CLUSTER_MIN_FACES:  # decimated otherwise since then: a key of its own, the others stay
+        key_parts += ("clustered",)
     key = cache.make_key(*key_parts)
     if use_cache:
         entry = cache.load("work_mesh", key)
@@ -447,7 +335,7 @@ def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True,
                     return work_mesh, to_work, None
             except (KeyError, ValueError):
                 pass
-    work_mesh, to_work, problem = simplify(mesh, int(work_faces), helper)
+    work_mesh, to_work, problem = simplify(mesh, int(work_faces))
     if problem is None and use_cache:
         cache.save("work_mesh", key, {"vertices": work_mesh.vertices, "faces": work_mesh.faces, "to_work": to_work})
     return work_mesh, to_work, problem
@@ -505,32 +393,24 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
         raise MeshError(f"{where}: every triangle has zero area (the vertices lie on a line or at one point); "
                         "there is no surface to segment")
     notes = []
-    # a big mesh's helper process for the decimation (`decimate_in_pieces`) starts now, so that its
-    # interpreter is up when the repairs are done
-    big = settings.work_faces is not None and mesh.n_faces >= PIECES_MIN_FACES
-    helper = _Helper() if big else None
-    try:
-        joined = merge_coincident_vertices(mesh)
-        _check_cancel(cancel)
-        if joined is not mesh:
-            n_joined = mesh.used_vertices.size - joined.n_vertices
-            notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
-        oriented = orient_faces(joined)
-        _check_cancel(cancel)
-        if oriented is not joined:
-            n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
-            notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
-        mesh = normalise_placement(oriented)
-        # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
-        smoothed, smoothing = denoise(mesh)
-        _check_cancel(cancel)
-        if smoothing is not None:
-            notes.append(smoothing)
-            mesh = normalise_placement(smoothed)  # smoothing changes the area a noisy surface had
-        work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache, helper=helper)
-    finally:
-        if helper is not None:
-            helper.close()  # when it was not used (a cached work mesh, an error, a cancel), or already is
+    joined = merge_coincident_vertices(mesh)
+    _check_cancel(cancel)
+    if joined is not mesh:
+        n_joined = mesh.used_vertices.size - joined.n_vertices
+        notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
+    oriented = orient_faces(joined)
+    _check_cancel(cancel)
+    if oriented is not joined:
+        n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
+        notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
+    mesh = normalise_placement(oriented)
+    # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
+    smoothed, smoothing = denoise(mesh)
+    _check_cancel(cancel)
+    if smoothing is not None:
+        notes.append(smoothing)
+        mesh = normalise_placement(smoothed)  # smoothing changes the area a noisy surface had
+    work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
     seconds["simplify"] = time.perf_counter() - t0
     if problem is not None:
         notes.append(f"using all {mesh.n_faces} triangles unsimplified: {problem}")

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +14,7 @@ from sfcn_core.mesh import MeshError, from_arrays
 from sfcn_core.metrics import area_accuracy
 from sfcn_core.prepare import PreparationWarning, PrepSettings, prepare_mesh, work_labels
 from sfcn_core.read_mesh import load_mesh
+from sfcn_core.repair import normalise_placement
 from sfcn_core.resources import resource_path
 
 SAMPLES = resource_path("samples")
@@ -267,111 +267,74 @@ def test_a_mesh_smaller_than_one_coarsest_pyramid_node_is_prepared_with_a_warnin
         assert prepare_mesh(load_mesh(SAMPLES / "octopus_125.off"), PrepSettings(features=FAST)).warning is None
 
 
-# -- big meshes: decimation in two halves at once ----------------------------------------------------
-def _border_vertices(vertices, faces):
-    """(B, 3) the coordinates of the vertices on open-border edges (edges of one triangle), sorted by row."""
-    piece = from_arrays(vertices, faces)
-    on_edge = np.bincount(piece.face_edges.reshape(-1), minlength=piece.edges.shape[0])
-    ids = np.unique(piece.edges[on_edge == 1])
-    return np.unique(piece.vertices[ids], axis=0)
+# -- big meshes: clustered, then decimated -------------------------------------------------------------
+def _grid(n: int, z: float) -> tuple[np.ndarray, np.ndarray]:
+    """A unit square at height z as an n x n grid of vertices: (n * n, 3) vertices, (2 (n-1)^2, 3) faces."""
+    x, y = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n), indexing="ij")
+    vertices = np.c_[x.ravel(), y.ravel(), np.full(n * n, z)]
+    ids = np.arange(n * n).reshape(n, n)
+    a, b, c, d = ids[:-1, :-1].ravel(), ids[1:, :-1].ravel(), ids[1:, 1:].ravel(), ids[:-1, 1:].ravel()
+    return vertices, np.r_[np.c_[a, b, c], np.c_[a, c, d]]
 
 
-def test_halves_split_every_triangle_once_at_the_median():
-    mesh = load_mesh(SAMPLES / "chair_114.off")
-    first, second = prepare.halves(mesh)
-    assert abs(first.size - second.size) <= 1
-    np.testing.assert_array_equal(np.sort(np.r_[first, second]), np.arange(mesh.n_faces))
-    centroids = mesh.face_centroids
-    axis = int(np.argmax(np.ptp(centroids, axis=0)))
-    assert centroids[first, axis].max() <= centroids[second, axis].min()
+def test_clustering_joins_a_sheet_within_a_cube_but_never_two_sheets():
+    """Two unit squares 0.002 apart (cubes of about 0.1: both pass through the same cubes): each square is
+    clustered to a coarse grid of its own, the two stay separate surfaces, and no triangle is left with a
+    repeated point or repeated whole."""
+    (v0, f0), (v1, f1) = _grid(41, 0.0), _grid(41, 0.002)
+    two = from_arrays(np.r_[v0, v1], np.r_[f0, f1 + v0.shape[0]])
+    size = np.sqrt(two.total_area / (400 / 2))
+    assert 0.09 < size < 0.11
+    points, faces = prepare.cluster_vertices(two, 400)
+    clustered = from_arrays(points, faces)
+    assert clustered.n_components == 2
+    assert 200 <= clustered.n_faces <= 800  # about the 400 asked for
+    assert np.all(faces[:, [0, 1, 2]] != faces[:, [1, 2, 0]])
+    assert np.unique(np.sort(faces, axis=1), axis=0).shape[0] == faces.shape[0]
+    # each point is on its own square (a mean of that square's vertices only), inside the square
+    heights = np.unique(np.round(points[np.unique(faces)][:, 2], 6))
+    np.testing.assert_allclose(heights, [0.0, 0.002])
+    assert points[:, :2].min() >= 0 and points[:, :2].max() <= 1
+    # the surface is kept, but for its open border, whose points sit up to half a cube inside it
+    assert 0.85 < clustered.total_area / two.total_area <= 1.0
 
 
-def test_a_half_decimated_in_the_helper_process_keeps_its_cut_and_equals_one_done_here(monkeypatch, tmp_path):
-    import tempfile
-
-    mesh = load_mesh(SAMPLES / "chair_114.off")
-    vertices, faces = prepare._piece(mesh, prepare.halves(mesh)[1])
-    np.testing.assert_array_equal(np.unique(faces), np.arange(vertices.shape[0]))  # renumbered, none unused
-    (tmp_path / "a temp dir").mkdir()
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "a temp dir"))  # its piece file's path has spaces
-    helper = prepare._Helper()
-    assert helper.start(vertices, faces, 800, 7.0)
-    got = helper.result()
-    helper.close()  # closing twice is harmless
-    assert got is not None
-    here = prepare._decimate(vertices, faces, 800, 7.0, preserve_border=True)
-    np.testing.assert_array_equal(got[0], here[0])
-    np.testing.assert_array_equal(got[1], here[1])
-    assert here[1].shape[0] < faces.shape[0] / 2
-    # every vertex of the cut (and of the chair's own open borders) is still there, unmoved
-    border = _border_vertices(vertices, faces)
-    assert border.shape[0] > 20
-    kept = np.unique(here[0][np.unique(here[1])], axis=0)
-    assert np.isin(border.view([("", border.dtype)] * 3), kept.view([("", kept.dtype)] * 3)).all()
-
-
-def test_work_mesh_from_halves_passes_the_checks_and_keeps_the_labels(monkeypatch):
-    """chair_114 (11,588 faces) taken the big-mesh way: a work mesh of its own (its own cache entry, so not
-    the whole decimation's, found first), as good for the labels as the whole decimation's."""
-    mesh, truth = _labelled(SAMPLES / "chair_114.off")
-    settings = PrepSettings(work_faces=3000, features=FAST)
+def test_work_mesh_of_a_big_mesh_is_clustered_first_passes_the_checks_and_keeps_the_labels(monkeypatch):
+    """human_9 split twice (84,384 faces) taken the big-mesh way at 1,000 work faces: a work mesh of its own
+    (its own cache entry, so not the whole decimation's, found first), as good for the labels as the whole
+    decimation's."""
+    mesh, truth = _labelled(SAMPLES / "human_9.off")
+    mesh, truth = prepare.subdivide(prepare.subdivide(mesh)), np.tile(truth, 16)
+    settings = PrepSettings(work_faces=1000, features=FAST)
     whole = prepare_mesh(mesh, settings)
-    monkeypatch.setattr(prepare, "PIECES_MIN_FACES", 10_000)
+    monkeypatch.setattr(prepare, "CLUSTER_MIN_FACES", 10_000)
+    assert mesh.n_faces >= 4 * prepare.CLUSTER_FACTOR * 1000
     with warnings.catch_warnings():
         warnings.simplefilter("error", PreparationWarning)
-        pieces = prepare_mesh(mesh, settings)
-    work = pieces.work_mesh
-    assert pieces.simplified and 2900 <= work.n_faces <= 3000
+        clustered = prepare_mesh(mesh, settings)
+    work = clustered.work_mesh
+    assert clustered.simplified and 950 <= work.n_faces <= 1000
     assert work.content_hash != whole.work_mesh.content_hash
-    assert abs(work.total_area / pieces.mesh.total_area - 1) < prepare.AREA_TOLERANCE
-    assert prepare._check_simplified(pieces.mesh, work, pieces.to_work) is None
-    key = cache.make_key("work_mesh", prepare.PREPARE_VERSION, pieces.mesh.content_hash, 3000, "pieces")
+    assert abs(work.total_area / clustered.mesh.total_area - 1) < prepare.AREA_TOLERANCE
+    assert prepare._check_simplified(clustered.mesh, work, clustered.to_work) is None
+    key = cache.make_key("work_mesh", prepare.PREPARE_VERSION, clustered.mesh.content_hash, 1000, "clustered")
     np.testing.assert_array_equal(cache.load("work_mesh", key)["faces"], work.faces)
-    assert prepare.transfer_accuracy(pieces, truth) > 0.97
-    assert prepare.transfer_accuracy(pieces, truth) > prepare.transfer_accuracy(whole, truth) - 0.01
-    # from the cache: the helper process started for it is not needed, and is gone
-    again = prepare_mesh(mesh, settings)
-    np.testing.assert_array_equal(again.work_mesh.faces, work.faces)
-    assert _helper_processes() == []
+    assert prepare.transfer_accuracy(clustered, truth) > 0.95
+    assert prepare.transfer_accuracy(clustered, truth) > prepare.transfer_accuracy(whole, truth) - 0.01
 
 
-def _helper_processes() -> list[str]:
-    """The ids of this process's children that run the decimation helper (Linux /proc; empty elsewhere;
-    other children, such as pytest-xvfb's X server, are left out)."""
-    import os
-
-    found = []
-    for children in Path(f"/proc/{os.getpid()}/task").glob("*/children"):
-        for pid in children.read_text().split():
-            try:
-                if b"fast_simplification" in Path(f"/proc/{pid}/cmdline").read_bytes():
-                    found.append(pid)
-            except OSError:  # it ended meanwhile
-                pass
-    return found
-
-
-def test_halves_decimated_here_when_the_helper_fails(monkeypatch, tmp_path):
-    import sys
-    import tempfile
-
+def test_a_big_mesh_whose_clusters_lose_a_part_is_decimated_whole(monkeypatch):
+    """chair_114 as it is (11,588 faces) clustered for 3,000 work faces: its cubes are as big as its
+    triangles, the thin rungs collapse and the checks fail, so the whole mesh is decimated instead (the
+    same work mesh as without clustering), with no warning."""
     mesh = load_mesh(SAMPLES / "chair_114.off")
-    alone = prepare.decimate_in_pieces(mesh, 1000, 7.0, helper=False)
-    helped = prepare.decimate_in_pieces(mesh, 1000, 7.0)
-    assert 990 <= alone[1].shape[0] <= 1000
-    for a, b in zip(alone, helped):
-        np.testing.assert_array_equal(a, b)
-    # a helper that dies before it is handed its piece, one that fails on it, one that cannot start
-    dead = prepare._Helper()
-    dead.proc.kill()
-    dead.proc.wait()
-    assert not dead.start(*prepare._piece(mesh, prepare.halves(mesh)[1]), 500, 7.0)
-    assert dead.result() is None
-    monkeypatch.setattr(prepare, "_HELPER_SOURCE", "import sys; sys.stdin.readline(); sys.exit(3)")
-    for a, b in zip(alone, prepare.decimate_in_pieces(mesh, 1000, 7.0)):
-        np.testing.assert_array_equal(a, b)
-    monkeypatch.setattr(sys, "executable", str(tmp_path / "no-python"))
-    for a, b in zip(alone, prepare.decimate_in_pieces(mesh, 1000, 7.0)):
-        np.testing.assert_array_equal(a, b)
-    assert not list(Path(tempfile.gettempdir()).glob("sfcn-decimate-*"))  # no piece file left behind
-    assert _helper_processes() == []
+    placed = normalise_placement(mesh)
+    whole, _, _ = prepare.simplify(placed, 3000)
+    points, faces = prepare.cluster_vertices(placed, prepare.CLUSTER_FACTOR * 3000)
+    assert from_arrays(points, faces).n_components > 1  # the chair is one piece: parts were cut off
+    monkeypatch.setattr(prepare, "CLUSTER_MIN_FACES", 1_000)
+    monkeypatch.setattr(prepare, "CLUSTER_FACTOR", 0.9)  # clustered at the chair's own resolution
+    work, to_work, problem = prepare.simplify(placed, 3000)
+    assert problem is None
+    np.testing.assert_array_equal(work.faces, whole.faces)
+    np.testing.assert_array_equal(work.vertices, whole.vertices)
