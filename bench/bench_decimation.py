@@ -15,8 +15,10 @@ the clustered mesh (what `prepare.simplify` does from `prepare.CLUSTER_MIN_FACES
 
 Labels (this tree): PSB shapes split by midpoint subdivision (CATEGORY/ID/LEVELS, each level x4 faces), each
 segmented with its category given, once with the work mesh of the whole mesh's decimation and once with the
-clustered one (`prepare.CLUSTER_MIN_FACES` set above and below the mesh's size): area-weighted accuracy
-after the cut and of the network against the PSB ground truth, seconds of `pipeline.segment`:
+clustered one (`prepare.CLUSTER_MIN_FACES` set above and below the mesh's size; a shape under
+4 x CLUSTER_FACTOR x 4,000 faces is never clustered, so both ways are the same there): area-weighted
+accuracy after the cut and of the network against the PSB ground truth, seconds of `pipeline.segment`
+(each from an empty feature cache):
 
     .venv/bin/python bench/bench_decimation.py --labels Hand/182/3 Bust/303/2 ...
 
@@ -97,6 +99,7 @@ def labels(shapes: list[str]) -> None:
     models = pipeline.load_models(None)
     default_min = prepare.CLUSTER_MIN_FACES
     rows = {"whole": [], "clustered": []}
+    cache_root = tempfile.mkdtemp(dir=ROOT / ".tmp" if (ROOT / ".tmp").is_dir() else None)
     print(f"{'shape':20s} {'faces':>9s}   whole: cut / network / s    clustered: cut / network / s")
     for spec in shapes:
         category, shape_id, levels = spec.split("/")
@@ -110,6 +113,7 @@ def labels(shapes: list[str]) -> None:
         line = f"{spec:20s} {mesh.n_faces:9,d}"
         for way in ("whole", "clustered"):
             prepare.CLUSTER_MIN_FACES = mesh.n_faces + 1 if way == "whole" else min(default_min, mesh.n_faces)
+            os.environ["SFCN_CACHE_DIR"] = tempfile.mkdtemp(dir=cache_root)  # each way from an empty cache
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 t0 = time.perf_counter()
@@ -122,6 +126,7 @@ def labels(shapes: list[str]) -> None:
             line += f"   {way}: {row[0]:.4f} / {row[1]:.4f} / {row[2]:5.1f}"
         print(line, flush=True)
     prepare.CLUSTER_MIN_FACES = default_min
+    shutil.rmtree(cache_root, ignore_errors=True)
     for way, got in rows.items():
         if got:
             print(f"mean over {len(got)}, {way}: cut {np.mean([r[0] for r in got]):.4f}, network "

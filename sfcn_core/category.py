@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-import scipy.optimize
 import scipy.spatial.distance
 import scipy.special
 
@@ -214,6 +213,8 @@ def calibrate(index: dict) -> Calibration:
             def loss(log_t: float) -> float:
                 p = _softmax_rows(nearest[rows], scale * np.exp(log_t))
                 return -float(np.log(p[np.arange(len(rows)), own[rows]] + 1e-12).mean())
+
+            import scipy.optimize  # here: slow to import, and only a calibration needs it
 
             best = scipy.optimize.minimize_scalar(loss, bounds=(np.log(0.01), np.log(100.0)), method="bounded")
             temperature = scale * float(np.exp(best.x))

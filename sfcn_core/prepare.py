@@ -242,10 +242,16 @@ def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     import scipy.sparse.csgraph
 
     vertices = mesh.vertices
+    used = vertices[mesh.used_vertices]
     size = np.sqrt(mesh.total_area / max(n_faces / 2.0, 1.0))
-    cube = np.floor((vertices - vertices.min(axis=0)) / size).astype(np.int64)  # (V, 3)
-    extent = cube.max(axis=0) + 1
-    _, in_cube = np.unique((cube[:, 0] * extent[1] + cube[:, 1]) * extent[2] + cube[:, 2], return_inverse=True)
+    extent = np.floor((used.max(axis=0) - used.min(axis=0)) / size).astype(np.int64) + 1
+    # a vertex no triangle uses may lie anywhere: clipped into the grid, it joins nothing (it is on no edge)
+    cube = np.clip(np.floor((vertices - used.min(axis=0)) / size), 0, extent - 1).astype(np.int64)  # (V, 3)
+    if float(np.prod(extent.astype(np.float64))) < 2.0 ** 62:
+        _, in_cube = np.unique((cube[:, 0] * extent[1] + cube[:, 1]) * extent[2] + cube[:, 2], return_inverse=True)
+    else:  # a grid too long for one int64 key (a needle of a mesh)
+        _, in_cube = np.unique(cube, axis=0, return_inverse=True)
+        in_cube = in_cube.reshape(-1)
     edges = mesh.edges
     inside = edges[in_cube[edges[:, 0]] == in_cube[edges[:, 1]]]
     n_points, point = scipy.sparse.csgraph.connected_components(

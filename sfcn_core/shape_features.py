@@ -34,6 +34,7 @@ Moller-Trumbore test runs only on the triangles under them. On a 4,000-face work
 """
 from __future__ import annotations
 
+import os
 import warnings
 
 import numpy as np
@@ -58,6 +59,7 @@ LAPLACIANS = ("cotangent", "intrinsic")
 _BRANCH = 4
 _RAY_CHUNK = 2048  # rays per vectorised pass on a 4,000-face mesh; fewer on larger ones
 _PAIR_BUDGET = 1 << 23  # rays x triangles per pass at worst (a ray meeting every box), for bounded memory
+RAY_THREADS = min(4, os.cpu_count() or 1)  # chunks of rays cast at once (the same distances with any number)
 
 
 def check_groups(groups) -> tuple[str, ...]:
@@ -142,7 +144,8 @@ def ray_cast(origins: np.ndarray, directions: np.ndarray, triangles: np.ndarray)
     inv = 1.0 / np.where(np.abs(directions) < 1e-12, 1e-12, directions)
     eps = 1e-9 * float(np.linalg.norm(levels[-1][1].max(axis=0) - levels[-1][0].min(axis=0)))
     chunk = max(16, min(_RAY_CHUNK, _PAIR_BUDGET // n_tri))
-    for start in range(0, n_rays, chunk):
+
+    def cast(start: int) -> None:  # the rays [start, start + chunk), into their slots of out
         stop = min(start + chunk, n_rays)
         n_top = len(levels[-1][0])
         ray = np.repeat(np.arange(start, stop), n_top)
@@ -164,7 +167,7 @@ def ray_cast(origins: np.ndarray, directions: np.ndarray, triangles: np.ndarray)
         real = node < n_tri  # the last leaf is padded
         ray, tri = ray[real], order[node[real]]
         if ray.size == 0:
-            continue
+            return
         dx, dy, dz = directions[ray].T
         ax, ay, az = e1[tri].T
         bx, by, bz = e2[tri].T
@@ -182,8 +185,19 @@ def ray_cast(origins: np.ndarray, directions: np.ndarray, triangles: np.ndarray)
         ray, t = ray[hit], t[hit]
         if ray.size:
             # pairs stay grouped by ray (repeat and masks keep the order): one reduceat per run
-            starts = np.flatnonzero(np.r_[True, ray[1:] != ray[:-1]])
-            out[ray[starts]] = np.minimum.reduceat(t, starts)
+            runs = np.flatnonzero(np.r_[True, ray[1:] != ray[:-1]])
+            out[ray[runs]] = np.minimum.reduceat(t, runs)
+
+    starts = range(0, n_rays, chunk)
+    if RAY_THREADS > 1 and len(starts) > 1:
+        # numpy lets go of the GIL in the work of a chunk, so chunks on other cores run at the same time
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(RAY_THREADS, len(starts))) as pool:
+            list(pool.map(cast, starts))
+    else:
+        for start in starts:
+            cast(start)
     return out
 
 

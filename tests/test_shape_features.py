@@ -71,6 +71,26 @@ def test_ray_cast_matches_brute_force_on_a_real_mesh(octopus):
     np.testing.assert_allclose(got[np.isfinite(got)], want[np.isfinite(want)], rtol=1e-9, atol=1e-12)
 
 
+def test_ray_cast_in_threads_gives_the_distances_of_one_thread(octopus, monkeypatch):
+    """Chunks of rays cast at once on several threads write their own slots: every distance is the one the
+    single-threaded cast finds, to the bit, with several chunks (the chunk shrinks with the mesh size)."""
+    from sfcn_core import shape_features
+
+    rng = np.random.default_rng(2)
+    origins = octopus.face_centroids - 1e-6 * octopus.face_normals
+    origins = np.tile(origins, (3, 1))
+    directions = -np.tile(octopus.face_normals, (3, 1)) + rng.normal(0, 0.3, origins.shape)
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    monkeypatch.setattr(shape_features, "_RAY_CHUNK", 512)
+    assert origins.shape[0] > 8 * 512  # many chunks for the threads to share
+    monkeypatch.setattr(shape_features, "RAY_THREADS", 1)
+    alone = ray_cast(origins, directions, octopus.triangles)
+    monkeypatch.setattr(shape_features, "RAY_THREADS", 3)
+    threaded = ray_cast(origins, directions, octopus.triangles)
+    assert np.isfinite(alone).mean() > 0.9
+    np.testing.assert_array_equal(threaded, alone)
+
+
 def test_sphere_diameter_is_the_chord_of_the_cone(sphere):
     # the inward normal crosses the whole sphere (4); the 30-degree rays make chords of 4 cos 30 = 3.46;
     # the median of 1 + 4 rays is a cone ray
