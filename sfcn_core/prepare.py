@@ -275,10 +275,12 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     """Bring ``mesh`` to about ``work_faces`` triangles: decimate a larger one; subdivide one under half of
     ``work_faces`` (`subdivide`, repeated) until it is at least half, then decimate what is above.
 
-    A mesh from CLUSTER_MIN_FACES triangles (and at least 4 x CLUSTER_FACTOR x work_faces, so that a cube
-    holds several of its triangles) is first brought to CLUSTER_FACTOR times work_faces by
-    `cluster_vertices`; when no decimation of that passes the checks (a thin part was lost), the whole mesh
-    is decimated, as a smaller one is.
+    A mesh of at least 4 x CLUSTER_FACTOR x work_faces triangles (so that a cube holds several of them) can
+    also be brought to CLUSTER_FACTOR times work_faces by `cluster_vertices` and then decimated: from
+    CLUSTER_MIN_FACES that comes first, and the whole mesh is decimated only when no decimation of the
+    clustered one passes the checks (a thin part was lost); below, it comes after the whole mesh's
+    decimation, where that stops far short of work_faces (split flat parts of a CAD file stall the
+    decimator).
 
     Returns (work_mesh, to_work (F,) int64, problem): ``problem`` is None on success; otherwise it says why
     decimation failed and work_mesh is ``mesh`` itself with the identity map."""
@@ -291,20 +293,29 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     if mesh.n_faces <= work_faces:
         return mesh, nearest_work_faces(source, mesh), None
     problem = None
-    inputs = [(mesh.vertices, mesh.faces)]
-    if mesh.n_faces >= max(CLUSTER_MIN_FACES, 4 * CLUSTER_FACTOR * work_faces):  # cubes of several triangles
-        inputs.insert(0, cluster_vertices(mesh, CLUSTER_FACTOR * work_faces))
-    for points_in, faces_in in inputs:
+    ways = ["whole"]
+    if mesh.n_faces >= 4 * CLUSTER_FACTOR * work_faces:  # cubes of several triangles
+        ways.insert(0 if mesh.n_faces >= CLUSTER_MIN_FACES else 1, "clustered")
+    for k, way in enumerate(ways):
+        if way == "clustered":
+            points_in, faces_in = cluster_vertices(mesh, CLUSTER_FACTOR * work_faces)
+        else:
+            points_in, faces_in = mesh.vertices, mesh.faces
         for agg in _AGGRESSIVENESS:
             try:
                 points, faces = _decimate(points_in, faces_in, work_faces, agg)
-                # the decimator's rounds can run out before the target on a clustered mesh (the whole mesh's
-                # result stays what the development set's work meshes were)
-                if faces_in is not mesh.faces and faces.shape[0] > 1.25 * work_faces:
-                    points, faces = _decimate(points, faces, work_faces, agg)
-                    if faces.shape[0] > 1.25 * work_faces:
-                        problem = f"decimation stopped at {faces.shape[0]:,} triangles"
-                        continue
+                if faces.shape[0] > 1.25 * work_faces:  # the decimator's rounds ran out before the target
+                    if way == "whole":
+                        # the whole mesh's result stays what the development set's work meshes were; where
+                        # the clustered mesh is still to come, a gentler round would stop shorter still
+                        if k + 1 < len(ways):
+                            problem = f"decimation stopped at {faces.shape[0]:,} triangles"
+                            break
+                    else:
+                        points, faces = _decimate(points, faces, work_faces, agg)
+                        if faces.shape[0] > 1.25 * work_faces:
+                            problem = f"decimation stopped at {faces.shape[0]:,} triangles"
+                            continue
                 if not np.all(np.isfinite(points)):
                     problem = "decimation produced non-finite coordinates"
                     continue

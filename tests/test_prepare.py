@@ -338,3 +338,19 @@ def test_a_big_mesh_whose_clusters_lose_a_part_is_decimated_whole(monkeypatch):
     assert problem is None
     np.testing.assert_array_equal(work.faces, whole.faces)
     np.testing.assert_array_equal(work.vertices, whole.vertices)
+
+
+def test_a_mesh_whose_decimation_stalls_is_clustered_instead():
+    """PSB Bearing/343 split once (13,288 faces; flat CAD faces cut into thin triangles): the decimator stops
+    far short of 200 triangles on the whole mesh, so the clustered mesh is decimated instead, and it reaches
+    them and passes the checks, still below CLUSTER_MIN_FACES."""
+    from conftest import PSB
+
+    mesh = normalise_placement(prepare.subdivide(load_mesh(PSB / "Bearing" / "343.off")))
+    assert 4 * prepare.CLUSTER_FACTOR * 200 <= mesh.n_faces < prepare.CLUSTER_MIN_FACES
+    _, stalled = prepare._decimate(mesh.vertices, mesh.faces, 200, 7.0)
+    assert stalled.shape[0] > 10 * 200  # the whole mesh's decimation stops short
+    work, to_work, problem = prepare.simplify(mesh, 200)
+    assert problem is None
+    assert 180 <= work.n_faces <= 250
+    assert prepare._check_simplified(mesh, work, to_work) is None
