@@ -12,7 +12,8 @@ scripts/index_categories.py builds them, then scored by `category.joint_choice`:
   +copies        the index also holds each PSB shape decimated to 1,000 triangles (COSEG's resolution)
                  under its category;
   mean+spread-curvature, mean+spread-agd-sdf   the spread of some channels only (all but the curvature
-                 ones; AGD's and the shape diameter's).
+                 ones; AGD's and the shape diameter's);
+  mean-curvature(+copies)   the mean of every channel but the four curvature ones (with the copies).
 
 The default runs the first four.
 
@@ -50,9 +51,11 @@ from sfcn_core.prepare import prepare_mesh  # noqa: E402
 MODELS = ROOT / "resources" / "models"
 COPY_FACES = 1000
 CANDIDATES = ("mean", "mean+spread", "mean+copies", "mean+spread+copies", "mean+spread-curvature",
-              "mean+spread-agd-sdf")
+              "mean+spread-agd-sdf", "mean-curvature", "mean-curvature+copies")
 SPREAD_OF = {"mean+spread-curvature": lambda name: "curvature" not in name,  # the spread of these channels only
              "mean+spread-agd-sdf": lambda name: name in ("agd", "sdf_log", "sdf_scaled")}
+MEAN_OF = {"mean-curvature": lambda name: "curvature" not in name,  # the mean of these channels only
+           "mean-curvature+copies": lambda name: "curvature" not in name}
 
 
 def moments(cases, model, settings, label: str) -> dict[str, np.ndarray]:
@@ -87,9 +90,11 @@ def all_moments(model) -> dict[str, dict[str, np.ndarray]]:
                               "PSB variants, humans, primitives")}
 
 
-def descriptors(group: dict[str, np.ndarray], spread) -> np.ndarray:
-    """(N, D): the means, then the spread of the channels ``spread`` (C,) bool selects (None: no spread)."""
-    d = group["mean"] if spread is None else np.concatenate([group["mean"], group["spread"][:, spread]], axis=1)
+def descriptors(group: dict[str, np.ndarray], spread, mean=None) -> np.ndarray:
+    """(N, D): the means of the channels ``mean`` (C,) bool selects (None: all), then the spread of those
+    ``spread`` selects (None: no spread)."""
+    means = group["mean"] if mean is None else group["mean"][:, mean]
+    d = means if spread is None else np.concatenate([means, group["spread"][:, spread]], axis=1)
     return np.round(d, 6)  # as `category.build_index` stores them, so that rows compare equal
 
 
@@ -97,8 +102,9 @@ def evaluate(name: str, data: dict, psb19: LoadedModel, coseg: LoadedModel, ever
     channels = psb19.metadata["input_channels"]
     keep = SPREAD_OF.get(name, lambda _: True)
     spread = np.array([keep(c) for c in channels]) if "spread" in name else None
+    mean = np.array([MEAN_OF[name](c) for c in channels]) if name in MEAN_OF else None
     copies = "copies" in name
-    d = {k: descriptors(g, spread) for k, g in data.items()}
+    d = {k: descriptors(g, spread, mean) for k, g in data.items()}
     psb_names = list(data["psb"]["name"])
     psb_rows = np.concatenate([d["psb"], d["copies"]]) if copies else d["psb"]
     psb_cats = list(data["psb"]["expected"]) * (2 if copies else 1)
