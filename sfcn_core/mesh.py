@@ -29,6 +29,23 @@ MAX_EDGE_FAN = 16
 _TOPOLOGY_CACHES = ("_unique_edges", "used_vertices")  # cached values that depend on the faces alone
 
 
+def stable_order(keys: np.ndarray, bound: int) -> np.ndarray:
+    """(N,) int64: np.argsort(keys, kind="stable") of non-negative int64 ``keys`` (N,) below ``bound``.
+
+    Each key is packed with its position into one int64 and the packed values are sorted in place, which
+    numpy does several times faster than a stable argsort on millions of keys (the SIMD sort serves plain
+    sorts only); the same order, ties by position. Keys too wide to pack take the argsort."""
+    keys = np.asarray(keys, dtype=np.int64)
+    shift = max(int(keys.size - 1).bit_length(), 1)
+    if int(max(bound - 1, 0)).bit_length() + shift > 63:
+        return np.argsort(keys, kind="stable")
+    packed = keys << shift
+    packed |= np.arange(keys.size, dtype=np.int64)
+    packed.sort()
+    packed &= (1 << shift) - 1
+    return packed
+
+
 class MeshError(SFCNError, ValueError):
     """The one error for a mesh that cannot be read or used; the message names the file and the problem."""
 
@@ -165,7 +182,7 @@ class Mesh:
         # bools hold the GIL for 0.1 s on millions of sides; the viewer's loader thread runs this)
         n = max(self.n_vertices, 1)
         key = np.minimum(sides[:, 0], sides[:, 1]).astype(np.int64) * n + np.maximum(sides[:, 0], sides[:, 1])
-        order = np.argsort(key, kind="stable")
+        order = stable_order(key, n * n)
         sorted_key = key[order]
         first = np.empty(key.size, dtype=bool)
         first[:1] = True
@@ -211,7 +228,7 @@ class Mesh:
         corners are one vertex (a collapsed triangle) are no edge between faces."""
         side_edge = self._unique_edges[1]
         side_face = np.repeat(np.arange(self.n_faces, dtype=np.int64), 3)
-        order = np.argsort(side_edge, kind="stable")
+        order = stable_order(side_edge, self._unique_edges[0].shape[0])
         sorted_edge = side_edge[order]
         starts = np.flatnonzero(np.r_[True, sorted_edge[1:] != sorted_edge[:-1]])
         counts = np.diff(np.r_[starts, sorted_edge.size])
@@ -238,7 +255,7 @@ class Mesh:
         pairs, pair_edge = pairs[keep], pair_edge[keep]
         # duplicate triangles share several edges: keep one pair, with its longest shared edge
         key = pairs[:, 0] * self.n_faces + pairs[:, 1]  # (a, b) order as one int64
-        order = np.argsort(key, kind="stable")
+        order = stable_order(key, self.n_faces * self.n_faces)
         if not np.any(key[order[1:]] == key[order[:-1]]):  # no duplicates (the usual case): one sort is enough
             return pairs[order], pair_edge[order]
         order = np.lexsort((-self.edge_lengths[pair_edge], key))

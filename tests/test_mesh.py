@@ -1059,3 +1059,16 @@ def test_face_geometry_matches_trimesh(name):
     np.testing.assert_allclose(mesh.face_areas, reference.area_faces, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(mesh.face_normals, reference.face_normals, atol=1e-9)
     np.testing.assert_allclose(mesh.face_centroids, reference.triangles_center, rtol=1e-12, atol=1e-12)
+
+
+def test_stable_order_is_the_stable_argsort_packed_or_not():
+    """Many ties (keys from a small range) and keys as wide as an edge key of a big mesh: the packed sort's
+    order is the stable argsort's, position for position; keys too wide to pack take the argsort itself."""
+    from sfcn_core.mesh import stable_order
+
+    rng = np.random.default_rng(5)
+    for bound, n in ((7, 10_000), (2 ** 40, 3_000_000), (2 ** 62, 1_000)):
+        keys = rng.integers(0, bound, n, dtype=np.int64)
+        np.testing.assert_array_equal(stable_order(keys, bound), np.argsort(keys, kind="stable"))
+    assert stable_order(np.zeros(0, dtype=np.int64), 1).size == 0
+    np.testing.assert_array_equal(stable_order(np.array([3]), 4), [0])
