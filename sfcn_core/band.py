@@ -16,7 +16,7 @@ label is never in doubt. `band_cut` instead
    becomes the unary term ``smoothness * c_pq * V[k, l_q]`` on p (V the label costs, Potts when None).
    Each connected piece of the band moves only among its own labels (those it starts with, its fixed
    ring's and its arg-max labels); a piece of two labels is one exact binary cut (an alpha-beta swap),
-   where expansion would alternate two moves.
+   where expansion would alternate two moves. One sweep of moves (`BAND_SWEEPS`).
 
 The band and its fixed ring are found through shared vertices (no face adjacency of the whole mesh is
 built); only the band and that ring form a small mesh whose face adjacency gives the pairs. Everything
@@ -40,6 +40,9 @@ from .mesh import Mesh
 # from about this size the full cut costs several times the band cut (BENCHMARKS.md, "Big meshes")
 BAND_MIN_FACES = 100_000
 BAND_RINGS = 2  # work-mesh rings either side of a coarse label boundary: chosen by measurement (BENCHMARKS.md)
+# sweeps of moves over a band: it starts from the work mesh's converged cut, and later sweeps mostly confirm
+# the first (the same labels on all but a thousandth of the area, measured: BENCHMARKS.md, "Big meshes")
+BAND_SWEEPS = 1
 
 
 @dataclass(eq=False)
@@ -180,10 +183,11 @@ def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np
             a, b = labels_k
             cut[faces_k], _ = graphcut.alpha_beta_swap(unary[faces_k], local_id[band_pairs[pairs_k]],
                                                        band_costs[pairs_k] * v[a, b], float(smoothness),
-                                                       init=start[faces_k], labels=labels_k)
+                                                       init=start[faces_k], labels=labels_k, max_sweeps=BAND_SWEEPS)
             continue
         cut[faces_k], _ = graphcut.alpha_expansion(unary[faces_k], local_id[band_pairs[pairs_k]], band_costs[pairs_k],
-                                                   float(smoothness), init=start[faces_k], labels=labels_k, **extra)
+                                                   float(smoothness), init=start[faces_k], labels=labels_k,
+                                                   max_sweeps=BAND_SWEEPS, **extra)
     labels[band_ids] = cut
     seconds["cut"] = time.perf_counter() - t0
     return BandCut(labels=labels, carried=carried, band=band, seconds=seconds)
