@@ -1,7 +1,8 @@
 """One preparation of a mesh for the network, shared by training and inference.
 
 The network works at a fixed working resolution: a mesh with more than ``work_faces`` triangles is
-simplified by quadric decimation (`fast_simplification`, compiled) before features and pyramid, and results
+simplified by quadric decimation (`fast_simplification`, compiled; a big mesh by vertex clustering first,
+`cluster_vertices`, see `simplify`) before features and pyramid, and results
 are carried back to every triangle of the user's mesh through ``to_work``. This keeps the pyramid's receptive
 fields comparable across meshes of 2k..200k faces (the thesis's "same triangulation granularity"
 limitation, section 6) and bounds training and inference cost. Meshes at or below ``work_faces`` are used as
