@@ -245,6 +245,8 @@ def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     vertices = mesh.vertices
     used = vertices[mesh.used_vertices]
     size = np.sqrt(mesh.total_area / max(n_faces / 2.0, 1.0))
+    if not (size > 0 and np.isfinite(size)):  # no surface to size cubes by: nothing is clustered
+        return _compact(vertices, mesh.faces)
     extent = np.floor((used.max(axis=0) - used.min(axis=0)) / size).astype(np.int64) + 1
     # a vertex no triangle uses may lie anywhere: clipped into the grid, it joins nothing (it is on no edge)
     cube = np.clip(np.floor((vertices - used.min(axis=0)) / size), 0, extent - 1).astype(np.int64)  # (V, 3)
