@@ -311,7 +311,7 @@ def _run_segment(args) -> int:
     from .labels import write_labels
     from .read_mesh import load_mesh
 
-    mesh = load_mesh(args.meshes[0])  # before importing torch: a bad mesh fails fast
+    mesh = load_mesh(args.meshes[0])  # before the models load: a bad mesh fails fast
     scribbles = None
     if args.scribbles:
         from .scribbles import read_scribbles
