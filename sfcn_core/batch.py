@@ -22,6 +22,7 @@ file that exists was written whole; the check only makes sure it is the labelled
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -231,9 +232,12 @@ POOL_ATTEMPTS = 3  # a call whose worker process died under it this many times i
 _started = None  # in a pool's worker process: the queue on which it says which call it starts
 
 
-def _pool_worker_init(started) -> None:
+def _pool_worker_init(started, ray_threads: int) -> None:
     global _started
     _started = started
+    from . import shape_features
+
+    shape_features.RAY_THREADS = ray_threads  # the pool's processes share the cores
 
 
 def _pool_call(i: int, func, args):
@@ -254,8 +258,10 @@ def _run_pool(func, calls, workers):
     todo = list(range(len(calls)))
     while todo:
         started_queue = context.SimpleQueue()
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=context,
-                                   initializer=_pool_worker_init, initargs=(started_queue,))
+        n_processes = min(workers, len(todo))
+        ray_threads = max(1, (os.cpu_count() or 1) // n_processes)
+        pool = ProcessPoolExecutor(max_workers=n_processes, mp_context=context,
+                                   initializer=_pool_worker_init, initargs=(started_queue, ray_threads))
         started, broken = set(), []
         try:
             futures = {pool.submit(_pool_call, i, func, calls[i]): i for i in todo}
