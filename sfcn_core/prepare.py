@@ -66,7 +66,8 @@ MAX_GAP = 0.08  # no input centroid farther than this fraction of the bbox diago
 _AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in order until one passes
 # Meshes from this many triangles are first clustered (`cluster_vertices`) to CLUSTER_FACTOR times
 # work_faces, then decimated to work_faces: quadric decimation's time grows much faster than the face count,
-# clustering's linearly. Below it (every PSB mesh) the mesh is decimated in one call. BENCHMARKS.md, "Big meshes".
+# clustering's linearly. Below it the mesh is decimated in one call, and clustered only where that stalls
+# (`simplify`; no PSB mesh is big enough for either). BENCHMARKS.md, "Big meshes".
 CLUSTER_MIN_FACES = 400_000
 CLUSTER_FACTOR = 16
 # A safety net: the pyramid joins separate components by proximity edges, so h stays proportional to the
@@ -264,14 +265,23 @@ def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     total = np.bincount(point, weight, minlength=n_points)
     points = np.stack([np.bincount(point, weight * vertices[:, k], minlength=n_points) for k in range(3)], axis=1)
     points /= total[:, None]
-    faces = point[mesh.faces]
-    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    # int64: csgraph's labels are int32, and the triangles' keys below are products of three point ids
+    faces = point.astype(np.int64)[mesh.faces]  # collapsed triangles among them: `_compact` drops those
     corners = np.sort(faces, axis=1)
     if float(n_points) ** 3 < 2.0 ** 62:
         _, first = np.unique((corners[:, 0] * n_points + corners[:, 1]) * n_points + corners[:, 2], return_index=True)
     else:
         _, first = np.unique(corners, axis=0, return_index=True)
     return _compact(points, faces[np.sort(first)])
+
+
+def _ways(n_faces: int, work_faces: int) -> list[str]:
+    """What `simplify` decimates for a mesh of ``n_faces`` triangles, in the order it tries them: "whole"
+    and, from 4 x CLUSTER_FACTOR x work_faces (a cube then holds several triangles), "clustered", first
+    from CLUSTER_MIN_FACES."""
+    if n_faces < 4 * CLUSTER_FACTOR * work_faces:
+        return ["whole"]
+    return ["clustered", "whole"] if n_faces >= CLUSTER_MIN_FACES else ["whole", "clustered"]
 
 
 def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]:
@@ -296,9 +306,7 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     if mesh.n_faces <= work_faces:
         return mesh, nearest_work_faces(source, mesh), None
     problem = None
-    ways = ["whole"]
-    if mesh.n_faces >= 4 * CLUSTER_FACTOR * work_faces:  # cubes of several triangles
-        ways.insert(0 if mesh.n_faces >= CLUSTER_MIN_FACES else 1, "clustered")
+    ways = _ways(mesh.n_faces, work_faces)
     for k, way in enumerate(ways):
         if way == "clustered":
             points_in, faces_in = cluster_vertices(mesh, CLUSTER_FACTOR * work_faces)
@@ -307,18 +315,17 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
         for agg in _AGGRESSIVENESS:
             try:
                 points, faces = _decimate(points_in, faces_in, work_faces, agg)
-                if faces.shape[0] > 1.25 * work_faces:  # the decimator's rounds ran out before the target
-                    if way == "whole":
-                        # the whole mesh's result stays what the development set's work meshes were; where
-                        # the clustered mesh is still to come, a gentler round would stop shorter still
-                        if k + 1 < len(ways):
-                            problem = f"decimation stopped at {faces.shape[0]:,} triangles"
-                            break
-                    else:
-                        points, faces = _decimate(points, faces, work_faces, agg)
-                        if faces.shape[0] > 1.25 * work_faces:
-                            problem = f"decimation stopped at {faces.shape[0]:,} triangles"
-                            continue
+                # the decimator's rounds can run out before the target: a clustered mesh gets one more call;
+                # the whole mesh's result stays what the development set's work meshes were
+                if way == "clustered" and faces.shape[0] > 1.25 * work_faces:
+                    points, faces = _decimate(points, faces, work_faces, agg)
+                stopped = faces.shape[0] > 1.25 * work_faces
+                if stopped:
+                    problem = f"decimation stopped at {faces.shape[0]:,} triangles"
+                if stopped and way == "whole" and k + 1 < len(ways):
+                    break  # a gentler round would stop shorter still: the clustered mesh comes next
+                if stopped and way == "clustered":
+                    continue
                 if not np.all(np.isfinite(points)):
                     problem = "decimation produced non-finite coordinates"
                     continue
@@ -342,8 +349,9 @@ def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) ->
         return mesh, identity, None
     # no version bump for subdividing: meshes under work_faces / 2 had no cache entry before
     key_parts = ("work_mesh", PREPARE_VERSION, mesh.content_hash, int(work_faces))
-    if mesh.n_faces >= CLUSTER_MIN_FACES:  # decimated otherwise since then: a key of its own, the others stay
-        key_parts += ("clustered",)
+    ways = _ways(mesh.n_faces, work_faces)
+    if ways != ["whole"]:  # simplified otherwise since clustering came: a key of its own, the others stay
+        key_parts += ("+".join(ways),)
     key = cache.make_key(*key_parts)
     if use_cache:
         entry = cache.load("work_mesh", key)

@@ -59,7 +59,7 @@ LAPLACIANS = ("cotangent", "intrinsic")
 _BRANCH = 4
 _RAY_CHUNK = 2048  # rays per vectorised pass on a 4,000-face mesh; fewer on larger ones
 _PAIR_BUDGET = 1 << 23  # rays x triangles per pass at worst (a ray meeting every box), for bounded memory
-RAY_THREADS = min(4, os.cpu_count() or 1)  # chunks of rays cast at once (the same distances with any number)
+RAY_THREADS = min(4, os.cpu_count() or 1)  # passes run at once (the same distances with any number)
 
 
 def check_groups(groups) -> tuple[str, ...]:

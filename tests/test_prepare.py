@@ -317,7 +317,7 @@ def test_work_mesh_of_a_big_mesh_is_clustered_first_passes_the_checks_and_keeps_
     assert work.content_hash != whole.work_mesh.content_hash
     assert abs(work.total_area / clustered.mesh.total_area - 1) < prepare.AREA_TOLERANCE
     assert prepare._check_simplified(clustered.mesh, work, clustered.to_work) is None
-    key = cache.make_key("work_mesh", prepare.PREPARE_VERSION, clustered.mesh.content_hash, 1000, "clustered")
+    key = cache.make_key("work_mesh", prepare.PREPARE_VERSION, clustered.mesh.content_hash, 1000, "clustered+whole")
     np.testing.assert_array_equal(cache.load("work_mesh", key)["faces"], work.faces)
     assert prepare.transfer_accuracy(clustered, truth) > 0.95
     assert prepare.transfer_accuracy(clustered, truth) > prepare.transfer_accuracy(whole, truth) - 0.01
@@ -354,3 +354,15 @@ def test_a_mesh_whose_decimation_stalls_is_clustered_instead():
     assert problem is None
     assert 180 <= work.n_faces <= 250
     assert prepare._check_simplified(mesh, work, to_work) is None
+
+
+def test_clustering_with_cubes_finer_than_the_triangles_keeps_every_triangle():
+    """human_9 split three times (337,536 faces, 169k vertices) clustered into cubes far smaller than its
+    edges: every vertex is a point of its own, so every triangle is kept, on the same corners (the duplicate
+    test keys triangles by their three point ids in one integer: no two may collide)."""
+    mesh = prepare.subdivide(prepare.subdivide(prepare.subdivide(load_mesh(SAMPLES / "human_9.off"))))
+    points, faces = prepare.cluster_vertices(mesh, 1000 * mesh.n_faces)
+    assert points.shape == mesh.vertices.shape
+    assert faces.shape == mesh.faces.shape
+    np.testing.assert_allclose(np.sort(points[faces].reshape(-1, 9), axis=0),
+                               np.sort(mesh.vertices[mesh.faces].reshape(-1, 9), axis=0), rtol=0, atol=1e-12)
