@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
-import scipy.spatial.distance
 import scipy.special
 
 from .errors import SFCNError
@@ -139,15 +138,18 @@ def _parse(index: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
 def _category_distances(z: np.ndarray, z_train: np.ndarray, cats: list[str], exclude_self: bool = False):
     """(names [K], (M, K) the distance from each of z (M, C) to each category's nearest training shape)."""
     names = list(dict.fromkeys(cats))
-    distance = scipy.spatial.distance.cdist(z, z_train)  # (M, N)
+    # |a - b|^2 = |a|^2 + |b|^2 - 2 a.b: one matrix product, several times faster than cdist on the
+    # index's thousand shapes (its leave-one-out runs at every model load); rounding can make a zero
+    # distance slightly negative
+    squared = (z * z).sum(axis=1)[:, None] + (z_train * z_train).sum(axis=1)[None, :] - 2.0 * (z @ z_train.T)
+    distance = np.sqrt(np.maximum(squared, 0.0))  # (M, N)
     if exclude_self:
         np.fill_diagonal(distance, np.inf)
     of = np.array([names.index(c) for c in cats])
-    nearest = np.full((z.shape[0], len(names)), np.inf)
-    for k in range(len(names)):
-        if (of == k).any():
-            nearest[:, k] = distance[:, of == k].min(axis=1)
-    return names, nearest
+    # the columns grouped by category (each of names has a shape), then one least value a group
+    order = np.argsort(of, kind="stable")
+    starts = np.flatnonzero(np.r_[True, of[order][1:] != of[order][:-1]])
+    return names, np.minimum.reduceat(distance[:, order], starts, axis=1)
 
 
 def _softmax_rows(distances: np.ndarray, temperature: float) -> np.ndarray:
@@ -182,6 +184,18 @@ def discriminant_projection(z: np.ndarray, cats: Sequence[str], shrinkage: float
     return np.ascontiguousarray(vectors)
 
 
+def _grid_minimum(loss, low: float, high: float, points: int = 17, rounds: int = 5) -> float:
+    """The x in [low, high] where ``loss(x)`` is least, by nested grids: ``points`` values, then the same
+    number between the best one's neighbours, ``rounds`` times (the interval shrinks 8-fold a round at 17
+    points). For the one temperature of a calibration: scipy.optimize would cost the command line's every
+    process its import."""
+    for _ in range(rounds):
+        grid = np.linspace(low, high, points)
+        best = int(np.argmin([loss(x) for x in grid]))
+        low, high = grid[max(best - 1, 0)], grid[min(best + 1, points - 1)]
+    return float((low + high) / 2)
+
+
 _CALIBRATIONS: dict[int, tuple[dict, Calibration]] = {}  # id(index) -> (index, its calibration), the latest few
 MAX_CALIBRATIONS = 8
 
@@ -214,10 +228,7 @@ def calibrate(index: dict) -> Calibration:
                 p = _softmax_rows(nearest[rows], scale * np.exp(log_t))
                 return -float(np.log(p[np.arange(len(rows)), own[rows]] + 1e-12).mean())
 
-            import scipy.optimize  # here: slow to import, and only a calibration needs it
-
-            best = scipy.optimize.minimize_scalar(loss, bounds=(np.log(0.01), np.log(100.0)), method="bounded")
-            temperature = scale * float(np.exp(best.x))
+            temperature = scale * float(np.exp(_grid_minimum(loss, np.log(0.01), np.log(100.0))))
         else:  # nothing to leave out (one shape per category): a shape itself scores e^4 times the typical next
             temperature = scale / 4
         limit = FIT_MARGIN * float(np.quantile(nearest_any[np.isfinite(nearest_any)], FIT_QUANTILE))

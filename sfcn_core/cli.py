@@ -317,9 +317,18 @@ def _run_segment(args) -> int:
         from .scribbles import read_scribbles
 
         scribbles = read_scribbles(args.scribbles, mesh.n_source_faces)  # lines and faces before the work
-    from .pipeline import STAGES, load_models
+    from concurrent.futures import ThreadPoolExecutor
 
-    models = load_models(args.model)
+    from .pipeline import STAGES, load_models
+    from .prepare import repair_mesh
+
+    # the models load on a thread while the mesh is repaired (kept for the segmentation: prepare.repair_mesh);
+    # the repairs are numpy work that mostly leaves the GIL free, and on a big mesh they take as long as the
+    # models
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        loading = pool.submit(load_models, args.model)
+        repair_mesh(mesh)
+        models = loading.result()
     load_seconds = time.perf_counter() - started
     progress = _stage_progress(sys.stderr) if _wants_progress(args, sys.stderr) else contextlib.nullcontext()
     with progress as report:

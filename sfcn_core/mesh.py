@@ -111,16 +111,29 @@ class Mesh:
     @cached_property
     def triangles_cross(self) -> np.ndarray:
         """(F, 3) cross product of each triangle's sides ab x ac: the normal times twice the area."""
-        # written out from the corners, without the (F, 3, 3) corner array: half the time of np.cross on
-        # millions of faces, and the same numbers
-        a = self.vertices[self.faces[:, 0]]
-        ab = self.vertices[self.faces[:, 1]] - a
-        ac = self.vertices[self.faces[:, 2]] - a
-        cross = np.empty_like(ab)
-        cross[:, 0] = ab[:, 1] * ac[:, 2] - ab[:, 2] * ac[:, 1]
-        cross[:, 1] = ab[:, 2] * ac[:, 0] - ab[:, 0] * ac[:, 2]
-        cross[:, 2] = ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0]
-        return cross
+        # coordinate by coordinate on contiguous (F,) columns, without the (F, 3, 3) corner array: a third of
+        # the time of np.cross on millions of faces, and the same numbers
+        (ax, ay, az), (bx, by, bz), (cx, cy, cz) = self._corner_coordinates()
+        bx -= ax
+        by -= ay
+        bz -= az
+        cx -= ax
+        cy -= ay
+        cz -= az
+        cross = np.empty((3, self.n_faces))
+        np.multiply(by, cz, out=cross[0])
+        cross[0] -= bz * cy
+        np.multiply(bz, cx, out=cross[1])
+        cross[1] -= bx * cz
+        np.multiply(bx, cy, out=cross[2])
+        cross[2] -= by * cx
+        return np.ascontiguousarray(cross.T)
+
+    def _corner_coordinates(self) -> list[list[np.ndarray]]:
+        """[corner][axis] (F,) fresh contiguous arrays: the coordinates of each triangle's corners a, b, c."""
+        columns = np.ascontiguousarray(self.vertices.T)
+        corners = np.ascontiguousarray(self.faces.T)
+        return [[axis[corner] for axis in columns] for corner in corners]
 
     @cached_property
     def face_areas(self) -> np.ndarray:
@@ -161,12 +174,15 @@ class Mesh:
     @cached_property
     def face_centroids(self) -> np.ndarray:
         """(F, 3) triangle centroids."""
-        # summed corner by corner, without the (F, 3, 3) corner array: the numbers of triangles.mean(axis=1),
-        # several times faster on millions of faces
-        centroids = self.vertices[self.faces[:, 0]] + self.vertices[self.faces[:, 1]]
-        centroids += self.vertices[self.faces[:, 2]]
-        centroids /= 3.0
-        return centroids
+        # summed corner by corner on contiguous columns, without the (F, 3, 3) corner array: the numbers of
+        # triangles.mean(axis=1), several times faster on millions of faces
+        a, b, c = self._corner_coordinates()
+        centroids = np.empty((3, self.n_faces))
+        for k in range(3):
+            np.add(a[k], b[k], out=centroids[k])
+            centroids[k] += c[k]
+            centroids[k] /= 3.0
+        return np.ascontiguousarray(centroids.T)
 
     @property
     def total_area(self) -> float:

@@ -38,6 +38,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -244,20 +245,20 @@ def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     import scipy.sparse.csgraph
 
     vertices = mesh.vertices
-    used = vertices[mesh.used_vertices]
+    used = vertices if mesh.used_vertices.size == mesh.n_vertices else vertices[mesh.used_vertices]
     size = np.sqrt(mesh.total_area / max(n_faces / 2.0, 1.0))
     if not (size > 0 and np.isfinite(size)):  # no surface to size cubes by: nothing is clustered
         return _compact(vertices, mesh.faces)
-    extent = np.floor((used.max(axis=0) - used.min(axis=0)) / size).astype(np.int64) + 1
+    low = used.min(axis=0)
+    extent = np.floor((used.max(axis=0) - low) / size).astype(np.int64) + 1
     # a vertex no triangle uses may lie anywhere: clipped into the grid, it joins nothing (it is on no edge)
-    cube = np.clip(np.floor((vertices - used.min(axis=0)) / size), 0, extent - 1).astype(np.int64)  # (V, 3)
-    if float(np.prod(extent.astype(np.float64))) < 2.0 ** 62:
-        _, in_cube = np.unique((cube[:, 0] * extent[1] + cube[:, 1]) * extent[2] + cube[:, 2], return_inverse=True)
-    else:  # a grid too long for one int64 key (a needle of a mesh)
-        _, in_cube = np.unique(cube, axis=0, return_inverse=True)
-        in_cube = in_cube.reshape(-1)
+    cube = np.clip(np.floor((vertices - low) / size), 0, extent - 1).astype(np.int64)  # (V, 3)
     edges = mesh.edges
-    inside = edges[in_cube[edges[:, 0]] == in_cube[edges[:, 1]]]
+    if float(np.prod(extent.astype(np.float64))) < 2.0 ** 62:  # each cube one int64
+        cube = (cube[:, 0] * extent[1] + cube[:, 1]) * extent[2] + cube[:, 2]
+        inside = edges[cube[edges[:, 0]] == cube[edges[:, 1]]]
+    else:  # a grid too long for one int64 key (a needle of a mesh)
+        inside = edges[(cube[edges[:, 0]] == cube[edges[:, 1]]).all(axis=1)]
     n_points, point = scipy.sparse.csgraph.connected_components(
         scipy.sparse.coo_matrix((np.ones(inside.shape[0]), (inside[:, 0], inside[:, 1])),
                                 shape=(mesh.n_vertices, mesh.n_vertices)), directed=False)
@@ -266,7 +267,9 @@ def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     points = np.stack([np.bincount(point, weight * vertices[:, k], minlength=n_points) for k in range(3)], axis=1)
     points /= total[:, None]
     # int64: csgraph's labels are int32, and the triangles' keys below are products of three point ids
-    faces = point.astype(np.int64)[mesh.faces]  # collapsed triangles among them: `_compact` drops those
+    faces = point.astype(np.int64)[mesh.faces]
+    # most triangles collapse (a cube holds several): dropped before the search for repeated ones
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
     corners = np.sort(faces, axis=1)
     if float(n_points) ** 3 < 2.0 ** 62:
         _, first = np.unique((corners[:, 0] * n_points + corners[:, 1]) * n_points + corners[:, 2], return_index=True)
@@ -391,6 +394,52 @@ def denoise(mesh: Mesh) -> tuple[Mesh, str | None]:
                       f"triangles {median_normal_angle(mesh):.0f} -> {median_normal_angle(smoothed):.0f} degrees)")
 
 
+# Mesh objects do not change, so their repairs are kept while they live (weakly: the memo never keeps a
+# mesh alive): the command line repairs its mesh while the models load, and a second preparation of the
+# same mesh (training's augmentation variants, another category, the viewer's Segment again) repairs
+# nothing again. A repaired mesh is its own repair, so the variants of a segmentation skip it too.
+_repairs: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def repair_mesh(mesh: Mesh, cancel=None) -> tuple[Mesh, tuple[str, ...]]:
+    """(the mesh with split vertices joined, windings oriented, placed, and vertex noise smoothed away,
+    then placed again, and one note for each repair that changed something) (`repair.merge_coincident_vertices`,
+    `repair.orient_faces`, `repair.normalise_placement`, `denoise`); ``mesh`` itself and no notes where no
+    repair changes it (every PSB mesh). Kept per Mesh object while it lives. Raises `MeshError` for a mesh
+    of no area and `Cancelled` when ``cancel()`` is true between the repairs."""
+    known = _repairs.get(mesh)
+    if known is not None:
+        repaired, notes = known
+        return (mesh if repaired is None else repaired), notes
+    where = mesh.path or "<array mesh>"
+    if not mesh.total_area > 0:  # a point or a segment: no surface for features, pyramid or graph cut
+        raise MeshError(f"{where}: every triangle has zero area (the vertices lie on a line or at one point); "
+                        "there is no surface to segment")
+    notes = []
+    joined = merge_coincident_vertices(mesh)
+    _check_cancel(cancel)
+    if joined is not mesh:
+        n_joined = mesh.used_vertices.size - joined.n_vertices
+        notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
+    oriented = orient_faces(joined)
+    _check_cancel(cancel)
+    if oriented is not joined:
+        n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
+        notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
+    placed = normalise_placement(oriented)
+    # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
+    smoothed, smoothing = denoise(placed)
+    _check_cancel(cancel)
+    if smoothing is not None:
+        notes.append(smoothing)
+        placed = normalise_placement(smoothed)  # smoothing changes the area a noisy surface had
+    # the value never holds its own key (that would keep the mesh alive)
+    _repairs[mesh] = (None if placed is mesh else placed, tuple(notes))
+    if placed is not mesh:
+        _repairs[placed] = (None, ())
+    return placed, tuple(notes)
+
+
 def _check_cancel(cancel) -> None:
     if cancel is not None and cancel():
         raise Cancelled("cancelled")
@@ -398,9 +447,8 @@ def _check_cancel(cancel) -> None:
 
 def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=None, cancel=None,
                  use_cache: bool = True) -> PreparedMesh:
-    """Join split vertices, orient, place, and smooth away vertex noise (`repair.merge_coincident_vertices`,
-    `repair.orient_faces`, `repair.normalise_placement`, `denoise`, then placed again), simplify (when needed),
-    then features and pyramid of the work mesh, all through the cache.
+    """Repair (`repair_mesh`: join split vertices, orient, place, smooth away vertex noise; kept per mesh),
+    simplify (when needed), then features and pyramid of the work mesh, all through the cache.
 
     progress(stage, fraction) is called with stage "features" (simplification counts as part of it) and
     "pyramid"; cancel() is checked before and after each step (each repair, the simplification) and inside
@@ -417,27 +465,8 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     report("features", 0.0)
     t0 = time.perf_counter()
     where = mesh.path or "<array mesh>"
-    if not mesh.total_area > 0:  # a point or a segment: no surface for features, pyramid or graph cut
-        raise MeshError(f"{where}: every triangle has zero area (the vertices lie on a line or at one point); "
-                        "there is no surface to segment")
-    notes = []
-    joined = merge_coincident_vertices(mesh)
-    _check_cancel(cancel)
-    if joined is not mesh:
-        n_joined = mesh.used_vertices.size - joined.n_vertices
-        notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
-    oriented = orient_faces(joined)
-    _check_cancel(cancel)
-    if oriented is not joined:
-        n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
-        notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
-    mesh = normalise_placement(oriented)
-    # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
-    smoothed, smoothing = denoise(mesh)
-    _check_cancel(cancel)
-    if smoothing is not None:
-        notes.append(smoothing)
-        mesh = normalise_placement(smoothed)  # smoothing changes the area a noisy surface had
+    mesh, notes = repair_mesh(mesh, cancel)
+    notes = list(notes)
     work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
     seconds["simplify"] = time.perf_counter() - t0
     if problem is not None:

@@ -116,6 +116,23 @@ def taubin_smooth(mesh: Mesh, steps: int, shrink: float = 0.5, inflate: float = 
     return mesh.with_vertices(vertices)
 
 
+def _any_rows_equal(positions: np.ndarray) -> bool:
+    """Whether two rows of ``positions`` (N, 3) are equal. One sort by x, then whole rows compared only
+    among the rows that share an x with another (a tenth of a big scan's): a third of the time of the
+    lexicographic sort that finds the groups, which most meshes (none coincide) need not pay."""
+    x = positions[:, 0]
+    order = np.argsort(x)
+    tie = x[order[1:]] == x[order[:-1]]
+    if not tie.any():
+        return False
+    shares = np.zeros(x.size, dtype=bool)
+    shares[1:] |= tie
+    shares[:-1] |= tie
+    rows = positions[order[shares]]
+    rows = rows[np.lexsort(rows.T[::-1])]
+    return bool(np.any(np.all(rows[1:] == rows[:-1], axis=1)))
+
+
 def merge_coincident_vertices(mesh: Mesh) -> Mesh:
     """``mesh`` with vertices of identical coordinates made one, so triangles that touch share edges.
 
@@ -126,6 +143,8 @@ def merge_coincident_vertices(mesh: Mesh) -> Mesh:
     meshes)."""
     used = mesh.used_vertices
     positions = mesh.vertices[used]
+    if not _any_rows_equal(positions):
+        return mesh
     # equal rows found by one stable lexicographic sort (a row unique, np.unique(axis=0), is several times
     # slower on big meshes); first: each group's first vertex in file order, inverse: each vertex's group
     order = np.lexsort(positions.T[::-1])
@@ -208,7 +227,8 @@ def orient_faces(mesh: Mesh) -> Mesh:
     centre /= np.maximum(patch_area, 1e-300)[:, None]
     # six times the signed volume of the tetrahedron (centre, a, b, c): (a - centre) . ((b - a) x (c - a)),
     # the cross product the areas were computed from
-    rel = mesh.vertices[faces[:, 0]] - centre[component]
+    # one patch (the usual mesh): its centre broadcast, not gathered for every triangle
+    rel = mesh.vertices[faces[:, 0]] - (centre[0] if n_comp == 1 else centre[component])
     signed = np.einsum("ij,ij->i", rel, mesh.triangles_cross)
     signed[flip] *= -1.0
     volume = np.bincount(component, signed, minlength=n_comp)

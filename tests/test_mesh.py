@@ -388,6 +388,19 @@ def test_normalise_placement_gives_a_fixed_area_about_the_centroid(octopus):
     assert normalise_placement(flat) is flat  # no area to scale by
 
 
+def test_cross_products_and_centroids_are_the_numbers_of_the_corner_array(octopus):
+    # computed column by column for speed: the same floating-point numbers as the plain (F, 3, 3) forms
+    mesh = from_arrays(octopus.vertices * 1e3 + 7.0, octopus.faces)
+    corners = mesh.vertices[mesh.faces]
+    ab, ac = corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]
+    plain = np.stack([ab[:, 1] * ac[:, 2] - ab[:, 2] * ac[:, 1], ab[:, 2] * ac[:, 0] - ab[:, 0] * ac[:, 2],
+                      ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0]], axis=1)
+    np.testing.assert_array_equal(mesh.triangles_cross, plain)
+    np.testing.assert_allclose(mesh.triangles_cross, np.cross(ab, ac), rtol=1e-12, atol=1e-9)
+    np.testing.assert_array_equal(mesh.face_centroids, corners.mean(axis=1))
+    assert mesh.triangles_cross.flags.c_contiguous and mesh.face_centroids.flags.c_contiguous
+
+
 # -- split vertices ---------------------------------------------------------------------------
 def _position_triangles(mesh):
     return mesh.vertices[mesh.faces]  # (F, 3, 3): what the triangles are, whatever the vertex numbering
@@ -410,6 +423,21 @@ def test_split_vertices_are_joined_again(octopus, kind):
     assert joined.face_adjacency.shape[0] == octopus.face_adjacency.shape[0]
     np.testing.assert_array_equal(_position_triangles(joined), _position_triangles(octopus))
     np.testing.assert_array_equal(joined.source_face, split.source_face)
+
+
+def test_vertices_that_share_coordinates_but_not_all_three_stay_apart(octopus):
+    # the check for coincident vertices sorts by x and compares whole rows only among equal x's
+    vertices = octopus.vertices.copy()
+    vertices[::2, 0] = np.round(vertices[::2, 0], 1)  # many vertices share an x, none a position
+    assert np.unique(vertices[:, 0]).size < vertices.shape[0] // 2
+    mesh = from_arrays(vertices, octopus.faces)
+    assert merge_coincident_vertices(mesh) is mesh
+    # one copy that shares its x with many others is found
+    tied = int(np.flatnonzero(vertices[:, 0] == vertices[0, 0])[-1])
+    copied = from_arrays(np.r_[vertices, vertices[tied:tied + 1]],
+                         np.r_[octopus.faces, [[octopus.n_vertices, 1, 2]]])
+    joined = merge_coincident_vertices(copied)
+    assert joined.n_vertices == octopus.n_vertices and joined.faces[-1].tolist() == [tied, 1, 2]
 
 
 # -- orientation ------------------------------------------------------------------------------

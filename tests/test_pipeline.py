@@ -376,7 +376,8 @@ def test_noisy_scan_is_smoothed_and_segmented_like_the_clean_file(name, monkeypa
     assert np.array_equal(seg.prepared.mesh.faces, noisy.faces)  # only the vertices moved
 
     monkeypatch.setattr("sfcn_core.prepare.denoise", lambda mesh: (mesh, None))
-    unsmoothed = segment(noisy, bundled)
+    # a new mesh object: the repairs of ``noisy`` are kept (prepare.repair_mesh)
+    unsmoothed = segment(from_arrays(noisy.vertices, noisy.faces, path="scan.ply"), bundled)
     assert unsmoothed.category != reference.category or accuracy(unsmoothed, noisy) < accuracy(seg, noisy) - 0.04
 
 

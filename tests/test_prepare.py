@@ -171,6 +171,26 @@ def test_lost_part_is_caught_and_falls_back(psb_root, monkeypatch):
     assert abs(prepared.work_mesh.total_area / prepared.mesh.total_area - 1) < prepare.AREA_TOLERANCE
 
 
+def test_a_mesh_is_repaired_once_and_warned_about_each_time():
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    flipped = from_arrays(mesh.vertices, mesh.faces[:, ::-1].copy(), path="flipped.off")  # inside out
+    repaired, notes = prepare.repair_mesh(flipped)
+    assert repaired is not flipped and len(notes) == 1 and "reversed 5,274 of 5,274 triangles" in notes[0]
+    np.testing.assert_array_equal(repaired.faces, mesh.faces)
+    again, notes_again = prepare.repair_mesh(flipped)
+    assert again is repaired and notes_again == notes  # kept for the mesh object
+    assert prepare.repair_mesh(repaired) == (repaired, ())  # a repaired mesh is its own repair
+    settings = PrepSettings(work_faces=3000, features=FAST)
+    for _ in range(2):  # the second preparation repairs nothing, and still says what was repaired
+        with pytest.warns(PreparationWarning, match="flipped.off: reversed 5,274 of 5,274"):
+            prepared = prepare_mesh(flipped, settings)
+        assert prepared.mesh is repaired
+    # another object with the same arrays is repaired on its own
+    other = from_arrays(flipped.vertices, flipped.faces)
+    assert prepare.repair_mesh(other)[0] is not repaired
+    np.testing.assert_array_equal(prepare.repair_mesh(other)[0].faces, repaired.faces)
+
+
 def test_work_mesh_is_cached():
     mesh = load_mesh(SAMPLES / "plier_214.off")
     first = prepare.work_mesh_for(mesh, 2500)
@@ -366,3 +386,23 @@ def test_clustering_with_cubes_finer_than_the_triangles_keeps_every_triangle():
     assert faces.shape == mesh.faces.shape
     np.testing.assert_allclose(np.sort(points[faces].reshape(-1, 9), axis=0),
                                np.sort(mesh.vertices[mesh.faces].reshape(-1, 9), axis=0), rtol=0, atol=1e-12)
+
+
+def test_clustering_a_mesh_too_long_for_one_cube_key_clusters_each_part_as_alone():
+    """Two copies of human_9 a billion diagonals apart: the grid has more cubes than one int64 numbers, so
+    cubes are compared by their three coordinates. The first copy clusters exactly as it does alone at the
+    same cube size (same grid origin, its corner); no triangle joins the copies."""
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    mesh = from_arrays(mesh.vertices - mesh.vertices.min(axis=0), mesh.faces)
+    far = 1e9 * np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    both = from_arrays(np.r_[mesh.vertices, mesh.vertices + far], np.r_[mesh.faces, mesh.faces + mesh.n_vertices])
+    n_faces = mesh.n_faces // 4  # cubes of the same size for both: the area doubles with the faces
+    extent = np.ptp(both.vertices, axis=0) / np.sqrt(both.total_area / (n_faces / 2))  # cluster_vertices' cubes
+    assert np.prod(extent) > 2.0 ** 62
+    points, faces = prepare.cluster_vertices(both, n_faces)
+    alone_points, alone_faces = prepare.cluster_vertices(mesh, n_faces // 2)
+    triangles = points[faces]  # (T, 3, 3)
+    first = triangles[:, :, 0].max(axis=1) < far / 2
+    assert np.all(triangles[~first, :, 0].min(axis=1) > far / 2)  # no triangle spans the gap
+    assert 0 < first.sum() < len(faces)
+    np.testing.assert_array_equal(triangles[first], alone_points[alone_faces])
