@@ -138,6 +138,21 @@ def _cut_in_fork(refiner, smoothness: float, cancel_event) -> np.ndarray:
     return arrays["labels"]
 
 
+def _held_mesh(kept: dict, mesh):
+    """The mesh object of a kept segmentation that is the same mesh as ``mesh`` (path, triangles, vertices
+    and source faces equal), else ``mesh``: Segment again on the same mesh (another category or model)
+    then reuses that object's repairs and geometry (`prepare.repair_mesh` keeps them per object), seconds
+    on a mesh of millions of triangles."""
+    for seg in kept.values():
+        held = seg.mesh
+        if (held.path == mesh.path and held.n_source_faces == mesh.n_source_faces
+                and held.faces.shape == mesh.faces.shape and held.vertices.shape == mesh.vertices.shape
+                and np.array_equal(held.faces, mesh.faces) and np.array_equal(held.vertices, mesh.vertices)
+                and np.array_equal(held.source_face, mesh.source_face)):
+            return held
+    return mesh
+
+
 def serve(conn, cancel_event: CancelFlag) -> None:
     """The child's loop: one request at a time, answers and progress on ``conn``."""
     import os
@@ -167,8 +182,9 @@ def serve(conn, cancel_event: CancelFlag) -> None:
                 conn.send_bytes(pack({"kind": "result"}))
                 continue
             if op == "segment":
-                mesh = from_arrays(arrays["vertices"], arrays["faces"], path=meta["path"],
-                                   source_face=arrays["source_face"], n_source_faces=meta["n_source_faces"])
+                mesh = _held_mesh(kept, from_arrays(arrays["vertices"], arrays["faces"], path=meta["path"],
+                                                    source_face=arrays["source_face"],
+                                                    n_source_faces=meta["n_source_faces"]))
                 models = load_models(meta["models"])  # None: the bundled ones
 
                 def progress(stage, fraction):

@@ -45,3 +45,33 @@ def test_a_request_cancelled_before_it_starts_starts_no_process(client):
     assert client.pid() is None and not client.is_alive()
     client.warm_up()
     assert client.is_alive()
+
+
+def test_segment_again_reuses_the_held_mesh_and_says_what_was_repaired_each_time(client):
+    """The child keeps the segmentations the viewer shows; a second Segment of the same mesh (another
+    category) runs on the held mesh object, so its repairs are not done again (`prepare.repair_mesh`),
+    and its answer still says what was repaired; the same category gives the same labels as before."""
+    import types
+
+    import numpy as np
+
+    from sfcn_core.mesh import from_arrays
+
+    sample = load_mesh(SAMPLES / "human_9.off")
+    flipped = from_arrays(sample.vertices, sample.faces[:, ::-1].copy(), path="flipped.off")
+    held = types.SimpleNamespace(mesh=flipped)
+    same = from_arrays(flipped.vertices.copy(), flipped.faces.copy(), path="flipped.off")
+    assert compute._held_mesh({7: held}, same) is flipped
+    moved = from_arrays(flipped.vertices + np.eye(1, flipped.vertices.size).reshape(-1, 3), flipped.faces,
+                        path="flipped.off")
+    for other in (moved, from_arrays(flipped.vertices, flipped.faces, path="other.off")):
+        assert compute._held_mesh({7: held}, other) is other
+
+    first = compute.segment(client, flipped, None, category="Human")
+    ant = compute.segment(client, flipped, None, category="Ant")
+    again = compute.segment(client, flipped, None, category="Human")
+    for seg in (first, ant, again):
+        assert seg.warning is not None and "reversed 5,274 of 5,274 triangles" in seg.warning
+    assert ant.category == "Ant" and set(ant.label_names) != set(first.label_names)
+    np.testing.assert_array_equal(again.refined, first.refined)
+    np.testing.assert_array_equal(again.probabilities, first.probabilities)
