@@ -90,11 +90,12 @@ def _error_text(exc: BaseException) -> str:
     return text
 
 
-def _cut_in_fork(refiner, smoothness: float, cancel_event) -> np.ndarray:
-    """``refiner.refine(smoothness)`` in a forked process that is killed when ``cancel_event`` is set: on a
-    mesh of millions of faces one move of the cut (one max-flow, in C) can last a minute, so a cancel
-    checked between moves would come that late. The fork shares the refiner's arrays (copy on write) and
-    runs only numpy and PyMaxflow; it answers with `pack` on a pipe."""
+def _cut_in_fork(cut, smoothness: float, cancel_event) -> np.ndarray:
+    """``cut(smoothness)`` (a segmentation's `pipeline.Segmentation.cut`) in a forked process that is killed
+    when ``cancel_event`` is set: on a mesh of millions of faces one move of the cut (one max-flow, in C) can
+    last a minute, so a cancel checked between moves would come that late. The fork shares the
+    segmentation's arrays (copy on write) and runs only numpy and PyMaxflow; it answers with `pack` on a
+    pipe."""
     import os
     import select
     import signal
@@ -106,7 +107,7 @@ def _cut_in_fork(refiner, smoothness: float, cancel_event) -> np.ndarray:
         try:
             os.close(read_end)
             try:
-                data = pack({"kind": "result"}, {"labels": refiner.refine(smoothness)})
+                data = pack({"kind": "result"}, {"labels": cut(smoothness)})
             except Exception as exc:  # noqa: BLE001 - sent to the parent as the message it raises
                 data, code = pack({"kind": "error", "message": _error_text(exc)}), 1
             view = memoryview(data)
@@ -192,11 +193,12 @@ def serve(conn, cancel_event: CancelFlag) -> None:
 
                 fork_cut = meta["graphcut"] and mesh.n_faces >= meta.get("fork_faces", FORK_CUT_FACES)
                 seg = segment(mesh, models, category=meta["category"], graphcut=meta["graphcut"] and not fork_cut,
-                              smoothness=meta["smoothness"], progress=progress, cancel=cancel_event.is_set)
+                              smoothness=meta["smoothness"], progress=progress, cancel=cancel_event.is_set,
+                              band=meta.get("band"))
                 if fork_cut:  # a big mesh's cut in a fork, killed on cancel (`_cut_in_fork`); same labels
                     progress("graphcut", 0.0)
                     started = time.perf_counter()
-                    seg.refined = _cut_in_fork(seg.refiner, float(seg.smoothness), cancel_event)
+                    seg.refined = _cut_in_fork(seg.cut, float(seg.smoothness), cancel_event)
                     seg.seconds["graphcut"] = time.perf_counter() - started
                     seg.seconds["total"] += seg.seconds["graphcut"]
                     progress("graphcut", 1.0)
@@ -225,9 +227,9 @@ def serve(conn, cancel_event: CancelFlag) -> None:
                     raise ComputeError("this segmentation is no longer held by the compute process: run Segment again")
                 started = time.perf_counter()
                 if meta.get("fork"):
-                    labels = _cut_in_fork(seg.refiner, float(meta["smoothness"]), cancel_event)
+                    labels = _cut_in_fork(seg.cut, float(meta["smoothness"]), cancel_event)
                 else:
-                    labels = seg.refiner.refine(float(meta["smoothness"]), cancel=cancel_event.is_set)
+                    labels = seg.cut(float(meta["smoothness"]), cancel=cancel_event.is_set)
                 conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
                                      {"labels": labels}))
             elif op == "correct":
@@ -412,7 +414,8 @@ def _alive(proc) -> bool:
 
 @dataclass(eq=False)
 class RemoteRefiner:
-    """`graphcut.Refiner.refine` run where the segmentation lives."""
+    """The cut at another smoothness (`pipeline.Segmentation.cut`: the band cut of a big mesh, else
+    `graphcut.Refiner.refine`) run where the segmentation lives."""
 
     client: ComputeClient
     token: int
@@ -469,13 +472,15 @@ class RemoteSegmentation:
 
 
 def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=True, smoothness=None,
-            progress=None, cancel=None) -> RemoteSegmentation:
-    """`sfcn_core.pipeline.segment` in the compute process; ``model_paths`` None = the bundled models."""
+            progress=None, cancel=None, band=None) -> RemoteSegmentation:
+    """`sfcn_core.pipeline.segment` in the compute process; ``model_paths`` None = the bundled models;
+    ``band`` as there (None: the band cut from `band.BAND_MIN_FACES` faces), for the segmentation's cut and
+    every later one (its ``refiner``)."""
     token = client.next_token()
     meta = {"op": "segment", "token": token, "path": mesh.path, "n_source_faces": int(mesh.n_source_faces),
             "models": None if model_paths is None else [str(p) for p in model_paths], "category": category,
             "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness),
-            "fork_faces": FORK_CUT_FACES}
+            "fork_faces": FORK_CUT_FACES, "band": band}
     arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "source_face": mesh.source_face}
     reply, out = client.request(meta, arrays, progress=progress, cancel=cancel)
     from .document import summaries

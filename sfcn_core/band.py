@@ -88,7 +88,7 @@ def band_mask(work_mesh: Mesh, work_labels: np.ndarray, to_work: np.ndarray, rin
 
 
 def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np.ndarray, smoothness: float,
-             label_costs: np.ndarray | None = None, rings: int = BAND_RINGS) -> BandCut:
+             label_costs: np.ndarray | None = None, rings: int = BAND_RINGS, cancel=None) -> BandCut:
     """The graph cut of ``mesh`` (F triangles) through its ``work_mesh`` (module doc).
 
     Args:
@@ -96,7 +96,7 @@ def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np
         work_mesh, to_work: its work mesh and (F,) map (`prepare.PreparedMesh`).
         probabilities: (F, L) per-triangle label probabilities.  smoothness: the cut's weight, >= 0.
         label_costs: (L, L) metric label costs, or None (Potts).  rings: the band's half width in work
-        triangles.
+        triangles.  cancel: ``cancel() -> bool``, checked before every move (True raises `errors.Cancelled`).
     Returns:
         a `BandCut`; its labels are the arg-max where ``smoothness`` is 0."""
     probabilities = np.asarray(probabilities)
@@ -113,7 +113,7 @@ def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np
         none = np.zeros(mesh.n_faces, dtype=bool)
         return BandCut(labels=predicted, carried=predicted, band=none, seconds={"coarse": 0.0, "band": 0.0, "cut": 0.0})
     coarse = graphcut.Refiner(work_mesh, work_probabilities(probabilities, to_work, mesh.face_areas, work_mesh.n_faces),
-                              label_costs=label_costs).refine(smoothness)
+                              label_costs=label_costs).refine(smoothness, cancel=cancel)
     carried = coarse[to_work]
     seconds["coarse"] = time.perf_counter() - t0
 
@@ -183,11 +183,12 @@ def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np
             a, b = labels_k
             cut[faces_k], _ = graphcut.alpha_beta_swap(unary[faces_k], local_id[band_pairs[pairs_k]],
                                                        band_costs[pairs_k] * v[a, b], float(smoothness),
-                                                       init=start[faces_k], labels=labels_k, max_sweeps=BAND_SWEEPS)
+                                                       init=start[faces_k], labels=labels_k, max_sweeps=BAND_SWEEPS,
+                                                       cancel=cancel)
             continue
         cut[faces_k], _ = graphcut.alpha_expansion(unary[faces_k], local_id[band_pairs[pairs_k]], band_costs[pairs_k],
                                                    float(smoothness), init=start[faces_k], labels=labels_k,
-                                                   max_sweeps=BAND_SWEEPS, **extra)
+                                                   max_sweeps=BAND_SWEEPS, cancel=cancel, **extra)
     labels[band_ids] = cut
     seconds["cut"] = time.perf_counter() - t0
     return BandCut(labels=labels, carried=carried, band=band, seconds=seconds)

@@ -82,7 +82,9 @@ class Segmentation:
     features: (F, C) float32 work-mesh features carried to the input triangles, named by feature_names
     (the 95 thesis channels, then any extra groups the model reads); seconds: {features,
     pyramid, network, graphcut, total}; smoothness: the graph cut's weight; model: the model used;
-    prepared: the `PreparedMesh`; warning: the preparation's warning or None."""
+    prepared: the `PreparedMesh`; warning: the preparation's warning or None; band: whether its graph cut
+    is the band cut of a big simplified mesh (`band.band_cut`) rather than the full-resolution one, for
+    `cut` at any smoothness (a viewer's slider) as for the segmentation's own."""
 
     mesh: Mesh
     probabilities: np.ndarray
@@ -100,6 +102,7 @@ class Segmentation:
     variants: int = 1
     category_confident: bool = True
     label_costs: np.ndarray | None = field(default=None, repr=False)  # (L, L) the cut's, None: Potts
+    band: bool = False
     _refiner: graphcut.Refiner | None = field(default=None, repr=False)
     _features: np.ndarray | None = field(default=None, repr=False)
 
@@ -127,6 +130,16 @@ class Segmentation:
         if self._refiner is None:
             self._refiner = graphcut.Refiner(self.prepared.mesh, self.probabilities, label_costs=self.label_costs)
         return self._refiner
+
+    def cut(self, smoothness: float, cancel: Callable[[], bool] | None = None) -> np.ndarray:
+        """(F,) int64 the graph cut of these probabilities at ``smoothness``, made as `segment` made this
+        segmentation's: the band cut where ``band`` (the work mesh's cut carried back, a band re-cut at
+        full resolution), else the full-resolution `refiner`. ``cancel()`` is checked before every move."""
+        p = self.prepared
+        if self.band:
+            return band_cut(p.mesh, p.work_mesh, p.to_work, self.probabilities, float(smoothness), self.label_costs,
+                            cancel=cancel).labels
+        return self.refiner.refine(float(smoothness), cancel=cancel)
 
     def label_counts(self, per_source_face: bool = True) -> dict[str, int]:
         """{label name: number of faces} of the final labels, for every label (zeros included); counted per
@@ -275,8 +288,6 @@ def segment(
 
     Returns a `Segmentation`; raises `Cancelled` when ``cancel()`` is true at a check, `ModelError` for a
     model that does not fit (unknown category, wrong channels)."""
-    from . import graphcut as gc  # the argument ``graphcut`` shadows the module name
-
     if not isinstance(mesh, Mesh):
         raise ValueError(f"segment expects a Mesh, got {type(mesh).__name__}")
     models = [model] if isinstance(model, LoadedModel) else list(model)
@@ -369,28 +380,19 @@ def segment(
     if smoothness is None:
         smoothness = model_smoothness(chosen, category)
     label_costs = model_label_costs(chosen, category, label_ids)
-    refined, refiner = None, None
+    seg = Segmentation(
+        mesh=mesh, probabilities=probabilities, predicted=predicted, refined=None,
+        label_names=[chosen.label_names[i] for i in label_ids], label_ids=label_ids, category=category,
+        category_scores=scores, category_confident=bool(confident), seconds=seconds, smoothness=float(smoothness),
+        model=chosen, prepared=prepared, warning=prepared.warning, variants=int(variants), label_costs=label_costs,
+        band=bool((mesh.n_faces >= BAND_MIN_FACES if band is None else band) and prepared.simplified),
+    )
     if graphcut:
         report("graphcut", 0.0)
         t0 = time.perf_counter()
-        if band is None:
-            band = mesh.n_faces >= BAND_MIN_FACES
-        if band and prepared.simplified:
-            refined = band_cut(prepared.mesh, prepared.work_mesh, prepared.to_work, probabilities, float(smoothness),
-                               label_costs).labels
-        else:
-            # on the oriented mesh: the cut tells convex from concave
-            refiner = gc.Refiner(prepared.mesh, probabilities, label_costs=label_costs)
-            check()
-            refined = refiner.refine(float(smoothness), cancel=cancel)
+        seg.refined = seg.cut(smoothness, cancel=cancel)  # on the oriented mesh: the cut tells convex from concave
         seconds["graphcut"] = time.perf_counter() - t0
         report("graphcut", 1.0)
         check()
     seconds["total"] = time.perf_counter() - started
-    return Segmentation(
-        mesh=mesh, probabilities=probabilities, predicted=predicted, refined=refined,
-        label_names=[chosen.label_names[i] for i in label_ids], label_ids=label_ids, category=category,
-        category_scores=scores, category_confident=bool(confident), seconds=seconds, smoothness=float(smoothness),
-        model=chosen, prepared=prepared, warning=prepared.warning, variants=int(variants), label_costs=label_costs,
-        _refiner=refiner,
-    )
+    return seg

@@ -75,3 +75,28 @@ def test_segment_again_reuses_the_held_mesh_and_says_what_was_repaired_each_time
     assert ant.category == "Ant" and set(ant.label_names) != set(first.label_names)
     np.testing.assert_array_equal(again.refined, first.refined)
     np.testing.assert_array_equal(again.probabilities, first.probabilities)
+
+
+@pytest.mark.parametrize("fork", [False, True])
+def test_the_child_cuts_a_banded_segmentation_by_its_band_at_every_smoothness(client, monkeypatch, fork):
+    """A segmentation the child cut by its band (asked for here on a sample; by itself from
+    band.BAND_MIN_FACES faces) is cut by its band again at the slider's values, in the child and in its
+    fork alike (from FORK_CUT_FACES faces): the labels `pipeline.Segmentation.cut` gives in this process."""
+    import warnings
+
+    import numpy as np
+
+    from sfcn_core import pipeline
+
+    if fork:
+        monkeypatch.setattr(compute, "FORK_CUT_FACES", 1000)
+    mesh = load_mesh(SAMPLES / "chair_114.off")
+    remote = compute.segment(client, mesh, None, category="Chair", band=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        local = pipeline.segment(mesh, pipeline.load_models(None), category="Chair", band=True)
+    assert local.band
+    np.testing.assert_array_equal(remote.refined, local.refined)
+    for smoothness in (1.0, 12.0):
+        np.testing.assert_array_equal(remote.refiner.refine(smoothness), local.cut(smoothness))
+    assert not np.array_equal(local.cut(12.0), local.refiner.refine(12.0))  # the band's labels, not the full cut's

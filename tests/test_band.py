@@ -102,6 +102,30 @@ def test_segment_takes_the_band_path_when_asked(models, cases):
     assert not np.array_equal(banded.refined, full)
 
 
+def test_a_segmentation_cuts_again_the_way_it_was_cut(models, cases):
+    """`Segmentation.cut` at another smoothness (the viewer's slider) takes the path the segmentation took:
+    the band cut where it was banded, the full cut otherwise; cancel stops it before a move."""
+    from sfcn_core.errors import Cancelled
+
+    mesh, seg, _, _ = next(c for c in cases if not np.array_equal(_band_cut(c[1]).labels, c[3]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        banded = pipeline.segment(mesh, models, category=seg.category, band=True)
+        full = pipeline.segment(mesh, models, category=seg.category, band=False)
+    assert banded.band and not full.band
+    p = banded.prepared
+    for smoothness in (1.0, 10.0):
+        expected = band.band_cut(p.mesh, p.work_mesh, p.to_work, banded.probabilities, smoothness,
+                                 banded.label_costs).labels
+        assert np.array_equal(banded.cut(smoothness), expected)
+        plain = graphcut.Refiner(p.mesh, full.probabilities, label_costs=full.label_costs).refine(smoothness)
+        assert np.array_equal(full.cut(smoothness), plain)
+    assert not np.array_equal(banded.cut(10.0), full.cut(10.0))
+    for seg_k in (banded, full):
+        with pytest.raises(Cancelled):
+            seg_k.cut(5.0, cancel=lambda: True)
+
+
 def test_work_probabilities_are_the_area_weighted_mean(cases):
     mesh, seg, _, _ = cases[0]
     p = seg.prepared
