@@ -141,8 +141,9 @@ class Corrector:
     @classmethod
     def from_segmentation(cls, segmentation, n_labels=None) -> Corrector:
         """The corrector of a `pipeline.Segmentation`: its prepared mesh, probabilities and label costs; its
-        refined labels (the same `graphcut.Refiner` cut) are taken as the plain cut at its smoothness, so
-        build it while ``refined`` is still the pipeline's (before replacing it by a correction)."""
+        refined labels (the cut `segment` made: the band cut of a big mesh) are taken as the plain cut at
+        its smoothness, so build it while ``refined`` is still the pipeline's (before replacing it by a
+        correction). At another smoothness the plain cut is the full-resolution one."""
         corrector = cls(segmentation.prepared.mesh, segmentation.probabilities, segmentation.label_costs, n_labels)
         if segmentation.refined is not None and np.shape(segmentation.refined) == (corrector.n_faces,):
             corrector._plain[float(segmentation.smoothness)] = np.array(segmentation.refined, dtype=np.int64)
