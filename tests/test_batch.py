@@ -189,7 +189,8 @@ def test_dask_batch_survives_a_killed_worker_then_resumes_and_overwrites(tmp_pat
                                             FeatureSettings(n_targets=64))
                 np.testing.assert_array_equal(got["features"], expected)
         before = {p.relative_to(cache_dir()) for p in cache_dir().rglob("*.npz")}
-        prep = sfcn("prepare", tiny_dataset(tmp_path / "dataset"), "--work-faces", 1500, "--scheduler",
+        # a work size no other test prepares these shapes at: every cache entry is new, whatever ran before
+        prep = sfcn("prepare", tiny_dataset(tmp_path / "dataset"), "--work-faces", 1437, "--scheduler",
                     cluster.address)
         assert prep.returncode == 0, prep.stderr
         assert prep.stdout.startswith("prepared 2 of 2 shapes x 1 variants")
