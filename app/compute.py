@@ -147,7 +147,6 @@ def _held_mesh(kept: dict, mesh):
     for seg in kept.values():
         held = seg.mesh
         if (held.path == mesh.path and held.n_source_faces == mesh.n_source_faces
-                and held.faces.shape == mesh.faces.shape and held.vertices.shape == mesh.vertices.shape
                 and np.array_equal(held.faces, mesh.faces) and np.array_equal(held.vertices, mesh.vertices)
                 and np.array_equal(held.source_face, mesh.source_face)):
             return held

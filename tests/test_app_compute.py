@@ -48,9 +48,10 @@ def test_a_request_cancelled_before_it_starts_starts_no_process(client):
 
 
 def test_segment_again_reuses_the_held_mesh_and_says_what_was_repaired_each_time(client):
-    """The child keeps the segmentations the viewer shows; a second Segment of the same mesh (another
-    category) runs on the held mesh object, so its repairs are not done again (`prepare.repair_mesh`),
-    and its answer still says what was repaired; the same category gives the same labels as before."""
+    """The child keeps the segmentations the viewer shows; `_held_mesh` finds the held mesh object that a
+    second Segment's arrays are (and none for a moved vertex or another path), so its repairs are not done
+    again (`prepare.repair_mesh`). Through the child, Segment again still says what was repaired and the
+    same category gives the same labels as before."""
     import types
 
     import numpy as np
