@@ -34,7 +34,7 @@ import numpy as np
 from sfcn_core.errors import Cancelled, SFCNError
 
 KEEP_SEGMENTATIONS = 4
-FORK_CUT_FACES = 200_000  # from this many faces a slider's cut runs in a fork of the child, killed on cancel
+FORK_CUT_FACES = 200_000  # from this many faces a cut runs in a fork of the child, killed on cancel (`can_fork`)
 POLL_S = 0.02  # how often a waiting request looks at its cancel(): part of the delay of a cancel
 
 
@@ -88,6 +88,23 @@ def _error_text(exc: BaseException) -> str:
         traceback.print_exc(file=sys.stderr)
         text = f"{type(exc).__name__}: {text}"
     return text
+
+
+def can_fork() -> bool:
+    """Whether this process may cut in a fork (`_cut_in_fork`): on Linux. Windows has no fork, and on macOS
+    a fork that does not exec is unsafe once system libraries have started threads (why Python's
+    multiprocessing spawns there); there a cut runs in the child itself and a cancel waits for its next move."""
+    import os
+
+    return sys.platform.startswith("linux") and hasattr(os, "fork")
+
+
+def _cut(seg, smoothness: float, cancel_event, fork: bool) -> np.ndarray:
+    """``seg.cut(smoothness)`` (`pipeline.Segmentation.cut`), in a fork killed on cancel where ``fork`` is
+    asked for and `can_fork`, else here with ``cancel_event`` checked before every move."""
+    if fork and can_fork():
+        return _cut_in_fork(seg.cut, smoothness, cancel_event)
+    return seg.cut(smoothness, cancel=cancel_event.is_set)
 
 
 def _cut_in_fork(cut, smoothness: float, cancel_event) -> np.ndarray:
@@ -159,7 +176,7 @@ def serve(conn, cancel_event: CancelFlag) -> None:
 
     try:  # the GUI process comes first when the cores are busy
         os.nice(5)
-    except OSError:
+    except (OSError, AttributeError):  # Windows has no os.nice
         pass
     from sfcn_core.mesh import from_arrays
     from sfcn_core.pipeline import load_models, segment
@@ -194,10 +211,10 @@ def serve(conn, cancel_event: CancelFlag) -> None:
                 seg = segment(mesh, models, category=meta["category"], graphcut=meta["graphcut"] and not fork_cut,
                               smoothness=meta["smoothness"], progress=progress, cancel=cancel_event.is_set,
                               band=meta.get("band"))
-                if fork_cut:  # a big mesh's cut in a fork, killed on cancel (`_cut_in_fork`); same labels
+                if fork_cut:  # a big mesh's cut in a fork killed on cancel where `can_fork`; same labels
                     progress("graphcut", 0.0)
                     started = time.perf_counter()
-                    seg.refined = _cut_in_fork(seg.cut, float(seg.smoothness), cancel_event)
+                    seg.refined = _cut(seg, float(seg.smoothness), cancel_event, fork=True)
                     seg.seconds["graphcut"] = time.perf_counter() - started
                     seg.seconds["total"] += seg.seconds["graphcut"]
                     progress("graphcut", 1.0)
@@ -225,10 +242,7 @@ def serve(conn, cancel_event: CancelFlag) -> None:
                 if seg is None:
                     raise ComputeError("this segmentation is no longer held by the compute process: run Segment again")
                 started = time.perf_counter()
-                if meta.get("fork"):
-                    labels = _cut_in_fork(seg.cut, float(meta["smoothness"]), cancel_event)
-                else:
-                    labels = seg.cut(float(meta["smoothness"]), cancel=cancel_event.is_set)
+                labels = _cut(seg, float(meta["smoothness"]), cancel_event, fork=bool(meta.get("fork")))
                 conn.send_bytes(pack({"kind": "result", "seconds": time.perf_counter() - started},
                                      {"labels": labels}))
             elif op == "correct":
@@ -422,7 +436,8 @@ class RemoteRefiner:
 
     def refine(self, smoothness: float, cancel=None) -> np.ndarray:
         """The cut at ``smoothness``; ``cancel()`` true stops it in the child (`Cancelled`): at its next move,
-        or at once from `FORK_CUT_FACES` faces, where the cut runs in a fork of the child that is killed."""
+        or at once from `FORK_CUT_FACES` faces, where the cut runs in a fork of the child that is killed (on
+        Linux: `can_fork`)."""
         _, out = self.client.request({"op": "refine", "token": self.token, "smoothness": float(smoothness),
                                       "fork": self.n_faces >= FORK_CUT_FACES}, cancel=cancel)
         return out["labels"]
@@ -470,17 +485,22 @@ class RemoteSegmentation:
     category_confident: bool = True
 
 
+def segment_request(token: int, mesh, model_paths, category, graphcut, smoothness, band) -> tuple[dict, dict]:
+    """The "segment" request's header and arrays (`segment`'s arguments; ``token`` names the result)."""
+    meta = {"op": "segment", "token": token, "path": mesh.path, "n_source_faces": int(mesh.n_source_faces),
+            "models": None if model_paths is None else [str(p) for p in model_paths], "category": category,
+            "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness),
+            "fork_faces": FORK_CUT_FACES, "band": band}
+    return meta, {"vertices": mesh.vertices, "faces": mesh.faces, "source_face": mesh.source_face}
+
+
 def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=True, smoothness=None,
             progress=None, cancel=None, band=None) -> RemoteSegmentation:
     """`sfcn_core.pipeline.segment` in the compute process; ``model_paths`` None = the bundled models;
     ``band`` as there (None: the band cut from `band.BAND_MIN_FACES` faces), for the segmentation's cut and
     every later one (its ``refiner``)."""
     token = client.next_token()
-    meta = {"op": "segment", "token": token, "path": mesh.path, "n_source_faces": int(mesh.n_source_faces),
-            "models": None if model_paths is None else [str(p) for p in model_paths], "category": category,
-            "graphcut": bool(graphcut), "smoothness": None if smoothness is None else float(smoothness),
-            "fork_faces": FORK_CUT_FACES, "band": band}
-    arrays = {"vertices": mesh.vertices, "faces": mesh.faces, "source_face": mesh.source_face}
+    meta, arrays = segment_request(token, mesh, model_paths, category, graphcut, smoothness, band)
     reply, out = client.request(meta, arrays, progress=progress, cancel=cancel)
     from .document import summaries
 

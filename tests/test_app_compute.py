@@ -101,3 +101,58 @@ def test_the_child_cuts_a_banded_segmentation_by_its_band_at_every_smoothness(cl
     for smoothness in (1.0, 12.0):
         np.testing.assert_array_equal(remote.refiner.refine(smoothness), local.cut(smoothness))
     assert not np.array_equal(local.cut(12.0), local.refiner.refine(12.0))  # the band's labels, not the full cut's
+
+
+def test_where_the_system_has_no_fork_or_nice_the_child_cuts_big_meshes_itself(monkeypatch):
+    """As on Windows (no os.fork, no os.nice) and macOS (no fork: `compute.can_fork`): the child's loop
+    (run here on a thread, with those two taken out of os) answers a Segment and the slider's cuts of a
+    mesh past FORK_CUT_FACES with the cut run in the child itself, the labels `pipeline.Segmentation.cut`
+    gives, and a cancel stops such a cut."""
+    import multiprocessing as mp
+    import os
+    import threading
+    import warnings
+
+    import numpy as np
+
+    from sfcn_core import pipeline
+
+    monkeypatch.delattr(os, "fork")
+    monkeypatch.delattr(os, "nice")
+    monkeypatch.setattr(compute, "FORK_CUT_FACES", 1000)
+    assert not compute.can_fork()
+    ours, theirs = mp.Pipe()
+    cancel = compute.CancelFlag(mp.get_context("spawn"))
+    loop = threading.Thread(target=compute.serve, args=(theirs, cancel), daemon=True)
+    loop.start()
+
+    def ask(meta, arrays=None):
+        ours.send_bytes(compute.pack(meta, arrays))
+        while True:
+            assert ours.poll(60), "the child's loop did not answer"
+            reply, out = compute.unpack(ours.recv_bytes())
+            if reply["kind"] != "progress":
+                return reply, out
+
+    mesh = load_mesh(SAMPLES / "chair_114.off")
+    assert mesh.n_faces >= compute.FORK_CUT_FACES
+    try:
+        assert ask({"op": "ping"}) == ({"kind": "result"}, {})  # the loop started (a small request first: a
+        # mesh's arrays fill the pipe, and with no loop reading them the test would wait for ever)
+        reply, out = ask(*compute.segment_request(1, mesh, None, "Chair", True, None, True))
+        assert reply["kind"] == "result", reply
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            local = pipeline.segment(mesh, pipeline.load_models(None), category="Chair", band=True)
+        np.testing.assert_array_equal(out["refined"], local.refined)
+        reply, out = ask({"op": "refine", "token": 1, "smoothness": 12.0, "fork": True})
+        assert reply["kind"] == "result", reply
+        np.testing.assert_array_equal(out["labels"], local.cut(12.0))
+        cancel.set()  # as the client does when the slider moves on: the cut stops at its first check
+        reply, _ = ask({"op": "refine", "token": 1, "smoothness": 30.0, "fork": True})
+        assert reply["kind"] == "cancelled", reply
+    finally:
+        cancel.clear()
+        ours.send_bytes(compute.pack({"op": "quit"}))
+        loop.join(30)
+    assert not loop.is_alive()
