@@ -3,6 +3,7 @@ probability bars and the descriptor heat maps (the training curves are `app.plot
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
@@ -423,7 +424,7 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
 
     def show_comparison(self, document: doc.Document) -> None:
         gt = document.ground_truth
-        self.file_label.setText("none loaded" if gt is None else gt.path.rsplit("/", 1)[-1])
+        self.file_label.setText("none loaded" if gt is None else Path(gt.path).name)
         self.accuracies = {k: c.accuracy for k, c in document.comparison.items()}
         self.face_accuracies = {k: c.face_accuracy for k, c in document.comparison.items()}
         rows = [f"<tr><td>{row}&nbsp;</td><td align='right'><b>{_percent(self.accuracies[source])}</b></td>"

@@ -85,6 +85,16 @@ def discover(root) -> list[Shape]:
     return shapes
 
 
+def relative_name(path, root) -> str:
+    """``path`` relative to the dataset folder ``root`` with "/" between its parts, as model metadata names
+    its training shapes (``training.train_shapes``: "Airplane/61.off" on every system, so a model trained
+    on one system is read on another); ``path`` as given where it is not below ``root``."""
+    try:
+        return Path(path).resolve().relative_to(Path(root).resolve()).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def _by_category(shapes, seed: int) -> dict[str, list[Shape]]:
     """Shapes grouped by category, each group shuffled by its own generator (seed and category name) so a
     category's order does not depend on which other categories are present."""

@@ -78,24 +78,14 @@ def _discover(root, categories) -> list[datasets.Shape]:
 
 def seen_in_training(shapes: Sequence[datasets.Shape], root, models: Sequence[LoadedModel]) -> list[datasets.Shape]:
     """The shapes a model's metadata lists among its training or validation shapes (paths relative to the
-    dataset folder, as `sfcn train` records them): figures on them are not held-out."""
-    from pathlib import Path
-
+    dataset folder, as `sfcn train` records them: `datasets.relative_name`; a "\\" is read as "/"): figures
+    on them are not held-out."""
     seen = set()
     for model in models:
         training = model.metadata.get("training", {})
         for key in ("train_shapes", "val_shapes"):
-            seen.update(str(p) for p in training.get(key, []) if isinstance(p, str))
-    root = Path(root).resolve()
-    out = []
-    for shape in shapes:
-        try:
-            rel = str(Path(shape.mesh_path).resolve().relative_to(root))
-        except ValueError:
-            continue
-        if rel in seen:
-            out.append(shape)
-    return out
+            seen.update(p.replace("\\", "/") for p in training.get(key, []) if isinstance(p, str))
+    return [shape for shape in shapes if datasets.relative_name(shape.mesh_path, root) in seen]
 
 
 # -- accuracy --------------------------------------------------------------------------------------

@@ -101,7 +101,7 @@ def member_shapes(training: dict, dataset: str, where: str) -> tuple[list, list]
     def resolve(key: str) -> list:
         out = []
         for rel in training.get(key) or []:
-            path = str((Path(dataset) / rel).resolve())
+            path = str((Path(dataset) / rel.replace("\\", "/")).resolve())  # `datasets.relative_name`
             if path not in found:
                 raise FinetuneError(f"{where}: its {key} lists {rel}, which is not a labelled shape of {dataset}")
             out.append(found[path])
@@ -411,7 +411,7 @@ def finetune(config: FinetuneConfig) -> dict:
               "command": config.command,
               "dataset": config.dataset, "add_shapes": [str(f) for f in config.add_shapes or []],
               "from": Path(config.model).name, "members": reports,
-              **({"shapes": config.shapes, "shape_files": [str(Path(s.mesh_path).relative_to(config.shapes))
+              **({"shapes": config.shapes, "shape_files": [datasets.relative_name(s.mesh_path, config.shapes)
                                                           for s in plan.shapes],
                   "new_categories": {c: [plan.label_names[i] for i in ids] for c, ids in plan.new.items()}}
                  if plan is not None else {}),

@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from .checkpoints import STATE_VERSION, load_checkpoint, read_state, save_checkpoint
+from .datasets import relative_name
 from .distributed import PREPARE_TIMEOUT, Dist
 from .features import channel_names
 from .model import SFCN
@@ -139,9 +140,9 @@ def _train(config: TrainConfig, dist: Dist, progress: Progress) -> dict:
                 "prepare_version": PREPARE_VERSION,  # the preparation the work meshes came from
                 "optimizer": {"name": type(optimizer).__name__, "lr": config.lr, "betas": [0.9, 0.999],
                               "lr_schedule": config.lr_schedule, "weight_decay": config.weight_decay},
-                "train_shapes": [_rel(s.mesh_path, config.dataset) for s in train_shapes],
-                "val_shapes": [_rel(s.mesh_path, config.dataset) for s in val_shapes],
-                "test_shapes": [_rel(s.mesh_path, config.dataset) for s in test_shapes],
+                "train_shapes": [relative_name(s.mesh_path, config.dataset) for s in train_shapes],
+                "val_shapes": [relative_name(s.mesh_path, config.dataset) for s in val_shapes],
+                "test_shapes": [relative_name(s.mesh_path, config.dataset) for s in test_shapes],
             },
             "validation": validation,
             **({"category_index": shape_index} if shape_index is not None else {}),
@@ -222,8 +223,3 @@ def _sharded_eval(net, samples, n_total: int, cats: list[str], dist: Dist, devic
     return category_means(cats, acc.tolist())
 
 
-def _rel(path, root) -> str:
-    try:
-        return str(Path(path).resolve().relative_to(Path(root).resolve()))
-    except ValueError:
-        return str(path)

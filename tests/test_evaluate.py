@@ -9,6 +9,7 @@ from _tiny_model import check_report_schema, independent_accuracy, tiny_dataset,
 
 from sfcn_core import datasets, evaluate, pipeline
 from sfcn_core.errors import SFCNError
+from sfcn_core.models import LoadedModel
 from sfcn_core.read_mesh import load_mesh
 
 
@@ -119,6 +120,16 @@ def test_shapes_seen_in_training_are_found(tmp_path, tiny):
     for name in ("human_9.off", "human_9_labels.txt"):
         (other / f"x{name}").write_bytes((root / "Human" / name).read_bytes())
     assert evaluate.seen_in_training(evaluate.select_shapes(tmp_path / "other"), tmp_path / "other", [tiny]) == []
+    # the names are "Category/file" with "/" on every system, and a name written with "\\" (a model
+    # trained on Windows before they were) is read the same
+    training = tiny.metadata["training"]
+    assert training["train_shapes"] + training["val_shapes"] == [
+        datasets.relative_name(s.mesh_path, root) for s in shapes] and all("/" in n for n in training["train_shapes"])
+    windows = LoadedModel({**tiny.metadata, "training": {
+        "train_shapes": [n.replace("/", "\\") for n in training["train_shapes"] + training["val_shapes"]]}},
+        weights=tiny.weights)
+    assert evaluate.seen_in_training(shapes, root, [windows]) == shapes
+    assert datasets.relative_name(tmp_path / "elsewhere.off", root) == str(tmp_path / "elsewhere.off")
 
 
 def test_cross_validation_pairs_each_fold_with_its_model(tmp_path, tiny):
