@@ -74,7 +74,11 @@ def test_wheel_holds_every_module_and_the_bundled_data(wheel):
     with zipfile.ZipFile(wheel) as zf:
         names = {n for n in zf.namelist() if ".dist-info/" not in n}
         entry_points = zf.read(next(n for n in zf.namelist() if n.endswith(".dist-info/entry_points.txt"))).decode()
+        metadata = zf.read(next(n for n in zf.namelist() if n.endswith(".dist-info/METADATA"))).decode()
+        licences = [n for n in zf.namelist() if n.endswith(".dist-info/licenses/LICENSE")]
     assert names == expected
+    # the licence as an SPDX expression (setuptools stops building the older table form in 2027) and its text
+    assert "License-Expression: MIT" in metadata.splitlines() and len(licences) == 1
     assert "sfcn = sfcn_core.cli:main" in entry_points and "sfcn-viewer = app.main:main" in entry_points
 
 
