@@ -7,7 +7,7 @@ from pathlib import Path
 from PySide6 import QtCore, QtGui, QtWidgets
 
 PANEL_MIN_WIDTH = 390
-LAYOUT_VERSION = 1  # bump when the docks change, so an old saved state is not applied to new docks
+LAYOUT_VERSION = 2  # bump when the docks change, so an old saved state is not applied to new docks
 
 
 def window_action(window: QtWidgets.QWidget, text: str, shortcut=None, checkable: bool = False,
@@ -24,10 +24,12 @@ def window_action(window: QtWidgets.QWidget, text: str, shortcut=None, checkable
     return action
 
 
-def dock_panels(window: QtWidgets.QMainWindow, panels) -> dict[str, QtWidgets.QDockWidget]:
+def dock_panels(window: QtWidgets.QMainWindow, panels, fitted=()) -> dict[str, QtWidgets.QDockWidget]:
     """One QDockWidget per (name, title, widget) of ``panels``, stacked in the right dock area in that order;
-    each holds its panel in a scroll area (a short window scrolls a panel, it never squeezes it).
-    Returns name -> dock (objectName ``dock_<name>``, what saveState keys them by)."""
+    each holds its panel in a scroll area (a short window scrolls a panel, it never squeezes it). The
+    ``fitted`` ones keep the height their panel asks for and the others share the rest (Qt would share
+    the height evenly, scrolling every panel). Returns name -> dock (objectName ``dock_<name>``, what
+    saveState keys them by)."""
     docks = {}
     for name, title, widget in panels:
         if isinstance(widget, QtWidgets.QGroupBox):
@@ -38,27 +40,14 @@ def dock_panels(window: QtWidgets.QMainWindow, panels) -> dict[str, QtWidgets.QD
         scroll.setHorizontalScrollBarPolicy(QtCore.Qt.ScrollBarAlwaysOff)
         scroll.setFrameShape(QtWidgets.QFrame.NoFrame)
         scroll.setMinimumWidth(PANEL_MIN_WIDTH)
+        if name in fitted:  # its height hint is its least height; extra height goes to the others
+            scroll.setSizePolicy(QtWidgets.QSizePolicy.Expanding, QtWidgets.QSizePolicy.Minimum)
         dock = QtWidgets.QDockWidget(title, window)
         dock.setObjectName(f"dock_{name}")
         dock.setWidget(scroll)
         window.addDockWidget(QtCore.Qt.RightDockWidgetArea, dock, QtCore.Qt.Vertical)
         docks[name] = dock
     return docks
-
-
-def default_dock_sizes(window: QtWidgets.QMainWindow, docks: dict, fitted=("model", "display", "colours")) -> None:
-    """Give the ``fitted`` docks the height their panel asks for and share the rest among the others (Qt
-    would share the height evenly, scrolling every panel). Call once the window is shown."""
-    column = [d for d in docks.values() if window.dockWidgetArea(d) == QtCore.Qt.RightDockWidgetArea
-              and not d.isFloating() and d.isVisible()]
-    if not column:
-        return
-    wanted = {name: docks[name].widget().widget().sizeHint().height() + 30 for name in fitted if name in docks}
-    total = sum(d.height() for d in column)
-    rest = [d for d in column if d not in [docks[n] for n in wanted]]
-    spare = max(total - sum(wanted.values()), 100 * len(rest))
-    sizes = [wanted.get(name, spare // max(len(rest), 1)) for name, d in docks.items() if d in column]
-    window.resizeDocks(column, sizes, QtCore.Qt.Vertical)
 
 
 def make_toolbar(window: QtWidgets.QMainWindow, actions) -> QtWidgets.QToolBar:

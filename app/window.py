@@ -95,8 +95,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self.docks = layout.dock_panels(self, [
             ("model", "Segment", segment_side), ("display", "Display", self.display_panel),
             ("colours", "Colours", self.colour_panel), ("pick", "Picked face", self.pick_panel),
-            ("truth", "Ground truth", self.truth_panel), ("edit", "Edit labels", self.edit_panel)])
+            ("truth", "Ground truth", self.truth_panel), ("edit", "Edit labels", self.edit_panel)],
+            fitted=("model", "display"))
         self.docks["edit"].hide()  # until Edit > Edit labels (or View > Panels) shows it
+        # the colour controls serve scalar quantities, the picked face every quantity: one place, two tabs,
+        # so neither is squeezed in a window of ordinary height (`_raise_tab` brings the one in use forward)
+        self.tabifyDockWidget(self.docks["colours"], self.docks["pick"])
+        self.docks["pick"].raise_()
 
         # status line
         self.mesh_status = QtWidgets.QLabel("no mesh")
@@ -122,8 +127,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._connect()
         self.chooser.fill()
         self._update_enabled()
-        if not layout.restore_layout(self, self.settings):  # where the user left the window, docks, toolbar
-            QtCore.QTimer.singleShot(0, lambda: layout.default_dock_sizes(self, self.docks))
+        layout.restore_layout(self, self.settings)  # where the user left the window, docks, toolbar
         if self.current_model_path():  # start the compute process while the user looks at the mesh
             QtCore.QTimer.singleShot(0, self._start_compute)
 
@@ -612,9 +616,20 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _on_current_changed(self, name: str) -> None:
         self.display_panel.show_current(name)
-        self.colours.show(self.document.quantities.get(name))
+        quantity = self.document.quantities.get(name)
+        self.colours.show(quantity)
+        if self.colours.colouring_for(quantity) is not None:
+            self._raise_tab("colours")
         self._refresh_compare()
         self._update_enabled()
+
+    def _raise_tab(self, name: str) -> None:
+        """Bring dock ``name`` forward where it shares a tabbed place with others (it is not moved, opened
+        or floated: the user's own layout stays)."""
+        dock = self.docks[name]
+        # the view action is unchecked for a dock the user closed, checked for one behind another's tab
+        if dock.toggleViewAction().isChecked() and self.tabifiedDockWidgets(dock):
+            dock.raise_()
 
     def step_quantity(self, step: int) -> None:
         """Show the quantity ``step`` entries down (up when negative) the Show list, in its order."""
@@ -644,6 +659,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.compare_viewport is not None and self.compare_viewport.isVisible():
             self.compare_viewport.highlight_face(face)
         self.pick_panel.show_face(self.document, face)
+        if face is not None and face >= 0:
+            self._raise_tab("pick")
 
     def set_side_by_side(self, on: bool) -> None:
         """Ground truth on the left, the shown labels on the right, one camera for both."""

@@ -444,6 +444,7 @@ def test_docks_toolbar_geometry_and_folders_saved_between_runs(qtbot, settings, 
     w.addDockWidget(QtCore.Qt.LeftDockWidgetArea, w.docks["colours"])
     w.docks["truth"].setFloating(True)
     w.docks["pick"].close()
+    qtbot.wait(50)  # the docks' new places are laid out before the user sizes the window
     w.resize(700, 520)
     qtbot.wait(50)
     size = (w.width(), w.height())  # at least the width the two dock areas need
@@ -458,6 +459,40 @@ def test_docks_toolbar_geometry_and_folders_saved_between_runs(qtbot, settings, 
     restored = QtWidgets.QMainWindow()
     assert restored.restoreGeometry(again.settings.value("window/geometry"))
     assert (restored.width(), restored.height()) == size and size[1] == 520
+
+
+def in_front(dock) -> bool:
+    """Whether ``dock`` is the tab shown of those that share its place (a dock behind shows no pixel)."""
+    QtWidgets.QApplication.processEvents()
+    return not dock.visibleRegion().isEmpty()
+
+
+def test_colours_and_picked_face_share_a_place_and_the_one_in_use_comes_forward(qtbot, settings, sample_mesh_path):
+    """By default the Colours and Picked face panels are two tabs of one place, so neither is squeezed in a
+    window of ordinary height, and the Segment and Display panels keep the height they ask for (the others
+    share the rest; on pytest-xvfb's 600-pixel screen there is none to share). Showing a
+    scalar quantity brings Colours forward, picking a face brings Picked face forward; a panel the user
+    closed stays closed."""
+    w = open_and_wait(qtbot, open_window(qtbot, settings), sample_mesh_path)  # 790 x 580: pytest-xvfb's screen
+    colours, pick = w.docks["colours"], w.docks["pick"]
+    assert w.tabifiedDockWidgets(colours) == [pick] and in_front(pick) and not in_front(colours)
+    for name in ("model", "display"):
+        scroll = w.docks[name].widget()
+        assert scroll.height() >= scroll.widget().sizeHint().height(), name  # not scrolled
+    add_signed_quantity(w)
+    w.document.set_current(SIGNED)
+    assert in_front(colours) and not in_front(pick)
+    face, x, y = visible_face(w.viewport, w.document.mesh)
+    click(qtbot, w.viewport, x, y)
+    qtbot.waitUntil(lambda: w.document.picked == face, timeout=5000)
+    assert in_front(pick) and not in_front(colours)
+    w.document.set_current(doc.GROUND_TRUTH)  # labels: Colours has nothing to offer, the pick stays
+    assert in_front(pick)
+    pick.close()
+    click(qtbot, w.viewport, x, y)
+    w.document.set_current(SIGNED)
+    w.document.set_picked(face)
+    assert not pick.isVisible() and in_front(colours)
 
 
 def test_side_by_side_with_any_quantity(qtbot, sample_window):
