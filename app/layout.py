@@ -27,9 +27,9 @@ def window_action(window: QtWidgets.QWidget, text: str, shortcut=None, checkable
 def dock_panels(window: QtWidgets.QMainWindow, panels, fitted=()) -> dict[str, QtWidgets.QDockWidget]:
     """One QDockWidget per (name, title, widget) of ``panels``, stacked in the right dock area in that order;
     each holds its panel in a scroll area (a short window scrolls a panel, it never squeezes it). The
-    ``fitted`` ones keep the height their panel asks for and the others share the rest (Qt would share
-    the height evenly, scrolling every panel). Returns name -> dock (objectName ``dock_<name>``, what
-    saveState keys them by)."""
+    ``fitted`` ones keep the height their panel asks for (the window is at least that tall) and the others
+    share the rest (Qt would share the height evenly, scrolling every panel). Returns name -> dock
+    (objectName ``dock_<name>``, what saveState keys them by)."""
     docks = {}
     for name, title, widget in panels:
         if isinstance(widget, QtWidgets.QGroupBox):

@@ -659,7 +659,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if self.compare_viewport is not None and self.compare_viewport.isVisible():
             self.compare_viewport.highlight_face(face)
         self.pick_panel.show_face(self.document, face)
-        if face is not None and face >= 0:
+        if face >= 0:
             self._raise_tab("pick")
 
     def set_side_by_side(self, on: bool) -> None:
