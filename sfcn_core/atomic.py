@@ -27,8 +27,10 @@ def atomic_write(path, mode: str = "wb"):
         permissions = 0o666 & ~_umask()
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     try:
-        os.fchmod(fd, permissions)  # the open descriptor still writes when the bits say read-only
-        with os.fdopen(fd, mode) as f:
+        if hasattr(os, "fchmod"):  # not on Windows before Python 3.13, whose files have no such bits to keep
+            os.fchmod(fd, permissions)  # the open descriptor still writes when the bits say read-only
+        # text in UTF-8 on every system (Windows' default is the locale's code page)
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8"})) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())

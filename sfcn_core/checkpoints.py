@@ -35,7 +35,7 @@ def read_state(out, resume: bool) -> dict | None:
         raise TrainError(f"{out}: already holds a training run (state.json); pass --resume to continue it "
                          "or choose another --out")
     try:
-        state = json.loads(state_path.read_text())
+        state = json.loads(state_path.read_text(encoding="utf-8"))
     except (OSError, json.JSONDecodeError) as exc:
         raise TrainError(f"{state_path}: cannot read ({exc})") from None
     if state.get("version") != STATE_VERSION:

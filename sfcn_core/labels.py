@@ -192,7 +192,7 @@ def read_label_names(label_path, seg_base: int | None = None) -> list[str]:
         faces = read_ply_elements(path)[0].get("face", {}).get("label")
         n = 0 if faces is None or isinstance(faces, tuple) else len(faces)
         return _read_ply_labels(path, where, n)[1]
-    text = path.read_text(errors="replace")
+    text = path.read_text(encoding="utf-8", errors="replace")  # as read_labels reads it, on any system
     if path.suffix.lower() == ".seg":
         return _seg_ids(_numbers(text, where, "the segment ids"), _seg_base(path, seg_base)[0])[1]
     names: list[str] = []

@@ -232,6 +232,19 @@ def test_replacing_a_file_keeps_its_mode_and_new_files_get_the_umask(human, tmp_
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
 
 
+def test_atomic_writes_without_fchmod_and_text_in_utf8(human, tmp_path, monkeypatch):
+    """As on Windows before Python 3.13 (no os.fchmod) an export still writes; text goes out as UTF-8
+    whatever the system's code page."""
+    mesh, labels, names = human
+    monkeypatch.delattr(os, "fchmod")
+    write_labelled_ply(tmp_path / "out.ply", mesh, labels, names)
+    np.testing.assert_array_equal(read_labels(tmp_path / "out.ply", mesh).labels, labels)
+    with atomic.atomic_write(tmp_path / "names.txt", "w") as f:
+        f.write("Vase/t\u00eate \u2713\n")
+    assert (tmp_path / "names.txt").read_bytes() == "Vase/t\u00eate \u2713\n".encode("utf-8")
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".part")]
+
+
 def test_output_problem(tmp_path):
     (tmp_path / "file.txt").write_text("x")
     assert atomic.output_problem(tmp_path) == "is a folder, not a file"
