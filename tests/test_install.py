@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import sfcn_core
 from sfcn_core import pipeline
 from sfcn_core.read_mesh import load_mesh
 from sfcn_core.resources import resource_path
@@ -104,6 +105,13 @@ def test_installed_package_finds_its_bundled_data_inside_the_venv(venv, installe
     assert paths["viewer_sample"].name == "human_9.off" and paths["icon"].name == "sfcn.svg"
     viewer = _run([venv / "bin" / "sfcn-viewer", "--help"], cwd=tmp_path, env=_clean_env())
     assert viewer.stdout.startswith("usage: sfcn-viewer")
+    # both commands say the version the package was installed as (pyproject's), which is sfcn_core's own
+    installed_version = _run([venv / "bin" / "python", "-c", "import importlib.metadata as m; "
+                              "print(m.version('sfcn-viewer'))"], cwd=tmp_path, env=_clean_env()).stdout.strip()
+    assert installed_version == sfcn_core.__version__
+    for command in ("sfcn", "sfcn-viewer"):
+        said = _run([venv / "bin" / command, "--version"], cwd=tmp_path, env=_clean_env()).stdout.strip()
+        assert said == f"{command} {installed_version}"
 
 
 def test_installed_sfcn_segments_a_sample_from_another_folder(venv, installed, tmp_path):
