@@ -7,6 +7,7 @@ from pathlib import Path
 
 from PySide6 import QtCore, QtGui, QtWidgets
 
+from sfcn_core import __version__
 from sfcn_core.errors import SFCNError
 from sfcn_core.resources import resource_path
 
@@ -42,8 +43,21 @@ Segmentation via Shape Fully Convolutional Networks</i>, Computers &amp; Graphic
 <p><b>Data:</b> X. Chen, A. Golovinskiy, T. Funkhouser, <i>A Benchmark for 3D Mesh Segmentation</i>,
 ACM Trans. Graphics (SIGGRAPH) 28(3), 2009 (the Princeton Segmentation Benchmark); labels from
 E. Kalogerakis, A. Hertzmann, K. Singh, <i>Learning 3D Mesh Segmentation and Labeling</i>, ACM Trans.
-Graphics (SIGGRAPH) 29(3), 2010.</p>
+Graphics (SIGGRAPH) 29(3), 2010. COSEG: Y. Wang et al., <i>Active Co-Analysis of a Set of Shapes</i>, ACM
+Trans. Graphics (SIGGRAPH Asia) 2012, as simplified and split by R. Hanocka et al., <i>MeshCNN: A Network
+with an Edge</i>, ACM Trans. Graphics (SIGGRAPH) 2019.</p>
 <p>Built with PySide6, VTK/PyVista, PyTorch, trimesh, SciPy and PyMaxflow.</p>"""
+
+
+def versions() -> str:
+    """What runs the viewer, in one line: the system, Python, Qt, VTK and NumPy versions."""
+    import platform
+
+    import numpy
+    from vtkmodules.vtkCommonCore import vtkVersion
+
+    return (f"{platform.system()}, Python {platform.python_version()}, Qt {QtCore.qVersion()}, "
+            f"VTK {vtkVersion.GetVTKVersion()}, NumPy {numpy.__version__}")
 
 
 class MainWindow(QtWidgets.QMainWindow):
@@ -801,7 +815,7 @@ class MainWindow(QtWidgets.QMainWindow):
         box = QtWidgets.QMessageBox(self)
         box.setWindowTitle("About SFCN Viewer")
         box.setTextFormat(QtCore.Qt.RichText)
-        box.setText(ABOUT)
+        box.setText(ABOUT + f"<p>Version {__version__}: {versions()}</p>")  # what a bug report needs
         box.setStandardButtons(QtWidgets.QMessageBox.Ok)
         box.open()
         self.about_box = box

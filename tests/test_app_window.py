@@ -386,3 +386,19 @@ def test_errors_are_shown_as_raised(qtbot, window, tmp_path):
     assert window.error_box.text() == "nothing to export: segment the mesh or load ground truth first"
     assert not (tmp_path / "nothing.ply").exists()
     window.error_box.close()
+
+
+def test_about_says_the_release_and_what_runs_it(qtbot, window):
+    """Help > About: the citations, and the lines a bug report needs (the release, Python, Qt, VTK)."""
+    import platform
+
+    from vtkmodules.vtkCommonCore import vtkVersion
+
+    import sfcn_core
+
+    window.about_action.trigger()
+    text = window.about_box.text()
+    assert f"Version {sfcn_core.__version__}:" in text and f"Python {platform.python_version()}" in text
+    assert f"Qt {QtCore.qVersion()}" in text and f"VTK {vtkVersion.GetVTKVersion()}" in text
+    assert "Shape Fully Convolutional Networks" in text and "MeshCNN" in text
+    window.about_box.close()
