@@ -7,6 +7,7 @@ graph cut and ground truth produce arrives here and is turned into quantities.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from PySide6 import QtCore
@@ -344,6 +345,28 @@ class Document(QtCore.QObject):
         comp = compare(np.where(labels >= 0, labels, n + 1), truth, self.mesh, n + 1)
         self.comparison[EDITED] = Comparison(comp.accuracy, comp.face_accuracy, comp.precision[:n],
                                              comp.recall[:n], comp.truth_area[:n])
+
+    def keep_labels(self) -> str:
+        """A copy of the label quantity an export would write (`shown_label_quantity`: the shown one, else
+        the refined labels...) under a name of its own, "kept: <quantity>, <model>, <category>" (numbered
+        where that is taken), which later segmentations leave alone: another model's or category's labels
+        are then compared with it side by side, as with the ground truth. Returns the name. Raises
+        `ValueError` where there are no labels."""
+        q = self.shown_label_quantity()
+        if q is None:
+            raise ValueError("no labels to keep: Segment first, or load ground truth")
+        seg = self.segmentation
+        path = getattr(seg, "model_path", None) or getattr(getattr(seg, "model", None), "path", None)
+        made_by = [Path(path).stem] if path and q.name != GROUND_TRUTH else []
+        if self.category and q.name != GROUND_TRUTH:
+            made_by.append(self.category)
+        base = ", ".join([f"kept: {q.name}", *made_by])
+        name, k = base, 1
+        while name in self.quantities:
+            k += 1
+            name = f"{base} ({k})"
+        self.add_quantity(name, q.values.copy(), CATEGORICAL, label_names=q.label_names, colours=q.colours)
+        return name
 
     def shown_labels(self) -> tuple[np.ndarray, list[str]] | None:
         """The labels an export writes: the shown label quantity if it is one, else refined, else predicted,

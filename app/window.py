@@ -177,6 +177,9 @@ class MainWindow(QtWidgets.QMainWindow):
                                  checkable=True)
         self.graphcut_action.setChecked(True)
         self.train_action = a("&Train a model…", self.open_training, "Ctrl+T")
+        self.keep_action = a("&Keep labels for comparison", self.keep_labels, "Ctrl+K",
+                             tip="A copy of the shown labels that later Segments leave alone, to compare side by "
+                                 "side with another model's or category's")
         self.reset_action = a("&Reset camera", self.viewport_reset, "R")
         self.edges_action = a("Show &edges", lambda on: self.display_panel.edges_check.setChecked(on), "E",
                               checkable=True)
@@ -227,7 +230,8 @@ class MainWindow(QtWidgets.QMainWindow):
                        self.save_edits_action, self.dataset_action):
             edit_menu.addAction(action)
         seg_menu = menu.addMenu("&Segment")
-        for action in (self.segment_action, self.cancel_action, self.graphcut_action, self.train_action):
+        for action in (self.segment_action, self.cancel_action, self.graphcut_action, self.keep_action,
+                       self.train_action):
             seg_menu.addAction(action)
         view_menu = menu.addMenu("&View")
         for action in (self.reset_action, self.edges_action, self.surface_action, self.wireframe_action,
@@ -310,6 +314,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.model_panel.cancel_button.setEnabled(cancellable)
         labels = self.document.shown_labels() is not None
         self.export_action.setEnabled(labels)
+        self.keep_action.setEnabled(labels)
         self.screenshot_action.setEnabled(has_mesh)
         self.capture_action.setEnabled(has_mesh)
         self.truth_action.setEnabled(has_mesh)
@@ -644,6 +649,20 @@ class MainWindow(QtWidgets.QMainWindow):
         # the view action is unchecked for a dock the user closed, checked for one behind another's tab
         if dock.toggleViewAction().isChecked() and self.tabifiedDockWidgets(dock):
             dock.raise_()
+
+    def keep_labels(self) -> str | None:
+        """Segment > Keep labels for comparison: the shown labels kept as a quantity of their own
+        (`Document.keep_labels`), chosen for the left view of side by side; its name, None without labels."""
+        if self.document.shown_labels() is None:
+            return None
+        name = self.document.keep_labels()
+        panel = self.display_panel
+        panel.compare_name = name
+        panel.set_quantities(self.document)
+        self._refresh_compare()
+        self.statusBar().showMessage(f"kept as \"{name}\": Segment again with another model or category, then "
+                                     "View > Side by side (Ctrl+D) shows the two", 10000)
+        return name
 
     def step_quantity(self, step: int) -> None:
         """Show the quantity ``step`` entries down (up when negative) the Show list, in its order."""

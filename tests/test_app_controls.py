@@ -514,3 +514,33 @@ def test_side_by_side_with_any_quantity(qtbot, sample_window):
     w.document.add_quantity("area", w.document.mesh.face_areas, doc.SCALAR, group="features")
     assert left.quantity.name == SIGNED and panel.compare_combo.currentData() == SIGNED
     w.set_side_by_side(False)
+
+
+def test_labels_kept_for_comparison_stay_through_another_segment_and_show_on_the_left(qtbot, sample_window):
+    """Segment > Keep labels for comparison (Ctrl+K): the shown labels become a quantity of their own that a
+    later Segment (another category here; another model alike) leaves as it was, chosen for the left view,
+    so two segmentations are compared side by side as a segmentation and the ground truth are."""
+    from _gui import segment_and_wait
+
+    w = sample_window
+    assert not w.keep_action.isEnabled() or w.document.ground_truth is not None  # nothing but the truth to keep
+    segment_and_wait(qtbot, w)
+    assert w.document.category == "Human" and w.keep_action.isEnabled()
+    human = w.document.refined.copy()
+    w.document.set_current(doc.REFINED)
+    name = w.keep_labels()
+    model = Path(w.document.segmentation.model_path).stem
+    assert name == f"kept: {doc.REFINED}, {model}, Human" and w.display_panel.compare_name == name
+    kept = w.document.quantities[name]
+    assert kept.kind == doc.CATEGORICAL and kept.label_names == w.document.quantities[doc.REFINED].label_names
+    np.testing.assert_array_equal(kept.values, human)
+    second = w.keep_labels()
+    assert second == f"{name} (2)" and name in w.document.quantities  # a second keep replaces nothing
+    w.set_category("Ant")
+    segment_and_wait(qtbot, w)
+    assert w.document.category == "Ant" and not np.array_equal(w.document.refined, human)
+    np.testing.assert_array_equal(w.document.quantities[name].values, human)  # left as it was
+    assert w.display_panel.compare_combo.findData(name) >= 0 and w.display_panel.quantity_combo.findData(name) >= 0
+    w.set_side_by_side(True)
+    qtbot.waitUntil(lambda: w.compare_viewport.quantity is not None, timeout=5000)
+    assert w.compare_viewport.quantity.name == second and w.viewport.quantity.name == w.document.current
