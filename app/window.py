@@ -191,8 +191,8 @@ class MainWindow(QtWidgets.QMainWindow):
         for action in (self.surface_action, self.wireframe_action):
             representation.addAction(action)
         self.surface_action.setChecked(True)
-        self.compare_action = a("Side &by side with ground truth",
-                                lambda on: self.display_panel.compare_check.setChecked(on), "Ctrl+D", checkable=True)
+        self.compare_action = a("Side &by side", lambda on: self.display_panel.compare_check.setChecked(on), "Ctrl+D",
+                                checkable=True, tip="The ground truth, or the quantity Display > Left names, left")
         self.next_action = a("&Next quantity", lambda: self.step_quantity(1), "]")
         self.prev_action = a("&Previous quantity", lambda: self.step_quantity(-1), "[")
         self.about_action = a("&About SFCN Viewer", self.about)
@@ -696,7 +696,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self._raise_tab("pick")
 
     def set_side_by_side(self, on: bool) -> None:
-        """Ground truth on the left, the shown labels on the right, one camera for both."""
+        """The ground truth (or the quantity Display > Left names) on the left, the shown quantity on the
+        right, one camera for both."""
         self.compare_action.setChecked(on)
         if self.display_panel.compare_check.isChecked() != on:
             self.display_panel.compare_check.setChecked(on)
