@@ -1,4 +1,4 @@
-"""View > Shading and view: smooth or flat shading, back-face colour, background, orthographic projection,
+"""View > Shading and view: smooth or flat shading, back-face colour, lighting, background, orthographic projection,
 orientation axes and preset views, for every 3D view of the window. The choices are preferences: they
 are kept in QSettings (``view/...``) and applied to each view as it is made."""
 from __future__ import annotations
@@ -6,11 +6,12 @@ from __future__ import annotations
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from .layout import window_action
-from .viewport import BACKGROUNDS, VIEW_PRESETS
+from .viewport import BACKGROUNDS, LIGHTINGS, VIEW_PRESETS
 
 DEFAULT_BACKFACE = "#c8553d"
 PRESET_TEXT = {"+x": "From +&X", "-x": "From -X", "+y": "From +&Y", "-y": "From -Y", "+z": "From +&Z",
                "-z": "From -Z", "iso": "&Isometric"}
+LIGHTING_TEXT = {"kit": "&Light kit", "headlight": "&Headlight", "none": "&None (flat colours)"}
 
 
 def _flag(settings, key: str, default: bool) -> bool:
@@ -47,6 +48,15 @@ class ViewOptions(QtCore.QObject):
             a.triggered.connect(lambda _on=False, k=kind: self.set_background(k))
             self.background_group.addAction(a)
             self.background_actions[kind] = a
+        self.lighting_group = QtGui.QActionGroup(self)
+        self.lighting_actions = {}
+        lighting = str(s.value("view/lighting", "kit"))
+        for kind in LIGHTINGS:
+            a = action(LIGHTING_TEXT[kind], checkable=True)
+            a.setChecked(kind == lighting)
+            a.triggered.connect(lambda _on=False, k=kind: self.set_lighting(k))
+            self.lighting_group.addAction(a)
+            self.lighting_actions[kind] = a
         self.preset_actions = {}
         for i, name in enumerate(VIEW_PRESETS):
             a = action(PRESET_TEXT[name], f"Ctrl+{i + 1}", tip="Look at the mesh " + PRESET_TEXT[name].replace("&", ""))
@@ -65,6 +75,9 @@ class ViewOptions(QtCore.QObject):
         for a in (self.smooth_action, self.backface_action, self.backface_colour_action, self.parallel_action,
                   self.axes_action):
             menu.addAction(a)
+        lightings = menu.addMenu("&Lighting")
+        for a in self.lighting_actions.values():
+            lightings.addAction(a)
         backgrounds = menu.addMenu("Back&ground")
         for a in self.background_actions.values():
             backgrounds.addAction(a)
@@ -80,6 +93,7 @@ class ViewOptions(QtCore.QObject):
         view.set_smooth_shading(self.smooth_action.isChecked())
         view.set_backface_colour(self.backface_colour() if self.backface_action.isChecked() else None)
         view.set_background(self.current_background())
+        view.set_lighting(self.current_lighting())
         view.set_orientation_axes(self.axes_action.isChecked())
         view.set_parallel_projection(self.parallel_action.isChecked())
 
@@ -89,6 +103,13 @@ class ViewOptions(QtCore.QObject):
 
     def current_background(self) -> str:
         return next((k for k, a in self.background_actions.items() if a.isChecked()), "dark")
+
+    def current_lighting(self) -> str:
+        return next((k for k, a in self.lighting_actions.items() if a.isChecked()), "kit")
+
+    def set_lighting(self, kind: str) -> None:
+        self.lighting_actions[kind].setChecked(True)
+        self._set("view/lighting", kind)
 
     def _set(self, key: str, value) -> None:
         self.settings.setValue(key, value)

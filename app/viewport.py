@@ -35,6 +35,9 @@ from .still import Scene, StillRenderer
 SURFACE_COLOUR = (0.82, 0.82, 0.80)
 BACKGROUNDS = {"dark": ("#3a3f4b", "#1c1e24"), "white": ("white", None), "black": ("black", None)}
 BACKGROUND = BACKGROUNDS["dark"]
+# the scene's lights: pyvista's light kit (the default), one light at the camera (no side is dark), or no
+# shading at all (each face exactly in its quantity's colour, as the legend shows it)
+LIGHTINGS = ("kit", "headlight", "none")
 # direction from the mesh to the camera, and the view's up
 VIEW_PRESETS = {"+x": ((1, 0, 0), (0, 1, 0)), "-x": ((-1, 0, 0), (0, 1, 0)), "+y": ((0, 1, 0), (0, 0, -1)),
                 "-y": ((0, -1, 0), (0, 0, 1)), "+z": ((0, 0, 1), (0, 1, 0)), "-z": ((0, 0, -1), (0, 1, 0)),
@@ -173,6 +176,7 @@ class Viewport(QtWidgets.QWidget):
         self._smooth = False
         self._backface: str | None = None
         self._background = "dark"
+        self._lighting = "kit"
         self._axes = False
         self._highlight = None
         self._marker = None
@@ -359,6 +363,7 @@ class Viewport(QtWidgets.QWidget):
             self.actor.GetProperty().SetRepresentationToWireframe()
         self.set_smooth_shading(self._smooth)
         self.set_backface_colour(self._backface)
+        self.actor.GetProperty().SetLighting(self._lighting != "none")
         mapper = self.actor.GetMapper()
         mapper.SetScalarModeToUseCellFieldData()
         mapper.ScalarVisibilityOff()
@@ -859,6 +864,23 @@ class Viewport(QtWidgets.QWidget):
         for text in (self._scalar_bar.GetLabelTextProperty(), self._scalar_bar.GetTitleTextProperty()):
             text.SetColor(*((0.92, 0.92, 0.92) if dark else (0.1, 0.1, 0.1)))
         self.request_render()
+
+    def set_lighting(self, kind: str) -> None:
+        """``kind``: one of `LIGHTINGS`. The picked-face marker stays lit under "none"."""
+        if kind not in LIGHTINGS:
+            raise ValueError(f"lighting must be one of {', '.join(LIGHTINGS)}, got {kind!r}")
+        self._lighting = kind
+        self.plotter.remove_all_lights()
+        if kind == "headlight":
+            self.plotter.add_light(pv.Light(light_type="headlight"))
+        else:
+            self.plotter.enable_lightkit()
+        if self.actor is not None:  # the proxy shares the surface's property
+            self.actor.GetProperty().SetLighting(kind != "none")
+        self.request_render()
+
+    def lighting(self) -> str:
+        return self._lighting
 
     def background(self) -> str:
         return self._background

@@ -239,6 +239,36 @@ def test_shading_background_projection_presets_axes_kept_in_settings(qtbot, samp
     assert again.viewport.actor.GetBackfaceProperty() is not None
 
 
+def test_lighting_none_shows_each_face_in_its_exact_colour_and_is_kept(qtbot, sample_window, settings):
+    """View > Lighting: the light kit shades a face's colour; None (flat colours) draws it exactly as the
+    legend does; Headlight is one light at the camera. Kept in the settings, and the left view gets it."""
+    w = sample_window
+    view, options = w.viewport, w.view_options
+    w.document.set_current(doc.GROUND_TRUTH)
+    assert view.lighting() == "kit" and options.lighting_actions["kit"].isChecked()
+    face, x, y = visible_face(view, w.document.mesh)
+    colour = np.asarray(view.poly.cell_data[view.actor.GetMapper().GetArrayName()])[face][:3].astype(int)
+
+    def pixel():
+        image = view.screenshot()
+        return image[image.shape[0] - 1 - y, x][:3].astype(int)
+
+    shaded = pixel()
+    assert np.abs(shaded - colour).max() > 8  # the light kit darkens or brightens it
+    options.lighting_actions["none"].trigger()
+    assert not view.actor.GetProperty().GetLighting()
+    assert np.abs(pixel() - colour).max() <= 2
+    options.lighting_actions["headlight"].trigger()
+    lights = list(view.plotter.renderer.GetLights())
+    assert len(lights) == 1 and lights[0].LightTypeIsHeadlight() and view.actor.GetProperty().GetLighting()
+    w.set_side_by_side(True)
+    assert w.compare_viewport.lighting() == "headlight"
+    w.set_side_by_side(False)
+    settings.sync()
+    again = open_window(qtbot, QtCore.QSettings(settings.fileName(), QtCore.QSettings.IniFormat))
+    assert again.viewport.lighting() == "headlight" and again.view_options.lighting_actions["headlight"].isChecked()
+
+
 def test_right_drag_pans_and_double_click_recentres(qtbot, sample_window):
     from PySide6.QtTest import QTest
 
