@@ -368,6 +368,25 @@ class Document(QtCore.QObject):
         self.add_quantity(name, q.values.copy(), CATEGORICAL, label_names=q.label_names, colours=q.colours)
         return name
 
+    def agreement(self, first: str, second: str) -> float | None:
+        """The share of the surface area where the label quantities ``first`` and ``second`` give labels of
+        the same name (without their category: "Human/head" and "head" agree), over the faces both label;
+        None unless both are label quantities (or no face is labelled by both)."""
+        from sfcn_core.labels import strip_category
+
+        a, b = self.quantities.get(first), self.quantities.get(second)
+        if a is None or b is None or a.kind != CATEGORICAL or b.kind != CATEGORICAL or self.mesh is None:
+            return None
+        # each quantity's ids as ids of one list of names, -1 where unlabelled
+        names = sorted({strip_category(n) for n in (*a.label_names, *b.label_names)})
+        ids = [np.array([names.index(strip_category(n)) for n in q.label_names] + [-1], dtype=np.int64)
+               for q in (a, b)]
+        first_ids, second_ids = (table[np.where(q.values >= 0, q.values, -1)] for table, q in zip(ids, (a, b)))
+        both = (first_ids >= 0) & (second_ids >= 0)
+        area = self.mesh.face_areas
+        total = float(area[both].sum())
+        return float(area[both & (first_ids == second_ids)].sum()) / total if total > 0 else None
+
     def shown_labels(self) -> tuple[np.ndarray, list[str]] | None:
         """The labels an export writes: the shown label quantity if it is one, else refined, else predicted,
         else the ground truth. (F,) ids and their names."""

@@ -734,7 +734,8 @@ class MainWindow(QtWidgets.QMainWindow):
             return
         self.viewport.set_title(self.document.current or "surface")
         name = self.display_panel.compared(self.document)  # the ground truth unless another is chosen
-        view.set_title(name or "surface")
+        agree = self.document.agreement(name, self.document.current) if name != self.document.current else None
+        view.set_title((name or "surface") + ("" if agree is None else f": agrees on {agree:.1%} of the area"))
         q = self.document.quantities.get(name)
         view.show_quantity(q, self.colours.colouring_for(q))
         view.highlight_face(self.document.picked)

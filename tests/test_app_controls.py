@@ -574,3 +574,12 @@ def test_labels_kept_for_comparison_stay_through_another_segment_and_show_on_the
     w.set_side_by_side(True)
     qtbot.waitUntil(lambda: w.compare_viewport.quantity is not None, timeout=5000)
     assert w.compare_viewport.quantity.name == second and w.viewport.quantity.name == w.document.current
+    # the left view's title says how much of the surface the two give the same label name
+    shown = w.document.quantities[w.document.current]
+    left_names = np.array([n.split("/")[-1] for n in kept.label_names])[kept.values]
+    right_names = np.array([n.split("/")[-1] for n in shown.label_names])[shown.values]
+    areas = w.document.mesh.face_areas
+    expected = areas[left_names == right_names].sum() / areas.sum()
+    assert w.compare_viewport._title.text() == f"{second}: agrees on {expected:.1%} of the area"
+    w.document.set_current(name)  # the same labels on both sides
+    assert w.document.agreement(name, second) == 1.0
