@@ -20,6 +20,7 @@ REFINED = "refined labels"
 GROUND_TRUTH = "ground truth"
 ERRORS_PREDICTED = "errors (predicted)"
 ERRORS_REFINED = "errors (refined)"
+KEPT_PREFIX = "kept: "  # labels kept for comparison (`Document.keep_labels`)
 EDITED = "edited labels"  # the edit mode's labels (`app.editing`), beside predicted and refined
 ERRORS_EDITED = "errors (edited)"
 CONFIDENCE = "confidence (max probability)"
@@ -37,6 +38,8 @@ class Quantity:
     values: (F,) int64 label ids for categorical quantities (-1 = none), float for scalar ones.
     label_names: names of the label ids (categorical). colours: (L, 3) uint8, else `labels.palette`.
     clim: (low, high) colour range for scalars, else the finite min/max. group: "labels" or "features".
+    category: the category a kept label quantity's names belong to (`Document.keep_labels`; the others'
+    is the document's).
     """
 
     name: str
@@ -47,6 +50,7 @@ class Quantity:
     cmap: str = "viridis"
     clim: tuple[float, float] | None = None
     group: str = "labels"
+    category: str | None = None
 
     def colour_range(self) -> tuple[float, float]:
         if self.clim is not None:
@@ -194,13 +198,13 @@ class Document(QtCore.QObject):
 
     # -- quantities ------------------------------------------------------------------------
     def add_quantity(self, name: str, values, kind: str, *, label_names=(), colours=None, clim=None,
-                     group: str = "labels", emit: bool = True) -> Quantity:
+                     group: str = "labels", category: str | None = None, emit: bool = True) -> Quantity:
         """Add or replace the quantity ``name``; values: (F,)."""
         if kind not in (CATEGORICAL, SCALAR):
             raise ValueError(f"kind must be '{CATEGORICAL}' or '{SCALAR}', got {kind!r}")
         values = self._check_per_face(values, name)
         values = np.asarray(values, dtype=np.int64 if kind == CATEGORICAL else np.float32)  # no copy if it fits
-        q = Quantity(name, values, kind, tuple(label_names), colours, clim=clim, group=group)
+        q = Quantity(name, values, kind, tuple(label_names), colours, clim=clim, group=group, category=category)
         self.quantities[name] = q
         if emit:
             self.quantitiesChanged.emit()
@@ -357,15 +361,18 @@ class Document(QtCore.QObject):
             raise ValueError("no labels to keep: Segment first, or load ground truth")
         seg = self.segmentation
         path = getattr(seg, "model_path", None) or getattr(getattr(seg, "model", None), "path", None)
-        made_by = [Path(path).stem] if path and q.name != GROUND_TRUTH else []
-        if self.category and q.name != GROUND_TRUTH:
+        ours = q.name not in (GROUND_TRUTH,) and not q.name.startswith(KEPT_PREFIX)  # made by this segmentation
+        made_by = [Path(path).stem] if path and ours else []
+        if self.category and ours:
             made_by.append(self.category)
-        base = ", ".join([f"kept: {q.name}", *made_by])
+        base = q.name if q.name.startswith(KEPT_PREFIX) else ", ".join([f"{KEPT_PREFIX}{q.name}", *made_by])
         name, k = base, 1
         while name in self.quantities:
             k += 1
             name = f"{base} ({k})"
-        self.add_quantity(name, q.values.copy(), CATEGORICAL, label_names=q.label_names, colours=q.colours)
+        category = q.category or (self.category if ours else None)
+        self.add_quantity(name, q.values.copy(), CATEGORICAL, label_names=q.label_names, colours=q.colours,
+                          category=category)
         return name
 
     def agreement(self, first: str, second: str) -> float | None:
@@ -396,7 +403,8 @@ class Document(QtCore.QObject):
     def shown_label_quantity(self) -> Quantity | None:
         """The `Quantity` of `shown_labels` (its colours are the ones an export writes)."""
         q = self.quantities.get(self.current)
-        if q is not None and q.kind == CATEGORICAL and q.name in (PREDICTED, REFINED, GROUND_TRUTH, EDITED):
+        if q is not None and q.kind == CATEGORICAL and (q.name in (PREDICTED, REFINED, GROUND_TRUTH, EDITED)
+                                                        or q.name.startswith(KEPT_PREFIX)):
             return q
         for name in (REFINED, PREDICTED, GROUND_TRUTH):
             if name in self.quantities:

@@ -63,10 +63,11 @@ def _write(path: Path, write) -> None:
 
 
 def export_labels(document, kind: str, path) -> Path:
-    """Write ``document``'s shown labels (`Document.shown_labels`: refined, else predicted, else ground
-    truth) as ``kind`` (one of LABEL_KINDS, through `sfcn_core.labels.write_labels`) to ``path`` with its
-    suffix added where missing (`output_path`); returns the path written. Raises `ExportError` when there
-    are no labels or the file cannot be written."""
+    """Write ``document``'s shown labels (`Document.shown_labels`: the shown label quantity, kept ones too,
+    else refined, else predicted, else ground truth) as ``kind`` (one of LABEL_KINDS, through
+    `sfcn_core.labels.write_labels`) to ``path`` with its suffix added where missing (`output_path`);
+    returns the path written. Raises `ExportError` when there are no labels or the file cannot be
+    written."""
     from sfcn_core.labels import write_labels
 
     if kind not in LABEL_KINDS:
@@ -77,7 +78,8 @@ def export_labels(document, kind: str, path) -> Path:
     labels, names = shown.values, list(shown.label_names)
     path = output_path(path, kind)
     # the colours shown (a segmentation's match the ground truth's), so the file looks as the view did
-    _write(path, lambda: write_labels(path, document.mesh, labels, names, document.category, shown.colours))
+    category = shown.category or document.category  # kept labels keep the category they were made for
+    _write(path, lambda: write_labels(path, document.mesh, labels, names, category, shown.colours))
     return path
 
 

@@ -546,7 +546,8 @@ def test_side_by_side_with_any_quantity(qtbot, sample_window):
     w.set_side_by_side(False)
 
 
-def test_labels_kept_for_comparison_stay_through_another_segment_and_show_on_the_left(qtbot, sample_window):
+def test_labels_kept_for_comparison_stay_through_another_segment_and_show_on_the_left(qtbot, sample_window,
+                                                                                       tmp_path):
     """Segment > Keep labels for comparison (Ctrl+K): the shown labels become a quantity of their own that a
     later Segment (another category here; another model alike) leaves as it was, chosen for the left view,
     so two segmentations are compared side by side as a segmentation and the ground truth are."""
@@ -583,3 +584,10 @@ def test_labels_kept_for_comparison_stay_through_another_segment_and_show_on_the
     assert w.compare_viewport._title.text() == f"{second}: agrees on {expected:.1%} of the area"
     w.document.set_current(name)  # the same labels on both sides
     assert w.document.agreement(name, second) == 1.0
+    # shown, kept labels are what an export writes, with the names of the category they were made for
+    from app.export import export_labels
+    from sfcn_core.labels import read_labels
+
+    written = read_labels(export_labels(w.document, "ply", tmp_path / "kept"), w.document.mesh)
+    np.testing.assert_array_equal(np.array(written.names)[written.labels], left_names)
+    assert w.document.keep_labels() == f"{name} (3)"  # keeping kept labels again: a copy of them
