@@ -361,7 +361,7 @@ class Document(QtCore.QObject):
             raise ValueError("no labels to keep: Segment first, or load ground truth")
         seg = self.segmentation
         path = getattr(seg, "model_path", None) or getattr(getattr(seg, "model", None), "path", None)
-        ours = q.name not in (GROUND_TRUTH,) and not q.name.startswith(KEPT_PREFIX)  # made by this segmentation
+        ours = q.name != GROUND_TRUTH and not q.name.startswith(KEPT_PREFIX)  # made by this segmentation
         made_by = [Path(path).stem] if path and ours else []
         if self.category and ours:
             made_by.append(self.category)

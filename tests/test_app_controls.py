@@ -547,14 +547,14 @@ def test_side_by_side_with_any_quantity(qtbot, sample_window):
 
 
 def test_labels_kept_for_comparison_stay_through_another_segment_and_show_on_the_left(qtbot, sample_window,
-                                                                                       tmp_path):
+                                                                                       settings, tmp_path):
     """Segment > Keep labels for comparison (Ctrl+K): the shown labels become a quantity of their own that a
     later Segment (another category here; another model alike) leaves as it was, chosen for the left view,
     so two segmentations are compared side by side as a segmentation and the ground truth are."""
     from _gui import segment_and_wait
 
+    assert not open_window(qtbot, settings).keep_action.isEnabled()  # no mesh, no labels to keep
     w = sample_window
-    assert not w.keep_action.isEnabled() or w.document.ground_truth is not None  # nothing but the truth to keep
     segment_and_wait(qtbot, w)
     assert w.document.category == "Human" and w.keep_action.isEnabled()
     human = w.document.refined.copy()
