@@ -12,7 +12,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sfcn-viewer", description=__doc__.splitlines()[0])
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     p.add_argument("mesh", nargs="?", help="mesh file (OFF, OBJ, PLY, STL, GLB); default: the bundled sample")
-    p.add_argument("--labels", help="ground-truth label file (PSB _labels.txt, .seg, labelled PLY)")
+    p.add_argument("--labels", help="ground-truth label file (PSB _labels.txt, .seg, labelled PLY, MeshCNN .eseg)")
     p.add_argument("--model", help="model file (.safetensors) to add to the picker and choose")
     p.add_argument("--segment", action="store_true", help="run Segment as soon as the mesh is open")
     return p

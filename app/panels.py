@@ -401,7 +401,7 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
         self.file_label = QtWidgets.QLabel("none loaded")
         self.file_label.setWordWrap(True)
         self.load_button = QtWidgets.QPushButton("Load…")
-        self.load_button.setToolTip("Load a label file: PSB _labels.txt, .seg or labelled PLY (Ctrl+G)")
+        self.load_button.setToolTip("Load a label file: PSB _labels.txt, .seg, labelled PLY or MeshCNN .eseg (Ctrl+G)")
         row.addWidget(self.file_label, 1)
         row.addWidget(self.load_button)
         self.accuracy_label = QtWidgets.QLabel("")

@@ -30,7 +30,7 @@ from .workers import Job, gui_thread_collector
 SAMPLE = resource_path("samples", "human_9.off")
 ICON = resource_path("icons", "sfcn.svg")
 MESH_FILTER = "Meshes (*.off *.obj *.ply *.stl *.glb *.gltf);;All files (*)"
-LABEL_FILTER = "Label files (*_labels.txt *.txt *.seg *.ply);;All files (*)"
+LABEL_FILTER = "Label files (*_labels.txt *.txt *.seg *.eseg *.ply);;All files (*)"
 MODEL_FILTER = "SFCN models (*.safetensors);;All files (*)"
 MAX_RECENT = 10
 CLOSE_WAIT_S = 1.0  # closing: how long the compute process has to answer a cancel before it is stopped

@@ -528,7 +528,8 @@ def _add_train(sub) -> None:
         "checkpoint), DIR/last.safetensors + optimizer.safetensors + state.json (for --resume) and "
         "DIR/history.jsonl. Several processes: torchrun --nproc_per_node=N -m sfcn_core.cli train ...",
     )
-    p.add_argument("dataset", help="dataset folder (PSB <Category>/<id>.off + <id>_labels.txt, COSEG, labelled PLY)")
+    p.add_argument("dataset", help="dataset folder (PSB <Category>/<id>.off + <id>_labels.txt, COSEG, labelled PLY, "
+                   "or a MeshCNN set, whose train split only is used)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--categories", nargs="+", metavar="C", help="train on these categories only (default: all)")
     p.add_argument("--epochs", type=int, default=30)
@@ -679,10 +680,15 @@ def _add_eval(sub) -> None:
         description="Face accuracy per shape, without and with the graph cut, per-category means and the mean "
         "over categories: area-weighted (accuracy: area of correctly labelled faces over the labelled area, "
         "the SFCN authors' metric) and per face (face_accuracy: share of labelled faces right, as PD-MeshNet "
-        "and MeshCNN report). The category of each shape is its folder's; labels are matched to the model by "
-        "name.",
+        "and most peers report); on MeshCNN's sets with soft edge labels (sseg/) also MeshCNN's own edge "
+        "accuracy (edge_accuracy). The category of each shape is its folder's; labels are matched to the "
+        "model by name.",
     )
-    p.add_argument("dataset", help="dataset folder (PSB, COSEG or labelled PLYs)")
+    p.add_argument("dataset", help="dataset folder (PSB, COSEG, MeshCNN's <set>/{train,test,seg,sseg} or "
+                   "labelled PLYs)")
+    p.add_argument("--split", choices=("train", "test", "all"),
+                   help="of a MeshCNN set, the split to evaluate (default: test, as MeshCNN's test.py; with "
+                   "--folds, train)")
     p.add_argument("--model", action="append", metavar="M",
                    help="model file (.safetensors); repeat for several (default: the bundled models)")
     p.add_argument("--json", metavar="OUT", help="write the report as JSON to OUT")
@@ -720,9 +726,9 @@ def _run_eval(args) -> int:
         raise UserError(f"--folds {args.folds} without --fold evaluates each fold with its own model: give "
                         f"--model {args.folds} times, fold 0 first (got {len(args.model or [])})")
     if cross:
-        folds = fold_shapes(args.dataset, args.categories, args.folds, args.seed)
+        folds = fold_shapes(args.dataset, args.categories, args.folds, args.seed, args.split)
     else:
-        shapes = select_shapes(args.dataset, args.categories, args.folds, args.fold, args.seed)
+        shapes = select_shapes(args.dataset, args.categories, args.folds, args.fold, args.seed, args.split)
     models = load_models(args.model)
 
     def progress(i, n, row):
@@ -752,9 +758,11 @@ def _run_eval(args) -> int:
         notes.append(f"{seen} of the {len(report['shapes'])} shapes were used to train the model (training or "
                      "validation): these figures are not held-out")
         print(f"sfcn: warning: {notes[-1]}", file=sys.stderr)
-    def figures(row):  # area-weighted, then per face
+    def figures(row):  # area-weighted, then per face, then MeshCNN's edge accuracy where there is one
+        edges = (f"  MeshCNN's edge accuracy {row['edge_accuracy']:.4f}  with graph cut "
+                 f"{row['edge_accuracy_graphcut']:.4f}") if "edge_accuracy" in row else ""
         return (f"accuracy {row['accuracy']:.4f}  with graph cut {row['accuracy_graphcut']:.4f}  per face "
-                f"{row['face_accuracy']:.4f}  with graph cut {row['face_accuracy_graphcut']:.4f}")
+                f"{row['face_accuracy']:.4f}  with graph cut {row['face_accuracy_graphcut']:.4f}{edges}")
 
     for cat, row in report["categories"].items():
         print(f"{cat:12s} {row['shapes']:4d} shapes  {figures(row)}")

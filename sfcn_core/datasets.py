@@ -5,6 +5,10 @@ Layouts found by `discover` (anywhere below the root, mixed freely; `add_to_data
 - COSEG: `<Category>/shapes/<id>.off` + `<Category>/gt/<id>.seg`; category = the folder holding `shapes/`.
 - A mesh with `<id>.seg` beside it; category = the folder's name.
 - Labelled PLYs: `<folder>/<id>.ply` with a per-face `label` property; category = the folder's name.
+- MeshCNN's segmentation sets: `<set>/{train,test}/<id>.obj` + `<set>/seg/<id>.eseg` (edge labels,
+  `edge_labels`); category = the set's folder name, MeshCNN's names of COSEG's sets read as the sets' own
+  (`MESHCNN_SET_NAMES`: "coseg_vases" is "Vases", as the bundled COSEG model names it); `Shape.split` =
+  "train" or "test", the folder holding the mesh.
 
 The ids of the `.seg` files of one folder share one base (`labels.seg_folder_base`), kept in `Shape.seg_base`.
 """
@@ -18,8 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SFCNError
-from .labels import find_labels_beside, read_label_names, seg_folder_base
+from .labels import MESHCNN_SPLITS, find_labels_beside, read_label_names, seg_folder_base
 from .read_mesh import mesh_files
+
+MESHCNN_SET_NAMES = {"coseg_aliens": "Aliens", "coseg_chairs": "Chairs", "coseg_vases": "Vases"}
 
 
 class DatasetError(SFCNError, ValueError):
@@ -37,6 +43,8 @@ class Shape:
         shape_id: the file's stem, e.g. "9".
         seg_base: for a `.seg` label file, the base (0 or 1) of the ids of its folder's `.seg` files
             (`labels.seg_folder_base`); None for other formats (or to decide as `labels.read_labels` does).
+        split: "train" or "test" for a shape of a MeshCNN set (the split it ships in); None for the other
+            layouts, which have none.
     """
 
     mesh_path: Path
@@ -44,6 +52,7 @@ class Shape:
     category: str
     shape_id: str
     seg_base: int | None = None
+    split: str | None = None
 
     @property
     def label_names(self) -> list[str]:
@@ -58,7 +67,15 @@ def _natural_key(text: str):
 def _category_of(mesh_path: Path, label_path: Path) -> str:
     if mesh_path.parent.name == "shapes" and label_path.parent.name == "gt":
         return mesh_path.parent.parent.name
+    if label_path.suffix.lower() == ".eseg":
+        name = mesh_path.parent.parent.name
+        return MESHCNN_SET_NAMES.get(name, name)
     return mesh_path.parent.name
+
+
+def _split_of(mesh_path: Path, label_path: Path) -> str | None:
+    is_meshcnn = label_path.suffix.lower() == ".eseg" and mesh_path.parent.name in MESHCNN_SPLITS
+    return mesh_path.parent.name if is_meshcnn else None
 
 
 def discover(root) -> list[Shape]:
@@ -75,14 +92,37 @@ def discover(root) -> list[Shape]:
             continue
         category = _category_of(mesh_path, label_path)
         base = seg_folder_base(label_path.parent) if label_path.suffix.lower() == ".seg" else None
-        shapes.append(Shape(mesh_path, label_path, category, mesh_path.stem, base))
+        shapes.append(Shape(mesh_path, label_path, category, mesh_path.stem, base, _split_of(mesh_path, label_path)))
     if not shapes:
         raise DatasetError(
             f"{root}: no labelled meshes found (expected <Category>/<id>.off + <id>_labels.txt, "
-            "<Category>/shapes/<id>.off + <Category>/gt/<id>.seg, or PLYs with a per-face 'label' property)"
+            "<Category>/shapes/<id>.off + <Category>/gt/<id>.seg, MeshCNN's <set>/train/<id>.obj + "
+            "<set>/seg/<id>.eseg, or PLYs with a per-face 'label' property)"
         )
     shapes.sort(key=lambda s: (s.category, _natural_key(s.shape_id), str(s.mesh_path)))
     return shapes
+
+
+def in_split(shapes, split: str, root) -> list[Shape]:
+    """The shapes of MeshCNN's ``split`` ("train" or "test"), or every shape for "all". Raises
+    `DatasetError` for another name, or when ``root``'s shapes have no split at all (only MeshCNN's layout
+    has one)."""
+    if split == "all":
+        return list(shapes)
+    if split not in MESHCNN_SPLITS:
+        raise DatasetError(f"split must be one of {', '.join(MESHCNN_SPLITS)} or all, got {split!r}")
+    if not any(s.split is not None for s in shapes):
+        raise DatasetError(f"{root}: its shapes have no train/test split (MeshCNN's layout <set>/train, "
+                           "<set>/test has one)")
+    return [s for s in shapes if s.split == split]
+
+
+def default_split(shapes, training: bool = False) -> str:
+    """The split used when none is named: of a MeshCNN set "train" for training (and its folds) and "test"
+    for evaluation, as MeshCNN's train.py and test.py use them; "all" for the other layouts."""
+    if not any(s.split is not None for s in shapes):
+        return "all"
+    return "train" if training else "test"
 
 
 def relative_name(path, root) -> str:

@@ -4,10 +4,13 @@ without and with the graph cut, by area and per face.
 Metrics (`sfcn_core.metrics`), on the triangles of the user's mesh (the input mesh, not the work mesh):
 ``accuracy`` is area-weighted (the SFCN authors'): the area of correctly labelled triangles over the total
 area of the labelled triangles; ``face_accuracy`` counts each triangle once (the share of labelled
-triangles that are right: what PD-MeshNet, MeshCNN and most peers report; their meshes are triangles, so
-a triangle is a face of the file). Labels are matched by name: the dataset's label "head" of a Human shape
-is the model's label "Human/head" (or "head" in a model without category prefixes). A triangle whose
-ground-truth name the model does not know counts as wrong; unlabelled triangles (-1) count for nothing.
+triangles that are right: what PD-MeshNet and most peers report; their meshes are triangles, so a
+triangle is a face of the file). Shapes of MeshCNN's layout with its soft edge labels (`.seseg`) also get
+``edge_accuracy``, MeshCNN's own metric (`metrics.meshcnn_edge_accuracy`: each edge takes the label of its
+larger triangle, `edge_labels.edge_predictions`, and is right where MeshCNN's soft labels accept it).
+Labels are matched by name: the dataset's label "head" of a Human shape is the model's label "Human/head"
+(or "head" in a model without category prefixes). A triangle whose ground-truth name the model does not
+know counts as wrong; unlabelled triangles (-1) count for nothing.
 
 The category of each shape comes from the dataset (its folder). Shapes of categories no model has are
 skipped and listed in ``skipped``. The category mean is the mean over categories of the per-category mean
@@ -38,35 +41,41 @@ import numpy as np
 from . import datasets, metrics
 from .category import find_category
 from .errors import Cancelled
-from .labels import read_labels
+from .labels import LabelError, read_labels
 from .models import LoadedModel
 from .pipeline import segment, strip_category
 from .read_mesh import load_mesh
 
 METRICS = ("accuracy", "accuracy_graphcut", "face_accuracy", "face_accuracy_graphcut")  # of every report level
+EDGE_METRICS = ("edge_accuracy", "edge_accuracy_graphcut")  # MeshCNN's, where its soft edge labels exist
 
 
 def select_shapes(root, categories: Sequence[str] | None = None, folds: int | None = None, fold: int | None = None,
-                  seed: int = 0) -> list[datasets.Shape]:
+                  seed: int = 0, split: str | None = None) -> list[datasets.Shape]:
     """The shapes of a dataset folder to evaluate: all, those of ``categories``, and with ``folds``/``fold``
     the held-out part of `datasets.kfold` (the same split `sfcn train --folds K --fold I --seed S` holds out
-    when it was given the same categories). Raises `datasets.DatasetError`."""
+    when it was given the same categories). ``split`` picks MeshCNN's "train" or "test" shapes ("all":
+    both; None: `datasets.default_split`, "test" for a MeshCNN set as its test.py scores, and every shape
+    of any other layout). Raises `datasets.DatasetError`."""
     if (folds is None) != (fold is None):
         raise datasets.DatasetError("--folds and --fold go together")
     if folds is None:
-        return _discover(root, categories)
+        return _discover(root, categories, split)
     if not 0 <= fold < folds:
         raise datasets.DatasetError(f"fold must be in 0..{folds - 1}, got {fold}")
-    return fold_shapes(root, categories, folds, seed)[fold]
+    return fold_shapes(root, categories, folds, seed, split)[fold]
 
 
-def fold_shapes(root, categories: Sequence[str] | None, folds: int, seed: int = 0) -> list[list[datasets.Shape]]:
-    """The held-out shapes of each of the ``folds`` folds (as `sfcn train --folds K --fold I` holds out)."""
-    return [test for _, test in datasets.kfold(_discover(root, categories), folds, seed)]
+def fold_shapes(root, categories: Sequence[str] | None, folds: int, seed: int = 0,
+                split: str | None = None) -> list[list[datasets.Shape]]:
+    """The held-out shapes of each of the ``folds`` folds (as `sfcn train --folds K --fold I` holds out; of a
+    MeshCNN set, the folds of its train split unless ``split`` says otherwise)."""
+    return [test for _, test in datasets.kfold(_discover(root, categories, split, training=True), folds, seed)]
 
 
-def _discover(root, categories) -> list[datasets.Shape]:
+def _discover(root, categories, split: str | None, training: bool = False) -> list[datasets.Shape]:
     shapes = datasets.discover(root)
+    shapes = datasets.in_split(shapes, split or datasets.default_split(shapes, training), root)
     if categories:
         known = sorted({s.category for s in shapes})
         unknown = [c for c in categories if c not in known]
@@ -149,8 +158,34 @@ def score_shape(shape: datasets.Shape, models: Sequence[LoadedModel],
         "accuracy_graphcut": metrics.area_accuracy(mesh, seg.refined, ids),
         "face_accuracy": metrics.face_accuracy(seg.predicted, ids),
         "face_accuracy_graphcut": metrics.face_accuracy(seg.refined, ids),
+        **_edge_figures(shape, mesh, seg),
         "seconds": round(time.perf_counter() - started, 4),
     }, labels
+
+
+def _edge_figures(shape: datasets.Shape, mesh, seg) -> dict:
+    """MeshCNN's edge accuracy (`metrics.meshcnn_edge_accuracy`) of the network's and the cut's labels, for a
+    shape with MeshCNN's soft edge labels (`<set>/sseg/<id>.seseg`); {} for any other. Column k of the soft
+    labels is the label "segment_<k>", matched to the model's labels by name as faces are."""
+    from . import edge_labels
+
+    soft = edge_labels.soft_labels_beside(shape.label_path) if shape.label_path.suffix.lower() == ".eseg" else None
+    if soft is None:
+        return {}
+    try:
+        edges = edge_labels.meshcnn_edges(mesh)
+        accepted = edge_labels.read_accepted(soft, edges.n_edges)
+    except edge_labels.EdgeLabelError as exc:
+        raise LabelError(f"{soft}: {exc}") from None
+    columns = truth_columns(seg.label_names, [f"segment_{k}" for k in range(accepted.shape[1])], seg.category)
+    as_column = np.full(len(seg.label_names) + 1, -1, dtype=np.int64)  # the model's label id -> soft column
+    as_column[columns[columns >= 0]] = np.flatnonzero(columns >= 0)
+
+    def figure(face_labels):
+        predicted = edge_labels.edge_predictions(edges, as_column[face_labels], mesh.face_areas)
+        return metrics.meshcnn_edge_accuracy(edges.areas, predicted, accepted)
+
+    return {"edge_accuracy": figure(seg.predicted), "edge_accuracy_graphcut": figure(seg.refined)}
 
 
 def _mean(values) -> float:
@@ -161,16 +196,18 @@ def _mean(values) -> float:
 
 
 def summarise(rows: list[dict]) -> dict:
-    """{"mean", "categories", "shapes"} from per-shape rows: the mean of each of `METRICS` the rows carry,
-    per category and over categories (nan figures left out)."""
-    keys = [k for k in METRICS if all(k in r for r in rows)]
+    """{"mean", "categories", "shapes"} from per-shape rows: the mean of each of `METRICS` and `EDGE_METRICS`
+    per category where all its rows carry it, and over categories where all categories do (nan figures left
+    out)."""
     categories: dict[str, dict] = {}
     for row in rows:
         categories.setdefault(row["category"], []).append(row)
     per_category = {
-        cat: {"shapes": len(group), **{k: _mean([r[k] for r in group]) for k in keys}}
+        cat: {"shapes": len(group),
+              **{k: _mean([r[k] for r in group]) for k in METRICS + EDGE_METRICS if all(k in r for r in group)}}
         for cat, group in sorted(categories.items())
     }
+    keys = [k for k in METRICS + EDGE_METRICS if all(k in c for c in per_category.values())]
     mean = {k: _mean([c[k] for c in per_category.values()]) if per_category else 0.0 for k in keys}
     return {"mean": mean, "categories": per_category, "shapes": rows}
 

@@ -1,5 +1,5 @@
-"""Per-face labels: read PSB `_labels.txt`, `.seg` and labelled PLY; write labelled PLY, VTK `.vtp`, OBJ, `.seg` and PSB
-`_labels.txt`.
+"""Per-face labels: read PSB `_labels.txt`, `.seg`, labelled PLY and MeshCNN's `.eseg`; write labelled PLY,
+VTK `.vtp`, OBJ, `.seg` and PSB `_labels.txt`.
 
 Label files describe the faces of the user's file (`Mesh.n_source_faces` of them); `Labels.labels` holds one
 label per triangle of `Mesh.faces` (polygons spread their label over their triangles). Writers go back to
@@ -15,6 +15,8 @@ Formats
   COSEG layout) always is and `datasets.discover` passes for every folder of them; a lone `.seg` is 0-based
   when a 0 appears in it, else 1-based when its smallest id is 1, else 0-based. Names are "segment_<k>"
   for 0-based id k (a 1-based id k is "segment_<k-1>"); `Labels.seg_rule` says which rule was used.
+- MeshCNN's `.eseg` (one label per edge, in its datasets' `<set>/seg/` folder): read for the faces by
+  `edge_labels`, whose doc gives the edge order, the id offset and the rule from edges to faces.
 - PLY: a per-face `label` property; names from `comment label <id> <name>` header lines (the layout
   `write_labelled_ply` writes), else "label_<k>". Files written before the category had its own
   `comment category <C>` line name labels "<C>/<name>"; they read as the newer files do, "<name>".
@@ -32,8 +34,9 @@ from .errors import SFCNError
 from .mesh import Mesh, MeshError
 from .read_ply import read_ply_elements, read_ply_header
 
-LABEL_SUFFIXES = ("_labels.txt", ".seg", ".ply")
+LABEL_SUFFIXES = ("_labels.txt", ".seg", ".eseg", ".ply")
 WRITE_SUFFIXES = (".ply", ".vtp", ".obj", ".seg")  # `write_labels` picks the format from these
+MESHCNN_SPLITS = ("train", "test")  # the folders of a MeshCNN set that hold its meshes
 _WRITTEN_BY = "written by sfcn (SFCN Viewer)"  # the first header comment of every file sfcn writes
 
 
@@ -152,13 +155,13 @@ def _seg_base(path: Path, seg_base: int | None) -> tuple[int | None, str]:
 
 
 def read_labels(path, mesh: Mesh, seg_base: int | None = None) -> Labels:
-    """Read `_labels.txt`, `.seg` or a labelled `.ply` for ``mesh``.
+    """Read `_labels.txt`, `.seg`, a labelled `.ply` or MeshCNN's `.eseg` for ``mesh``.
 
     ``seg_base`` (0 or 1) is the base of a `.seg` file's ids, as `datasets.Shape.seg_base` decides it for
     a folder; None decides it for a file in a `gt/` folder by `seg_folder_base`, and for any other `.seg`
-    from the file alone (the module doc). Returns `Labels` with labels (F,) per triangle of ``mesh``.
-    Raises `LabelError` naming the file when it cannot be read or its face count differs from the mesh's
-    (found vs expected)."""
+    from the file alone (the module doc); an `.eseg`'s `seg_rule` says how its ids were offset. Returns
+    `Labels` with labels (F,) per triangle of ``mesh``. Raises `LabelError` naming the file when it cannot
+    be read or its face (edge) count differs from the mesh's (found vs expected)."""
     path = Path(path)
     where = str(path)
     rule = None
@@ -175,6 +178,8 @@ def read_labels(path, mesh: Mesh, seg_base: int | None = None) -> Labels:
         if name.endswith(".seg"):
             base, rule = _seg_base(path, seg_base)
             per_face, names = _parse_seg(text, where, mesh.n_source_faces, base)
+        elif name.endswith(".eseg"):
+            per_face, names, rule = _read_eseg(path, where, mesh)
         elif name.endswith(".txt"):
             per_face, names = _parse_psb(text, where, mesh.n_source_faces)
         else:
@@ -195,6 +200,9 @@ def read_label_names(label_path, seg_base: int | None = None) -> list[str]:
     text = path.read_text(encoding="utf-8", errors="replace")  # as read_labels reads it, on any system
     if path.suffix.lower() == ".seg":
         return _seg_ids(_numbers(text, where, "the segment ids"), _seg_base(path, seg_base)[0])[1]
+    if path.suffix.lower() == ".eseg":
+        ids = _numbers(text, where, "the edge label ids") - _eseg_offset(path, where)[0]
+        return [f"segment_{k}" for k in range(int(ids.max()) + 1 if ids.size else 0)]
     names: list[str] = []
     lines = [line.strip() for line in text.splitlines() if line.strip()]
     for name in lines:
@@ -278,6 +286,35 @@ def _seg_ids(values: np.ndarray, base: int | None) -> tuple[np.ndarray, list[str
     return values, [f"segment_{k}" for k in range(n)]
 
 
+def _eseg_offset(path: Path, where: str) -> tuple[int, str]:
+    """(id offset, the rule in words) of an `.eseg` file's set (`edge_labels.set_offset`)."""
+    from . import edge_labels
+
+    try:
+        offset = edge_labels.set_offset(path.parent)
+    except (edge_labels.EdgeLabelError, OSError) as exc:
+        raise LabelError(f"{where}: {exc}") from None
+    classes = path.parent.parent / "classes.txt"
+    source = (f"the first id of {classes}" if classes.is_file()
+              else f"the smallest id of the .eseg files in {path.parent}")
+    return offset, f"MeshCNN edge labels, ids offset by {offset}: {source}"
+
+
+def _read_eseg(path: Path, where: str, mesh: Mesh) -> tuple[np.ndarray, list[str], str]:
+    from . import edge_labels
+
+    offset, rule = _eseg_offset(path, where)
+    try:
+        edges = edge_labels.meshcnn_edges(mesh)
+        ids = edge_labels.read_ids(path, edges.n_edges) - offset
+    except edge_labels.EdgeLabelError as exc:
+        raise LabelError(f"{where}: {exc}") from None
+    if ids.size and ids.min() < 0:
+        raise LabelError(f"{where}: has id {int(ids.min()) + offset}, below its set's offset {offset} ({rule})")
+    n = int(ids.max()) + 1 if ids.size else 0
+    return edge_labels.face_labels(edges, ids), [f"segment_{k}" for k in range(n)], rule
+
+
 def _read_ply_labels(path: Path, where: str, n_faces: int) -> tuple[np.ndarray, list[str]]:
     try:
         elements, comments = read_ply_elements(path)
@@ -310,13 +347,15 @@ def _read_ply_labels(path: Path, where: str, n_faces: int) -> tuple[np.ndarray, 
 
 def find_labels_beside(mesh_path) -> Path | None:
     """The label file that goes with a mesh file, or None: `<stem>_labels.txt`, `<stem>.seg`, the COSEG
-    layout's `../gt/<stem>.seg`, or the mesh itself when it is a PLY with a per-face `label` property."""
+    layout's `../gt/<stem>.seg`, MeshCNN's `../seg/<stem>.eseg` (for a mesh in its `train/` or `test/`), or
+    the mesh itself when it is a PLY with a per-face `label` property."""
     mesh_path = Path(mesh_path)
     stem = mesh_path.stem
     for candidate in (
         mesh_path.with_name(f"{stem}_labels.txt"),
         mesh_path.with_name(f"{stem}.seg"),
         mesh_path.parent.parent / "gt" / f"{stem}.seg",
+        *([mesh_path.parent.parent / "seg" / f"{stem}.eseg"] if mesh_path.parent.name in MESHCNN_SPLITS else []),
     ):
         if candidate.is_file():
             return candidate

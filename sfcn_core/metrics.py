@@ -9,8 +9,10 @@ id L) is labelled and always wrong.
 
 - `area_accuracy`: the area of correctly labelled faces over the area of the labelled faces (the SFCN
   authors' metric, and what `sfcn eval`'s ``accuracy`` has always been).
-- `face_accuracy`: the share of labelled faces that are right, each face counting once (the metric MeshCNN,
+- `face_accuracy`: the share of labelled faces that are right, each face counting once (the metric
   PD-MeshNet and most peers report on COSEG; on their triangle meshes a face is a triangle).
+- `meshcnn_edge_accuracy`: MeshCNN's own metric, on edges: the edge area of the edges whose label is one
+  its soft labels accept (both sides of a ground-truth boundary), over the whole edge area.
 - `confusion_matrix`, `precision_recall`: per label, by area or by face count.
 - `boundary_scores`: precision and recall of the predicted part boundary, by edge length, within a
   tolerance (a length along the surface).
@@ -138,3 +140,22 @@ def boundary_scores(mesh, predicted: np.ndarray, truth: np.ndarray, tolerance: f
     precision = length[pred_edges & near_true].sum() / max(length[pred_edges].sum(), 1e-300)
     recall = length[true_edges & near_pred].sum() / max(length[true_edges].sum(), 1e-300)
     return float(precision), float(recall)
+
+
+def meshcnn_edge_accuracy(edge_areas, edge_predicted, accepted) -> float:
+    """MeshCNN's segmentation accuracy of one mesh: the sum of ``edge_areas`` (E,) (`edge_labels.MeshcnnEdges`
+    areas, summing to 1) over the edges whose ``edge_predicted`` (E,) label is accepted by its row of
+    ``accepted`` (E, C) bool (a `.seseg`); a label outside 0..C-1 is wrong. nan for a mesh without edges."""
+    edge_areas = np.asarray(edge_areas, dtype=np.float64)
+    edge_predicted = np.asarray(edge_predicted)
+    accepted = np.asarray(accepted, dtype=bool)
+    if edge_areas.ndim != 1 or edge_predicted.shape != edge_areas.shape or accepted.shape[:1] != edge_areas.shape:
+        raise ValueError(f"edge_areas and edge_predicted must be (E,) and accepted (E, C), got {edge_areas.shape}, "
+                         f"{edge_predicted.shape} and {accepted.shape}")
+    if edge_areas.size == 0 or edge_areas.sum() <= 0:
+        return float("nan")
+    inside = (edge_predicted >= 0) & (edge_predicted < accepted.shape[1])
+    right = np.zeros(edge_areas.shape, dtype=bool)
+    rows = np.flatnonzero(inside)
+    right[rows] = accepted[rows, edge_predicted[rows]]
+    return float(edge_areas[right].sum() / edge_areas.sum())

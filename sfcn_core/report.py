@@ -32,7 +32,7 @@ import numpy as np
 
 from . import metrics
 from .atomic import atomic_write
-from .evaluate import METRICS, ShapeLabels
+from .evaluate import EDGE_METRICS, METRICS, ShapeLabels
 from .labels import UNLABELLED_COLOUR, label_colours, palette, strip_category
 
 RANK_BY = "accuracy_graphcut"  # the figure worst shapes and categories are ranked by (the model card's)
@@ -41,7 +41,14 @@ NOT_IN_MODEL = "(not a model label)"
 _NOT_IN_MODEL_COLOUR = (30, 30, 30)
 _WRONG, _RIGHT = (214, 39, 40), (225, 225, 225)
 _COLUMNS = {"accuracy": "network, by area", "accuracy_graphcut": "after the cut, by area",
-            "face_accuracy": "network, per face", "face_accuracy_graphcut": "after the cut, per face"}
+            "face_accuracy": "network, per face", "face_accuracy_graphcut": "after the cut, per face",
+            "edge_accuracy": "network, MeshCNN's edge accuracy",
+            "edge_accuracy_graphcut": "after the cut, MeshCNN's edge accuracy"}
+
+
+def _shown(figures: dict) -> list[str]:
+    """The report's figures that ``figures`` carries, in column order (MeshCNN's only where it was scored)."""
+    return [k for k in METRICS + EDGE_METRICS if k in figures]
 
 
 def confusion_by_name(labelled: Sequence[ShapeLabels], category: str,
@@ -117,7 +124,7 @@ def write_report(folder, evaluation: dict, labelled: Sequence[tuple[dict, ShapeL
         for j, (row, lab) in enumerate(ranked):
             png = f"shape_{i:02d}_{j}.png"
             _render_shape(folder / png, row, lab, cat, names)
-            renders.append({"mesh": row["mesh"], "image": png, **{k: _finite(row[k]) for k in METRICS}})
+            renders.append({"mesh": row["mesh"], "image": png, **{k: _finite(row[k]) for k in _shown(row)}})
         summary[cat] = {"labels": names, "confusion": counts.tolist(), "confusion_network": network[cat].tolist(),
                         "labelled_faces": int(counts.sum()),
                         "shapes": [row["mesh"] for row, _ in shapes], "confusion_image": confusion_png,
@@ -240,7 +247,7 @@ def _page(title, evaluation, categories, confused, notes, sections) -> str:
             f"<style>{_STYLE}</style></head><body>", f"<h1>{e(title)}</h1>"]
     head += [f"<p class=\"note\">{e(note)}</p>" for note in notes]
     head.append(f"<p>{len(evaluation['shapes'])} shapes in {len(categories)} categories. Mean over categories: "
-                + ", ".join(f"{e(_COLUMNS[k])} <b>{_fmt(mean.get(k))}</b>" for k in METRICS if k in mean) + ".</p>")
+                + ", ".join(f"{e(_COLUMNS[k])} <b>{_fmt(mean.get(k))}</b>" for k in _shown(mean)) + ".</p>")
     head.append("<p>Worst categories (ranked by accuracy " + e(_COLUMNS[RANK_BY]) + "): " + ", ".join(
         f"<a href=\"#{_anchor(categories.index(c))}\">{e(c)}</a> {_fmt(evaluation['categories'][c].get(RANK_BY))}"
         for c in worst) + ".</p>")
@@ -255,18 +262,20 @@ def _page(title, evaluation, categories, confused, notes, sections) -> str:
         head.append("</table>")
     head.append("<h2>Categories</h2><p><img src=\"categories.png\" alt=\"accuracy per category\"></p>")
     head.append("<table><tr><th class=\"name\">category</th><th>shapes</th>"
-                + "".join(f"<th>{e(_COLUMNS[k])}</th>" for k in METRICS) + "</tr>")
+                + "".join(f"<th>{e(_COLUMNS[k])}</th>" for k in _shown(mean)) + "</tr>")
     for i, cat in enumerate(categories):
         row = evaluation["categories"][cat]
         marked = ' class="worst"' if cat in worst else ""
         head.append(f"<tr{marked}><td class=\"name\"><a href=\"#{_anchor(i)}\">"
                     f"{e(cat)}</a></td><td>{row['shapes']}</td>"
-                    + "".join(f"<td>{_fmt(row.get(k))}</td>" for k in METRICS) + "</tr>")
-    head.append("<tr><th class=\"name\">mean</th><th></th>" + "".join(f"<th>{_fmt(mean.get(k))}</th>" for k in METRICS)
-                + "</tr></table>")
+                    + "".join(f"<td>{_fmt(row.get(k))}</td>" for k in _shown(mean)) + "</tr>")
+    head.append("<tr><th class=\"name\">mean</th><th></th>"
+                + "".join(f"<th>{_fmt(mean.get(k))}</th>" for k in _shown(mean)) + "</tr></table>")
     head.append("<p>Accuracy by area: the area of correctly labelled triangles over the labelled area (the SFCN "
-                "authors' metric); per face: the share of labelled triangles that are right (PD-MeshNet's, "
-                "MeshCNN's). Category means weigh each shape once.</p>")
+                "authors' metric); per face: the share of labelled triangles that are right (PD-MeshNet's). "
+                + ("MeshCNN's edge accuracy: the edge area of the edges whose label MeshCNN's soft labels accept. "
+                   if any(k in mean for k in EDGE_METRICS) else "")
+                + "Category means weigh each shape once.</p>")
     foot = ["<p>All figures and the confusion counts: <a href=\"report.json\">report.json</a>.</p></body></html>\n"]
     return "\n".join(head + sections + foot)
 
@@ -274,7 +283,7 @@ def _page(title, evaluation, categories, confused, notes, sections) -> str:
 def _category_html(i, cat, row, names, counts, confusion_png, renders) -> str:
     e = html.escape
     out = [f"<h2 id=\"{_anchor(i)}\">{e(cat)}</h2>",
-           f"<p>{row['shapes']} shapes; " + ", ".join(f"{e(_COLUMNS[k])} {_fmt(row.get(k))}" for k in METRICS)
+           f"<p>{row['shapes']} shapes; " + ", ".join(f"{e(_COLUMNS[k])} {_fmt(row.get(k))}" for k in _shown(row))
            + ".</p>", f"<p class=\"confusion\"><img src=\"{quote(confusion_png)}\" alt=\"confusion matrix of "
            f"{e(cat)}\"></p>", "<details><summary>confusion counts (triangles; rows: ground truth, columns: "
            "predicted after the cut)</summary><table><tr><th class=\"name\"></th>"
@@ -290,7 +299,7 @@ def _category_html(i, cat, row, names, counts, confusion_png, renders) -> str:
         out.append("<p>" + " ".join([swatch.format(*rgb.tolist(), e(n)) for n, rgb in zip(names, _colours(names))]
                                     + [unlabelled]) + "</p>")
     for r in renders:
-        figures = ", ".join(f"{e(_COLUMNS[k])} {_fmt(r[k])}" for k in METRICS)
+        figures = ", ".join(f"{e(_COLUMNS[k])} {_fmt(r[k])}" for k in _shown(r))
         out.append(f"<div class=\"shape\"><img src=\"{quote(r['image'])}\" alt=\"{e(r['mesh'])}\"><br>"
                    f"<code>{e(r['mesh'])}</code><br>{figures}</div>")
     return "\n".join(out)

@@ -42,9 +42,11 @@ __all__ = ["select_shapes", "label_space", "Variant", "Sample", "prepare_samples
 
 
 def select_shapes(config: TrainConfig) -> tuple[list, list, list]:
-    """(train, validation, test) shape lists for the config, deterministic."""
+    """(train, validation, test) shape lists for the config, deterministic. Of a MeshCNN set only its train
+    split is used (`datasets.default_split`): its test split stays unseen, as MeshCNN's train.py leaves it."""
     try:
         shapes = datasets.discover(config.dataset)
+        shapes = datasets.in_split(shapes, datasets.default_split(shapes, training=True), config.dataset)
     except datasets.DatasetError as exc:
         raise TrainError(str(exc)) from None
     if config.categories:
