@@ -180,6 +180,7 @@ def serve(conn, cancel_event: CancelFlag) -> None:
         pass
     from sfcn_core.mesh import from_arrays
     from sfcn_core.pipeline import load_models, segment
+    from sfcn_core.provenance import model_identity
 
     kept: dict[int, object] = {}
     correctors: dict[int, tuple[int, object]] = {}  # token -> (n_labels, Corrector) of a kept segmentation
@@ -236,6 +237,7 @@ def serve(conn, cancel_event: CancelFlag) -> None:
                     "category_confident": bool(seg.category_confident),
                     "seconds": {k: float(v) for k, v in seg.seconds.items()}, "smoothness": float(seg.smoothness),
                     "warning": seg.warning, "model": seg.model.path, "feature_names": list(seg.feature_names),
+                    "model_identity": model_identity(seg.model.path),  # hashed here, never in the viewer
                 }, out))
             elif op == "refine":
                 seg = kept.get(meta["token"])
@@ -483,6 +485,16 @@ class RemoteSegmentation:
     corrector: RemoteCorrector = field(repr=False, default=None)
     summaries: dict | None = field(repr=False, default=None)  # `document.summaries`, made on the job's thread
     category_confident: bool = True
+    model_identity: str | None = None  # `provenance.model_identity` of the model file
+
+    def made_by(self, graphcut: bool, smoothness: float | None = None) -> list[str]:
+        """`pipeline.Segmentation.made_by` for the viewer's quantities: the refined labels at ``smoothness``
+        (None: this segmentation's) where ``graphcut``, else the network's."""
+        from sfcn_core.provenance import made_by
+
+        return made_by(self.model_identity or "a model of the compute process", self.category, self.category_scores,
+                       self.category_confident, (self.smoothness if smoothness is None else smoothness)
+                       if graphcut else None)
 
 
 def segment_request(token: int, mesh, model_paths, category, graphcut, smoothness, band) -> tuple[dict, dict]:
@@ -513,7 +525,7 @@ def segment(client: ComputeClient, mesh, model_paths, category=None, graphcut=Tr
         smoothness=reply["smoothness"], warning=reply["warning"], model_path=reply["model"],
         refiner=RemoteRefiner(client, token, int(mesh.n_faces)), corrector=RemoteCorrector(client, token),
         summaries=summaries(out["probabilities"], features),
-        category_confident=reply["category_confident"],
+        category_confident=reply["category_confident"], model_identity=reply.get("model_identity"),
     )
 
 

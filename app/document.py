@@ -39,7 +39,7 @@ class Quantity:
     label_names: names of the label ids (categorical). colours: (L, 3) uint8, else `labels.palette`.
     clim: (low, high) colour range for scalars, else the finite min/max. group: "labels" or "features".
     category: the category a kept label quantity's names belong to (`Document.keep_labels`; the others'
-    is the document's).
+    is the document's). made_by: how a kept label quantity was made (`Document.made_by` when it was kept).
     """
 
     name: str
@@ -51,6 +51,7 @@ class Quantity:
     clim: tuple[float, float] | None = None
     group: str = "labels"
     category: str | None = None
+    made_by: tuple[str, ...] = ()
 
     def colour_range(self) -> tuple[float, float]:
         if self.clim is not None:
@@ -198,13 +199,14 @@ class Document(QtCore.QObject):
 
     # -- quantities ------------------------------------------------------------------------
     def add_quantity(self, name: str, values, kind: str, *, label_names=(), colours=None, clim=None,
-                     group: str = "labels", category: str | None = None, emit: bool = True) -> Quantity:
+                     group: str = "labels", category: str | None = None, made_by=(), emit: bool = True) -> Quantity:
         """Add or replace the quantity ``name``; values: (F,)."""
         if kind not in (CATEGORICAL, SCALAR):
             raise ValueError(f"kind must be '{CATEGORICAL}' or '{SCALAR}', got {kind!r}")
         values = self._check_per_face(values, name)
         values = np.asarray(values, dtype=np.int64 if kind == CATEGORICAL else np.float32)  # no copy if it fits
-        q = Quantity(name, values, kind, tuple(label_names), colours, clim=clim, group=group, category=category)
+        q = Quantity(name, values, kind, tuple(label_names), colours, clim=clim, group=group, category=category,
+                     made_by=tuple(made_by))
         self.quantities[name] = q
         if emit:
             self.quantitiesChanged.emit()
@@ -372,8 +374,26 @@ class Document(QtCore.QObject):
             name = f"{base} ({k})"
         category = q.category or (self.category if ours else None)
         self.add_quantity(name, q.values.copy(), CATEGORICAL, label_names=q.label_names, colours=q.colours,
-                          category=category)
+                          category=category, made_by=self.made_by(q))
         return name
+
+    def made_by(self, q: Quantity) -> list[str]:
+        """The lines an export of the label quantity ``q`` carries (`sfcn_core.labels.write_labels`'
+        ``made_by``): for predicted and refined labels the segmentation's (model, category, and the graph cut
+        at the slider's smoothness, or none), for the ground truth the file it was read from, for edited
+        labels that they were edited by hand, for kept ones what they were made by when kept."""
+        from sfcn_core import __version__
+
+        seg = self.segmentation
+        if q.name in (PREDICTED, REFINED) and seg is not None and hasattr(seg, "made_by"):
+            return list(seg.made_by(q.name == REFINED, self.smoothness if q.name == REFINED else None))
+        if q.name == GROUND_TRUTH and self.ground_truth is not None:
+            return [f"sfcn {__version__}", f"ground truth read from {Path(self.ground_truth.path).name}"]
+        if q.name == EDITED:
+            from .editing import edited_made_by
+
+            return edited_made_by()
+        return list(q.made_by)
 
     def agreement(self, first: str, second: str) -> float | None:
         """The share of the surface area where the label quantities ``first`` and ``second`` give labels of

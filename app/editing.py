@@ -463,6 +463,13 @@ class EditSession:
 SAVE_SUFFIXES = (".ply", ".seg", "_labels.txt")  # what `save_edited` writes
 
 
+def edited_made_by() -> list[str]:
+    """The lines a file of edited labels carries (`sfcn_core.labels.write_labels`' ``made_by``)."""
+    from sfcn_core import __version__
+
+    return [f"sfcn {__version__}", "labels edited by hand in SFCN Viewer's edit mode"]
+
+
 def save_edited(session: EditSession, path) -> Path:
     """Write the session's labels (`EditSession.saved_labels`, one per file face) to ``path`` as a labelled
     PLY, `.seg` or PSB `_labels.txt` by its name, atomically; each reads back by `sfcn_core.labels.read_labels`
@@ -487,7 +494,7 @@ def save_edited(session: EditSession, path) -> Path:
         raise EditError(f"{path}: no face has the first label ({names[0]!r}), so this .seg would read back "
                         "1-based with every id shifted; save as .ply or _labels.txt")
     try:
-        write_labels(path, session.mesh, labels, names, session.category)
+        write_labels(path, session.mesh, labels, names, session.category, made_by=edited_made_by())
     except OSError as exc:
         raise EditError(f"{path}: cannot be written ({exc.strerror or exc})") from None
     return path

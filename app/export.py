@@ -79,7 +79,8 @@ def export_labels(document, kind: str, path) -> Path:
     path = output_path(path, kind)
     # the colours shown (a segmentation's match the ground truth's), so the file looks as the view did
     category = shown.category or document.category  # kept labels keep the category they were made for
-    _write(path, lambda: write_labels(path, document.mesh, labels, names, category, shown.colours))
+    made_by = document.made_by(shown)  # which model, category and cut made them: the file says so
+    _write(path, lambda: write_labels(path, document.mesh, labels, names, category, shown.colours, made_by))
     return path
 
 

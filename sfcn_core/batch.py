@@ -174,7 +174,7 @@ def segment_file_job(mesh_path: str, out_path: str, model_paths: Sequence[str] |
             mesh = load_mesh(mesh_path)
         seg, said = segment_with_warnings(mesh, load_models(model_paths), **options)
         row["warnings"] = list(dict.fromkeys([str(w.message) for w in caught] + said))
-        write_labels(out_path, mesh, seg.labels, seg.label_names, seg.category)
+        write_labels(out_path, mesh, seg.labels, seg.label_names, seg.category, made_by=seg.made_by())
         row.update(category=seg.category, category_confident=bool(seg.category_confident),
                    faces=int(mesh.n_source_faces))
     except Exception as exc:  # noqa: BLE001 - one mesh's failure, whatever it is, is its row and not the batch's

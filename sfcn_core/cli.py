@@ -335,10 +335,12 @@ def _run_segment(args) -> int:
         seg = _segment_with_warnings(mesh, models, category=args.category, graphcut=not args.no_graphcut,
                                      smoothness=args.smoothness, variants=args.variants, progress=report)
     corrected = None
+    made_by = seg.made_by()
     if scribbles is not None:
         corrected = _apply_scribbles(seg, scribbles, 0.0 if args.no_graphcut else seg.smoothness)
+        made_by.append(f"corrected by the {corrected['painted']} painted faces of {Path(corrected['file']).name}")
     try:
-        write_labels(out, mesh, seg.labels, seg.label_names, seg.category)
+        write_labels(out, mesh, seg.labels, seg.label_names, seg.category, made_by=made_by)
     except OSError as exc:
         raise UserError(f"{out}: cannot write the file ({exc.strerror or exc})") from None
     seconds = {"load": load_seconds, **{stage: seg.seconds[stage] for stage in STAGES}}
@@ -831,7 +833,7 @@ def _run_demo(args) -> int:
     seg = _segment_with_warnings(mesh, load_models(args.model))
     ply = out / "sample_labelled.ply"
     try:
-        write_labelled_ply(ply, mesh, seg.labels, seg.label_names)
+        write_labelled_ply(ply, mesh, seg.labels, seg.label_names, made_by=seg.made_by())
         colours = palette(len(seg.label_names))
         render_png(png, mesh, cell_rgb=label_colours(seg.labels), title=f"{mesh.name}: {seg.category}",
                     legend=[(strip_category(name, seg.category), colours[k].tolist())

@@ -24,6 +24,7 @@ Formats
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +39,7 @@ LABEL_SUFFIXES = ("_labels.txt", ".seg", ".eseg", ".ply")
 WRITE_SUFFIXES = (".ply", ".vtp", ".obj", ".seg")  # `write_labels` picks the format from these
 MESHCNN_SPLITS = ("train", "test")  # the folders of a MeshCNN set that hold its meshes
 _WRITTEN_BY = "written by sfcn (SFCN Viewer)"  # the first header comment of every file sfcn writes
+MADE_BY = "made_by"  # the header comments (PLY, OBJ) or field array (.vtp) saying how the labels were made
 
 
 class LabelError(SFCNError, ValueError):
@@ -433,18 +435,21 @@ def _file_faces(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return polygons[0], polygons[1], mesh.to_source_faces(labels)
 
 
-def write_labels(path, mesh: Mesh, labels, names, category: str | None = None, colours=None) -> None:
+def write_labels(path, mesh: Mesh, labels, names, category: str | None = None, colours=None,
+                 made_by: Sequence[str] = ()) -> None:
     """Write labels (F,) per triangle in the format the suffix of ``path`` names (`WRITE_SUFFIXES`):
     `write_labelled_ply`, `write_vtp`, `write_obj` or `write_seg` (``colours``: see `label_colours`, for
-    the formats with colours), or `write_psb_labels` for a name ending in `_labels.txt`. Raises ValueError
-    for another suffix."""
+    the formats with colours), or `write_psb_labels` for a name ending in `_labels.txt`. ``made_by``: lines
+    saying how the labels were made (`pipeline.Segmentation.made_by`), kept in the formats with a header
+    (PLY and OBJ comments, a `.vtp` field array); `.seg` and `_labels.txt` have no place for them. Raises
+    ValueError for another suffix."""
     suffix = Path(path).suffix.lower()
     if suffix == ".ply":
-        write_labelled_ply(path, mesh, labels, names, category, colours)
+        write_labelled_ply(path, mesh, labels, names, category, colours, made_by)
     elif suffix == ".vtp":
-        write_vtp(path, mesh, labels, names, category, colours)
+        write_vtp(path, mesh, labels, names, category, colours, made_by)
     elif suffix == ".obj":
-        write_obj(path, mesh, labels, names, category)
+        write_obj(path, mesh, labels, names, category, made_by)
     elif suffix == ".seg":
         write_seg(path, mesh, labels)
     elif Path(path).name.lower().endswith("_labels.txt"):
@@ -454,19 +459,21 @@ def write_labels(path, mesh: Mesh, labels, names, category: str | None = None, c
                          "_labels.txt)")
 
 
-def write_labelled_ply(path, mesh: Mesh, labels, names, category: str | None = None, colours=None) -> None:
+def write_labelled_ply(path, mesh: Mesh, labels, names, category: str | None = None, colours=None,
+                       made_by: Sequence[str] = ()) -> None:
     """Write ``mesh`` with labels (F,) per triangle as a binary little-endian PLY, atomically.
 
     Layout: vertices float32 x y z; faces `list uchar int vertex_indices`, `int label`, `float quality`
     (the label again, where MeshLab shows and selects per-face values) and `uchar red green blue` (the
     `palette` colour, or ``colours``' by `label_colours`; grey for -1); header comments `category <C>`
-    (``category``, or the "<C>/" prefix all names share) and one `label <id> <name>` per name, without the
-    category. Faces are the file's faces in the file's order (polygons stay polygons), each with the label
-    of its first triangle."""
+    (``category``, or the "<C>/" prefix all names share), one `label <id> <name>` per name, without the
+    category, and one `made_by <line>` per line of ``made_by``. Faces are the file's faces in the file's
+    order (polygons stay polygons), each with the label of its first triangle."""
     labels = _check_labels(mesh, labels)
     category, names = _split_category(names, category, labels)
     corners, sizes, per_face = _file_faces(mesh, labels)
     header = ["ply", "format binary_little_endian 1.0", f"comment {_WRITTEN_BY}"]
+    header += [f"comment {MADE_BY} {line}" for line in _one_line_each(made_by)]
     header += [] if category is None else [f"comment category {category}"]
     header += [f"comment label {k} {n}" for k, n in enumerate(names)]
     header += [
@@ -483,6 +490,11 @@ def write_labelled_ply(path, mesh: Mesh, labels, names, category: str | None = N
         f.write(("\n".join(header) + "\n").encode("utf-8"))
         f.write(vertex_bytes)
         f.write(face_bytes)
+
+
+def _one_line_each(made_by: Sequence[str]) -> list[str]:
+    """The lines of ``made_by`` as header lines: a line break inside one would end the header line early."""
+    return [" ".join(str(line).split()) for line in made_by]
 
 
 def _face_rows(corners: np.ndarray, sizes: np.ndarray, per_face: np.ndarray, rgb: np.ndarray) -> bytes:
@@ -512,11 +524,12 @@ def _face_rows(corners: np.ndarray, sizes: np.ndarray, per_face: np.ndarray, rgb
     return buf.tobytes()
 
 
-def write_vtp(path, mesh: Mesh, labels, names, category: str | None = None, colours=None) -> None:
+def write_vtp(path, mesh: Mesh, labels, names, category: str | None = None, colours=None,
+              made_by: Sequence[str] = ()) -> None:
     """Write ``mesh`` with labels (F,) per triangle as VTK XML PolyData (`.vtp`, for pyvista and ParaView),
     atomically: the file's faces in its order, cell arrays `label` (int32, -1 = unlabelled) and `RGB`
     (uint8 palette colours, or ``colours``' by `label_colours`), field arrays `label_names` (without the
-    category) and `category`."""
+    category), `category` and, with ``made_by``, `made_by` (its lines)."""
     import pyvista as pv
     from vtkmodules.vtkIOXML import vtkXMLPolyDataWriter
 
@@ -534,6 +547,8 @@ def write_vtp(path, mesh: Mesh, labels, names, category: str | None = None, colo
     poly.cell_data["RGB"] = label_colours(per_face, colours)
     poly.field_data["label_names"] = np.array(names, dtype=str)
     poly.field_data["category"] = np.array([category or ""], dtype=str)
+    if made_by:
+        poly.field_data[MADE_BY] = np.array(_one_line_each(made_by), dtype=str)
     writer = vtkXMLPolyDataWriter()
     writer.SetInputData(poly)
     writer.SetDataModeToBinary()  # base64 inline, zlib-compressed: text the output string holds whole
@@ -545,16 +560,18 @@ def write_vtp(path, mesh: Mesh, labels, names, category: str | None = None, colo
         f.write(writer.GetOutputString().encode("ascii"))
 
 
-def write_obj(path, mesh: Mesh, labels, names, category: str | None = None) -> None:
+def write_obj(path, mesh: Mesh, labels, names, category: str | None = None, made_by: Sequence[str] = ()) -> None:
     """Write ``mesh`` as a Wavefront OBJ with one group per label, atomically: `g <name>` (the name without
     the category, spaces as "_") followed by that label's faces, in label order, then `g unlabelled` for
     faces labelled -1. A group line is written for every label, faces or not, so the k-th group is label k.
     The file's faces (polygons stay polygons), in the file's order within a group; comments give the
-    category and `label <id> <name>`. OBJ has no per-face data: the faces are ordered by label."""
+    category, `label <id> <name>` and one `made_by <line>` per line of ``made_by``. OBJ has no per-face data:
+    the faces are ordered by label."""
     labels = _check_labels(mesh, labels)
     category, names = _split_category(names, category, labels)
     corners, sizes, per_face = _file_faces(mesh, labels)
-    lines = [f"# {_WRITTEN_BY}"] + ([] if category is None else [f"# category {category}"])
+    lines = [f"# {_WRITTEN_BY}"] + [f"# {MADE_BY} {line}" for line in _one_line_each(made_by)]
+    lines += [] if category is None else [f"# category {category}"]
     lines += [f"# label {k} {n}" for k, n in enumerate(names)]
     v = np.asarray(mesh.vertices, dtype=np.float64)
     # %r: the shortest text that reads back as the same float

@@ -141,6 +141,15 @@ class Segmentation:
                             cancel=cancel).labels
         return self.refiner.refine(float(smoothness), cancel=cancel)
 
+    def made_by(self, graphcut: bool | None = None, smoothness: float | None = None) -> list[str]:
+        """`provenance.made_by` of these labels: the refined ones where ``graphcut`` (None: where the cut ran,
+        as `labels` gives them), cut at ``smoothness`` (None: this segmentation's), else the network's."""
+        from .provenance import made_by, model_identity
+
+        refined = self.refined is not None if graphcut is None else graphcut
+        return made_by(model_identity(self.model.path), self.category, self.category_scores, self.category_confident,
+                       (self.smoothness if smoothness is None else smoothness) if refined else None, self.variants)
+
     def label_counts(self, per_source_face: bool = True) -> dict[str, int]:
         """{label name: number of faces} of the final labels, for every label (zeros included); counted per
         face of the file by default, as the labelled PLY stores them."""

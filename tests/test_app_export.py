@@ -118,6 +118,46 @@ def test_every_kind_of_a_segmented_document_reads_back_in_another_tool(segmented
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(f"human.{k}" for k in LABEL_KINDS)
 
 
+def test_each_export_says_what_made_its_labels(sample_mesh_path, tmp_path):
+    """Refined labels at the slider's smoothness, the network's, the ground truth and kept labels: each export
+    carries the lines of what made them (PLY comments, the .vtp field array read by pyvista)."""
+    import hashlib
+
+    import pyvista
+
+    from sfcn_core import __version__, pipeline
+
+    d = doc.Document()
+    d.set_mesh(load_mesh(sample_mesh_path))
+    truth = read_labels(str(sample_mesh_path).replace(".off", "_labels.txt"), d.mesh)
+    d.set_ground_truth(str(tmp_path / "human_9_labels.txt"), truth.labels, truth.names)
+    seg = pipeline.segment(d.mesh, pipeline.load_default_models())
+    d.set_segmentation(seg)
+    model = Path(seg.model.path)
+    head = [f"sfcn {__version__}", f"model {model.name} sha256:{hashlib.sha256(model.read_bytes()).hexdigest()[:12]}",
+            f"category Human (automatic: probability {seg.category_scores['Human']:.2f})"]
+    assert len(seg.category_scores) > 1 and seg.category_confident
+
+    def made_by(kind="ply"):
+        path = export_labels(d, kind, tmp_path / f"out.{kind}")
+        if kind == "vtp":
+            return list(pyvista.read(str(path)).field_data["made_by"])
+        header = path.read_bytes().split(b"end_header")[0].decode().splitlines()
+        return [line[len("comment made_by "):] for line in header if line.startswith("comment made_by ")]
+
+    assert made_by() == made_by("vtp") == head + [f"graph cut smoothness {seg.smoothness:g}"]
+    d.set_refined(seg.cut(12.5), smoothness=12.5)  # the slider moved
+    assert made_by() == head + ["graph cut smoothness 12.5"]
+    kept = d.keep_labels()
+    d.set_current(doc.PREDICTED)
+    assert made_by() == head + ["network labels, no graph cut"]
+    d.set_refined(seg.cut(1.0), smoothness=1.0)
+    d.set_current(kept)  # kept labels keep what made them, whatever the slider does after
+    assert made_by() == head + ["graph cut smoothness 12.5"]
+    d.set_current(doc.GROUND_TRUTH)
+    assert made_by() == [f"sfcn {__version__}", "ground truth read from human_9_labels.txt"]
+
+
 def test_a_name_without_its_suffix_gets_the_kinds(segmented, tmp_path):
     import pyvista
 

@@ -64,6 +64,21 @@ def test_segment_json_and_labelled_ply(tmp_path, model_path):
 
     seg = pipeline.segment(load_mesh(mesh_path), pipeline.load_models([model_path]), category="Plier")
     np.testing.assert_array_equal(face_labels, seg.refined)
+    # and the file says what made them: release, model file by its SHA-256, category, the cut's smoothness
+    import hashlib
+
+    from sfcn_core import __version__
+
+    digest = hashlib.sha256(Path(model_path).read_bytes()).hexdigest()[:12]
+    header = out.read_bytes().split(b"end_header")[0].decode().splitlines()
+    assert [line[len("comment made_by "):] for line in header if line.startswith("comment made_by ")] == [
+        f"sfcn {__version__}", f"model {Path(model_path).name} sha256:{digest}", "category Plier",
+        f"graph cut smoothness {seg.smoothness:g}"]
+    obj = tmp_path / "out.obj"
+    done = sfcn("segment", mesh_path, "--model", model_path, "--category", "Plier", "--no-graphcut", "-o", obj)
+    assert done.returncode == 0, done.stderr
+    made_by = [line[len("# made_by "):] for line in obj.read_text().splitlines() if line.startswith("# made_by ")]
+    assert made_by[2:] == ["category Plier", "network labels, no graph cut"]
 
 
 def test_segment_says_what_it_repaired_and_labels_the_file_as_the_original(tmp_path, model_path):
