@@ -700,7 +700,8 @@ def _add_eval(sub) -> None:
     p.add_argument("--categories", nargs="+", metavar="C", help="evaluate these categories only")
     p.add_argument("--folds", type=int, metavar="K",
                    help="with --fold: evaluate fold I's held-out shapes; without: cross-validation, fold i's "
-                   "held-out shapes with the i-th --model (give K models, fold 0 first)")
+                   "held-out shapes with the i-th --model (give K models, fold 0 first); the held-out shapes "
+                   "are those a model's metadata records, where it does")
     p.add_argument("--fold", type=int, metavar="I", help="the held-out fold (0..K-1), as in sfcn train")
     p.add_argument("--seed", type=int, default=0, help="the folds' seed (as in sfcn train; default 0)")
     p.add_argument("--smoothness", type=float, metavar="S",
@@ -727,11 +728,13 @@ def _run_eval(args) -> int:
     if cross and len(args.model or []) != args.folds:
         raise UserError(f"--folds {args.folds} without --fold evaluates each fold with its own model: give "
                         f"--model {args.folds} times, fold 0 first (got {len(args.model or [])})")
-    if cross:
-        folds = fold_shapes(args.dataset, args.categories, args.folds, args.seed, args.split)
-    else:
-        shapes = select_shapes(args.dataset, args.categories, args.folds, args.fold, args.seed, args.split)
     models = load_models(args.model)
+    # each fold's held-out shapes as its model records them, where it does (else as kfold deals them)
+    if cross:
+        folds = fold_shapes(args.dataset, args.categories, args.folds, args.seed, args.split, models)
+    else:
+        shapes = select_shapes(args.dataset, args.categories, args.folds, args.fold, args.seed, args.split,
+                               models[0] if args.model and len(models) == 1 else None)
 
     def progress(i, n, row):
         print(f"[{i}/{n}] {row['category']} {row['mesh']}: accuracy {row['accuracy']:.4f}, with graph cut "

@@ -125,6 +125,12 @@ def default_split(shapes, training: bool = False) -> str:
     return "train" if training else "test"
 
 
+def listed_name(name: str) -> str:
+    """A shape name as model metadata lists it (`relative_name`), with a "\\" written on Windows before the
+    names were POSIX read as "/"."""
+    return name.replace("\\", "/")
+
+
 def relative_name(path, root) -> str:
     """``path`` relative to the dataset folder ``root`` with "/" between its parts, as model metadata names
     its training shapes (``training.train_shapes``: "Airplane/61.off" on every system, so a model trained

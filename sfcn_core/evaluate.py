@@ -51,26 +51,45 @@ EDGE_METRICS = ("edge_accuracy", "edge_accuracy_graphcut")  # MeshCNN's, where i
 
 
 def select_shapes(root, categories: Sequence[str] | None = None, folds: int | None = None, fold: int | None = None,
-                  seed: int = 0, split: str | None = None) -> list[datasets.Shape]:
+                  seed: int = 0, split: str | None = None, model: LoadedModel | None = None) -> list[datasets.Shape]:
     """The shapes of a dataset folder to evaluate: all, those of ``categories``, and with ``folds``/``fold``
-    the held-out part of `datasets.kfold` (the same split `sfcn train --folds K --fold I --seed S` holds out
-    when it was given the same categories). ``split`` picks MeshCNN's "train" or "test" shapes ("all":
-    both; None: `datasets.default_split`, "test" for a MeshCNN set as its test.py scores, and every shape
-    of any other layout). Raises `datasets.DatasetError`."""
+    the shapes fold ``fold`` held out: those ``model``'s metadata records as held out where it records
+    some of them (`recorded_held_out`), else the part `datasets.kfold` deals (what `sfcn train --folds K
+    --fold I --seed S` holds out when it was given the same categories). ``split`` picks MeshCNN's "train"
+    or "test" shapes ("all": both; None: `datasets.default_split`, "test" for a MeshCNN set as its
+    test.py scores, and every shape of any other layout). Raises `datasets.DatasetError`."""
     if (folds is None) != (fold is None):
         raise datasets.DatasetError("--folds and --fold go together")
     if folds is None:
         return _discover(root, categories, split)
     if not 0 <= fold < folds:
         raise datasets.DatasetError(f"fold must be in 0..{folds - 1}, got {fold}")
-    return fold_shapes(root, categories, folds, seed, split)[fold]
+    models = [None] * fold + [model] + [None] * (folds - fold - 1)
+    return fold_shapes(root, categories, folds, seed, split, models)[fold]
 
 
-def fold_shapes(root, categories: Sequence[str] | None, folds: int, seed: int = 0,
-                split: str | None = None) -> list[list[datasets.Shape]]:
-    """The held-out shapes of each of the ``folds`` folds (as `sfcn train --folds K --fold I` holds out; of a
-    MeshCNN set, the folds of its train split unless ``split`` says otherwise)."""
-    return [test for _, test in datasets.kfold(_discover(root, categories, split, training=True), folds, seed)]
+def fold_shapes(root, categories: Sequence[str] | None, folds: int, seed: int = 0, split: str | None = None,
+                models: Sequence[LoadedModel | None] | None = None) -> list[list[datasets.Shape]]:
+    """The held-out shapes of each of the ``folds`` folds (of a MeshCNN set, of its train split unless
+    ``split`` says otherwise): fold i's are those ``models[i]`` records as held out where it records some
+    of them (`recorded_held_out`), else what `datasets.kfold` deals, as `sfcn train --folds K --fold I`
+    holds out. kfold deals each category on from where the previous one stopped, so with ``categories``
+    its folds are the training's only if the model was trained on the same categories; a model's own
+    record has no such catch."""
+    shapes = _discover(root, categories, split, training=True)
+    dealt = [test for _, test in datasets.kfold(shapes, folds, seed)]
+    models = list(models or [])
+    recorded = [recorded_held_out(shapes, root, m) if m is not None else None for m in models]
+    return [recorded[i] if i < len(recorded) and recorded[i] is not None else dealt[i] for i in range(folds)]
+
+
+def recorded_held_out(shapes: Sequence[datasets.Shape], root, model: LoadedModel) -> list[datasets.Shape] | None:
+    """The shapes among ``shapes`` that ``model``'s metadata lists as its held-out test shapes (`sfcn train
+    --folds` records them as `datasets.relative_name`s), or None where it lists none of them."""
+    listed = model.metadata.get("training", {}).get("test_shapes", [])
+    names = {datasets.listed_name(p) for p in listed if isinstance(p, str)}
+    held = [s for s in shapes if datasets.relative_name(s.mesh_path, root) in names]
+    return held or None
 
 
 def _discover(root, categories, split: str | None, training: bool = False) -> list[datasets.Shape]:
@@ -87,13 +106,13 @@ def _discover(root, categories, split: str | None, training: bool = False) -> li
 
 def seen_in_training(shapes: Sequence[datasets.Shape], root, models: Sequence[LoadedModel]) -> list[datasets.Shape]:
     """The shapes a model's metadata lists among its training or validation shapes (paths relative to the
-    dataset folder, as `sfcn train` records them: `datasets.relative_name`; a "\\" is read as "/"): figures
-    on them are not held-out."""
+    dataset folder, as `sfcn train` records them: `datasets.relative_name`): figures on them are not
+    held-out."""
     seen = set()
     for model in models:
         training = model.metadata.get("training", {})
         for key in ("train_shapes", "val_shapes"):
-            seen.update(p.replace("\\", "/") for p in training.get(key, []) if isinstance(p, str))
+            seen.update(datasets.listed_name(p) for p in training.get(key, []) if isinstance(p, str))
     return [shape for shape in shapes if datasets.relative_name(shape.mesh_path, root) in seen]
 
 

@@ -101,7 +101,7 @@ def member_shapes(training: dict, dataset: str, where: str) -> tuple[list, list]
     def resolve(key: str) -> list:
         out = []
         for rel in training.get(key) or []:
-            path = str((Path(dataset) / rel.replace("\\", "/")).resolve())  # `datasets.relative_name`
+            path = str((Path(dataset) / datasets.listed_name(rel)).resolve())
             if path not in found:
                 raise FinetuneError(f"{where}: its {key} lists {rel}, which is not a labelled shape of {dataset}")
             out.append(found[path])

@@ -110,6 +110,33 @@ def test_folds_hold_out_the_same_shapes_as_training(psb_root):
         evaluate.select_shapes(psb_root, ["Nope"])
 
 
+def test_folds_of_one_category_are_the_ones_its_joint_fold_models_held_out(coseg_root, tiny):
+    """Fold models trained on the three COSEG sets together: kfold deals Vases after Aliens (169) and Chairs
+    (337), so folding Vases alone gives other folds, and a fold model would score shapes it trained on. Each
+    model's own record of what it held out gives the right ones."""
+    from sfcn_core.train import TrainConfig
+    from sfcn_core.train_data import select_shapes
+
+    fold_models = []
+    for fold in range(4):
+        train, _, test = select_shapes(TrainConfig(dataset=str(coseg_root), out="unused", folds=4, fold=fold,
+                                                   seed=0, val_fraction=0.0))
+        fold_models.append(LoadedModel({**tiny.metadata, "training": {
+            "train_shapes": [datasets.relative_name(s.mesh_path, coseg_root) for s in train],
+            "test_shapes": [datasets.relative_name(s.mesh_path, coseg_root) for s in test]}}, weights=tiny.weights))
+    by_record = evaluate.fold_shapes(coseg_root, ["Vases"], 4, models=fold_models)
+    dealt = evaluate.fold_shapes(coseg_root, ["Vases"], 4)
+    for fold, (model, shapes) in enumerate(zip(fold_models, by_record)):
+        assert {s.category for s in shapes} == {"Vases"} and len(shapes) == 63
+        assert evaluate.seen_in_training(shapes, coseg_root, [model]) == []
+        assert evaluate.select_shapes(coseg_root, ["Vases"], 4, fold, model=model) == shapes
+        assert len(evaluate.seen_in_training(dealt[fold], coseg_root, [model])) > 30  # the catch it avoids
+    assert sorted(s.shape_id for f in by_record for s in f) == sorted(
+        s.shape_id for s in datasets.discover(coseg_root / "Vases"))
+    # a model without the record, or whose record names none of these shapes: the dealt folds
+    assert evaluate.fold_shapes(coseg_root, ["Vases"], 4, models=[tiny] * 4) == dealt
+
+
 def test_shapes_seen_in_training_are_found(tmp_path, tiny):
     # the tiny model was trained on exactly these two shapes, recorded relative to its dataset folder
     root = tiny_dataset(tmp_path / "copy")
