@@ -134,6 +134,7 @@ class GroundTruth:
     path: str
     labels: np.ndarray  # (F,) int64 in the file's ids, -1 = unlabelled
     names: list[str] = field(default_factory=list)
+    about: tuple[str, ...] = ()  # how the file was read and what made its labels (`sfcn_core.labels.Labels`)
 
 
 class Document(QtCore.QObject):
@@ -455,9 +456,11 @@ class Document(QtCore.QObject):
         return colours
 
     # -- ground truth ----------------------------------------------------------------------
-    def set_ground_truth(self, path: str, labels: np.ndarray, names) -> None:
+    def set_ground_truth(self, path: str, labels: np.ndarray, names, about=()) -> None:
+        """The ground truth read from ``path``: labels (F,) ids of ``names``; ``about``: lines on how the file
+        was read and what made its labels (a `.seg`'s base rule, a labelled PLY's `made_by`)."""
         labels = self._check_per_face(labels, GROUND_TRUTH).astype(np.int64)
-        self.ground_truth = GroundTruth(str(path), labels, list(names))
+        self.ground_truth = GroundTruth(str(path), labels, list(names), tuple(about))
         self._update_comparison(emit=False)
         self.quantitiesChanged.emit()
         self.groundTruthChanged.emit()

@@ -425,6 +425,7 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
     def show_comparison(self, document: doc.Document) -> None:
         gt = document.ground_truth
         self.file_label.setText("none loaded" if gt is None else Path(gt.path).name)
+        self.file_label.setToolTip("" if gt is None else "\n".join([gt.path, *gt.about]))
         self.accuracies = {k: c.accuracy for k, c in document.comparison.items()}
         self.face_accuracies = {k: c.face_accuracy for k, c in document.comparison.items()}
         rows = [f"<tr><td>{row}&nbsp;</td><td align='right'><b>{_percent(self.accuracies[source])}</b></td>"

@@ -491,7 +491,8 @@ class MainWindow(QtWidgets.QMainWindow):
         if isinstance(labels, str):
             self.show_error("Cannot load the ground truth", labels)
             return
-        self.document.set_ground_truth(str(path), labels.labels, labels.names)
+        about = ([labels.seg_rule] if labels.seg_rule else []) + [f"made by: {line}" for line in labels.made_by]
+        self.document.set_ground_truth(str(path), labels.labels, labels.names, about)
         if not self.document.current:
             self.document.set_current(doc.GROUND_TRUTH)
         self._refresh_compare()

@@ -56,13 +56,15 @@ class Labels:
         names: label names, index = label id.
         path: the file they were read from, or None.
         seg_rule: for a `.seg`, how the base of its ids was decided, in words (e.g. "1-based: no .seg file
-            in <folder> has a 0"); None for other formats.
+            in <folder> has a 0"), and the same for an `.eseg`'s offset; None for other formats.
+        made_by: a labelled PLY's `made_by` lines (what made its labels, as `write_labels` writes them).
     """
 
     labels: np.ndarray
     names: list[str]
     path: str | None = None
     seg_rule: str | None = None
+    made_by: tuple[str, ...] = ()
 
     @property
     def n_labels(self) -> int:
@@ -170,8 +172,9 @@ def read_labels(path, mesh: Mesh, seg_base: int | None = None) -> Labels:
     if not path.is_file():
         raise LabelError(f"{where}: no such label file")
     name = path.name.lower()
+    made_by: tuple[str, ...] = ()
     if name.endswith(".ply"):
-        per_face, names = _read_ply_labels(path, where, mesh.n_source_faces)
+        per_face, names, made_by = _read_ply_labels(path, where, mesh.n_source_faces)
     else:
         try:
             text = path.read_bytes().decode("utf-8", errors="replace")
@@ -186,7 +189,7 @@ def read_labels(path, mesh: Mesh, seg_base: int | None = None) -> Labels:
             per_face, names = _parse_psb(text, where, mesh.n_source_faces)
         else:
             raise LabelError(f"{where}: unsupported label file (supported: {', '.join(LABEL_SUFFIXES)})")
-    return Labels(labels=mesh.from_source_faces(per_face), names=names, path=where, seg_rule=rule)
+    return Labels(labels=mesh.from_source_faces(per_face), names=names, path=where, seg_rule=rule, made_by=made_by)
 
 
 def read_label_names(label_path, seg_base: int | None = None) -> list[str]:
@@ -317,7 +320,8 @@ def _read_eseg(path: Path, where: str, mesh: Mesh) -> tuple[np.ndarray, list[str
     return edge_labels.face_labels(edges, ids), [f"segment_{k}" for k in range(n)], rule
 
 
-def _read_ply_labels(path: Path, where: str, n_faces: int) -> tuple[np.ndarray, list[str]]:
+def _read_ply_labels(path: Path, where: str, n_faces: int) -> tuple[np.ndarray, list[str], tuple[str, ...]]:
+    """(per-face ids, names, made_by lines) of a labelled PLY."""
     try:
         elements, comments = read_ply_elements(path)
     except MeshError as exc:
@@ -344,7 +348,8 @@ def _read_ply_labels(path: Path, where: str, n_faces: int) -> tuple[np.ndarray, 
         category = _shared_category(list(named.values()))
         named = {k: strip_category(name, category) for k, name in named.items()} if category else named
     n = max(int(values.max()) + 1 if values.size else 0, max(named) + 1 if named else 0)
-    return values, [named.get(k, f"label_{k}") for k in range(n)]
+    made_by = tuple(c.split(None, 1)[1] for c in comments if c.split(None, 1)[:1] == [MADE_BY] and " " in c.strip())
+    return values, [named.get(k, f"label_{k}") for k in range(n)], made_by
 
 
 def find_labels_beside(mesh_path) -> Path | None:

@@ -274,6 +274,33 @@ def test_bad_ground_truth_file_is_refused(qtbot, sample_window, tmp_path):
     w.error_box.close()
 
 
+def test_ground_truth_panel_says_what_made_a_labelled_ply(qtbot, sample_window, tmp_path):
+    """A labelled PLY written with `made_by` lines, loaded as ground truth: the file's name in the panel, its
+    lines in the name's tooltip; a PSB file's tooltip is its path alone, a .seg's says its base rule."""
+    from sfcn_core.labels import read_labels, write_labels
+
+    w = sample_window
+    original = w.document.ground_truth.path
+    truth = read_labels(original, w.document.mesh)
+    ply = tmp_path / "made.ply"
+    write_labels(ply, w.document.mesh, truth.labels, truth.names, "Human",
+                 made_by=["sfcn 9.9", "model m.safetensors sha256:0123456789ab", "graph cut smoothness 3"])
+    for path, tip in ((ply, [str(ply), "made by: sfcn 9.9", "made by: model m.safetensors sha256:0123456789ab",
+                             "made by: graph cut smoothness 3"]), (Path(original), [original])):
+        w.load_ground_truth(path)
+        qtbot.waitUntil(lambda p=path: not w.busy() and w.document.ground_truth.path == str(p), timeout=WAIT_MS)
+        assert w.truth_panel.file_label.text() == path.name
+        assert w.truth_panel.file_label.toolTip().splitlines() == tip
+    np.testing.assert_array_equal(w.document.ground_truth.labels, truth.labels)
+    seg = tmp_path / "truth.seg"
+    write_labels(seg, w.document.mesh, truth.labels, truth.names)
+    w.load_ground_truth(seg)
+    qtbot.waitUntil(lambda: not w.busy() and w.document.ground_truth.path == str(seg), timeout=WAIT_MS)
+    assert w.truth_panel.file_label.toolTip().splitlines()[1].startswith("per file: 0-based if it has a 0")
+    w.load_ground_truth(original)
+    qtbot.waitUntil(lambda: not w.busy() and w.document.ground_truth.path == original, timeout=WAIT_MS)
+
+
 def test_side_by_side_shares_one_camera(qtbot, sample_window):
     w = sample_window
     w.document.set_current("")
