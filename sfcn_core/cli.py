@@ -751,6 +751,12 @@ def _run_eval(args) -> int:
             report, skipped = evaluate(shapes, models, smoothness=args.smoothness, progress=progress, on_shape=keep,
                                        workers=args.workers, scheduler=args.scheduler)
     notes = []
+    scored = [s for part in (folds if cross else [shapes]) for s in part]
+    splits = sorted({s.split for s in scored if s.split is not None})
+    if splits:  # a MeshCNN set: say which of its splits the figures are on
+        notes.append(f"MeshCNN's {' and '.join(splits)} split{'s' if len(splits) > 1 else ''} "
+                     f"({len(scored)} shapes; --split train|test|all chooses)")
+        print(f"sfcn: {notes[-1]}", file=sys.stderr)
     if skipped:
         cats = sorted({s.category for s in skipped})
         notes.append(f"skipped {len(skipped)} shapes of categories the models lack: {', '.join(cats)}")

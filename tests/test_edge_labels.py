@@ -193,6 +193,7 @@ def test_sfcn_eval_on_a_meshcnn_set_reports_meshcnn_s_edge_accuracy(tmp_path, co
                           "--report", str(tmp_path / "report")], capture_output=True, text=True, env=env, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "MeshCNN's edge accuracy" in run.stdout
+    assert "sfcn: MeshCNN's test split (2 shapes; --split train|test|all chooses)" in run.stderr.splitlines()
     page = (tmp_path / "report" / "index.html").read_text()
     assert page.count("after the cut, MeshCNN&#x27;s edge accuracy") >= 2  # the table's column, the category's line
     report = json.loads(out.read_text())
