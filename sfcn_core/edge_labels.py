@@ -26,10 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import SFCNError
 from .mesh import Mesh
 
 
-class EdgeLabelError(ValueError):
+class EdgeLabelError(SFCNError, ValueError):
     """An `.eseg` or `.seseg` file that cannot be read or does not fit its mesh (`labels.read_labels` turns
     it into a `labels.LabelError` naming the file)."""
 
