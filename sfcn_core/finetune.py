@@ -365,6 +365,21 @@ def _folder_metadata(meta: dict, plan: FolderPlan, samples: list) -> dict:
     return meta
 
 
+def _folder_banks(plan: FolderPlan, samples: list, banked: set) -> dict:
+    """{category: `label_bank.build` of its shapes' network inputs and labels (variant 0, the preparation
+    `pipeline.segment` makes)} for the folder's new categories and those that have a bank already (the
+    head was trained on this folder's shapes again, so the bank is made from them too)."""
+    from . import label_bank
+
+    banks = {}
+    for category in sorted({s.category for s in samples} & (set(plan.new) | banked)):
+        mine = [s for s in samples if s.category == category]
+        labels = [np.where(s.variants[0].targets >= 0, s.label_ids.numpy()[np.maximum(s.variants[0].targets, 0)], -1)
+                  for s in mine]
+        banks[category] = label_bank.build([s.variants[0].features.numpy() for s in mine], labels)
+    return banks
+
+
 def finetune(config: FinetuneConfig) -> dict:
     """Add per-category heads to ``config.model`` and write the result to ``config.out``; returns the
     report stored under ``finetune`` in the new file's metadata."""
@@ -418,9 +433,11 @@ def finetune(config: FinetuneConfig) -> dict:
               "summary": summary, "seconds": round(time.perf_counter() - started, 1),
               "metric": "area-weighted face accuracy on the work mesh, mean over shapes; the member's "
                         "heads before and after fine-tuning"}
+    banks = dict(loaded.banks)
     if plan is not None:
         meta = _folder_metadata(meta, plan, next(iter(samples.values())))
+        banks.update(_folder_banks(plan, next(iter(samples.values())), set(loaded.banks)))
     out_meta = {**meta, "finetune": report}
-    save_model(config.out, result, out_meta, half=meta.get("weights_dtype") == "float16")
+    save_model(config.out, result, out_meta, half=meta.get("weights_dtype") == "float16", banks=banks)
     progress.emit("done", model=str(config.out), **summary)
     return report

@@ -36,6 +36,10 @@ Metadata (version `MODEL_VERSION`):
                     others [str] (categories of other models' shapes in the index, optional)
   ensemble          an ensemble's members: [{training, validation, input_mean, input_std}] of each
                     (`combine_models`; the top-level input_mean/std are member 0's)
+  label_banks       optional [{category, rows, k}]: categories learnt from a folder of corrected shapes keep
+                    those shapes' network inputs and labels (`label_bank`), the tensors label_bank.<i>.features
+                    (rows, C) and label_bank.<i>.labels (rows,) (ids of the category, as floats); k nearest
+                    rows vote (`LoadedModel.banks`)
   weights_dtype     "float32" or "float16"
   code_version      sfcn_core.__version__ (+ git commit where known)
 """
@@ -60,6 +64,7 @@ if TYPE_CHECKING:  # for the annotations only: torch is imported where a torch n
 
 MODEL_FORMAT = "sfcn-model"
 MODEL_VERSION = 1
+BANK_PREFIX = "label_bank."  # the tensors of `label_bank` banks: label_bank.<i>.features, label_bank.<i>.labels
 REQUIRED_KEYS = ("format", "version", "architecture", "label_names", "label_colours", "categories")
 ARCHITECTURE_KEYS = ("in_channels", "n_labels", "n_neighbours", "width", "sort_neighbours", "dropout")
 MAX_MEMBERS = 16
@@ -83,7 +88,8 @@ class LoadedModel:
     was loaded from a file. Give one of the two; the other is a view of the same memory, so a change to
     one (``net.load_state_dict``, an optimizer step) is seen by the other."""
 
-    def __init__(self, metadata: dict, path: str | None = None, *, net=None, weights: dict | None = None):
+    def __init__(self, metadata: dict, path: str | None = None, *, net=None, weights: dict | None = None,
+                 banks: dict | None = None):
         if (net is None) == (weights is None):
             raise ValueError("give a LoadedModel its net or its weights (one of the two)")
         self.metadata = metadata
@@ -92,6 +98,8 @@ class LoadedModel:
         self._weights = weights
         self.label_names = list(metadata["label_names"])
         self.categories = {c: list(ids) for c, ids in metadata["categories"].items()}
+        # {category: (network inputs (N, C) float32, label ids (N,) int64)}: `label_bank`, for new categories
+        self.banks = dict(banks or {})
 
     @property
     def architecture(self) -> dict:
@@ -155,12 +163,15 @@ def encode_metadata(metadata: dict) -> dict[str, str]:
     return {str(k): json.dumps(v, sort_keys=True) for k, v in metadata.items()}
 
 
-def save_model(path, net: SFCN | SFCNEnsemble, metadata: dict, half: bool = False) -> None:
+def save_model(path, net: SFCN | SFCNEnsemble, metadata: dict, half: bool = False, banks: dict | None = None) -> None:
     """Write ``net``'s weights and ``metadata`` to ``path`` (safetensors), atomically.
 
     ``metadata`` needs at least label_names, label_colours and categories; format, version and
     architecture are filled in from ``net``; input_mean/std from its buffers. ``half=True`` stores the
-    weights as float16 (half the size; loading turns them back into float32)."""
+    weights as float16 (half the size; loading turns them back into float32). ``banks``: {category:
+    (network inputs (N, C), label ids (N,))} of new categories (`label_bank`), stored as the tensors
+    `label_bank.<i>.features` and `label_bank.<i>.labels` with ``label_banks`` [{category, rows, k}] in the
+    metadata."""
     import torch
     from safetensors.torch import save
 
@@ -172,6 +183,12 @@ def save_model(path, net: SFCN | SFCNEnsemble, metadata: dict, half: bool = Fals
     meta["input_std"] = [float(v) for v in net.input_std.tolist()]
     meta.setdefault("code_version", _code_version())
     meta["weights_dtype"] = "float16" if half else "float32"
+    from .label_bank import K
+
+    banks = dict(banks or {})
+    meta.pop("label_banks", None)
+    if banks:
+        meta["label_banks"] = [{"category": c, "rows": int(len(labels)), "k": K} for c, (_, labels) in banks.items()]
     _check_metadata(meta, str(path))
     dtype = torch.float16 if half else torch.float32
     tensors = {}
@@ -181,6 +198,9 @@ def save_model(path, net: SFCN | SFCNEnsemble, metadata: dict, half: bool = Fals
             tensors[name] = tensor.float().contiguous()
         else:
             tensors[name] = tensor.to(dtype).contiguous()
+    for i, (features, labels) in enumerate(banks.values()):
+        tensors[f"{BANK_PREFIX}{i}.features"] = torch.as_tensor(np.asarray(features, dtype=np.float32)).to(dtype)
+        tensors[f"{BANK_PREFIX}{i}.labels"] = torch.as_tensor(np.asarray(labels, dtype=np.float32))  # exact ids
     atomic_write_bytes(path, save(tensors, metadata=encode_metadata(meta)))
 
 
@@ -315,6 +335,13 @@ def _check_metadata(meta: dict, where: str) -> None:
     for key in ("input_mean", "input_std", "input_channels"):
         if key in meta and (not isinstance(meta[key], list) or len(meta[key]) != c):
             raise ModelError(f"{where}: {key} must have {c} entries (in_channels)")
+    banks = meta.get("label_banks", [])
+    if not isinstance(banks, list) or not all(
+            isinstance(b, dict) and b.get("category") in cats and _is_int(b.get("rows")) and 1 <= b["rows"] <= 10**7
+            and _is_int(b.get("k")) and 1 <= b["k"] <= 1000 for b in banks) or len(
+            {b["category"] for b in banks}) != len(banks):
+        raise ModelError(f"{where}: label_banks must be [{{category, rows, k}}] of distinct categories of the "
+                         f"model, got {banks!r:.200}")
     _check_settings(meta, where)
 
 
@@ -548,6 +575,9 @@ def load_model(path) -> LoadedModel:
         expected = parameter_shapes(arch, _member_widths(arch))
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{where}: cannot build the architecture {meta['architecture']!r} ({exc})") from None
+    for i, bank in enumerate(meta.get("label_banks", [])):
+        expected[f"{BANK_PREFIX}{i}.features"] = (bank["rows"], arch["in_channels"])
+        expected[f"{BANK_PREFIX}{i}.labels"] = (bank["rows"],)
     names = set(header)
     missing = sorted(set(expected) - names)
     extra = sorted(names - set(expected))
@@ -585,7 +615,15 @@ def load_model(path) -> LoadedModel:
             stated = member.get(key, stated) if isinstance(member, dict) else stated  # older files: one for all
         if stated is not None and not np.allclose(stated, tensor, rtol=1e-5, atol=1e-7):
             raise ModelError(f"{where}: metadata {key} disagrees with the tensor {name}")
-    return LoadedModel(meta, where, weights=tensors)
+    banks = {}
+    for i, bank in enumerate(meta.get("label_banks", [])):
+        features, labels = tensors.pop(f"{BANK_PREFIX}{i}.features"), tensors.pop(f"{BANK_PREFIX}{i}.labels")
+        ids = meta["categories"][bank["category"]]
+        if np.any(labels != np.round(labels)) or not np.isin(labels, ids).all():
+            raise ModelError(f"{where}: {BANK_PREFIX}{i}.labels holds ids that are not labels of "
+                             f"{bank['category']} ({ids})")
+        banks[bank["category"]] = (features, labels.astype(np.int64))
+    return LoadedModel(meta, where, weights=tensors, banks=banks)
 
 
 def _read_tensors(data: bytes, bfloat16: bool) -> dict[str, np.ndarray]:
@@ -622,6 +660,9 @@ def combine_models(models: list[LoadedModel]) -> tuple[SFCNEnsemble, dict]:
     for m in models:
         if isinstance(m.net, SFCNEnsemble):
             raise ModelError(f"{m.path or '<model>'}: is an ensemble already; combine its members' files instead")
+        if m.banks:
+            raise ModelError(f"{m.path or '<model>'}: has the label banks of new categories "
+                             f"({', '.join(m.banks)}); combine the models before fine-tuning them on new shapes")
     for m in models[1:]:
         where = m.path or "<model>"
         try:

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import graphcut
+from . import graphcut, label_bank
 from .band import BAND_MIN_FACES, band_cut
 from .category import category_scores, joint_choice, model_for_category, scores_need_logits
 from .errors import Cancelled
@@ -156,6 +156,11 @@ class Segmentation:
         labels = self.mesh.to_source_faces(self.labels) if per_source_face else self.labels
         counts = np.bincount(labels[labels >= 0], minlength=len(self.label_names))
         return {name: int(c) for name, c in zip(self.label_names, counts)}
+
+
+def _bank_k(model: LoadedModel, category: str) -> int:
+    """The number of nearest bank faces that vote for ``category`` (as the model file was written with)."""
+    return next((b["k"] for b in model.metadata.get("label_banks", []) if b["category"] == category), label_bank.K)
 
 
 # -- models ----------------------------------------------------------------------------------------
@@ -346,7 +351,7 @@ def segment(
 
     t0 = time.perf_counter()
     if category is not None:
-        chosen, prepared, _, logits = results[0]
+        chosen, prepared, features, logits = results[0]
         scores, confident = {category: 1.0}, True
     else:
         choices = []
@@ -381,6 +386,12 @@ def segment(
             seconds["network"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         probabilities = _softmax(summed / variants).astype(np.float32)
+    if category in chosen.banks:  # a category learnt from a few shapes: their labels too (`label_bank`)
+        bank_features, bank_labels = chosen.banks[category]
+        mean, std = (np.asarray(chosen.metadata[k], dtype=np.float32) for k in ("input_mean", "input_std"))
+        transferred = label_bank.probabilities(bank_features, bank_labels, label_ids, features, mean, std,
+                                               _bank_k(chosen, category))
+        probabilities = label_bank.combine(probabilities, transferred[prepared.to_work]).astype(np.float32)
     predicted = probabilities.argmax(axis=1).astype(np.int64)
     seconds["network"] += time.perf_counter() - t0
     report("network", 1.0)

@@ -184,6 +184,67 @@ def test_a_file_whose_new_heads_do_not_fit_its_labels_is_refused(tuned, tmp_path
         assert str(bad) in str(caught.value)
 
 
+def test_the_new_category_keeps_its_shapes_labels_and_segments_with_them(tuned, vases):
+    """The file holds a bank of the corrected shapes' network inputs and labels (a row per labelled work
+    face, a seeded sample of them past `label_bank.MAX_ROWS`); a mesh of the category gets the geometric
+    mean of its head's probabilities and the label shares of its 20 nearest bank faces, recomputed here with
+    scipy's k-d tree."""
+    from scipy.spatial import cKDTree
+
+    from sfcn_core.models import LoadedModel
+
+    out, _ = tuned
+    model = load_model(out)
+    assert set(model.banks) == {"Vases"} and set(load_model(PSB19).banks) == set()
+    bank_x, bank_y = model.banks["Vases"]
+    ids = model.categories["Vases"]
+    from sfcn_core import label_bank
+
+    work_faces = sum(prepare_mesh(load_mesh(vases[i].mesh_path), prep_settings_for(model)).work_mesh.n_faces
+                     for i in TRAIN_VASES)  # every work face of the corrected shapes is labelled
+    rows = min(work_faces, label_bank.MAX_ROWS)
+    assert work_faces > label_bank.MAX_ROWS  # four shapes of 4,000 work faces: a sample of them
+    assert bank_x.shape == (rows, model.architecture["in_channels"]) and set(np.unique(bank_y)) == set(ids)
+    mesh = load_mesh(vases[TEST_VASE].mesh_path)
+    seg = segment(mesh, [model], category="Vases", graphcut=False)
+    head_only = LoadedModel(model.metadata, str(out), weights=model.weights)  # the same file without its bank
+    plain = segment(mesh, [head_only], category="Vases", graphcut=False)
+    mean, std = (np.asarray(model.metadata[k], np.float32) for k in ("input_mean", "input_std"))
+    std = np.where(std > 1e-8, std, 1)
+    from sfcn_core.pipeline import network_input
+
+    query = (network_input(seg.prepared, model) - mean) / std
+    _, nearest = cKDTree((bank_x - mean) / std).query(query, k=20)
+    votes = np.stack([np.bincount(np.searchsorted(ids, bank_y[row]), minlength=4) for row in nearest]) + 0.5
+    transferred = votes / votes.sum(axis=1, keepdims=True)
+    expected = np.sqrt(plain.probabilities * transferred[seg.prepared.to_work])
+    np.testing.assert_allclose(seg.probabilities, expected / expected.sum(axis=1, keepdims=True), atol=1e-5)
+    assert not np.allclose(seg.probabilities, plain.probabilities, atol=1e-3)  # the bank moved them
+
+
+def test_a_file_whose_bank_does_not_fit_is_refused(tuned, tmp_path):
+    out, _ = tuned
+    bad = tmp_path / "bad.safetensors"
+    tensors, (_, meta) = load_file(out), read_header(out)
+    fitting = lambda m: m  # noqa: E731 - the metadata as it is
+    for message, change, edit in (
+            ("label_bank.0.labels holds ids that are not labels of Vases", fitting,
+             lambda t: t["label_bank.0.labels"].fill_(0)),
+            (r"label_bank\.0\.features has shape \(\d+, 101\), the architecture needs \(7, 101\)",
+             lambda m: m["label_banks"][0].update(rows=7), None),
+            ("label_banks must be", lambda m: m["label_banks"][0].update(category="Teapot"), None),
+            ("unexpected", lambda m: m.pop("label_banks"), None)):
+        t = {k: v.clone() for k, v in tensors.items()}
+        if edit is not None:
+            edit(t)
+        m = json.loads(json.dumps(meta))
+        change(m)
+        bad.write_bytes(save(t, metadata={k: json.dumps(v) for k, v in m.items()}))
+        with pytest.raises(ModelError, match=message) as caught:
+            load_model(bad)
+        assert str(bad) in str(caught.value)
+
+
 def test_with_heads_gives_new_labels_a_zero_head_and_leaves_the_shared_logits(psb_root):
     torch.manual_seed(0)
     net = SFCN(6, 5, 8, width=0.0625).eval()
