@@ -386,7 +386,7 @@ class Document(QtCore.QObject):
         from sfcn_core import __version__
 
         seg = self.segmentation
-        if q.name in (PREDICTED, REFINED) and seg is not None and hasattr(seg, "made_by"):
+        if q.name in (PREDICTED, REFINED) and seg is not None:
             return list(seg.made_by(q.name == REFINED, self.smoothness if q.name == REFINED else None))
         if q.name == GROUND_TRUTH and self.ground_truth is not None:
             return [f"sfcn {__version__}", f"ground truth read from {Path(self.ground_truth.path).name}"]

@@ -89,8 +89,9 @@ def _kept_triangles(faces: np.ndarray, areas: np.ndarray, n_vertices: int) -> np
 
 
 def meshcnn_edges(mesh: Mesh) -> MeshcnnEdges:
-    """MeshCNN's edge list of ``mesh``, whose faces must be the file's triangles (`check_triangles`)."""
-    check_triangles(mesh)
+    """MeshCNN's edge list of ``mesh``, whose faces must be the file's triangles (`EdgeLabelError` for a
+    file with polygons: MeshCNN reads none)."""
+    _check_triangles(mesh)
     faces = mesh.faces.astype(np.int64)
     areas = _triangle_areas(mesh)
     kept = np.flatnonzero(_kept_triangles(faces, areas, mesh.n_vertices))
@@ -117,17 +118,15 @@ def meshcnn_edges(mesh: Mesh) -> MeshcnnEdges:
                         areas=edge_areas / total if total > 0 else edge_areas)
 
 
-def check_triangles(mesh: Mesh) -> None:
-    """Raise `EdgeLabelError` unless every face of ``mesh``'s file is one triangle (MeshCNN reads no
-    polygons)."""
+def _check_triangles(mesh: Mesh) -> None:
     if mesh.n_source_faces != mesh.n_faces:
         raise EdgeLabelError(f"MeshCNN's edge labels need a triangle mesh, but the file has "
                              f"{mesh.n_source_faces} faces that make {mesh.n_faces} triangles")
 
 
-def read_ids(path: Path, n_edges: int) -> np.ndarray:
-    """(E,) int64 label ids of an `.eseg` file, as written (before the offset)."""
-    values = _table(path, n_edges)
+def read_ids(text: str, n_edges: int) -> np.ndarray:
+    """(E,) int64 label ids of an `.eseg` file's ``text``, as written (before the offset)."""
+    values = _table(text, n_edges)
     if values.shape[1] != 1:
         raise EdgeLabelError(f"has {values.shape[1]} values on a line, expected one label id per edge")
     ids = values[:, 0]
@@ -138,14 +137,14 @@ def read_ids(path: Path, n_edges: int) -> np.ndarray:
 
 def read_accepted(path: Path, n_edges: int) -> np.ndarray:
     """(E, C) bool of a `.seseg` file: True where label k is accepted on the edge (MeshCNN: value > 0)."""
-    return _table(path, n_edges) > 0
-
-
-def _table(path: Path, n_edges: int) -> np.ndarray:
     try:
         text = path.read_bytes().decode("utf-8", errors="replace")
     except OSError as exc:
         raise EdgeLabelError(f"cannot read the file ({exc.strerror or exc})") from None
+    return _table(text, n_edges) > 0
+
+
+def _table(text: str, n_edges: int) -> np.ndarray:
     rows = [line.split() for line in text.splitlines() if line.strip()]
     if len(rows) != n_edges:
         raise EdgeLabelError(f"has {len(rows)} edge lines, but MeshCNN's edge list of the mesh has {n_edges} "
@@ -205,13 +204,12 @@ def _offset(seg_folder: str, stamps: tuple) -> int:
             raise EdgeLabelError(f"{classes}: expected the set's label ids, one per line") from None
     smallest = None
     for path in sorted(Path(seg_folder).glob("*.eseg")):
-        words = path.read_text(encoding="utf-8", errors="replace").split()
         try:
-            low = min((int(float(w)) for w in words), default=None)
+            ids = np.fromstring(path.read_text(encoding="utf-8", errors="replace"), dtype=np.float64, sep=" ")
         except ValueError:
             raise EdgeLabelError(f"{path}: holds a value that is not a number") from None
-        if low is not None and (smallest is None or low < smallest):
-            smallest = low
+        if ids.size and (smallest is None or ids.min() < smallest):
+            smallest = int(ids.min())
     return 0 if smallest is None else smallest
 
 

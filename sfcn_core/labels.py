@@ -184,7 +184,7 @@ def read_labels(path, mesh: Mesh, seg_base: int | None = None) -> Labels:
             base, rule = _seg_base(path, seg_base)
             per_face, names = _parse_seg(text, where, mesh.n_source_faces, base)
         elif name.endswith(".eseg"):
-            per_face, names, rule = _read_eseg(path, where, mesh)
+            per_face, names, rule = _read_eseg(path, where, mesh, text)
         elif name.endswith(".txt"):
             per_face, names = _parse_psb(text, where, mesh.n_source_faces)
         else:
@@ -305,13 +305,13 @@ def _eseg_offset(path: Path, where: str) -> tuple[int, str]:
     return offset, f"MeshCNN edge labels, ids offset by {offset}: {source}"
 
 
-def _read_eseg(path: Path, where: str, mesh: Mesh) -> tuple[np.ndarray, list[str], str]:
+def _read_eseg(path: Path, where: str, mesh: Mesh, text: str) -> tuple[np.ndarray, list[str], str]:
     from . import edge_labels
 
     offset, rule = _eseg_offset(path, where)
     try:
         edges = edge_labels.meshcnn_edges(mesh)
-        ids = edge_labels.read_ids(path, edges.n_edges) - offset
+        ids = edge_labels.read_ids(text, edges.n_edges) - offset
     except edge_labels.EdgeLabelError as exc:
         raise LabelError(f"{where}: {exc}") from None
     if ids.size and ids.min() < 0:
