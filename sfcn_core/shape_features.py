@@ -17,7 +17,12 @@ Groups and their channels (`EXTRA_CHANNELS`):
 * ``curvature``: discrete mean curvature (cotangent Laplacian, signed by the outward normal) times
   sqrt(total area), and Gaussian curvature (angle defect over vertex area) times the total area, each put
   through sign(x) log(1 + |x|) because they are heavy-tailed; per face the mean of its corners, then once
-  as it is and once smoothed by 8 steps of area-weighted averaging over edge neighbours.
+  as it is and once smoothed by 8 steps of area-weighted averaging over edge neighbours. The angle defect
+  means nothing at a vertex on a hole's rim (2 pi - its angles is how much surface is missing, pi - its
+  angles how the rim turns), so there the logged Gaussian curvature is the harmonic extension of the
+  interior vertices' over the vertex graph (0 where no interior vertex is reached): a closed mesh is
+  unchanged, and one with holes reads as the surface it was cut from (BENCHMARKS.md, "Holes and the
+  Gaussian curvature").
 * ``hks`` (Sun, Ovsjanikov & Guibas 2009, heat kernel signature): how much of a unit of heat put at a point
   is still there after time t, at 16 times from small (the point's own neighbourhood: tips, ridges) to
   large (which end of the shape it is on). It is intrinsic, so it tells a finger from a palm or a leg from
@@ -49,7 +54,8 @@ EXTRA_CHANNELS = {
     "curvature": ("mean_curvature", "gaussian_curvature", "mean_curvature_smooth", "gaussian_curvature_smooth"),
     "hks": tuple(f"hks[{k}]" for k in range(16)),
 }
-EXTRA_VERSION = 2  # bump when a definition here changes: it keys the cache (2: hks on the intrinsic Laplacian)
+EXTRA_VERSION = 3  # bump when a definition here changes: it keys the cache (2: hks on the intrinsic Laplacian,
+# 3: Gaussian curvature on hole rims)
 CONE_ANGLE = np.deg2rad(30.0)
 N_CONE_RAYS = 4
 SMOOTHING_STEPS = 8
@@ -334,8 +340,9 @@ def curvature_channels(mesh: Mesh, kind: str = "cotangent") -> np.ndarray:
     defect = 2 * np.pi - np.bincount(faces.reshape(-1), angles.reshape(-1), minlength=n_v)
     gauss_v = defect / area_v
     total = max(mesh.total_area, 1e-300)
+    gauss_log = _fill_rims(mesh, _signed_log(gauss_v * total))
     per_face = np.stack([_signed_log(mean_v * np.sqrt(total))[faces].mean(axis=1),
-                         _signed_log(gauss_v * total)[faces].mean(axis=1)], axis=1)  # (F, 2)
+                         gauss_log[faces].mean(axis=1)], axis=1)  # (F, 2)
     # area-weighted averaging over each face and its edge neighbours
     adjacency = mesh.face_adjacency_matrix + scipy.sparse.identity(mesh.n_faces, format="csr")
     area = mesh.face_areas + 1e-300
@@ -344,6 +351,34 @@ def curvature_channels(mesh: Mesh, kind: str = "cotangent") -> np.ndarray:
     for _ in range(SMOOTHING_STEPS):
         smooth = (adjacency @ (smooth * area[:, None])) / norm[:, None]
     return np.concatenate([per_face, smooth], axis=1)
+
+
+def rim_vertices(mesh: Mesh) -> np.ndarray:
+    """(V,) bool: the vertices of the edges that only one triangle has (hole rims and open borders)."""
+    sides_per_edge = np.bincount(mesh.face_edges.reshape(-1), minlength=len(mesh.edges))
+    rim = np.zeros(mesh.n_vertices, dtype=bool)
+    rim[mesh.edges[sides_per_edge == 1].reshape(-1)] = True
+    return rim
+
+
+def _fill_rims(mesh: Mesh, per_vertex: np.ndarray) -> np.ndarray:
+    """(V,) ``per_vertex`` with its values on `rim_vertices` replaced by the harmonic extension of the
+    others' over the unweighted vertex graph."""
+    rim = rim_vertices(mesh)
+    if not rim.any():
+        return per_vertex
+    edges = mesh.edges
+    n_v = mesh.n_vertices
+    adjacency = scipy.sparse.coo_matrix((np.ones(2 * len(edges)), (edges.reshape(-1), edges[:, ::-1].reshape(-1))),
+                                        shape=(n_v, n_v)).tocsr()
+    graph_laplacian = scipy.sparse.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency
+    on_rim, inside = np.flatnonzero(rim), np.flatnonzero(~rim)
+    # the tiny diagonal term makes rim vertices that reach no interior one (a lone strip) solve to 0, not fail
+    system = graph_laplacian[on_rim][:, on_rim] + scipy.sparse.identity(len(on_rim)) * 1e-9
+    from_inside = -(graph_laplacian[on_rim][:, inside] @ per_vertex[inside])
+    filled = per_vertex.copy()
+    filled[on_rim] = scipy.sparse.linalg.spsolve(system.tocsc(), from_inside)
+    return filled
 
 
 def laplace_eigenpairs(mesh: Mesh, k: int, kind: str = "intrinsic") -> tuple[np.ndarray, np.ndarray]:

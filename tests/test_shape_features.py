@@ -128,6 +128,31 @@ def test_sphere_curvature_is_positive_and_uniform(sphere):
     assert c[:, 2:].std(axis=0).max() < c[:, :2].std(axis=0).max() + 1e-12  # smoothing only evens out
 
 
+def test_gaussian_curvature_on_hole_rims_reads_as_the_surface_they_were_cut_from(sphere):
+    # every 20th triangle taken out: about a quarter of the vertices lie on a rim, where 2 pi minus the
+    # angles counts the missing triangle as curvature (and pi minus them counts how the rim turns)
+    keep = np.arange(sphere.n_faces) % 20 != 0
+    holed = from_arrays(sphere.vertices, sphere.faces[keep])
+    rim = shape_features.rim_vertices(holed)
+    assert 0.15 < rim.mean() < 0.5
+    gauss = curvature_channels(holed)[:, 1]
+    # K = 1/r^2 everywhere on the sphere, times what is left of its area
+    np.testing.assert_allclose(gauss, np.log1p(holed.total_area / 4.0), rtol=0.03)
+
+
+def test_gaussian_curvature_of_an_open_flat_sheet_is_zero():
+    xs, ys = np.meshgrid(np.arange(6.0), np.arange(5.0), indexing="ij")
+    vertices = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    index = np.arange(xs.size).reshape(xs.shape)
+    a, b, c, d = index[:-1, :-1].ravel(), index[1:, :-1].ravel(), index[1:, 1:].ravel(), index[:-1, 1:].ravel()
+    sheet = from_arrays(vertices, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]))
+    assert shape_features.rim_vertices(sheet).sum() == 2 * (6 + 5) - 4
+    np.testing.assert_allclose(curvature_channels(sheet)[:, [1, 3]], 0.0, atol=1e-9)
+    # a strip with no interior vertex at all: 0, not a failed solve
+    strip = from_arrays(np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0.3], [1, 1, 0.3]]), np.array([[0, 1, 2], [1, 3, 2]]))
+    np.testing.assert_allclose(curvature_channels(strip)[:, 1], 0.0, atol=1e-9)
+
+
 def test_extra_channels_are_invariant_to_rotation_translation_and_scale(octopus):
     q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((3, 3)))
     moved = from_arrays(octopus.vertices @ q.T * 3.7 + np.array([1.0, -2.0, 0.5]), octopus.faces)
