@@ -74,6 +74,7 @@ import time
 import numpy as np
 
 from .errors import Cancelled, SFCNError
+from .repair import zip_t_junctions
 
 PROBABILITY_FLOOR = 1e-6
 ANGLE_EPS = 0.01
@@ -447,12 +448,17 @@ class Refiner:
         keep = probabilities.max(axis=0) >= SKIP_PROBABILITY
         keep[self.predicted] = True
         self.considered = np.flatnonzero(keep)
-        self._unary = unary_costs(mesh, probabilities[:, self.considered])
-        self._pairs = np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
-        self._costs = smoothness_costs(mesh, angle_eps, convex_scale)
+        # the cut runs on the mesh with its T-junction cracks closed, so that it smooths across them; each
+        # triangle's pieces share its probabilities, and its first piece's label is its own
+        surface, parent = zip_t_junctions(mesh)
+        self._first_piece = None if surface is mesh else np.searchsorted(parent, np.arange(mesh.n_faces))
+        on_surface = probabilities if surface is mesh else probabilities[parent]
+        self._unary = unary_costs(surface, on_surface[:, self.considered])
+        self._pairs = np.asarray(surface.face_adjacency, dtype=np.int64).reshape(-1, 2)
+        self._costs = smoothness_costs(surface, angle_eps, convex_scale)
         to_column = np.full(self.n_labels, -1, dtype=np.int64)
         to_column[self.considered] = np.arange(self.considered.size)
-        self._start = to_column[self.predicted]
+        self._start = to_column[self.predicted if surface is mesh else self.predicted[parent]]
         self._label_costs = None if label_costs is None else label_costs[np.ix_(self.considered, self.considered)]
         self._last = self._start
         self.energies: list[float] = []
@@ -460,7 +466,7 @@ class Refiner:
 
     @property
     def n_faces(self) -> int:
-        return int(self._start.size)
+        return int(self.predicted.size)
 
     def refine(self, smoothness: float, warm_start: bool = False, cancel=None) -> np.ndarray:
         """Refined labels (F,) int64 in the probabilities' label ids. Starts from the arg-max, so one
@@ -478,7 +484,8 @@ class Refiner:
                                                        cancel=cancel, **extra)
             self._last = keep_found_labels(self._unary, self._pairs, self._start, cut)
         self.seconds = time.perf_counter() - started
-        return self.considered[self._last]
+        labels = self.considered[self._last]
+        return labels if self._first_piece is None else labels[self._first_piece]
 
 
 def keep_found_labels(unary, pairs, start, labels) -> np.ndarray:

@@ -57,6 +57,7 @@ from .repair import (
     offset_correlation,
     orient_faces,
     taubin_smooth,
+    zip_t_junctions,
 )
 
 DEFAULT_WORK_FACES = 4000
@@ -67,10 +68,21 @@ MAX_GAP = 0.08  # no input centroid farther than this fraction of the bbox diago
 _AGGRESSIVENESS = (7.0, 3.0, 1.0)  # fast_simplification's ``agg``: tried in order until one passes
 # Meshes from this many triangles are first clustered (`cluster_vertices`) to CLUSTER_FACTOR times
 # work_faces, then decimated to work_faces: quadric decimation's time grows much faster than the face count,
-# clustering's linearly. Below it the mesh is decimated in one call, and clustered only where that stalls
-# (`simplify`; no PSB mesh is big enough for either). BENCHMARKS.md, "Big meshes".
+# clustering's linearly. Below it the mesh is decimated in one call (evened first, below), and clustered to
+# CLUSTER_FACTOR times work_faces only where that stalls (`simplify`; no PSB mesh is big enough for either).
+# BENCHMARKS.md, "Big meshes".
 CLUSTER_MIN_FACES = 400_000
 CLUSTER_FACTOR = 16
+# The decimator takes about the same share of triangles everywhere in each pass, so a work mesh keeps its
+# input's contrasts of density (a part refined four times over stays four times as dense, and the network's
+# neighbourhoods, counted in triangles, cover less of it). An uneven mesh (`size_spread` over UNEVEN_SPREAD)
+# from EVEN_MIN_FACTOR times work_faces up to CLUSTER_MIN_FACES is therefore first clustered to EVEN_FACTOR
+# times work_faces, which thins the dense parts and leaves the coarser ones. Even meshes are not: their work
+# meshes stay those the bundled models trained on, which evening would change for nothing (BENCHMARKS.md,
+# "Uneven density").
+EVEN_FACTOR = 4
+EVEN_MIN_FACTOR = 6
+UNEVEN_SPREAD = 1.5  # 9 of PSB's 304 meshes are over it
 # A safety net: the pyramid joins separate components by proximity edges, so h stays proportional to the
 # face count even for a triangle soup (BENCHMARKS.md, "Graph pyramid"); a pyramid far larger than the mesh would
 # run the network out of memory, so refuse it with a clear error rather than crash.
@@ -282,13 +294,30 @@ def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     return _compact(points, faces[np.sort(first)])
 
 
-def _ways(n_faces: int, work_faces: int) -> list[str]:
-    """What `simplify` decimates for a mesh of ``n_faces`` triangles, in the order it tries them: "whole"
-    and, from 4 x CLUSTER_FACTOR x work_faces (a cube then holds several triangles), "clustered", first
-    from CLUSTER_MIN_FACES."""
-    if n_faces < 4 * CLUSTER_FACTOR * work_faces:
-        return ["whole"]
-    return ["clustered", "whole"] if n_faces >= CLUSTER_MIN_FACES else ["whole", "clustered"]
+def size_spread(mesh: Mesh) -> float:
+    """How uneven the triangles' sizes are: the ratio of the upper to the lower quartile of sqrt(triangle
+    area), each triangle weighed by its area (so 1.0 for a mesh of equal triangles, 2.0 for one whose half
+    was midpoint-subdivided)."""
+    area = mesh.face_areas
+    order = np.argsort(area)
+    share = np.cumsum(area[order])
+    share /= max(share[-1], 1e-300)
+    lower, upper = area[order][np.searchsorted(share, [0.25, 0.75]).clip(0, area.size - 1)]
+    return float(np.sqrt(upper / lower)) if lower > 0 else float("inf")
+
+
+def _ways(mesh: Mesh, work_faces: int) -> list[str]:
+    """What `simplify` decimates for ``mesh``, in the order it tries them: "whole"; for an uneven mesh
+    (`size_spread` over UNEVEN_SPREAD) from EVEN_MIN_FACTOR x work_faces up to CLUSTER_MIN_FACES triangles,
+    "evened" (clustered to EVEN_FACTOR x work_faces) before it; from 4 x CLUSTER_FACTOR x work_faces (a cube
+    then holds several triangles), "clustered" (to CLUSTER_FACTOR x work_faces), first from
+    CLUSTER_MIN_FACES."""
+    n_faces = mesh.n_faces
+    if n_faces >= CLUSTER_MIN_FACES:
+        return ["clustered", "whole"]
+    uneven = n_faces >= EVEN_MIN_FACTOR * work_faces and size_spread(mesh) > UNEVEN_SPREAD
+    ways = ["evened", "whole"] if uneven else ["whole"]
+    return ways + ["clustered"] if n_faces >= 4 * CLUSTER_FACTOR * work_faces else ways
 
 
 def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]:
@@ -300,7 +329,9 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     CLUSTER_MIN_FACES that comes first, and the whole mesh is decimated only when no decimation of the
     clustered one passes the checks (a thin part was lost); below, it comes after the whole mesh's
     decimation, where that stops far short of work_faces (split flat parts of a CAD file stall the
-    decimator).
+    decimator). Below CLUSTER_MIN_FACES, an uneven mesh of at least EVEN_MIN_FACTOR x work_faces is first
+    clustered to EVEN_FACTOR x work_faces, so that the work mesh's density is even (see EVEN_FACTOR), and
+    decimated whole only when that fails the checks.
 
     Returns (work_mesh, to_work (F,) int64, problem): ``problem`` is None on success; otherwise it says why
     decimation failed and work_mesh is ``mesh`` itself with the identity map."""
@@ -313,25 +344,26 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     if mesh.n_faces <= work_faces:
         return mesh, nearest_work_faces(source, mesh), None
     problem = None
-    ways = _ways(mesh.n_faces, work_faces)
+    ways = _ways(mesh, work_faces)
     for k, way in enumerate(ways):
-        if way == "clustered":
-            points_in, faces_in = cluster_vertices(mesh, CLUSTER_FACTOR * work_faces)
-        else:
+        if way == "whole":
             points_in, faces_in = mesh.vertices, mesh.faces
+        else:
+            factor = EVEN_FACTOR if way == "evened" else CLUSTER_FACTOR
+            points_in, faces_in = cluster_vertices(mesh, factor * work_faces)
         for agg in _AGGRESSIVENESS:
             try:
                 points, faces = _decimate(points_in, faces_in, work_faces, agg)
                 # the decimator's rounds can run out before the target: a clustered mesh gets one more call;
                 # the whole mesh's result stays what the development set's work meshes were
-                if way == "clustered" and faces.shape[0] > 1.25 * work_faces:
+                if way != "whole" and faces.shape[0] > 1.25 * work_faces:
                     points, faces = _decimate(points, faces, work_faces, agg)
                 stopped = faces.shape[0] > 1.25 * work_faces
                 if stopped:
                     problem = f"decimation stopped at {faces.shape[0]:,} triangles"
                 if stopped and way == "whole" and k + 1 < len(ways):
                     break  # a gentler round would stop shorter still: the clustered mesh comes next
-                if stopped and way == "clustered":
+                if stopped and way != "whole":
                     continue
                 if not np.all(np.isfinite(points)):
                     problem = "decimation produced non-finite coordinates"
@@ -349,14 +381,20 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
 
 
 def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) -> tuple[Mesh, np.ndarray, str | None]:
-    """`simplify` through the disk cache (kind "work_mesh", keyed by the content hash and work_faces).
-    A failed simplification is not cached (it is fast to find again and warns each time)."""
+    """`simplify` of ``mesh`` with its T-junction cracks closed (`repair.zip_t_junctions`), through the disk
+    cache (kind "work_mesh", keyed by the content hash and work_faces). A failed simplification is not
+    cached (it is fast to find again and warns each time), and gives the closed mesh unsimplified."""
+    surface, parent = zip_t_junctions(mesh)
+    if surface is not mesh:
+        # each input triangle stands for itself by its first piece
+        work_mesh, to_work, problem = work_mesh_for(surface, work_faces, use_cache)
+        return work_mesh, to_work[np.searchsorted(parent, np.arange(mesh.n_faces))], problem
     identity = np.arange(mesh.n_faces, dtype=np.int64)
     if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
     # no version bump for subdividing: meshes under work_faces / 2 had no cache entry before
     key_parts = ("work_mesh", PREPARE_VERSION, mesh.content_hash, int(work_faces))
-    ways = _ways(mesh.n_faces, work_faces)
+    ways = _ways(mesh, work_faces)
     if ways != ["whole"]:  # simplified otherwise since clustering came: a key of its own, the others stay
         key_parts += ("+".join(ways),)
     key = cache.make_key(*key_parts)

@@ -1,16 +1,19 @@
 """Repairs of a `Mesh` before segmentation: join split vertices, orient windings, place in a fixed frame, and
-find and smooth vertex noise.
+find and smooth vertex noise; and close T-junction cracks for the work mesh.
 
 Each repair takes a `Mesh` and returns a new one (or the same object when nothing changes, so cache keys
 stay), keeping triangle order and `source_face`, so per-triangle values and label files stay valid.
-`sfcn_core.prepare` applies them in order: `merge_coincident_vertices`, `orient_faces`,
-`normalise_placement`, then `is_noisy` / `taubin_smooth`.
+`sfcn_core.prepare` applies them in order: `merge_coincident_vertices`, `orient_faces` (deciding the
+windings on the mesh with its cracks closed), `normalise_placement`, then `is_noisy` / `taubin_smooth`.
+`zip_t_junctions` is the exception: it splits triangles, so it returns each new triangle's parent, and
+the preparation uses it only for the work mesh and for the windings.
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
+from scipy.spatial import cKDTree
 
 from .mesh import Mesh
 
@@ -19,6 +22,13 @@ PLACEMENT_AREA = 2.7  # total area `normalise_placement` scales to: the PSB mesh
 # (BENCHMARKS.md, "Meshes from elsewhere", where `bench/bench_robustness.py --noise-check` is described)
 NOISE_CORRELATION = 0.1
 NOISE_ANGLE = 15.0  # degrees
+# `zip_t_junctions`: a vertex this close to a border edge, as a fraction of the edge's length, lies on it
+T_JUNCTION_TOLERANCE = 1e-3
+# ... where the angles of its triangles add up to pi within this (radians) ...
+T_JUNCTION_ANGLE = 0.25
+# ... and is not looked for where more than this share of the sides (and 10,000) are borders: such a mesh is in
+# pieces, not cracked, and the search would take seconds on a big one
+T_JUNCTION_MAX_BORDER = 0.25
 
 
 def normalise_placement(mesh: Mesh) -> Mesh:
@@ -166,6 +176,116 @@ def merge_coincident_vertices(mesh: Mesh) -> Mesh:
                 n_source_faces=mesh.n_source_faces, path=mesh.path)
 
 
+def zip_t_junctions(mesh: Mesh, tolerance: float = T_JUNCTION_TOLERANCE) -> tuple[Mesh, np.ndarray]:
+    """(``mesh`` with its T-junction cracks closed, parent (F',) int64: the triangle of ``mesh`` each new
+    triangle lies in).
+
+    A T-junction is a vertex on a border edge (an edge of one triangle) of another triangle, strictly
+    between its ends and within ``tolerance`` times the edge's length of it: what a mesh refined in parts, or
+    stitched from parts meshed apart, has where the parts meet. The surface is whole there, but no edge
+    joins the two sides, so the face graph is cut along the crack and each side is a part of its own,
+    oriented, measured and decimated apart (PSB shapes with half their triangles subdivided lost accuracy:
+    BENCHMARKS.md, "Meshes from elsewhere"). Each triangle with such vertices on an edge is split into a
+    fan from the opposite corner through them, one edge per round (at most three rounds), with its winding.
+    Returns ``mesh`` itself and the identity when there is no T-junction."""
+    vertices, faces = mesh.vertices, mesh.faces
+    parent = np.arange(mesh.n_faces, dtype=np.int64)
+    current = mesh
+    for _ in range(3):
+        split = _t_junction_splits(current, tolerance)
+        if split is None:
+            break
+        faces, kept = _fan_out(faces, *split)
+        parent = parent[kept]
+        current = Mesh(vertices=vertices, faces=faces, source_face=mesh.source_face[parent],
+                       n_source_faces=mesh.n_source_faces, path=mesh.path)
+    return current, parent
+
+
+def _t_junction_splits(mesh: Mesh, tolerance: float):
+    """For one border side per triangle that has T-junctions: (side (S,) int64 = 3 * triangle + corner of
+    the side's start, vertex (S,) int64 on it), sorted by side and then along it; None when there are none."""
+    side_edge = mesh.face_edges.reshape(-1)
+    per_edge = np.bincount(side_edge, minlength=mesh.edges.shape[0])
+    border_edge = per_edge == 1
+    if not border_edge.any():
+        return None
+    border_side = np.flatnonzero(border_edge[side_edge])
+    if border_side.size > max(T_JUNCTION_MAX_BORDER * side_edge.size, 10_000):
+        return None
+    faces, vertices = mesh.faces, mesh.vertices
+    # a T-junction's triangles lie on one side of the edge it is on: their angles there add up to pi, where
+    # a hole's rim (a triangle or two missing) has far more; only such vertices are searched for
+    on_border = np.zeros(mesh.n_vertices, dtype=bool)
+    on_border[mesh.edges[border_edge].reshape(-1)] = True
+    corner = np.flatnonzero(on_border[faces.reshape(-1)])
+    at = faces.reshape(-1)[corner]
+    to_next = vertices[faces[corner // 3, (corner % 3 + 1) % 3]] - vertices[at]
+    to_previous = vertices[faces[corner // 3, (corner % 3 + 2) % 3]] - vertices[at]
+    cosine = np.einsum("ij,ij->i", to_next, to_previous) / np.maximum(
+        np.linalg.norm(to_next, axis=1) * np.linalg.norm(to_previous, axis=1), 1e-300)
+    angle_sum = np.bincount(at, np.arccos(np.clip(cosine, -1.0, 1.0)), minlength=mesh.n_vertices)
+    border_vertex = np.flatnonzero(on_border & (np.abs(angle_sum - np.pi) < T_JUNCTION_ANGLE))
+    if border_vertex.size == 0:
+        return None
+    start = faces.reshape(-1)[border_side]
+    end = faces[border_side // 3, (border_side % 3 + 1) % 3]
+    p, q = vertices[start], vertices[end]
+    length = np.linalg.norm(q - p, axis=1)
+    # border vertices in the ball on each side as its diameter: the only ones that can lie on it
+    near = cKDTree(vertices[border_vertex]).query_ball_point((p + q) / 2, length / 2 * (1 + 1e-9), workers=-1)
+    counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
+    if counts.sum() == 0:
+        return None
+    which = np.repeat(np.arange(border_side.size), counts)
+    vertex = border_vertex[np.concatenate([np.asarray(ids, dtype=np.int64) for ids in near if ids])]
+    along = q[which] - p[which]
+    t = np.einsum("ij,ij->i", vertices[vertex] - p[which], along) / np.maximum(length[which] ** 2, 1e-300)
+    off = np.linalg.norm(vertices[vertex] - p[which] - t[:, None] * along, axis=1)
+    on = (vertex != start[which]) & (vertex != end[which]) & (t > 1e-9) & (t < 1 - 1e-9)
+    on &= off <= tolerance * length[which]
+    if not on.any():
+        return None
+    side, vertex, t = border_side[which[on]], vertex[on], t[on]
+    # one side per triangle a round (the lowest): the fan of a second side would need the first's children
+    lowest = np.full(mesh.n_faces, np.iinfo(np.int64).max)
+    np.minimum.at(lowest, side // 3, side)
+    first = side == lowest[side // 3]
+    side, vertex, t = side[first], vertex[first], t[first]
+    order = np.lexsort((t, side))
+    return side[order], vertex[order]
+
+
+def _fan_out(faces: np.ndarray, side: np.ndarray, vertex: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``faces`` (F, 3) with each triangle of ``side`` (`_t_junction_splits`) replaced, in place, by the fan
+    from its opposite corner through the side's vertices: (faces (F', 3), parent (F',) int64)."""
+    n_faces = faces.shape[0]
+    triangle = side // 3
+    n_on = np.bincount(triangle, minlength=n_faces)
+    n_children = n_on + 1
+    parent = np.repeat(np.arange(n_faces, dtype=np.int64), n_children)
+    out = faces[parent]
+    split = np.flatnonzero(n_on)
+    corner = side[np.r_[0, np.cumsum(n_on[split])[:-1]]] % 3  # the side's start corner, per split triangle
+    a = faces[split, corner]
+    b = faces[split, (corner + 1) % 3]
+    c = faces[split, (corner + 2) % 3]
+    # the chain a, v1, ..., vk, b along the side; child i is (chain[i], chain[i + 1], c), wound as (a, b, c)
+    chain_length = n_on[split] + 2
+    chain_start = np.r_[0, np.cumsum(chain_length)[:-1]]
+    chain = np.empty(chain_length.sum(), dtype=np.int64)
+    inner = np.ones(chain.size, dtype=bool)
+    inner[chain_start] = inner[chain_start + chain_length - 1] = False
+    chain[chain_start], chain[chain_start + chain_length - 1] = a, b
+    chain[inner] = vertex
+    owner = np.repeat(np.arange(split.size), chain_length - 1)
+    step = np.arange(owner.size) - np.repeat(np.r_[0, np.cumsum(chain_length - 1)[:-1]], chain_length - 1)
+    at = chain_start[owner] + step
+    first_child = np.r_[0, np.cumsum(n_children)[:-1]]
+    out[first_child[split][owner] + step] = np.stack([chain[at], chain[at + 1], c[owner]], axis=1)
+    return out, parent
+
+
 def orient_faces(mesh: Mesh) -> Mesh:
     """``mesh`` with every triangle wound like its neighbours and every closed part's normals outward.
 
@@ -180,9 +300,25 @@ def orient_faces(mesh: Mesh) -> Mesh:
     "normals point away from the middle" for an open one). A patch that cannot be oriented (a Moebius
     strip) keeps the winding it has. Triangle order and the vertices are unchanged, so per-triangle
     values stay valid; a flipped triangle (a, b, c) becomes (c, b, a), so a file written reversed comes
-    back exactly.
+    back exactly. The windings are decided on the mesh with its T-junction cracks closed
+    (`zip_t_junctions`), so the two sides of a crack are one patch.
 
     Returns ``mesh`` itself when no triangle changes (a consistent, outward mesh keeps its cache keys)."""
+    zipped, parent = zip_t_junctions(mesh)
+    flip = _windings_to_flip(zipped)
+    if zipped is not mesh:
+        # a triangle's children keep its winding, so its first child's answer is its own
+        flip = flip[np.searchsorted(parent, np.arange(mesh.n_faces))]
+    if not flip.any():
+        return mesh
+    new_faces = mesh.faces.copy()
+    new_faces[flip] = mesh.faces[flip][:, ::-1]
+    return Mesh(vertices=mesh.vertices, faces=new_faces, source_face=mesh.source_face,
+                n_source_faces=mesh.n_source_faces, path=mesh.path)
+
+
+def _windings_to_flip(mesh: Mesh) -> np.ndarray:
+    """(F,) bool: the triangles `orient_faces` reverses."""
     faces = mesh.faces
     n = mesh.n_faces
     side_edge = mesh.face_edges.reshape(-1)  # (3F,) the edge of each directed side ab, bc, ca
@@ -235,9 +371,4 @@ def orient_faces(mesh: Mesh) -> Mesh:
     # a flat patch has no inside: rounding must not flip it
     inside_out = orientable & (volume < -1e-9 * patch_area ** 1.5)
     flip ^= inside_out[component]
-    if not flip.any():
-        return mesh
-    new_faces = faces.copy()
-    new_faces[flip] = faces[flip][:, ::-1]
-    return Mesh(vertices=mesh.vertices, faces=new_faces, source_face=mesh.source_face,
-                n_source_faces=mesh.n_source_faces, path=mesh.path)
+    return flip

@@ -371,12 +371,13 @@ def test_a_big_mesh_whose_clusters_lose_a_part_is_decimated_whole(monkeypatch):
     np.testing.assert_array_equal(work.vertices, whole.vertices)
 
 
-def test_a_mesh_whose_decimation_stalls_is_clustered_instead():
+def test_a_mesh_whose_decimation_stalls_is_clustered_instead(monkeypatch):
     """PSB Bearing/343 split once (13,288 faces; flat CAD faces cut into thin triangles): the decimator stops
     far short of 200 triangles on the whole mesh, so the clustered mesh is decimated instead, and it reaches
-    them and passes the checks, still below CLUSTER_MIN_FACES."""
+    them and passes the checks, still below CLUSTER_MIN_FACES (evening, which would come first, is off)."""
     from conftest import PSB
 
+    monkeypatch.setattr(prepare, "EVEN_MIN_FACTOR", 10 ** 9)
     mesh = normalise_placement(prepare.subdivide(load_mesh(PSB / "Bearing" / "343.off")))
     assert 4 * prepare.CLUSTER_FACTOR * 200 <= mesh.n_faces < prepare.CLUSTER_MIN_FACES
     _, stalled = prepare._decimate(mesh.vertices, mesh.faces, 200, 7.0)
