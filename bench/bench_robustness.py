@@ -2,7 +2,8 @@
 
 For each shape, `pipeline.segment` (automatic category, as a user runs it) on the file as it is and on
 copies that are inside out, have 30% of their windings reversed, are split along one or eight seams (each
-piece its own vertices, as UV seams and flat-shading exports split them) or into a triangle soup, scaled by
+piece its own vertices, as UV seams and flat-shading exports split them; eight once more with every copy
+moved by up to 1e-5 of the diagonal, as seams whose sides were written apart) or into a triangle soup, scaled by
 1000 or 1/1000, moved 5,000 units away, turned, given vertex noise (0.1 to 0.6% of the diagonal), holes,
 half their triangles subdivided (T-junction cracks along the border) or decimated to 1,500 triangles.
 Prints the area-weighted accuracy after the graph cut against the shape's ground truth (carried to the
@@ -79,7 +80,10 @@ def variants(mesh):
     yield "30% windings reversed", v, _reversed(f, 0.3, 1), every
     c = mesh.face_centroids
     yield "one seam", *_split(mesh, (c[:, 0] > np.median(c[:, 0])).astype(int)), every
-    yield "eight seams", *_split(mesh, np.digitize(c[:, 1], np.quantile(c[:, 1], np.linspace(0, 1, 9)[1:-1]))), every
+    eight = _split(mesh, np.digitize(c[:, 1], np.quantile(c[:, 1], np.linspace(0, 1, 9)[1:-1])))
+    yield "eight seams", *eight, every
+    apart = np.random.default_rng(3).uniform(-1e-5, 1e-5, eight[0].shape) * diag  # its own draws: the rest as before
+    yield "eight seams, sides 1e-5 of the diagonal apart", eight[0] + apart, eight[1], every
     yield "triangle soup", v[f.reshape(-1)], np.arange(3 * mesh.n_faces).reshape(-1, 3), every
     yield "scaled x1000", v * 1000.0, f, every
     yield "scaled x1/1000", v * 1e-3, f, every

@@ -30,8 +30,9 @@ original mesh is used and a `PreparationWarning` says why. On PSB a few meshes l
 aggressiveness and pass on the retry.
 
 Repairs before simplification, each reported in the one `PreparationWarning` line: split vertices are
-joined, windings oriented, the mesh placed in a fixed frame (`repair.normalise_placement`), and vertex noise
-(a raw scan) smoothed by `denoise` (then placed again). None of them changes a PSB mesh.
+joined (equal ones, then border vertices a hair apart), windings oriented, the mesh placed in a fixed frame
+(`repair.normalise_placement`), and vertex noise (a raw scan) smoothed by `denoise` (then placed again).
+None of them changes a PSB mesh.
 """
 from __future__ import annotations
 
@@ -50,6 +51,7 @@ from .features import FeatureSettings, channel_names, mesh_features
 from .mesh import Mesh, MeshError, from_arrays
 from .pyramid import Pyramid, mesh_pyramid
 from .repair import (
+    WELD_SHARE,
     is_noisy,
     median_normal_angle,
     merge_coincident_vertices,
@@ -57,6 +59,7 @@ from .repair import (
     offset_correlation,
     orient_faces,
     taubin_smooth,
+    weld_close_vertices,
     zip_t_junctions,
 )
 
@@ -463,6 +466,13 @@ def repair_mesh(mesh: Mesh, cancel=None) -> tuple[Mesh, tuple[str, ...]]:
     if joined is not mesh:
         n_joined = mesh.used_vertices.size - joined.n_vertices
         notes.append(f"joined {n_joined:,} duplicate vertices (a surface split at seams, or a triangle soup)")
+    welded = weld_close_vertices(joined)
+    _check_cancel(cancel)
+    if welded is not joined:
+        n_welded = joined.used_vertices.size - welded.used_vertices.size
+        notes.append(f"welded {n_welded:,} border vertices to others a hair away (within "
+                     f"{WELD_SHARE:.0%} of an edge's length: seams whose two sides were written apart)")
+        joined = welded
     oriented = orient_faces(joined)
     _check_cancel(cancel)
     if oriented is not joined:

@@ -3,8 +3,9 @@ find and smooth vertex noise; and close T-junction cracks for the work mesh.
 
 Each repair takes a `Mesh` and returns a new one (or the same object when nothing changes, so cache keys
 stay), keeping triangle order and `source_face`, so per-triangle values and label files stay valid.
-`sfcn_core.prepare` applies them in order: `merge_coincident_vertices`, `orient_faces` (deciding the
-windings on the mesh with its cracks closed), `normalise_placement`, then `is_noisy` / `taubin_smooth`.
+`sfcn_core.prepare` applies them in order: `merge_coincident_vertices`, `weld_close_vertices`,
+`orient_faces` (deciding the windings on the mesh with its cracks closed), `normalise_placement`, then
+`is_noisy` / `taubin_smooth`.
 `zip_t_junctions` is the exception: it splits triangles, so it returns each new triangle's parent, and
 the preparation uses it only for the work mesh and for the windings.
 """
@@ -22,6 +23,8 @@ PLACEMENT_AREA = 2.7  # total area `normalise_placement` scales to: the PSB mesh
 # (BENCHMARKS.md, "Meshes from elsewhere", where `bench/bench_robustness.py --noise-check` is described)
 NOISE_CORRELATION = 0.1
 NOISE_ANGLE = 15.0  # degrees
+# `weld_close_vertices`: border vertices closer than this share of their shortest border edge are one point
+WELD_SHARE = 0.01
 # `zip_t_junctions`: a vertex this close to a border edge, as a fraction of the edge's length, lies on it
 T_JUNCTION_TOLERANCE = 1e-3
 # ... where the angles of its triangles add up to pi within this (radians) ...
@@ -173,6 +176,52 @@ def merge_coincident_vertices(mesh: Mesh) -> Mesh:
     remap = np.zeros(mesh.n_vertices, dtype=np.int64)
     remap[used] = rank[inverse.reshape(-1)]
     return Mesh(vertices=positions[first[order]], faces=remap[mesh.faces], source_face=mesh.source_face,
+                n_source_faces=mesh.n_source_faces, path=mesh.path)
+
+
+def weld_close_vertices(mesh: Mesh, share: float = WELD_SHARE) -> Mesh:
+    """``mesh`` with border vertices (of edges one triangle has) that lie within ``share`` of the shortest
+    border edge at either of them from another border vertex made one (the lowest index stays, where it is).
+
+    `merge_coincident_vertices` joins copies that are equal to the bit; a seam whose two sides were
+    computed or rounded apart (a CAD patch boundary tessellated twice, coordinates written with another
+    precision) leaves copies a hair apart, and the surface falls apart there as if split (eight such
+    seams took a PSB human from 0.87 to 0.47: BENCHMARKS.md, "Meshes from elsewhere"). Only border vertices
+    are looked at, two joined by an edge never are, and the distance is a share of the local edge length,
+    so no real detail of the surface is closed. Triangle order and ``source_face`` are unchanged. Returns
+    ``mesh`` itself when nothing is welded (every closed mesh)."""
+    per_edge = np.bincount(mesh.face_edges.reshape(-1), minlength=mesh.edges.shape[0])
+    border_edge = per_edge == 1
+    if not border_edge.any():
+        return mesh
+    ends, lengths = mesh.edges[border_edge], mesh.edge_lengths[border_edge]
+    shortest = np.full(mesh.n_vertices, np.inf)
+    np.minimum.at(shortest, ends[:, 0], lengths)
+    np.minimum.at(shortest, ends[:, 1], lengths)
+    border = np.flatnonzero(np.isfinite(shortest))
+    radius = share * shortest[border]
+    points = mesh.vertices[border]
+    near = cKDTree(points).query_ball_point(points, radius, workers=-1)
+    counts = np.fromiter(map(len, near), dtype=np.int64, count=len(near))
+    if counts.max() <= 1:  # each ball holds its own point only
+        return mesh
+    a = np.repeat(np.arange(border.size), counts)
+    b = np.concatenate([np.asarray(ids, dtype=np.int64) for ids in near])
+    keep = (a < b) & (np.linalg.norm(points[a] - points[b], axis=1) <= np.minimum(radius[a], radius[b]))
+    a, b = border[a[keep]], border[b[keep]]
+    n_v = mesh.n_vertices
+    edge_key = np.sort(mesh.edges[:, 0] * n_v + mesh.edges[:, 1])
+    key = np.minimum(a, b) * n_v + np.maximum(a, b)
+    found = np.searchsorted(edge_key, key).clip(0, edge_key.size - 1)
+    apart = edge_key[found] != key  # an edge's two ends are two vertices, however short it is
+    a, b = a[apart], b[apart]
+    if a.size == 0:
+        return mesh
+    _, group = scipy.sparse.csgraph.connected_components(
+        scipy.sparse.coo_matrix((np.ones(a.size), (a, b)), shape=(n_v, n_v)), directed=False)
+    lowest = np.full(n_v, n_v, dtype=np.int64)
+    np.minimum.at(lowest, group, np.arange(n_v))
+    return Mesh(vertices=mesh.vertices, faces=lowest[group][mesh.faces], source_face=mesh.source_face,
                 n_source_faces=mesh.n_source_faces, path=mesh.path)
 
 

@@ -23,6 +23,7 @@ from sfcn_core.repair import (
     offset_correlation,
     orient_faces,
     taubin_smooth,
+    weld_close_vertices,
 )
 from sfcn_core.resources import resource_path
 
@@ -423,6 +424,39 @@ def test_split_vertices_are_joined_again(octopus, kind):
     assert joined.face_adjacency.shape[0] == octopus.face_adjacency.shape[0]
     np.testing.assert_array_equal(_position_triangles(joined), _position_triangles(octopus))
     np.testing.assert_array_equal(joined.source_face, split.source_face)
+
+
+@pytest.mark.parametrize("apart", [1e-7, 1e-5])
+def test_seams_whose_sides_were_written_apart_are_welded(octopus, apart):
+    """Three slabs with their own copies of the vertices, every copy moved by up to ``apart`` of the
+    diagonal (a seam whose sides were computed or rounded apart): no coordinate is shared, so the exact
+    merge joins nothing; the weld makes the same surface as the unsplit mesh, edge for edge."""
+    slab = np.digitize(octopus.face_centroids[:, 1], np.quantile(octopus.face_centroids[:, 1], [0.3, 0.6]))
+    diagonal = np.linalg.norm(np.ptp(octopus.vertices, axis=0))
+    vertices = np.tile(octopus.vertices, (3, 1))
+    vertices += np.random.default_rng(1).uniform(-apart, apart, vertices.shape) * diagonal
+    split = from_arrays(vertices, octopus.faces + slab[:, None] * octopus.n_vertices)
+    assert merge_coincident_vertices(split) is split and split.n_components > octopus.n_components
+    welded = weld_close_vertices(split)
+    assert welded.n_components == octopus.n_components
+    np.testing.assert_array_equal(welded.face_adjacency, octopus.face_adjacency)
+    np.testing.assert_array_equal(welded.faces % octopus.n_vertices, octopus.faces)
+    np.testing.assert_array_equal(welded.source_face, split.source_face)
+
+
+def test_welding_leaves_closed_holed_and_sliver_meshes_alone(octopus):
+    assert weld_close_vertices(octopus) is octopus
+    keep = np.arange(octopus.n_faces) % 53 != 0
+    holed = from_arrays(octopus.vertices, octopus.faces[keep])  # rims an edge apart: nothing to weld
+    assert weld_close_vertices(holed) is holed
+    # a strip whose two long sides are far closer than 1% of their edges, joined by its short edges:
+    # border vertices that an edge joins stay two, however close
+    n = 20
+    x = np.arange(n, dtype=float)
+    vertices = np.r_[np.c_[x, np.zeros(n), np.zeros(n)], np.c_[x, np.full(n, 1e-4), np.zeros(n)]]
+    i = np.arange(n - 1)
+    strip = from_arrays(vertices, np.r_[np.c_[i, i + 1, i + n + 1], np.c_[i, i + n + 1, i + n]])
+    assert weld_close_vertices(strip) is strip
 
 
 def test_vertices_that_share_coordinates_but_not_all_three_stay_apart(octopus):

@@ -191,6 +191,23 @@ def test_a_mesh_is_repaired_once_and_warned_about_each_time():
     np.testing.assert_array_equal(prepare.repair_mesh(other)[0].faces, repaired.faces)
 
 
+def test_seams_written_apart_are_welded_and_said_so():
+    """human_9 in two halves, each with its own vertices, one half's moved by 1e-6 of the diagonal: the
+    repair welds the seam (one piece again, the note counts the welded vertices) and the surface is the
+    mesh's own."""
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    half = (mesh.face_centroids[:, 0] > np.median(mesh.face_centroids[:, 0])).astype(int)
+    diagonal = np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    vertices = np.r_[mesh.vertices, mesh.vertices + 1e-6 * diagonal]
+    split = from_arrays(vertices, mesh.faces + half[:, None] * mesh.n_vertices, path="apart.off")
+    repaired, notes = prepare.repair_mesh(split)
+    on_seam = np.intersect1d(mesh.faces[half == 0], mesh.faces[half == 1]).size
+    assert notes == (f"welded {on_seam:,} border vertices to others a hair away (within 1% of an edge's "
+                     "length: seams whose two sides were written apart)",)
+    assert repaired.n_components == mesh.n_components
+    np.testing.assert_array_equal(repaired.face_adjacency, mesh.face_adjacency)
+
+
 def test_work_mesh_is_cached():
     mesh = load_mesh(SAMPLES / "plier_214.off")
     first = prepare.work_mesh_for(mesh, 2500)
