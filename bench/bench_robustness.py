@@ -3,7 +3,8 @@
 For each shape, `pipeline.segment` (automatic category, as a user runs it) on the file as it is and on
 copies that are inside out, have 30% of their windings reversed, are split along one or eight seams (each
 piece its own vertices, as UV seams and flat-shading exports split them; eight once more with every copy
-moved by up to 1e-5 of the diagonal, as seams whose sides were written apart) or into a triangle soup, scaled by
+moved by up to 1e-5 of the diagonal, as seams whose sides were written apart, and as eight slabs each moved
+by 0.1% of the diagonal, as parts modelled apart that touch) or into a triangle soup, scaled by
 1000 or 1/1000, moved 5,000 units away, turned, given vertex noise (0.1 to 0.6% of the diagonal), holes,
 half their triangles subdivided (T-junction cracks along the border) or decimated to 1,500 triangles.
 Prints the area-weighted accuracy after the graph cut against the shape's ground truth (carried to the
@@ -84,6 +85,10 @@ def variants(mesh):
     yield "eight seams", *eight, every
     apart = np.random.default_rng(3).uniform(-1e-5, 1e-5, eight[0].shape) * diag  # its own draws: the rest as before
     yield "eight seams, sides 1e-5 of the diagonal apart", eight[0] + apart, eight[1], every
+    shift = np.random.default_rng(4).normal(size=(8, 3))  # one copy of the vertices per slab, each moved apart
+    shift *= 1e-3 * diag / np.linalg.norm(shift, axis=1, keepdims=True)
+    slabs = eight[0] + np.repeat(shift, mesh.n_vertices, axis=0)
+    yield "eight slabs, 0.1% of the diagonal apart", slabs, eight[1], every
     yield "triangle soup", v[f.reshape(-1)], np.arange(3 * mesh.n_faces).reshape(-1, 3), every
     yield "scaled x1000", v * 1000.0, f, every
     yield "scaled x1/1000", v * 1e-3, f, every

@@ -37,8 +37,15 @@ Definitions, tied to the thesis and what this implementation chose:
   clipped, and R is invariant to rotation, translation, scale and subdivision). Row i = 0 is the highest
   beta, as in the thesis's i = floor((W/2 - beta) / b) with W = 4R, b = R/2 (so an in-plane target, beta
   snapped to 0, is in row 4); column j = floor(alpha / (R/4)), 0 the smallest alpha.
+* Parts that touch (not in the thesis): a mesh in several vertex-connected parts (a chair whose legs are
+  meshes of their own pushed into the seat, a model written part by part) gets contact edges in its
+  geodesic graph (`geodesic_graph`): each vertex to its nearest vertex of another part, where that is
+  within the vertex's mean edge length, weighed by their distance. So touching parts are measured as the
+  one surface they make, as their triangles would be if they shared vertices (without it, each part's
+  features were its own shape's, and the bundled models labelled such a chair at 0.27: BENCHMARKS.md,
+  "Parts that touch"). A mesh in one part is unchanged.
 * Several components, boundaries, unreachable vertices: distances only count within a face's own
-  (vertex-connected) component; targets that Dijkstra cannot reach (inf) are left out of the face's
+  component of that graph; targets that Dijkstra cannot reach (inf) are left out of the face's
   histograms and AGD. Farthest-point sampling picks unreached vertices first, so every component gets at least
   one target (T is raised to the number of components where needed) and every output is finite. Boundaries
   need no rule: paths simply go around holes. Vertices in no triangle are ignored.
@@ -56,15 +63,20 @@ differs by one target's weight.
 from __future__ import annotations
 
 import dataclasses
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse
 import scipy.sparse.csgraph
+from scipy.spatial import cKDTree
 
 from . import cache, shape_features
 from .mesh import Mesh
 
 FEATURE_VERSION = 1  # bump when any definition below changes: it is part of the cache key
+CONTACT_VERSION = 1  # in the key of the meshes that have `contact_edges` only (the rest kept their entries)
+CONTACT_NEIGHBOURS = 8
 N_SC_DIST, N_SC_ANGLE = 5, 6
 N_SPIN = 8
 N_CHANNELS = 1 + N_SC_DIST * N_SC_ANGLE + N_SPIN * N_SPIN  # 95
@@ -112,11 +124,61 @@ def channel_names(settings: FeatureSettings = FeatureSettings()) -> tuple[str, .
     return CHANNEL_NAMES + shape_features.channel_names(settings.extra)
 
 
+# -- the geodesic graph -----------------------------------------------------------------------
+_contacts: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def contact_edges(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Edges between parts that touch: ``pairs  # (C, 2) int64`` (a < b, vertices of different
+    vertex-connected parts) and ``lengths  # (C,) float64``; none for a mesh in one part. A vertex is joined
+    to its nearest vertex of another part (among its CONTACT_NEIGHBOURS nearest) when that is within its
+    mean edge length. Kept per Mesh object while it lives."""
+    known = _contacts.get(mesh)
+    if known is not None:
+        return known
+    none = (np.zeros((0, 2), np.int64), np.zeros(0))
+    used = mesh.used_vertices
+    n_comp, comp = scipy.sparse.csgraph.connected_components(mesh.vertex_graph, directed=False)
+    if n_comp - (mesh.n_vertices - used.size) <= 1:
+        _contacts[mesh] = none
+        return none
+    edges, lengths = mesh.edges, mesh.edge_lengths
+    degree = np.bincount(edges.reshape(-1), minlength=mesh.n_vertices)
+    reach = np.bincount(edges.reshape(-1), np.repeat(lengths, 2), minlength=mesh.n_vertices)
+    reach = reach / np.maximum(degree, 1)
+    points = mesh.vertices[used]
+    k = min(CONTACT_NEIGHBOURS + 1, used.size)
+    distance, near = cKDTree(points).query(points, k=k)
+    distance, near = distance.reshape(used.size, k), near.reshape(used.size, k)
+    other = (comp[used[near]] != comp[used][:, None]) & (distance <= reach[used][:, None])
+    found = other.any(axis=1)
+    first = np.argmax(other, axis=1)[found]  # the nearest vertex of another part
+    a, b = used[found], used[near[found, first]]
+    d = distance[found, first]
+    key = np.minimum(a, b) * mesh.n_vertices + np.maximum(a, b)
+    key, at = np.unique(key, return_index=True)  # a pair found from both ends counts once
+    pairs = np.stack(np.divmod(key, mesh.n_vertices), axis=1).astype(np.int64)
+    result = (pairs, np.maximum(d[at], 1e-12))  # a zero length would be no edge at all
+    _contacts[mesh] = result
+    return result
+
+
+def geodesic_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
+    """(V, V) symmetric: `Mesh.vertex_graph` with the `contact_edges` between touching parts."""
+    pairs, lengths = contact_edges(mesh)
+    if pairs.shape[0] == 0:
+        return mesh.vertex_graph
+    n = mesh.n_vertices
+    contact = scipy.sparse.coo_matrix((np.r_[lengths, lengths], (np.r_[pairs[:, 0], pairs[:, 1]],
+                                                                  np.r_[pairs[:, 1], pairs[:, 0]])), shape=(n, n))
+    return (mesh.vertex_graph + contact.tocsr()).tocsr()
+
+
 # -- targets ------------------------------------------------------------------------------------
-def _vertex_weights(mesh: Mesh, used: np.ndarray) -> np.ndarray:
+def _vertex_weights(mesh: Mesh, used: np.ndarray, graph: scipy.sparse.csr_matrix) -> np.ndarray:
     """(V,) vertex areas, with equal weights inside any component of zero area; 0 where unused."""
     area = mesh.vertex_areas
-    n_comp, comp = scipy.sparse.csgraph.connected_components(mesh.vertex_graph, directed=False)
+    n_comp, comp = scipy.sparse.csgraph.connected_components(graph, directed=False)
     comp_area = np.bincount(comp, area, minlength=n_comp)
     flat = used & (comp_area[comp] <= 0)
     weights = np.where(used, area, 0.0)
@@ -124,14 +186,16 @@ def _vertex_weights(mesh: Mesh, used: np.ndarray) -> np.ndarray:
     return weights
 
 
-def farthest_point_targets(mesh: Mesh, n_targets: int, seed: int = 0, progress=None) -> tuple[np.ndarray, np.ndarray]:
+def farthest_point_targets(mesh: Mesh, n_targets: int, seed: int = 0, progress=None,
+                           graph: scipy.sparse.csr_matrix | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Geodesic farthest-point sampling of target vertices.
 
     Returns ``targets  # (T,) int64`` and ``distances  # (T, V) float32`` (Dijkstra from each target; inf
     where unreachable). The first target is a seeded random used vertex; then each pick is the vertex
     farthest from all picks so far, an unreached component first. T = min(max(n_targets, components), used
-    vertices). ``progress(fraction)`` is called every few picks."""
-    graph = mesh.vertex_graph
+    vertices). ``progress(fraction)`` is called every few picks. ``graph``: `geodesic_graph(mesh)` when
+    None."""
+    graph = geodesic_graph(mesh) if graph is None else graph
     used = np.zeros(mesh.n_vertices, bool)
     used[mesh.faces.reshape(-1)] = True
     n_used = int(used.sum())
@@ -166,8 +230,9 @@ class _Distances:
     """Rows of target-to-vertex distances in chunks: ``chunks()`` yields (target slice, (Tc, V) float32)."""
 
     def __init__(self, mesh: Mesh, settings: FeatureSettings, used: np.ndarray, vertex_weight: np.ndarray,
-                 progress):
+                 progress, graph: scipy.sparse.csr_matrix):
         self.mesh = mesh
+        self.graph = graph
         self.step = max(1, _SOURCE_CHUNK_BYTES // (4 * max(mesh.n_vertices, 1)))
         if settings.n_targets is None:
             self.targets = np.flatnonzero(used)
@@ -176,7 +241,8 @@ class _Distances:
             if not _exact_too_large(mesh, used):
                 self._rows = np.concatenate([rows for _, rows in self._dijkstra_chunks(progress)])
         else:
-            self.targets, self._rows = farthest_point_targets(mesh, settings.n_targets, settings.seed, progress)
+            self.targets, self._rows = farthest_point_targets(mesh, settings.n_targets, settings.seed, progress,
+                                                              graph)
             self.weights = _voronoi_weights(self._rows, vertex_weight)
 
     @property
@@ -186,7 +252,7 @@ class _Distances:
     def _dijkstra_chunks(self, progress=None):
         for start in range(0, self.targets.size, self.step):
             sl = slice(start, min(start + self.step, self.targets.size))
-            d = scipy.sparse.csgraph.dijkstra(self.mesh.vertex_graph, directed=True, indices=self.targets[sl])
+            d = scipy.sparse.csgraph.dijkstra(self.graph, directed=True, indices=self.targets[sl])
             if progress is not None:
                 progress(sl.stop / self.targets.size)
             yield sl, d.astype(np.float32)
@@ -217,10 +283,11 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), 
     faces = mesh.faces
     used = np.zeros(n_vertices, bool)
     used[faces.reshape(-1)] = True
-    vertex_weight = _vertex_weights(mesh, used)
+    graph = geodesic_graph(mesh)
+    vertex_weight = _vertex_weights(mesh, used, graph)
     exact_on_the_fly = settings.n_targets is None and _exact_too_large(mesh, used)
     first = 0.0 if exact_on_the_fly else (0.5 if settings.n_targets is None else 0.4)
-    dist = _Distances(mesh, settings, used, vertex_weight, _span(progress, 0.0, first))
+    dist = _Distances(mesh, settings, used, vertex_weight, _span(progress, 0.0, first), graph)
     split = 0.5 if exact_on_the_fly else first + 0.02  # end of pass 1
     w = dist.weights.astype(np.float64)
 
@@ -339,8 +406,11 @@ def _exact_too_large(mesh: Mesh, used: np.ndarray) -> bool:
 
 
 def _cache_key(mesh: Mesh, settings: FeatureSettings) -> str:
-    # only what the 95 channels depend on: their key is what it was before extra groups existed
+    # only what the 95 channels depend on: their key is what it was before extra groups existed, and before
+    # contact edges for the meshes that have none
     data = {"n_targets": settings.n_targets, "seed": settings.seed}
+    if contact_edges(mesh)[0].shape[0]:
+        data["contact"] = CONTACT_VERSION
     return cache.make_key("features", FEATURE_VERSION, mesh.content_hash, data)
 
 

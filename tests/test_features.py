@@ -190,6 +190,46 @@ def test_two_components_use_distances_within_each(small_mesh):
     np.testing.assert_allclose(tiny[:, features.SC_SLICE].sum(axis=1), 1.0, atol=1e-5)
 
 
+def _halves_apart(mesh, gap):
+    """``mesh`` in two halves with their own vertices, the second moved by ``gap`` of the diagonal."""
+    half = (mesh.face_centroids[:, 0] > np.median(mesh.face_centroids[:, 0])).astype(int)
+    diagonal = np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    vertices = np.r_[mesh.vertices, mesh.vertices + gap * diagonal * np.array([0.6, 0.0, 0.8])]
+    return from_arrays(vertices, mesh.faces + half[:, None] * mesh.n_vertices)
+
+
+def test_parts_that_touch_are_measured_as_one_surface():
+    """human_9 in two halves a hair apart (0.1% of the diagonal: each its own part, too far for the
+    weld): the contact edges join them, and the features are the whole mesh's to within the sampling's
+    noise; measured apart (no contact edges), each half's are its own shape's."""
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    assert features.contact_edges(mesh)[0].shape == (0, 2) and features.geodesic_graph(mesh) is mesh.vertex_graph
+    split = _halves_apart(mesh, 1e-3)
+    pairs, lengths = features.contact_edges(split)
+    assert split.n_components > mesh.n_components and pairs.shape[0] > 100
+    assert np.all(pairs[:, 0] < mesh.n_vertices) and np.all(pairs[:, 1] >= mesh.n_vertices)
+    assert lengths.max() <= split.edge_lengths.max()
+    settings = FeatureSettings(n_targets=128)
+    whole, joined = compute_features(mesh, settings), compute_features(split, settings)
+    features._contacts[split] = (np.zeros((0, 2), np.int64), np.zeros(0))  # the same mesh measured apart
+    apart = compute_features(split, settings)
+    def distance_to_whole(got):  # mean |AGD| difference, mean shape-context L1 distance
+        difference = np.abs(got - whole)
+        return difference[:, 0].mean(), difference[:, features.SC_SLICE].sum(axis=1).mean()
+
+    agd, shape_context = distance_to_whole(joined)
+    assert agd < 0.01 and shape_context < 0.2
+    agd, shape_context = distance_to_whole(apart)
+    assert agd > 0.2 and shape_context > 0.4
+
+
+def test_parts_apart_have_no_contact_edges(small_mesh):
+    v, f = small_mesh.vertices, small_mesh.faces
+    double = from_arrays(np.vstack([v, v + np.array([1000.0, 0.0, 0.0])]), np.vstack([f, f + len(v)]))
+    assert features.contact_edges(double)[0].shape == (0, 2)
+    assert features.geodesic_graph(double) is double.vertex_graph
+
+
 def test_open_mesh_and_degenerate_faces_are_finite(octopus):
     keep = np.ones(octopus.n_faces, bool)
     keep[::7] = False  # many holes
