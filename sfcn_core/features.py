@@ -39,11 +39,11 @@ Definitions, tied to the thesis and what this implementation chose:
   snapped to 0, is in row 4); column j = floor(alpha / (R/4)), 0 the smallest alpha.
 * Parts that touch (not in the thesis): a mesh in several vertex-connected parts (a chair whose legs are
   meshes of their own pushed into the seat, a model written part by part) gets contact edges in its
-  geodesic graph (`geodesic_graph`): each vertex to its nearest vertex of another part, where that is
-  within the vertex's mean edge length, weighed by their distance. So touching parts are measured as the
-  one surface they make, as their triangles would be if they shared vertices (without it, each part's
-  features were its own shape's, and the bundled models labelled such a chair at 0.27: BENCHMARKS.md,
-  "Parts that touch"). A mesh in one part is unchanged.
+  geodesic graph (`geodesic_graph`, `Mesh.vertex_contacts`): each vertex to its nearest vertex of another
+  part, where that is within the vertex's mean edge length, weighed by their distance. So touching parts
+  are measured as the one surface they make, as their triangles would be if they shared vertices (without
+  it, each part's features were its own shape's, and the bundled models labelled such a chair at 0.27:
+  BENCHMARKS.md, "Parts that touch"). A mesh in one part is unchanged.
 * Several components, boundaries, unreachable vertices: distances only count within a face's own
   component of that graph; targets that Dijkstra cannot reach (inf) are left out of the face's
   histograms and AGD. Farthest-point sampling picks unreached vertices first, so every component gets at least
@@ -63,20 +63,17 @@ differs by one target's weight.
 from __future__ import annotations
 
 import dataclasses
-import weakref
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
-from scipy.spatial import cKDTree
 
 from . import cache, shape_features
 from .mesh import Mesh
 
 FEATURE_VERSION = 1  # bump when any definition below changes: it is part of the cache key
-CONTACT_VERSION = 1  # in the key of the meshes that have `contact_edges` only (the rest kept their entries)
-CONTACT_NEIGHBOURS = 8
+CONTACT_VERSION = 1  # in the key of meshes with `Mesh.vertex_contacts` only (the rest keep their entries)
 N_SC_DIST, N_SC_ANGLE = 5, 6
 N_SPIN = 8
 N_CHANNELS = 1 + N_SC_DIST * N_SC_ANGLE + N_SPIN * N_SPIN  # 95
@@ -125,47 +122,9 @@ def channel_names(settings: FeatureSettings = FeatureSettings()) -> tuple[str, .
 
 
 # -- the geodesic graph -----------------------------------------------------------------------
-_contacts: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def contact_edges(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-    """Edges between parts that touch: ``pairs  # (C, 2) int64`` (a < b, vertices of different
-    vertex-connected parts) and ``lengths  # (C,) float64``; none for a mesh in one part. A vertex is joined
-    to its nearest vertex of another part (among its CONTACT_NEIGHBOURS nearest) when that is within its
-    mean edge length. Kept per Mesh object while it lives."""
-    known = _contacts.get(mesh)
-    if known is not None:
-        return known
-    none = (np.zeros((0, 2), np.int64), np.zeros(0))
-    used = mesh.used_vertices
-    n_comp, comp = scipy.sparse.csgraph.connected_components(mesh.vertex_graph, directed=False)
-    if n_comp - (mesh.n_vertices - used.size) <= 1:
-        _contacts[mesh] = none
-        return none
-    edges, lengths = mesh.edges, mesh.edge_lengths
-    degree = np.bincount(edges.reshape(-1), minlength=mesh.n_vertices)
-    reach = np.bincount(edges.reshape(-1), np.repeat(lengths, 2), minlength=mesh.n_vertices)
-    reach = reach / np.maximum(degree, 1)
-    points = mesh.vertices[used]
-    k = min(CONTACT_NEIGHBOURS + 1, used.size)
-    distance, near = cKDTree(points).query(points, k=k)
-    distance, near = distance.reshape(used.size, k), near.reshape(used.size, k)
-    other = (comp[used[near]] != comp[used][:, None]) & (distance <= reach[used][:, None])
-    found = other.any(axis=1)
-    first = np.argmax(other, axis=1)[found]  # the nearest vertex of another part
-    a, b = used[found], used[near[found, first]]
-    d = distance[found, first]
-    key = np.minimum(a, b) * mesh.n_vertices + np.maximum(a, b)
-    key, at = np.unique(key, return_index=True)  # a pair found from both ends counts once
-    pairs = np.stack(np.divmod(key, mesh.n_vertices), axis=1).astype(np.int64)
-    result = (pairs, np.maximum(d[at], 1e-12))  # a zero length would be no edge at all
-    _contacts[mesh] = result
-    return result
-
-
 def geodesic_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
-    """(V, V) symmetric: `Mesh.vertex_graph` with the `contact_edges` between touching parts."""
-    pairs, lengths = contact_edges(mesh)
+    """(V, V) symmetric: `Mesh.vertex_graph` with the `Mesh.vertex_contacts` between touching parts."""
+    pairs, lengths = mesh.vertex_contacts
     if pairs.shape[0] == 0:
         return mesh.vertex_graph
     n = mesh.n_vertices
@@ -409,7 +368,7 @@ def _cache_key(mesh: Mesh, settings: FeatureSettings) -> str:
     # only what the 95 channels depend on: their key is what it was before extra groups existed, and before
     # contact edges for the meshes that have none
     data = {"n_targets": settings.n_targets, "seed": settings.seed}
-    if contact_edges(mesh)[0].shape[0]:
+    if mesh.vertex_contacts[0].shape[0]:
         data["contact"] = CONTACT_VERSION
     return cache.make_key("features", FEATURE_VERSION, mesh.content_hash, data)
 

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.csgraph
+from scipy.spatial import cKDTree
 
 from .errors import SFCNError
 
@@ -26,6 +28,7 @@ MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")  # the formats
 # An edge on more faces than this links them in a chain, not all k(k-1)/2 pairs: such fans only come from
 # broken files (thousands of triangles collapsed onto one edge), where all pairs would not fit in memory.
 MAX_EDGE_FAN = 16
+CONTACT_NEIGHBOURS = 8  # nearest vertices (faces) searched for one of another part, `Mesh.vertex_contacts`
 _TOPOLOGY_CACHES = ("_unique_edges", "used_vertices")  # cached values that depend on the faces alone
 
 
@@ -321,6 +324,57 @@ class Mesh:
         n = self.n_faces
         ones = np.ones(2 * a.size, dtype=np.float64)
         return scipy.sparse.coo_matrix((ones, (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
+
+    # -- parts that touch ------------------------------------------------------------------------
+    @cached_property
+    def vertex_contacts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where parts touch without sharing vertices: ``pairs  # (C, 2) int64`` (a < b, vertices of
+        different vertex-connected parts) and ``lengths  # (C,) float64``, each vertex joined to its nearest
+        vertex of another part (among its CONTACT_NEIGHBOURS nearest) when that is within the vertex's mean
+        edge length. None for a mesh in one part, or whose parts are apart."""
+        none = (np.zeros((0, 2), np.int64), np.zeros(0))
+        used = self.used_vertices
+        n_comp, comp = scipy.sparse.csgraph.connected_components(self.vertex_graph, directed=False)
+        if n_comp - (self.n_vertices - used.size) <= 1:
+            return none
+        edges, lengths = self.edges, self.edge_lengths
+        degree = np.bincount(edges.reshape(-1), minlength=self.n_vertices)
+        reach = np.bincount(edges.reshape(-1), np.repeat(lengths, 2), minlength=self.n_vertices)
+        reach = reach / np.maximum(degree, 1)
+        points = self.vertices[used]
+        k = min(CONTACT_NEIGHBOURS + 1, used.size)
+        distance, near = cKDTree(points).query(points, k=k)
+        distance, near = distance.reshape(used.size, k), near.reshape(used.size, k)
+        other = (comp[used[near]] != comp[used][:, None]) & (distance <= reach[used][:, None])
+        found = other.any(axis=1)
+        first = np.argmax(other, axis=1)[found]  # the nearest vertex of another part
+        a, b = used[found], used[near[found, first]]
+        n = self.n_vertices
+        key, at = np.unique(np.minimum(a, b) * n + np.maximum(a, b), return_index=True)  # found from both ends
+        pairs = np.stack(np.divmod(key, n), axis=1).astype(np.int64)
+        return pairs, np.maximum(distance[found, first][at], 1e-12)  # a zero length would be no edge at all
+
+    @cached_property
+    def face_contacts(self) -> np.ndarray:
+        """(C', 2) int64 face pairs (a < b) across `vertex_contacts`: where the mesh has any, each face to the
+        nearest face centroid of another part (among its CONTACT_NEIGHBOURS nearest) within its longest
+        edge."""
+        if self.vertex_contacts[0].shape[0] == 0:
+            return np.zeros((0, 2), np.int64)
+        _, comp = scipy.sparse.csgraph.connected_components(self.vertex_graph, directed=False)
+        part = comp[self.faces[:, 0]]
+        centroids = self.face_centroids
+        corners = self.triangles
+        longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)
+        k = min(CONTACT_NEIGHBOURS + 1, self.n_faces)
+        distance, near = cKDTree(centroids).query(centroids, k=k)
+        distance, near = distance.reshape(self.n_faces, k), near.reshape(self.n_faces, k)
+        other = (part[near] != part[:, None]) & (distance <= longest[:, None])
+        found = np.flatnonzero(other.any(axis=1))
+        b = near[found, np.argmax(other[found], axis=1)]
+        n = self.n_faces
+        key = np.unique(np.minimum(found, b) * n + np.maximum(found, b))
+        return np.stack(np.divmod(key, n), axis=1).astype(np.int64)
 
     @cached_property
     def _components(self) -> tuple[int, np.ndarray]:

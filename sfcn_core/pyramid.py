@@ -50,7 +50,10 @@ nearest surroundings instead of zeros, which is information across a gap, not al
 better than nothing for a piece too small to have its own context. Stages 1 and later run the BFS on the
 coarsened augmented graph, so the coarse stages see across parts. A single-component mesh has no
 proximity edges and its pyramid is bit-for-bit that of the code before this (tests pin digests);
-PYRAMID_VERSION went to 3 only so that cached pyramids of multi-component meshes are recomputed.
+PYRAMID_VERSION went to 3 only so that cached pyramids of multi-component meshes are recomputed. Parts that
+touch without sharing vertices are not several components here: `face_graph` joins them where they touch
+(`Mesh.face_contacts`) with real edges, so stage 0's neighbourhoods and the matching cross the contact as
+they cross an edge (the features' geodesics do the same; BENCHMARKS.md, "Parts that touch").
 
 Neighbourhoods (3.2.1, 3.3.1): on graph levels 0, 2, ..., levels-2 (stages s = 0..levels/2-1), the first
 ``n_neighbours`` nodes reached by a breadth-first search from each node, the source excluded, in the order
@@ -93,11 +96,18 @@ def edge_weights(theta: np.ndarray) -> np.ndarray:
 
 
 def face_graph(mesh) -> scipy.sparse.csr_matrix:
-    """(F, F) symmetric csr of dihedral weights between faces that share an edge; no diagonal."""
+    """(F, F) symmetric csr of dihedral weights between faces that share an edge, and between faces of
+    parts that touch (`Mesh.face_contacts`, weighed by the angle between their normals, whichever way they
+    face, as if they shared an edge); no diagonal."""
     a, b = mesh.face_adjacency.T
     w = edge_weights(mesh.face_adjacency_angle)
-    n = mesh.n_faces
-    return _symmetric_csr(a, b, w, n)
+    contacts = mesh.face_contacts
+    if contacts.shape[0]:
+        normals = mesh.face_normals
+        cosine = np.abs(np.einsum("ij,ij->i", normals[contacts[:, 0]], normals[contacts[:, 1]]))
+        a, b = np.r_[a, contacts[:, 0]], np.r_[b, contacts[:, 1]]
+        w = np.r_[w, edge_weights(np.arccos(np.clip(cosine, 0.0, 1.0)))]
+    return _symmetric_csr(a, b, w, mesh.n_faces)
 
 
 def _symmetric_csr(a, b, w, n) -> scipy.sparse.csr_matrix:
@@ -677,7 +687,10 @@ def mesh_pyramid(mesh, levels: int = DEFAULT_LEVELS, n_neighbours: int = DEFAULT
                  use_cache: bool = True) -> Pyramid:
     """`build_pyramid` through the disk cache (kind "pyramid"); what the cache returns is validated and
     recomputed when it does not fit. Pyramids from the cache have graphs = parents = None."""
-    key = cache.make_key(mesh.content_hash, int(levels), int(n_neighbours), int(seed), PYRAMID_VERSION)
+    key_parts = (mesh.content_hash, int(levels), int(n_neighbours), int(seed), PYRAMID_VERSION)
+    if mesh.face_contacts.shape[0]:  # touching parts joined since: a key of their own, the others' entries stay
+        key_parts += ("contact",)
+    key = cache.make_key(*key_parts)
     if use_cache:
         stored = cache.load("pyramid", key)
         if stored is not None:

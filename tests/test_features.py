@@ -203,15 +203,15 @@ def test_parts_that_touch_are_measured_as_one_surface():
     weld): the contact edges join them, and the features are the whole mesh's to within the sampling's
     noise; measured apart (no contact edges), each half's are its own shape's."""
     mesh = load_mesh(SAMPLES / "human_9.off")
-    assert features.contact_edges(mesh)[0].shape == (0, 2) and features.geodesic_graph(mesh) is mesh.vertex_graph
+    assert mesh.vertex_contacts[0].shape == (0, 2) and features.geodesic_graph(mesh) is mesh.vertex_graph
     split = _halves_apart(mesh, 1e-3)
-    pairs, lengths = features.contact_edges(split)
+    pairs, lengths = split.vertex_contacts
     assert split.n_components > mesh.n_components and pairs.shape[0] > 100
     assert np.all(pairs[:, 0] < mesh.n_vertices) and np.all(pairs[:, 1] >= mesh.n_vertices)
     assert lengths.max() <= split.edge_lengths.max()
     settings = FeatureSettings(n_targets=128)
     whole, joined = compute_features(mesh, settings), compute_features(split, settings)
-    features._contacts[split] = (np.zeros((0, 2), np.int64), np.zeros(0))  # the same mesh measured apart
+    split.__dict__["vertex_contacts"] = (np.zeros((0, 2), np.int64), np.zeros(0))  # the same mesh measured apart
     apart = compute_features(split, settings)
     def distance_to_whole(got):  # mean |AGD| difference, mean shape-context L1 distance
         difference = np.abs(got - whole)
@@ -226,7 +226,7 @@ def test_parts_that_touch_are_measured_as_one_surface():
 def test_parts_apart_have_no_contact_edges(small_mesh):
     v, f = small_mesh.vertices, small_mesh.faces
     double = from_arrays(np.vstack([v, v + np.array([1000.0, 0.0, 0.0])]), np.vstack([f, f + len(v)]))
-    assert features.contact_edges(double)[0].shape == (0, 2)
+    assert double.vertex_contacts[0].shape == (0, 2) and double.face_contacts.shape == (0, 2)
     assert features.geodesic_graph(double) is double.vertex_graph
 
 

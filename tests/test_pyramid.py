@@ -6,6 +6,7 @@ from collections import deque
 import numpy as np
 import pytest
 import scipy.sparse
+import scipy.sparse.csgraph
 
 from sfcn_core import cache
 from sfcn_core import pyramid as P
@@ -325,9 +326,35 @@ def test_several_components_and_an_isolated_face(human):
     assert np.all(faces[isolated] >= 0) and np.all(comp[faces[isolated]] != comp[isolated])
 
 
+def test_parts_that_touch_are_joined_in_the_face_graph(human):
+    """human_9 in two halves with their own vertices, one moved by 0.1% of the diagonal: the face graph
+    joins them where they touch, so there is one component and faces along the cut have neighbours on
+    the other side in stage 0; a mesh in one part gets its edge adjacency alone."""
+    assert human.face_contacts.shape == (0, 2)
+    plain = P._symmetric_csr(*human.face_adjacency.T, P.edge_weights(human.face_adjacency_angle), human.n_faces)
+    assert (P.face_graph(human) != plain).nnz == 0
+    half = (human.face_centroids[:, 0] > np.median(human.face_centroids[:, 0])).astype(int)
+    diagonal = np.linalg.norm(np.ptp(human.vertices, axis=0))
+    vertices = np.r_[human.vertices, human.vertices + 1e-3 * diagonal * np.array([0.6, 0.0, 0.8])]
+    split = from_arrays(vertices, human.faces + half[:, None] * human.n_vertices)
+    contacts = split.face_contacts
+    assert contacts.shape[0] > 50 and np.all(half[contacts[:, 0]] != half[contacts[:, 1]])
+    graph = P.face_graph(split)
+    assert scipy.sparse.csgraph.connected_components(graph, directed=False)[0] == human.n_components
+    p = P.build_pyramid(split)
+    check_invariants(split, p)
+    row = p.neighbours[0][p.inverse]
+    faces = np.where(row >= 0, p.perm[row], -1)
+    crossing = np.any((faces >= 0) & (half[np.maximum(faces, 0)] != half[:, None]), axis=1)
+    assert crossing.sum() >= contacts.shape[0] // 2
+
+
 def split_into_pieces(mesh, n_pieces, seed=0):
-    """The mesh cut into pieces: faces grouped by their nearest of n_pieces random seed faces, and every
-    group given its own copies of its vertices (same triangles, no shared edge between groups)."""
+    """The mesh cut into loose pieces: faces grouped by their nearest of n_pieces random seed faces, every
+    group given its own copies of its vertices (same triangles, no shared edge between groups), in an
+    exploded view (each piece moved away from the middle by half its centre's distance) so that pieces do
+    not touch (touching ones are joined by `Mesh.face_contacts`:
+    test_parts_that_touch_are_joined_in_the_face_graph)."""
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(seed)
@@ -335,7 +362,10 @@ def split_into_pieces(mesh, n_pieces, seed=0):
     _, group = cKDTree(centroids[rng.choice(mesh.n_faces, n_pieces, replace=False)]).query(centroids)
     key = group[:, None] * mesh.n_vertices + mesh.faces  # a vertex per (group, vertex)
     unique, inverse = np.unique(key.reshape(-1), return_inverse=True)
-    return from_arrays(mesh.vertices[unique % mesh.n_vertices], inverse.reshape(-1, 3))
+    vertices = mesh.vertices[unique % mesh.n_vertices]
+    piece = unique // mesh.n_vertices
+    centre = np.stack([np.bincount(piece, vertices[:, k]) for k in range(3)], axis=1) / np.bincount(piece)[:, None]
+    return from_arrays(vertices + 0.5 * (centre[piece] - vertices.mean(axis=0)), inverse.reshape(-1, 3))
 
 
 def padded(n):
@@ -352,7 +382,8 @@ def test_real_mesh_in_many_pieces_keeps_h_near_the_face_count(human, pieces):
     assert p.graphs[-1].shape[0] < mesh.n_components / 4
     joined = p.graphs[0] + p.proximities[0]
     assert scipy.sparse.csgraph.connected_components(joined, directed=False)[0] == 1
-    comp = mesh.face_components
+    # the parts of the real graph: edge adjacency, and contacts where sub-pieces of a piece touch
+    comp = scipy.sparse.csgraph.connected_components(p.graphs[0], directed=False)[1]
     prox = p.proximities[0].tocoo()
     assert np.all(comp[prox.row] != comp[prox.col])
     # clusters now cross pieces: the coarse stages see across the cuts
