@@ -31,6 +31,15 @@ def _half_refined(mesh, times):
     return from_arrays(part.vertices, faces), refined, parent
 
 
+def _flat_sheet():
+    """A flat 8 x 6 grid of squares, each cut into two triangles, in z = 0."""
+    xs, ys = np.meshgrid(np.arange(9.0), np.arange(7.0), indexing="ij")
+    vertices = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
+    index = np.arange(xs.size).reshape(xs.shape)
+    a, b, c, d = index[:-1, :-1].ravel(), index[1:, :-1].ravel(), index[1:, 1:].ravel(), index[:-1, 1:].ravel()
+    return from_arrays(vertices, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]))
+
+
 def _border_sides(mesh):
     """(F, 3) bool: the triangle sides no other triangle has."""
     per_edge = np.bincount(mesh.face_edges.reshape(-1), minlength=mesh.edges.shape[0])
@@ -78,11 +87,7 @@ def test_a_vertex_near_but_off_an_edge_is_no_t_junction():
 def test_orient_faces_decides_the_windings_across_a_crack():
     """A flat sheet refined on one side, that side wound the other way: flat, each side has no inside to
     go by, so only the crack tells them apart; the windings come out as one."""
-    xs, ys = np.meshgrid(np.arange(9.0), np.arange(7.0), indexing="ij")
-    vertices = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
-    index = np.arange(xs.size).reshape(xs.shape)
-    a, b, c, d = index[:-1, :-1].ravel(), index[1:, :-1].ravel(), index[1:, 1:].ravel(), index[:-1, 1:].ravel()
-    sheet = from_arrays(vertices, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]))
+    sheet = _flat_sheet()
     cracked, refined, _ = _half_refined(sheet, 1)
     broken = cracked.faces.copy()
     broken[refined] = broken[refined][:, ::-1]
@@ -122,11 +127,7 @@ def _mean_area_ratio(prepared, refined_input):
 
 
 def test_size_spread_of_even_and_half_refined_meshes():
-    xs, ys = np.meshgrid(np.arange(9.0), np.arange(7.0), indexing="ij")
-    vertices = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], axis=1)
-    index = np.arange(xs.size).reshape(xs.shape)
-    a, b, c, d = index[:-1, :-1].ravel(), index[1:, :-1].ravel(), index[1:, 1:].ravel(), index[:-1, 1:].ravel()
-    sheet = from_arrays(vertices, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]))
+    sheet = _flat_sheet()
     assert prepare.size_spread(sheet) == pytest.approx(1.0)
     assert prepare.size_spread(_half_refined(sheet, 1)[0]) == pytest.approx(2.0)
     assert prepare.size_spread(_half_refined(sheet, 2)[0]) == pytest.approx(4.0)

@@ -1,0 +1,103 @@
+"""Accuracy on PSB shapes made messy the ways models from elsewhere are: refined in parts (T-junction
+cracks and uneven density) and made of parts that touch without sharing vertices.
+
+For every ``--every``-th PSB shape from the second (38 at the default 8), `pipeline.segment` with the
+automatic category, as a user runs it, on the shape as it is and on copies:
+
+* ``half subdivided``: the triangles right of the median centroid midpoint-subdivided once
+  (`bench_robustness._subdivide_half`: T-junctions along the seam, four times the density on one side);
+* ``labelled parts apart``: each labelled part its own copy of the vertices, moved by 0.1% of the
+  diagonal in a random direction (the cut cannot cross a part's border, which is the truth's here, so
+  this one reads high);
+* ``slabs apart``: the same with eight slabs across the shape's y extent instead of its parts.
+
+Prints each shape's area-weighted accuracy after the cut (``Name!`` where the category chosen was wrong),
+then per copy the number of right categories, the mean with a wrong category counted as 0, and the mean
+where the category is right. The bundled models trained on these shapes as they are.
+
+    SFCN_CACHE_DIR=/work/.sfcn_cache .venv/bin/python bench/bench_messy_meshes.py [--every 8] [--copies ...]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from bench_robustness import _subdivide_half  # noqa: E402
+
+from sfcn_core import datasets, metrics  # noqa: E402
+from sfcn_core.evaluate import truth_ids  # noqa: E402
+from sfcn_core.labels import read_labels  # noqa: E402
+from sfcn_core.mesh import from_arrays  # noqa: E402
+from sfcn_core.pipeline import load_default_models, segment  # noqa: E402
+from sfcn_core.read_mesh import load_mesh  # noqa: E402
+
+COPIES = ("as is", "half subdivided", "labelled parts apart", "slabs apart")
+
+
+def _pieces_apart(mesh, piece, gap=1e-3, seed=0):
+    """(vertices, faces): each piece (F,) int its own copy of the vertices, moved by ``gap`` of the
+    diagonal in a random direction."""
+    n = int(piece.max()) + 1
+    diagonal = np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    shift = np.random.default_rng(seed).normal(size=(n, 3))
+    shift *= gap * diagonal / np.linalg.norm(shift, axis=1, keepdims=True)
+    vertices = np.tile(mesh.vertices, (n, 1)) + np.repeat(shift, mesh.n_vertices, axis=0)
+    return vertices, mesh.faces + piece[:, None] * mesh.n_vertices
+
+
+def copies(mesh, labels):
+    """(name, vertices, faces, parent (F',): the triangle of ``mesh`` each triangle comes from)."""
+    every = np.arange(mesh.n_faces)
+    yield "as is", mesh.vertices, mesh.faces, every
+    yield "half subdivided", *_subdivide_half(mesh)
+    yield "labelled parts apart", *_pieces_apart(mesh, labels - labels.min()), every
+    y = mesh.face_centroids[:, 1]
+    slab = np.digitize(y, np.quantile(y, np.linspace(0, 1, 9)[1:-1]))
+    yield "slabs apart", *_pieces_apart(mesh, slab), every
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "psb"))
+    parser.add_argument("--every", type=int, default=8)
+    parser.add_argument("--copies", nargs="+", default=list(COPIES), choices=COPIES)
+    args = parser.parse_args()
+    warnings.simplefilter("ignore")
+    models = load_default_models()
+    scores = {name: [] for name in args.copies}
+    for shape in datasets.discover(args.data)[1::args.every]:
+        mesh = load_mesh(shape.mesh_path)
+        truth = read_labels(shape.label_path, mesh)
+        cells = []
+        for name, vertices, faces, parent in copies(mesh, truth.labels):
+            if name not in scores:
+                continue
+            changed = from_arrays(vertices, faces)
+            seg = segment(changed, models)
+            if seg.category != shape.category:
+                scores[name].append(None)
+                cells.append(f"{seg.category}!")
+                continue
+            ids = truth_ids(truth.labels[parent], truth.names, seg.label_names, seg.category)
+            scores[name].append(metrics.area_accuracy(changed, seg.labels, ids))
+            cells.append(f"{scores[name][-1]:.3f}")
+        print(f"{shape.category}/{shape.shape_id:6s} " + "  ".join(f"{c:>10s}" for c in cells), flush=True)
+    print()
+    print("| copy | shapes | category right | mean (0 where wrong) | mean where right |")
+    print("|---|---|---|---|---|")
+    for name, values in scores.items():
+        right = [v for v in values if v is not None]
+        print(f"| {name} | {len(values)} | {len(right)} | {np.mean([v or 0.0 for v in values]):.4f} | "
+              f"{np.mean(right) if right else float('nan'):.4f} |")
+
+
+if __name__ == "__main__":
+    main()
