@@ -42,8 +42,8 @@ Definitions, tied to the thesis and what this implementation chose:
   geodesic graph (`geodesic_graph`, `Mesh.vertex_contacts`): each vertex to its nearest vertex of another
   part, where that is within the vertex's mean edge length, weighed by their distance. So touching parts
   are measured as the one surface they make, as their triangles would be if they shared vertices (without
-  it, each part's features were its own shape's, and the bundled models labelled such a chair at 0.27:
-  BENCHMARKS.md, "Parts that touch"). A mesh in one part is unchanged.
+  it, each part's features were its own shape's, and the bundled models named and labelled such meshes
+  as nothing they are: BENCHMARKS.md, "Parts that touch"). A mesh in one part is unchanged.
 * Several components, boundaries, unreachable vertices: distances only count within a face's own
   component of that graph; targets that Dijkstra cannot reach (inf) are left out of the face's
   histograms and AGD. Farthest-point sampling picks unreached vertices first, so every component gets at least

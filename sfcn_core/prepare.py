@@ -82,10 +82,10 @@ CLUSTER_FACTOR = 16
 # from EVEN_MIN_FACTOR times work_faces up to CLUSTER_MIN_FACES is therefore first clustered to EVEN_FACTOR
 # times work_faces, which thins the dense parts and leaves the coarser ones. Even meshes are not: their work
 # meshes stay those the bundled models trained on, which evening would change for nothing (BENCHMARKS.md,
-# "Uneven density").
+# "Uneven density and T-junction cracks").
 EVEN_FACTOR = 4
 EVEN_MIN_FACTOR = 6
-UNEVEN_SPREAD = 1.5  # 9 of PSB's 304 meshes are over it
+UNEVEN_SPREAD = 1.5  # how many PSB meshes are over it: BENCHMARKS.md, "Uneven density and T-junction cracks"
 # A safety net: the pyramid joins separate components by proximity edges, so h stays proportional to the
 # face count even for a triangle soup (BENCHMARKS.md, "Graph pyramid"); a pyramid far larger than the mesh would
 # run the network out of memory, so refuse it with a clear error rather than crash.

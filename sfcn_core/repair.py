@@ -185,8 +185,8 @@ def weld_close_vertices(mesh: Mesh, share: float = WELD_SHARE) -> Mesh:
 
     `merge_coincident_vertices` joins copies that are equal to the bit; a seam whose two sides were
     computed or rounded apart (a CAD patch boundary tessellated twice, coordinates written with another
-    precision) leaves copies a hair apart, and the surface falls apart there as if split (eight such
-    seams took a PSB human from 0.87 to 0.47: BENCHMARKS.md, "Meshes from elsewhere"). Only border vertices
+    precision) leaves copies a hair apart, and the surface falls apart there as if split (BENCHMARKS.md,
+    "Meshes from elsewhere": eight such seams on PSB shapes). Only border vertices
     are looked at, two joined by an edge never are, and the distance is a share of the local edge length,
     so no real detail of the surface is closed. Triangle order and ``source_face`` are unchanged. Returns
     ``mesh`` itself when nothing is welded (every closed mesh)."""
@@ -230,12 +230,13 @@ def zip_t_junctions(mesh: Mesh, tolerance: float = T_JUNCTION_TOLERANCE) -> tupl
     triangle lies in).
 
     A T-junction is a vertex on a border edge (an edge of one triangle) of another triangle, strictly
-    between its ends and within ``tolerance`` times the edge's length of it: what a mesh refined in parts, or
-    stitched from parts meshed apart, has where the parts meet. The surface is whole there, but no edge
-    joins the two sides, so the face graph is cut along the crack and each side is a part of its own,
-    oriented, measured and decimated apart (PSB shapes with half their triangles subdivided lost accuracy:
-    BENCHMARKS.md, "Meshes from elsewhere"). Each triangle with such vertices on an edge is split into a
-    fan from the opposite corner through them, one edge per round (at most three rounds), with its winding.
+    between its ends and within ``tolerance`` times the edge's length of it, whose own triangles' angles
+    add up to pi within T_JUNCTION_ANGLE (they lie on one side of the edge; a hole's rim has more): what a
+    mesh refined in parts, or stitched from parts meshed apart, has where the parts meet. The surface is
+    whole there, but no edge joins the two sides, so the face graph is cut along the crack and each side is
+    a part of its own, oriented, measured and decimated apart (BENCHMARKS.md, "Uneven density and
+    T-junction cracks"). Each triangle with such vertices on an edge is split into a fan from the opposite
+    corner through them, one edge per round (at most three rounds), with its winding.
     Returns ``mesh`` itself and the identity when there is no T-junction."""
     vertices, faces = mesh.vertices, mesh.faces
     parent = np.arange(mesh.n_faces, dtype=np.int64)
