@@ -292,7 +292,9 @@ def _t_junction_splits(mesh: Mesh, tolerance: float):
     along = q[which] - p[which]
     t = np.einsum("ij,ij->i", vertices[vertex] - p[which], along) / np.maximum(length[which] ** 2, 1e-300)
     off = np.linalg.norm(vertices[vertex] - p[which] - t[:, None] * along, axis=1)
-    on = (vertex != start[which]) & (vertex != end[which]) & (t > 1e-9) & (t < 1 - 1e-9)
+    opposite = faces[border_side // 3, (border_side % 3 + 2) % 3]
+    # the side's own far corner is never split onto it (a flat triangle would fan into repeated corners)
+    on = (vertex != start[which]) & (vertex != end[which]) & (vertex != opposite[which]) & (t > 1e-9) & (t < 1 - 1e-9)
     on &= off <= tolerance * length[which]
     if not on.any():
         return None

@@ -82,6 +82,11 @@ def test_a_vertex_near_but_off_an_edge_is_no_t_junction():
     assert zipped.faces[:2].tolist() == [[1, 6, 0], [6, 2, 0]]  # a fan from the far corner, wound as (0, 1, 2)
     off_the_line = two_squares(0.01)  # 1% of the side's length, ten times the tolerance
     assert zip_t_junctions(off_the_line)[0] is off_the_line
+    # a flat triangle's far corner on its own side is not split onto it (no repeated corners)
+    flat = from_arrays(np.array([[0, 0, 0], [2, 0, 0], [1, 0, 0], [5, 0, 0], [6, 0, 0], [5, 1, 0]], float),
+                       np.array([[0, 1, 2], [3, 4, 5]]))
+    zipped, _ = zip_t_junctions(flat)
+    assert all(len(set(row)) == 3 for row in zipped.faces.tolist())
 
 
 def test_orient_faces_decides_the_windings_across_a_crack():
