@@ -250,7 +250,7 @@ def _decimate(points: np.ndarray, faces: np.ndarray, target: int, agg: float) ->
     return np.asarray(points, dtype=np.float64), np.asarray(out, dtype=np.int64).reshape(-1, 3)
 
 
-def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+def cluster_vertices(mesh: Mesh, n_faces: int, joined: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Vertex clustering (Rossignac and Borrel) of ``mesh`` to roughly ``n_faces`` triangles, the cheap first
     step of a big mesh's simplification: (points (P, 3) float64, faces (T, 3) int64).
 
@@ -260,7 +260,8 @@ def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     surface keeps its topology at the scale of the cubes. Triangles left with fewer than three points go,
     and so does a triangle on the same three points as an earlier one; so does a part thinner than a cube
     (`simplify` checks for that). Points no triangle uses are dropped (the decimator stops short of its
-    target with them)."""
+    target with them). ``joined`` (J, 2): vertex pairs that count as edges too (`Mesh.vertex_contacts`: parts
+    that touch are joined where they touch)."""
     import scipy.sparse.csgraph
 
     vertices = mesh.vertices
@@ -272,7 +273,7 @@ def cluster_vertices(mesh: Mesh, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     extent = np.floor((used.max(axis=0) - low) / size).astype(np.int64) + 1
     # a vertex no triangle uses may lie anywhere: clipped into the grid, it joins nothing (it is on no edge)
     cube = np.clip(np.floor((vertices - low) / size), 0, extent - 1).astype(np.int64)  # (V, 3)
-    edges = mesh.edges
+    edges = mesh.edges if joined is None else np.concatenate([mesh.edges, joined])
     if float(np.prod(extent.astype(np.float64))) < 2.0 ** 62:  # each cube one int64
         cube = (cube[:, 0] * extent[1] + cube[:, 1]) * extent[2] + cube[:, 2]
         inside = edges[cube[edges[:, 0]] == cube[edges[:, 1]]]
@@ -310,16 +311,17 @@ def size_spread(mesh: Mesh) -> float:
 
 
 def _ways(mesh: Mesh, work_faces: int) -> list[str]:
-    """What `simplify` decimates for ``mesh``, in the order it tries them: "whole"; for an uneven mesh
-    (`size_spread` over UNEVEN_SPREAD) from EVEN_MIN_FACTOR x work_faces up to CLUSTER_MIN_FACES triangles,
-    "evened" (clustered to EVEN_FACTOR x work_faces) before it; from 4 x CLUSTER_FACTOR x work_faces (a cube
-    then holds several triangles), "clustered" (to CLUSTER_FACTOR x work_faces), first from
-    CLUSTER_MIN_FACES."""
+    """What `simplify` decimates for ``mesh``, in the order it tries them: "whole"; below CLUSTER_MIN_FACES
+    triangles, "evened" (clustered to EVEN_FACTOR x work_faces, touching parts joined where they touch)
+    before it for an uneven mesh (`size_spread` over UNEVEN_SPREAD) of at least EVEN_MIN_FACTOR x work_faces
+    and for a mesh of parts that touch (`Mesh.vertex_contacts`: its work mesh is then one surface); from
+    4 x CLUSTER_FACTOR x work_faces (a cube then holds several triangles), "clustered" (to CLUSTER_FACTOR x
+    work_faces), first from CLUSTER_MIN_FACES."""
     n_faces = mesh.n_faces
     if n_faces >= CLUSTER_MIN_FACES:
         return ["clustered", "whole"]
     uneven = n_faces >= EVEN_MIN_FACTOR * work_faces and size_spread(mesh) > UNEVEN_SPREAD
-    ways = ["evened", "whole"] if uneven else ["whole"]
+    ways = ["evened", "whole"] if uneven or mesh.vertex_contacts[0].shape[0] else ["whole"]
     return ways + ["clustered"] if n_faces >= 4 * CLUSTER_FACTOR * work_faces else ways
 
 
@@ -332,9 +334,10 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     CLUSTER_MIN_FACES that comes first, and the whole mesh is decimated only when no decimation of the
     clustered one passes the checks (a thin part was lost); below, it comes after the whole mesh's
     decimation, where that stops far short of work_faces (split flat parts of a CAD file stall the
-    decimator). Below CLUSTER_MIN_FACES, an uneven mesh of at least EVEN_MIN_FACTOR x work_faces is first
-    clustered to EVEN_FACTOR x work_faces, so that the work mesh's density is even (see EVEN_FACTOR), and
-    decimated whole only when that fails the checks.
+    decimator). Below CLUSTER_MIN_FACES, an uneven mesh of at least EVEN_MIN_FACTOR x work_faces, or one of
+    parts that touch, is first clustered to EVEN_FACTOR x work_faces, so that the work mesh's density is even
+    (see EVEN_FACTOR) and touching parts are one surface, and decimated whole only when that fails the
+    checks.
 
     Returns (work_mesh, to_work (F,) int64, problem): ``problem`` is None on success; otherwise it says why
     decimation failed and work_mesh is ``mesh`` itself with the identity map."""
@@ -352,8 +355,10 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
         if way == "whole":
             points_in, faces_in = mesh.vertices, mesh.faces
         else:
-            factor = EVEN_FACTOR if way == "evened" else CLUSTER_FACTOR
-            points_in, faces_in = cluster_vertices(mesh, factor * work_faces)
+            if way == "evened":
+                points_in, faces_in = cluster_vertices(mesh, EVEN_FACTOR * work_faces, mesh.vertex_contacts[0])
+            else:
+                points_in, faces_in = cluster_vertices(mesh, CLUSTER_FACTOR * work_faces)
         for agg in _AGGRESSIVENESS:
             try:
                 points, faces = _decimate(points_in, faces_in, work_faces, agg)

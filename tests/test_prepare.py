@@ -208,6 +208,24 @@ def test_seams_written_apart_are_welded_and_said_so():
     np.testing.assert_array_equal(repaired.face_adjacency, mesh.face_adjacency)
 
 
+def test_parts_that_touch_get_one_work_mesh():
+    """human_9 in two halves with their own vertices, one moved by 0.1% of the diagonal (too far for the
+    weld): the work mesh is clustered with the contacts as edges, so it is one piece, where the whole
+    mesh's decimation keeps the halves apart."""
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    half = (mesh.face_centroids[:, 0] > np.median(mesh.face_centroids[:, 0])).astype(int)
+    diagonal = np.linalg.norm(np.ptp(mesh.vertices, axis=0))
+    vertices = np.r_[mesh.vertices, mesh.vertices + 1e-3 * diagonal * np.array([0.6, 0.0, 0.8])]
+    split = normalise_placement(from_arrays(vertices, mesh.faces + half[:, None] * mesh.n_vertices))
+    assert split.vertex_contacts[0].shape[0] > 100 and prepare._ways(split, 1000) == ["evened", "whole"]
+    work, to_work, problem = prepare.simplify(split, 1000)
+    assert problem is None and 900 <= work.n_faces <= 1000
+    assert work.n_components == mesh.n_components
+    assert prepare._check_simplified(split, work, to_work) is None
+    whole = from_arrays(*prepare._compact(*prepare._decimate(split.vertices, split.faces, 1000, 7.0)))
+    assert whole.n_components > mesh.n_components
+
+
 def test_work_mesh_is_cached():
     mesh = load_mesh(SAMPLES / "plier_214.off")
     first = prepare.work_mesh_for(mesh, 2500)
