@@ -29,7 +29,7 @@ MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")  # the formats
 # broken files (thousands of triangles collapsed onto one edge), where all pairs would not fit in memory.
 MAX_EDGE_FAN = 16
 CONTACT_NEIGHBOURS = 8  # nearest vertices (faces) searched for one of another part, `Mesh.vertex_contacts`
-_TOPOLOGY_CACHES = ("_unique_edges", "used_vertices")  # cached values that depend on the faces alone
+_TOPOLOGY_CACHES = ("_unique_edges", "used_vertices", "border_edges")  # cached values of the faces alone
 
 
 def stable_order(keys: np.ndarray, bound: int) -> np.ndarray:
@@ -222,6 +222,18 @@ class Mesh:
         return self._unique_edges[1].reshape(-1, 3)
 
     @cached_property
+    def border_edges(self) -> np.ndarray:
+        """(E,) bool: the `edges` only one triangle has (hole rims, open borders, cracks)."""
+        return np.bincount(self.face_edges.reshape(-1), minlength=self.edges.shape[0]) == 1
+
+    @property
+    def border_vertices(self) -> np.ndarray:
+        """(V,) bool: the vertices of `border_edges`."""
+        on_border = np.zeros(self.n_vertices, dtype=bool)
+        on_border[self.edges[self.border_edges].reshape(-1)] = True
+        return on_border
+
+    @cached_property
     def edge_lengths(self) -> np.ndarray:
         """(E,) float64 lengths of `edges`."""
         e = self.edges
@@ -327,16 +339,21 @@ class Mesh:
 
     # -- parts that touch ------------------------------------------------------------------------
     @cached_property
+    def _vertex_parts(self) -> tuple[int, np.ndarray]:
+        """(number of vertex-connected parts of the used vertices, (V,) part of each vertex)."""
+        n_comp, comp = scipy.sparse.csgraph.connected_components(self.vertex_graph, directed=False)
+        return n_comp - (self.n_vertices - self.used_vertices.size), comp
+
+    @cached_property
     def vertex_contacts(self) -> tuple[np.ndarray, np.ndarray]:
         """Where parts touch without sharing vertices: ``pairs  # (C, 2) int64`` (a < b, vertices of
         different vertex-connected parts) and ``lengths  # (C,) float64``, each vertex joined to its nearest
         vertex of another part (among its CONTACT_NEIGHBOURS nearest) when that is within the vertex's mean
-        edge length. None for a mesh in one part, or whose parts are apart."""
-        none = (np.zeros((0, 2), np.int64), np.zeros(0))
+        edge length. Empty for a mesh in one part, or whose parts are apart."""
         used = self.used_vertices
-        n_comp, comp = scipy.sparse.csgraph.connected_components(self.vertex_graph, directed=False)
-        if n_comp - (self.n_vertices - used.size) <= 1:
-            return none
+        n_parts, comp = self._vertex_parts
+        if n_parts <= 1:
+            return np.zeros((0, 2), np.int64), np.zeros(0)
         edges, lengths = self.edges, self.edge_lengths
         degree = np.bincount(edges.reshape(-1), minlength=self.n_vertices)
         reach = np.bincount(edges.reshape(-1), np.repeat(lengths, 2), minlength=self.n_vertices)
@@ -361,8 +378,7 @@ class Mesh:
         edge."""
         if self.vertex_contacts[0].shape[0] == 0:
             return np.zeros((0, 2), np.int64)
-        _, comp = scipy.sparse.csgraph.connected_components(self.vertex_graph, directed=False)
-        part = comp[self.faces[:, 0]]
+        part = self._vertex_parts[1][self.faces[:, 0]]
         centroids = self.face_centroids
         corners = self.triangles
         longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)

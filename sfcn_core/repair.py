@@ -190,8 +190,7 @@ def weld_close_vertices(mesh: Mesh, share: float = WELD_SHARE) -> Mesh:
     are looked at, two joined by an edge never are, and the distance is a share of the local edge length,
     so no real detail of the surface is closed. Triangle order and ``source_face`` are unchanged. Returns
     ``mesh`` itself when nothing is welded (every closed mesh)."""
-    per_edge = np.bincount(mesh.face_edges.reshape(-1), minlength=mesh.edges.shape[0])
-    border_edge = per_edge == 1
+    border_edge = mesh.border_edges
     if not border_edge.any():
         return mesh
     ends, lengths = mesh.edges[border_edge], mesh.edge_lengths[border_edge]
@@ -256,8 +255,7 @@ def _t_junction_splits(mesh: Mesh, tolerance: float):
     """For one border side per triangle that has T-junctions: (side (S,) int64 = 3 * triangle + corner of
     the side's start, vertex (S,) int64 on it), sorted by side and then along it; None when there are none."""
     side_edge = mesh.face_edges.reshape(-1)
-    per_edge = np.bincount(side_edge, minlength=mesh.edges.shape[0])
-    border_edge = per_edge == 1
+    border_edge = mesh.border_edges
     if not border_edge.any():
         return None
     border_side = np.flatnonzero(border_edge[side_edge])
@@ -266,8 +264,7 @@ def _t_junction_splits(mesh: Mesh, tolerance: float):
     faces, vertices = mesh.faces, mesh.vertices
     # a T-junction's triangles lie on one side of the edge it is on: their angles there add up to pi, where
     # a hole's rim (a triangle or two missing) has far more; only such vertices are searched for
-    on_border = np.zeros(mesh.n_vertices, dtype=bool)
-    on_border[mesh.edges[border_edge].reshape(-1)] = True
+    on_border = mesh.border_vertices
     corner = np.flatnonzero(on_border[faces.reshape(-1)])
     at = faces.reshape(-1)[corner]
     to_next = vertices[faces[corner // 3, (corner % 3 + 1) % 3]] - vertices[at]

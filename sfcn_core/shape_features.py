@@ -353,24 +353,13 @@ def curvature_channels(mesh: Mesh, kind: str = "cotangent") -> np.ndarray:
     return np.concatenate([per_face, smooth], axis=1)
 
 
-def rim_vertices(mesh: Mesh) -> np.ndarray:
-    """(V,) bool: the vertices of the edges that only one triangle has (hole rims and open borders)."""
-    sides_per_edge = np.bincount(mesh.face_edges.reshape(-1), minlength=len(mesh.edges))
-    rim = np.zeros(mesh.n_vertices, dtype=bool)
-    rim[mesh.edges[sides_per_edge == 1].reshape(-1)] = True
-    return rim
-
-
 def _fill_rims(mesh: Mesh, per_vertex: np.ndarray) -> np.ndarray:
-    """(V,) ``per_vertex`` with its values on `rim_vertices` replaced by the harmonic extension of the
-    others' over the unweighted vertex graph."""
-    rim = rim_vertices(mesh)
+    """(V,) ``per_vertex`` with its values on `Mesh.border_vertices` replaced by the harmonic extension of
+    the others' over the unweighted vertex graph."""
+    rim = mesh.border_vertices
     if not rim.any():
         return per_vertex
-    edges = mesh.edges
-    n_v = mesh.n_vertices
-    adjacency = scipy.sparse.coo_matrix((np.ones(2 * len(edges)), (edges.reshape(-1), edges[:, ::-1].reshape(-1))),
-                                        shape=(n_v, n_v)).tocsr()
+    adjacency = (mesh.vertex_graph > 0).astype(np.float64)
     graph_laplacian = scipy.sparse.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency
     on_rim, inside = np.flatnonzero(rim), np.flatnonzero(~rim)
     # the tiny diagonal term makes rim vertices that reach no interior one (a lone strip) solve to 0, not fail

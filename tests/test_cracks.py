@@ -11,7 +11,6 @@ from sfcn_core.mesh import from_arrays
 from sfcn_core.read_mesh import load_mesh
 from sfcn_core.repair import normalise_placement, orient_faces, zip_t_junctions
 from sfcn_core.resources import resource_path
-from sfcn_core.shape_features import rim_vertices
 
 SAMPLES = resource_path("samples")
 
@@ -40,21 +39,15 @@ def _flat_sheet():
     return from_arrays(vertices, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]))
 
 
-def _border_sides(mesh):
-    """(F, 3) bool: the triangle sides no other triangle has."""
-    per_edge = np.bincount(mesh.face_edges.reshape(-1), minlength=mesh.edges.shape[0])
-    return per_edge[mesh.face_edges] == 1
-
-
 @pytest.mark.parametrize("name, times", [("human_9", 1), ("chair_114", 2)])
 def test_t_junction_cracks_are_zipped_into_one_surface(name, times):
     mesh = load_mesh(SAMPLES / f"{name}.off")
-    assert zip_t_junctions(mesh)[0] is mesh and not rim_vertices(mesh).any()  # closed: nothing to do
+    assert zip_t_junctions(mesh)[0] is mesh and not mesh.border_vertices.any()  # closed: nothing to do
     cracked, refined, _ = _half_refined(mesh, times)
-    border = _border_sides(cracked)
+    border = cracked.border_edges[cracked.face_edges]  # (F, 3): the sides no other triangle has
     assert border.any() and cracked.n_components > mesh.n_components
     zipped, parent = zip_t_junctions(cracked)
-    assert not rim_vertices(zipped).any()
+    assert not zipped.border_vertices.any()
     assert zipped.n_components == mesh.n_components
     # a coarse side with k points on it becomes k + 1 triangles, where the refined side has k + 1 sides
     assert zipped.n_faces - cracked.n_faces == border[refined].sum() - border[~refined].sum() > 0
@@ -162,7 +155,7 @@ def test_a_mesh_refined_in_part_gets_one_work_mesh_of_even_density(monkeypatch):
     assert cracked.n_faces >= prepare.EVEN_MIN_FACTOR * 1000
     evened = prepare.prepare_mesh(cracked, settings, use_cache=False)
     work = evened.work_mesh
-    assert 900 <= work.n_faces <= 1000 and work.n_components == 1 and not rim_vertices(work).any()
+    assert 900 <= work.n_faces <= 1000 and work.n_components == 1 and not work.border_vertices.any()
     assert evened.to_work.shape == (cracked.n_faces,) and evened.to_work.max() < work.n_faces
     assert prepare._check_simplified(evened.mesh, work, evened.to_work) is None
     assert 0.6 < _mean_area_ratio(evened, refined) < 1.6

@@ -133,7 +133,7 @@ def test_gaussian_curvature_on_hole_rims_reads_as_the_surface_they_were_cut_from
     # angles counts the missing triangle as curvature (and pi minus them counts how the rim turns)
     keep = np.arange(sphere.n_faces) % 20 != 0
     holed = from_arrays(sphere.vertices, sphere.faces[keep])
-    rim = shape_features.rim_vertices(holed)
+    rim = holed.border_vertices
     assert 0.15 < rim.mean() < 0.5
     gauss = curvature_channels(holed)[:, 1]
     # K = 1/r^2 everywhere on the sphere, times what is left of its area
@@ -146,7 +146,7 @@ def test_gaussian_curvature_of_an_open_flat_sheet_is_zero():
     index = np.arange(xs.size).reshape(xs.shape)
     a, b, c, d = index[:-1, :-1].ravel(), index[1:, :-1].ravel(), index[1:, 1:].ravel(), index[:-1, 1:].ravel()
     sheet = from_arrays(vertices, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]))
-    assert shape_features.rim_vertices(sheet).sum() == 2 * (6 + 5) - 4
+    assert sheet.border_vertices.sum() == 2 * (6 + 5) - 4
     np.testing.assert_allclose(curvature_channels(sheet)[:, [1, 3]], 0.0, atol=1e-9)
     # a strip with no interior vertex at all: 0, not a failed solve
     strip = from_arrays(np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0.3], [1, 1, 0.3]]), np.array([[0, 1, 2], [1, 3, 2]]))
