@@ -1,5 +1,6 @@
 """Accuracy on PSB shapes made messy the ways models from elsewhere are: refined in parts (T-junction
-cracks and uneven density) and made of parts that touch without sharing vertices.
+cracks and uneven density), made of parts that touch without sharing vertices, decimated, double-sided and
+carrying specks of debris.
 
 For every ``--every``-th PSB shape from the second (38 at the default 8), `pipeline.segment` with the
 automatic category, as a user runs it, on the shape as it is and on copies:
@@ -9,7 +10,12 @@ automatic category, as a user runs it, on the shape as it is and on copies:
 * ``labelled parts apart``: each labelled part its own copy of the vertices, moved by 0.1% of the
   diagonal in a random direction (the cut cannot cross a part's border, which is the truth's here, so
   this one reads high);
-* ``slabs apart``: the same with eight slabs across the shape's y extent instead of its parts.
+* ``slabs apart``: the same with eight slabs across the shape's y extent instead of its parts;
+* ``decimated to 1,500``: `fast_simplification` to 1,500 triangles (its output can hold triangles folded
+  back onto each other on the same corners);
+* ``double-sided with specks``: every triangle twice, the second reversed, and 300 lone triangles of 1e-3
+  of the diagonal scattered in the bounding box (`repair.surface_of`; a speck is scored against the
+  label of the triangle nearest it).
 
 Prints each shape's area-weighted accuracy after the cut (``Name!`` where the category chosen was wrong),
 then per copy the number of right categories, the mean with a wrong category counted as 0, and the mean
@@ -25,6 +31,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -39,7 +46,8 @@ from sfcn_core.mesh import from_arrays  # noqa: E402
 from sfcn_core.pipeline import load_default_models, segment  # noqa: E402
 from sfcn_core.read_mesh import load_mesh  # noqa: E402
 
-COPIES = ("as is", "half subdivided", "labelled parts apart", "slabs apart")
+COPIES = ("as is", "half subdivided", "labelled parts apart", "slabs apart", "decimated to 1,500",
+          "double-sided with specks")
 
 
 def _pieces_apart(mesh, piece, gap=1e-3, seed=0):
@@ -62,6 +70,18 @@ def copies(mesh, labels):
     y = mesh.face_centroids[:, 1]
     slab = np.digitize(y, np.quantile(y, np.linspace(0, 1, 9)[1:-1]))
     yield "slabs apart", *_pieces_apart(mesh, slab), every
+    import fast_simplification
+
+    points, low = fast_simplification.simplify(mesh.vertices, mesh.faces, target_reduction=1 - 1500 / mesh.n_faces)
+    _, nearest = cKDTree(mesh.face_centroids).query(from_arrays(points, low).face_centroids)
+    yield "decimated to 1,500", points, low, nearest
+    v, f = mesh.vertices, mesh.faces
+    rng = np.random.default_rng(0)
+    specks = v.min(axis=0) + rng.random((300, 1, 3)) * np.ptp(v, axis=0)
+    specks = specks + rng.normal(0, 1e-3 * np.linalg.norm(np.ptp(v, axis=0)), (300, 3, 3))
+    _, under = cKDTree(mesh.face_centroids).query(specks.mean(axis=1))
+    yield ("double-sided with specks", np.r_[v, specks.reshape(-1, 3)],
+           np.r_[f, f[:, ::-1], len(v) + np.arange(900).reshape(-1, 3)], np.r_[every, every, under])
 
 
 def main() -> None:

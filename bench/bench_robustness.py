@@ -6,7 +6,9 @@ piece its own vertices, as UV seams and flat-shading exports split them; eight o
 moved by up to 1e-5 of the diagonal, as seams whose sides were written apart, and as eight slabs each moved
 by 0.1% of the diagonal, as parts modelled apart that touch) or into a triangle soup, scaled by
 1000 or 1/1000, moved 5,000 units away, turned, given vertex noise (0.1 to 0.6% of the diagonal), holes,
-half their triangles subdivided (T-junction cracks along the border) or decimated to 1,500 triangles.
+half their triangles subdivided (T-junction cracks along the border) or decimated to 1,500 triangles, or
+carrying triangles that are no surface (`repair.surface_of`: double-sided, written twice, a repeated corner,
+specks of debris; a speck is scored against the label of the triangle nearest it).
 Prints the area-weighted accuracy after the graph cut against the shape's ground truth (carried to the
 changed triangles), or the wrong category chosen. The bundled model trained on these shapes, so compare
 each row with the "as is" row, not with cross-validated figures.
@@ -101,6 +103,16 @@ def variants(mesh):
     yield "noise 0.6% of the diagonal", v + more_noise.normal(0, 6e-3 * diag, v.shape), f, every
     keep = np.flatnonzero(rng.random(mesh.n_faces) > 0.05)
     yield "5% of triangles removed", v, f[keep], keep
+    yield "double-sided (each triangle twice, reversed)", v, np.r_[f, f[:, ::-1]], np.r_[every, every]
+    own = np.random.default_rng(5)  # its own generator: the rows above draw as before these were added
+    twice = own.choice(mesh.n_faces, mesh.n_faces // 10, replace=False)
+    yield "a tenth of the triangles written twice", v, np.r_[f, f[twice]], np.r_[every, twice]
+    edge = own.choice(mesh.n_faces, mesh.n_faces // 20, replace=False)
+    yield "5% more triangles, each an edge (a repeated corner)", v, np.r_[f, f[edge][:, [0, 1, 1]]], np.r_[every, edge]
+    specks = v.min(axis=0) + own.random((300, 1, 3)) * np.ptp(v, axis=0) + own.normal(0, 1e-3 * diag, (300, 3, 3))
+    _, under = cKDTree(c).query(specks.mean(axis=1))
+    yield ("300 specks of debris (1e-3 of the diagonal)", np.r_[v, specks.reshape(-1, 3)],
+           np.r_[f, len(v) + np.arange(900).reshape(-1, 3)], np.r_[every, under])
     yield "half subdivided (cracks)", *_subdivide_half(mesh)
     points, low = fast_simplification.simplify(v, f, target_reduction=1 - 1500 / mesh.n_faces)
     low_mesh = from_arrays(points, low)

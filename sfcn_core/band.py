@@ -35,6 +35,7 @@ import scipy.sparse.csgraph
 
 from . import graphcut
 from .mesh import Mesh
+from .repair import surface_of
 
 # from here (simplified meshes) `pipeline.segment` cuts by band_cut: every PSB mesh keeps the full cut, and
 # from about this size the full cut costs several times the band cut (BENCHMARKS.md, "Big meshes")
@@ -112,6 +113,13 @@ def band_cut(mesh: Mesh, work_mesh: Mesh, to_work: np.ndarray, probabilities: np
     if float(smoothness) == 0.0:
         none = np.zeros(mesh.n_faces, dtype=bool)
         return BandCut(labels=predicted, carried=predicted, band=none, seconds={"coarse": 0.0, "band": 0.0, "cut": 0.0})
+    surface = surface_of(mesh)
+    if surface.mesh is not mesh:  # cut on the surface, as `graphcut.Refiner` cuts (its comment says why)
+        on_surface = band_cut(surface.mesh, work_mesh, to_work[surface.parent], probabilities[surface.parent],
+                              smoothness, label_costs, rings, cancel)
+        at = surface.stands_for
+        return BandCut(labels=on_surface.labels[at], carried=on_surface.carried[at], band=on_surface.band[at],
+                       seconds=on_surface.seconds)
     coarse = graphcut.Refiner(work_mesh, work_probabilities(probabilities, to_work, mesh.face_areas, work_mesh.n_faces),
                               label_costs=label_costs).refine(smoothness, cancel=cancel)
     carried = coarse[to_work]

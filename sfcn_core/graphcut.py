@@ -74,7 +74,7 @@ import time
 import numpy as np
 
 from .errors import Cancelled, SFCNError
-from .repair import zip_t_junctions
+from .repair import surface_of
 
 PROBABILITY_FLOOR = 1e-6
 ANGLE_EPS = 0.01
@@ -448,10 +448,13 @@ class Refiner:
         keep = probabilities.max(axis=0) >= SKIP_PROBABILITY
         keep[self.predicted] = True
         self.considered = np.flatnonzero(keep)
-        # the cut runs on the mesh with its T-junction cracks closed, so that it smooths across them; each
-        # triangle's pieces share its probabilities, and its first piece's label is its own
-        surface, parent = zip_t_junctions(mesh)
-        self._first_piece = None if surface is mesh else np.searchsorted(parent, np.arange(mesh.n_faces))
+        # the cut runs on the mesh's surface (`repair.surface_of`): across its T-junction cracks, and without
+        # repeated triangles (whose twins, folded flat onto each other, it would cut apart for nothing) or
+        # debris; each surface triangle has its input triangle's probabilities, and each input triangle the
+        # label of the surface triangle it stands for
+        found = surface_of(mesh)
+        surface, parent = found.mesh, found.parent
+        self._stands_for = None if surface is mesh else found.stands_for
         on_surface = probabilities if surface is mesh else probabilities[parent]
         self._unary = unary_costs(surface, on_surface[:, self.considered])
         self._pairs = np.asarray(surface.face_adjacency, dtype=np.int64).reshape(-1, 2)
@@ -485,7 +488,7 @@ class Refiner:
             self._last = keep_found_labels(self._unary, self._pairs, self._start, cut)
         self.seconds = time.perf_counter() - started
         labels = self.considered[self._last]
-        return labels if self._first_piece is None else labels[self._first_piece]
+        return labels if self._stands_for is None else labels[self._stands_for]
 
 
 def keep_found_labels(unary, pairs, start, labels) -> np.ndarray:

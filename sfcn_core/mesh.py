@@ -29,7 +29,8 @@ MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl", ".glb", ".gltf")  # the formats
 # broken files (thousands of triangles collapsed onto one edge), where all pairs would not fit in memory.
 MAX_EDGE_FAN = 16
 CONTACT_NEIGHBOURS = 8  # nearest vertices (faces) searched for one of another part, `Mesh.vertex_contacts`
-_TOPOLOGY_CACHES = ("_unique_edges", "used_vertices", "border_edges")  # cached values of the faces alone
+# cached values of the faces alone, which `Mesh.with_vertices` passes on
+_TOPOLOGY_CACHES = ("_unique_edges", "used_vertices", "border_edges", "vertex_parts")
 
 
 def stable_order(keys: np.ndarray, bound: int) -> np.ndarray:
@@ -339,10 +340,14 @@ class Mesh:
 
     # -- parts that touch ------------------------------------------------------------------------
     @cached_property
-    def _vertex_parts(self) -> tuple[int, np.ndarray]:
-        """(number of vertex-connected parts of the used vertices, (V,) part of each vertex)."""
-        n_comp, comp = scipy.sparse.csgraph.connected_components(self.vertex_graph, directed=False)
-        return n_comp - (self.n_vertices - self.used_vertices.size), comp
+    def vertex_parts(self) -> tuple[int, np.ndarray]:
+        """(number of vertex-connected parts of the used vertices, part  # (V,) int of each vertex; a vertex
+        no triangle uses has a part of its own, not counted)."""
+        e, n = self.edges, self.n_vertices
+        # the edges' pattern alone: vertex_graph's lengths cost three times the components on a big mesh
+        pattern = scipy.sparse.coo_matrix((np.ones(e.shape[0], dtype=np.int8), (e[:, 0], e[:, 1])), shape=(n, n))
+        n_comp, comp = scipy.sparse.csgraph.connected_components(pattern.tocsr(), directed=False)
+        return n_comp - (n - self.used_vertices.size), comp
 
     @cached_property
     def vertex_contacts(self) -> tuple[np.ndarray, np.ndarray]:
@@ -351,7 +356,7 @@ class Mesh:
         vertex of another part (among its CONTACT_NEIGHBOURS nearest) when that is within the vertex's mean
         edge length. Empty for a mesh in one part, or whose parts are apart."""
         used = self.used_vertices
-        n_parts, comp = self._vertex_parts
+        n_parts, comp = self.vertex_parts
         if n_parts <= 1:
             return np.zeros((0, 2), np.int64), np.zeros(0)
         edges, lengths = self.edges, self.edge_lengths
@@ -378,7 +383,7 @@ class Mesh:
         edge."""
         if self.vertex_contacts[0].shape[0] == 0:
             return np.zeros((0, 2), np.int64)
-        part = self._vertex_parts[1][self.faces[:, 0]]
+        part = self.vertex_parts[1][self.faces[:, 0]]
         centroids = self.face_centroids
         corners = self.triangles
         longest = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max(axis=1)

@@ -51,6 +51,10 @@ from .features import FeatureSettings, channel_names, mesh_features
 from .mesh import Mesh, MeshError, from_arrays
 from .pyramid import Pyramid, mesh_pyramid
 from .repair import (
+    DEBRIS,
+    DEBRIS_SHARE,
+    REPEAT,
+    REPEATED_CORNER,
     WELD_SHARE,
     is_noisy,
     median_normal_angle,
@@ -58,9 +62,9 @@ from .repair import (
     normalise_placement,
     offset_correlation,
     orient_faces,
+    surface_of,
     taubin_smooth,
     weld_close_vertices,
-    zip_t_junctions,
 )
 
 DEFAULT_WORK_FACES = 4000
@@ -389,14 +393,20 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
 
 
 def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) -> tuple[Mesh, np.ndarray, str | None]:
-    """`simplify` of ``mesh`` with its T-junction cracks closed (`repair.zip_t_junctions`), through the disk
-    cache (kind "work_mesh", keyed by the content hash and work_faces). A failed simplification is not
-    cached (it is fast to find again and warns each time), and gives the closed mesh unsimplified."""
-    surface, parent = zip_t_junctions(mesh)
-    if surface is not mesh:
-        # each input triangle stands for itself by its first piece
-        work_mesh, to_work, problem = work_mesh_for(surface, work_faces, use_cache)
-        return work_mesh, to_work[np.searchsorted(parent, np.arange(mesh.n_faces))], problem
+    """`simplify` of ``mesh``'s surface (`repair.surface_of`: T-junction cracks closed, repeated triangles,
+    triangles with a repeated corner and debris left out), through the disk cache (kind "work_mesh", keyed
+    by the content hash and work_faces); each input triangle maps where the surface triangle it stands for
+    does. A failed simplification is not cached (it is fast to find again and warns each time), and gives
+    the surface unsimplified."""
+    surface = surface_of(mesh)
+    if surface.mesh is not mesh:
+        work_mesh, to_work, problem = _simplified(surface.mesh, work_faces, use_cache)
+        return work_mesh, to_work[surface.stands_for], problem
+    return _simplified(mesh, work_faces, use_cache)
+
+
+def _simplified(mesh: Mesh, work_faces: int | None, use_cache: bool) -> tuple[Mesh, np.ndarray, str | None]:
+    """`simplify` of a mesh that is its own surface, through the disk cache (`work_mesh_for`)."""
     identity = np.arange(mesh.n_faces, dtype=np.int64)
     if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
@@ -483,6 +493,9 @@ def repair_mesh(mesh: Mesh, cancel=None) -> tuple[Mesh, tuple[str, ...]]:
     if oriented is not joined:
         n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
         notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
+    left_out = _left_out_note(surface_of(oriented).why_left_out)
+    if left_out is not None:
+        notes.append(left_out)
     placed = normalise_placement(oriented)
     # in the placed frame, so that a clean mesh's face adjacency, built for the test, serves the graph cut
     smoothed, smoothing = denoise(placed)
@@ -495,6 +508,19 @@ def repair_mesh(mesh: Mesh, cancel=None) -> tuple[Mesh, tuple[str, ...]]:
     if placed is not mesh:
         _repairs[placed] = (None, ())
     return placed, tuple(notes)
+
+
+def _left_out_note(why: np.ndarray) -> str | None:
+    """What `repair.surface_of` left out, from its (F,) `Surface.why_left_out`, in a few words (None: nothing)."""
+    counts = np.bincount(why, minlength=4)
+    parts = [f"{counts[kind]:,} {what}" for kind, what in (
+        (REPEAT, "repeated triangles (a double-sided export, or faces written twice)"),
+        (REPEATED_CORNER, "triangles with a repeated corner"),
+        (DEBRIS, f"triangles of specks apart from the surface (parts under {DEBRIS_SHARE:.1%} of the area)"))
+        if counts[kind]]
+    if not parts:
+        return None
+    return f"left out {', '.join(parts)}: each takes the label of the surface where it lies"
 
 
 def _check_cancel(cancel) -> None:

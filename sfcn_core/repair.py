@@ -1,15 +1,20 @@
 """Repairs of a `Mesh` before segmentation: join split vertices, orient windings, place in a fixed frame, and
-find and smooth vertex noise; and close T-junction cracks for the work mesh.
+find and smooth vertex noise; and the surface that windings, work mesh and graph cut are decided on.
 
 Each repair takes a `Mesh` and returns a new one (or the same object when nothing changes, so cache keys
 stay), keeping triangle order and `source_face`, so per-triangle values and label files stay valid.
 `sfcn_core.prepare` applies them in order: `merge_coincident_vertices`, `weld_close_vertices`,
-`orient_faces` (deciding the windings on the mesh with its cracks closed), `normalise_placement`, then
+`orient_faces` (deciding the windings on the mesh's surface), `normalise_placement`, then
 `is_noisy` / `taubin_smooth`.
-`zip_t_junctions` is the exception: it splits triangles, so it returns each new triangle's parent, and
-the preparation uses it only for the work mesh and for the windings.
+`surface_of` is the exception: its surface has other triangles (T-junction cracks closed by
+`zip_t_junctions`, which splits triangles; repeated triangles, triangles with a repeated corner and
+debris left out), so it maps each surface triangle to the input triangle it lies in and each input
+triangle to the surface triangle it stands for; the input's triangles stay as they are.
 """
 from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse
@@ -32,6 +37,10 @@ T_JUNCTION_ANGLE = 0.25
 # ... and is not looked for where more than this share of the sides (and 10,000) are borders: such a mesh is in
 # pieces, not cracked, and the search would take seconds on a big one
 T_JUNCTION_MAX_BORDER = 0.25
+# `surface_of`: a part under this share of the total area is debris (specks a scan or an export leaves) ...
+DEBRIS_SHARE = 1e-3
+# ... while such parts add up to at most this share
+DEBRIS_MAX_SHARE = 0.05
 
 
 def normalise_placement(mesh: Mesh) -> Mesh:
@@ -45,8 +54,12 @@ def normalise_placement(mesh: Mesh) -> Mesh:
     another tessellation of the same shape, as a preparation variant is; the features themselves are
     invariant to rotation.) `PLACEMENT_AREA` is the PSB meshes' median, so the scale the development set
     was decimated at before this frame existed. Triangles are unchanged. Returns ``mesh`` itself when it
-    is already there (to within 1e-12)."""
+    is already there (to within 1e-12). The area is the surface's (`surface_of`): a double-sided file is
+    placed as its one side is."""
     area = mesh.face_areas
+    left_out = surface_of(mesh).left_out
+    if left_out.any():
+        area = np.where(left_out, 0.0, area)
     total = float(area.sum())
     if not total > 0:
         return mesh  # all triangles degenerate: nothing to measure the scale by
@@ -335,6 +348,111 @@ def _fan_out(faces: np.ndarray, side: np.ndarray, vertex: np.ndarray) -> tuple[n
     return out, parent
 
 
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """The surface a mesh's windings, work mesh and graph cut are decided on (`surface_of`).
+
+    mesh: the surface (F_s triangles); parent: (F_s,) int64 the input triangle each surface triangle lies in;
+    stands_for: (F,) int64 the surface triangle each input triangle takes its winding, work triangle and
+    label from; why_left_out: (F,) int8 0 for the input triangles on the surface, else why they are not
+    (`REPEAT`, `REPEATED_CORNER`, `DEBRIS`)."""
+
+    mesh: Mesh
+    parent: np.ndarray
+    stands_for: np.ndarray
+    why_left_out: np.ndarray
+
+    @property
+    def left_out(self) -> np.ndarray:
+        """(F,) bool the input triangles that are no part of the surface."""
+        return self.why_left_out > 0
+
+
+REPEAT, REPEATED_CORNER, DEBRIS = 1, 2, 3  # `Surface.why_left_out`
+
+
+# Mesh objects do not change, so each one's surface is kept while it lives (weakly): the preparation and the
+# graph cut of one mesh ask for it in turn
+_surfaces: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def surface_of(mesh: Mesh) -> Surface:
+    """``mesh``'s surface: its T-junction cracks zipped (`zip_t_junctions`), and without the triangles that
+    are no surface of their own, which files from the wild carry and which took PSB shapes to another
+    category (BENCHMARKS.md, "Triangles that are no surface"):
+    - a repeat: a triangle on the same three corners as an earlier one, in either winding (a double-sided
+      export, a face written twice); it stands for the earlier one;
+    - a triangle with a repeated corner (no area, an edge written as a triangle);
+    - debris: a vertex-connected part under DEBRIS_SHARE of the total area that touches no other part
+      (`Mesh.vertex_contacts`), where all parts under DEBRIS_SHARE add up to at most DEBRIS_MAX_SHARE
+      (beyond that the small parts are the shape).
+    The last two stand for the surface triangle with the nearest centroid. ``Surface.mesh`` is ``mesh``
+    itself, with the identity maps, when it has none of these (every mesh of the development data).
+    Kept per Mesh object while it lives."""
+    known = _surfaces.get(mesh)
+    if known is not None:
+        return known
+    why, repeated = _left_out(mesh)
+    if why.all():  # nothing would be left: the triangles are all the surface there is
+        why[:], repeated = 0, repeated[:0]
+    left_out = why > 0
+    kept = np.flatnonzero(~left_out)
+    if kept.size == mesh.n_faces:
+        trimmed = mesh
+    else:
+        used, faces = np.unique(mesh.faces[kept].reshape(-1), return_inverse=True)
+        trimmed = Mesh(vertices=mesh.vertices[used], faces=faces.reshape(-1, 3).astype(np.int64),
+                       source_face=mesh.source_face[kept], n_source_faces=mesh.n_source_faces, path=mesh.path)
+    zipped, piece_parent = zip_t_junctions(trimmed)
+    parent = kept[piece_parent]
+    stands_for = np.zeros(mesh.n_faces, dtype=np.int64)
+    stands_for[kept] = np.searchsorted(piece_parent, np.arange(kept.size))  # a triangle's first piece
+    others = left_out.copy()
+    others[repeated[:, 0]] = False
+    if others.any():
+        _, nearest = cKDTree(zipped.face_centroids).query(mesh.face_centroids[others], workers=-1)
+        stands_for[others] = nearest
+    stands_for[repeated[:, 0]] = stands_for[repeated[:, 1]]  # after: the earlier one may be debris
+    surface = Surface(mesh=zipped, parent=parent, stands_for=stands_for, why_left_out=why)
+    # the value never holds its own key (that would keep the mesh alive): a mesh that is its own surface is
+    # not kept, and finding that again is what it costs
+    if zipped is not mesh:
+        _surfaces[mesh] = surface
+    return surface
+
+
+def _left_out(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """((F,) int8 why each triangle is left out of the surface (`Surface.why_left_out`), repeated (R, 2)
+    int64: each repeat with the earlier triangle it repeats)."""
+    faces = mesh.faces
+    left_out = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    why = np.where(left_out, REPEATED_CORNER, 0).astype(np.int8)
+    repeated = np.zeros((0, 2), dtype=np.int64)
+    # a repeat puts a third triangle on an edge, unless the pair is all its part has (left as it is)
+    if np.bincount(mesh.face_edges.reshape(-1)).max(initial=0) > 2:
+        corners = np.sort(faces, axis=1)
+        n = max(mesh.n_vertices, 1)
+        if float(n) ** 3 < 2.0 ** 62:
+            _, first, group = np.unique((corners[:, 0] * n + corners[:, 1]) * n + corners[:, 2],
+                                        return_index=True, return_inverse=True)
+        else:
+            _, first, group = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+        earlier = first[group.reshape(-1)]
+        repeat = np.flatnonzero((earlier != np.arange(faces.shape[0])) & ~left_out)
+        repeated = np.stack([repeat, earlier[repeat]], axis=1).astype(np.int64)
+        left_out[repeat] = True
+        why[repeat] = REPEAT
+    n_parts, vertex_part = mesh.vertex_parts
+    if n_parts > 1:
+        part = vertex_part[faces[:, 0]]
+        area = np.bincount(part, mesh.face_areas, minlength=vertex_part.max() + 1)
+        small = area < DEBRIS_SHARE * mesh.total_area
+        if small.any() and area[small].sum() <= DEBRIS_MAX_SHARE * mesh.total_area:
+            small[vertex_part[mesh.vertex_contacts[0].reshape(-1)]] = False  # parts that touch are parts
+            why[small[part]] = DEBRIS
+    return why, repeated
+
+
 def orient_faces(mesh: Mesh) -> Mesh:
     """``mesh`` with every triangle wound like its neighbours and every closed part's normals outward.
 
@@ -349,15 +467,25 @@ def orient_faces(mesh: Mesh) -> Mesh:
     "normals point away from the middle" for an open one). A patch that cannot be oriented (a Moebius
     strip) keeps the winding it has. Triangle order and the vertices are unchanged, so per-triangle
     values stay valid; a flipped triangle (a, b, c) becomes (c, b, a), so a file written reversed comes
-    back exactly. The windings are decided on the mesh with its T-junction cracks closed
-    (`zip_t_junctions`), so the two sides of a crack are one patch.
+    back exactly. The windings are decided on the mesh's surface (`surface_of`): its T-junction cracks
+    closed, so the two sides of a crack are one patch, and without repeated triangles, which would make
+    every edge of a double-sided export non-manifold. A triangle left out of the surface keeps its winding,
+    except a repeat, which is wound as the triangle it repeats.
 
     Returns ``mesh`` itself when no triangle changes (a consistent, outward mesh keeps its cache keys)."""
-    zipped, parent = zip_t_junctions(mesh)
-    flip = _windings_to_flip(zipped)
-    if zipped is not mesh:
-        # a triangle's children keep its winding, so its first child's answer is its own
-        flip = flip[np.searchsorted(parent, np.arange(mesh.n_faces))]
+    surface = surface_of(mesh)
+    flip = _windings_to_flip(surface.mesh)
+    if surface.mesh is not mesh:
+        # a triangle's pieces keep its winding, so its first piece's answer is its own
+        flip = flip[surface.stands_for]
+        flip[surface.left_out] = False
+        faces = mesh.faces
+        repeat = np.flatnonzero(surface.why_left_out == REPEAT)
+        earlier = surface.parent[surface.stands_for[repeat]]  # the triangle it repeats (its first piece's)
+        # wound alike when the repeat's second corner follows its first in the earlier triangle too
+        at = np.argmax(faces[earlier] == faces[repeat, :1], axis=1)
+        alike = faces[earlier, (at + 1) % 3] == faces[repeat, 1]
+        flip[repeat] = flip[earlier] ^ ~alike
     if not flip.any():
         return mesh
     new_faces = mesh.faces.copy()

@@ -376,7 +376,9 @@ def test_costs_are_dear_on_flat_surfaces_and_cheap_on_concave_creases(human):
 def test_components_isolated_faces_and_absent_labels(human, method):
     mesh, truth = human
     n = mesh.n_vertices
-    lone = np.array([[0.0, 0.0, 5.0], [0.01, 0.0, 5.0], [0.0, 0.01, 5.0]])
+    # big enough to be a part of its own, not a speck of debris (`repair.surface_of`), which would take the
+    # label of the surface nearest it (tests/test_surface.py)
+    lone = np.array([[0.0, 0.0, 5.0], [0.1, 0.0, 5.0], [0.0, 0.1, 5.0]])
     vertices = np.vstack([mesh.vertices, mesh.vertices + [3.0, 0.0, 0.0], lone])
     faces = np.vstack([mesh.faces, mesh.faces + n, [[2 * n, 2 * n + 1, 2 * n + 2]]])
     twice = from_arrays(vertices, faces)
