@@ -33,7 +33,9 @@ the face adjacency) with two changes:
 The cut runs only on the faces the spread reaches (plus the scribbled ones), the rest fixed at the plain
 refinement at that smoothness (cached per smoothness): their edges into the window enter the window's data
 term, so the window's cut is exact for the whole energy with the outside fixed. That keeps a stroke local
-(faces far away in other parts do not change) and fast on big meshes.
+(faces far away in other parts do not change) and fast on big meshes. As the pipeline's cut, all of it runs
+on the mesh's surface (`repair.surface_of`: T-junction cracks closed, repeated triangles and debris left
+out), each face taking the answer of the surface triangle it stands for.
 
 The constants were chosen with the bench's simulated user (bench/bench_corrections.py) on PSB and
 SCAPE/FAUST shapes other than those it reports (BENCHMARKS.md, "Corrections by strokes"); the results
@@ -51,6 +53,7 @@ import scipy.sparse.csgraph
 
 from . import graphcut
 from .errors import SFCNError
+from .repair import surface_of
 
 __all__ = ["Corrector", "CorrectionError", "REACH", "CORE", "LENGTH_WEIGHT", "CREASE_WEIGHT", "CONVEX_CREASE",
            "PROBABILITY_WEIGHT", "MARGIN", "PART_LIMIT", "BIAS_QUANTILE"]
@@ -101,7 +104,7 @@ class Corrector:
             give them (they cost 1 against every label in the cut).
     """
 
-    def __init__(self, mesh, probabilities, label_costs=None, n_labels=None):
+    def __init__(self, mesh, probabilities, label_costs=None, n_labels=None, *, _on_surface=False):
         probabilities = np.asarray(probabilities, dtype=np.float64)
         if probabilities.ndim != 2 or probabilities.shape[0] != mesh.n_faces or probabilities.shape[1] < 1:
             raise CorrectionError(f"probabilities must be (F, L) with F = {mesh.n_faces}, "
@@ -110,13 +113,21 @@ class Corrector:
         n_labels = n_network if n_labels is None else int(n_labels)
         if n_labels < n_network:
             raise CorrectionError(f"n_labels must be >= {n_network} (the probabilities' labels), got {n_labels}")
+        self.mesh = mesh
+        self.n_labels = n_labels
+        self.n_faces = int(mesh.n_faces)
+        # the strokes are cut on the mesh's surface, as `graphcut.Refiner` cuts (`repair.surface_of`): a
+        # corrector of the surface does the work, and each face takes the answer of the triangle it stands for
+        surface = None if _on_surface else surface_of(mesh)
+        self._surface = None if surface is None or surface.mesh is mesh else surface
+        if self._surface is not None:
+            self._inner = Corrector(surface.mesh, probabilities[surface.parent], label_costs, n_labels,
+                                    _on_surface=True)
+            return
         try:
             self._refiner = graphcut.Refiner(mesh, probabilities, label_costs=label_costs)
         except graphcut.GraphCutError as exc:
             raise CorrectionError(str(exc)) from None
-        self.mesh = mesh
-        self.n_labels = n_labels
-        self.n_faces = int(mesh.n_faces)
         extended = np.zeros((self.n_faces, n_labels))
         extended[:, :n_network] = probabilities
         self._unary = graphcut.unary_costs(mesh, extended)  # (F, n_labels); added labels at the floor's cost
@@ -146,7 +157,11 @@ class Corrector:
         correction). At another smoothness the plain cut is the full-resolution one."""
         corrector = cls(segmentation.prepared.mesh, segmentation.probabilities, segmentation.label_costs, n_labels)
         if segmentation.refined is not None and np.shape(segmentation.refined) == (corrector.n_faces,):
-            corrector._plain[float(segmentation.smoothness)] = np.array(segmentation.refined, dtype=np.int64)
+            refined = np.array(segmentation.refined, dtype=np.int64)
+            if corrector._surface is None:
+                corrector._plain[float(segmentation.smoothness)] = refined
+            else:
+                corrector._inner._plain[float(segmentation.smoothness)] = refined[corrector._surface.parent]
         return corrector
 
     @staticmethod
@@ -165,6 +180,8 @@ class Corrector:
 
     def plain(self, smoothness: float) -> np.ndarray:
         """(F,) int64 the refinement with no strokes (`graphcut.Refiner.refine`), cached per smoothness."""
+        if self._surface is not None:
+            return self._inner.plain(smoothness)[self._surface.stands_for]
         key = float(smoothness)
         if key not in self._plain:
             try:
@@ -175,6 +192,8 @@ class Corrector:
 
     def parts(self, smoothness: float) -> np.ndarray:
         """(F,) int64 the connected part of the plain refinement (`plain`) each face is in."""
+        if self._surface is not None:
+            return self._inner.parts(smoothness)[self._surface.stands_for]
         key = float(smoothness)
         if key not in self._parts:
             plain = self.plain(key)
@@ -203,6 +222,10 @@ class Corrector:
         """(label (F,) int64, gain (F,) nats per unit area): the stroke label each face is nearest to (-1
         beyond every stroke's reach) and how much its data term is lowered; faces and labels checked and
         unique, as `refine` makes them. See the module docstring."""
+        if self._surface is not None:
+            faces, labels = self._inner._check(self._surface.stands_for[faces], labels)
+            label, gain = self._inner.boost(faces, labels, smoothness)
+            return label[self._surface.stands_for], gain[self._surface.stands_for]
         # strokes: connected groups of scribbled faces of one label
         scribbled = np.full(self.n_faces, -1, dtype=np.int64)
         scribbled[faces] = labels
@@ -240,6 +263,10 @@ class Corrector:
         if not np.isfinite(smoothness) or smoothness < 0:
             raise CorrectionError(f"smoothness must be finite and >= 0, got {smoothness}")
         faces, labels = self._check(faces, labels)
+        if self._surface is not None:
+            result = self._inner.refine(self._surface.stands_for[faces], labels, smoothness)[self._surface.stands_for]
+            result[faces] = labels  # a scribbled face left out of the surface has its label too
+            return result
         plain = self.plain(smoothness)
         if faces.size == 0:
             return plain.copy()

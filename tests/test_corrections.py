@@ -15,6 +15,7 @@ import scipy.sparse.csgraph
 from sfcn_core import graphcut
 from sfcn_core.corrections import CorrectionError, Corrector
 from sfcn_core.labels import read_labels
+from sfcn_core.mesh import from_arrays
 from sfcn_core.read_mesh import load_mesh
 from sfcn_core.resources import resource_path
 from sfcn_core.scribbles import ScribbleError, read_scribbles, write_scribbles
@@ -128,6 +129,36 @@ def test_one_stroke_relabels_a_wrong_part_and_nothing_far_away(human, mistake):
     far = faces_far_from(mesh, part, hops=3)
     assert far.sum() > 0.9 * mesh.n_faces
     assert np.array_equal(got[far], plain[far])
+
+
+def test_strokes_on_a_double_sided_mesh_correct_both_sides_as_one(human):
+    """The hand mistake of the test above on a double-sided copy (each triangle twice, the second reversed):
+    the strokes are cut on its surface (`repair.surface_of`), so a stroke on either side gives the one-sided
+    answer on both."""
+    mesh, truth, names = human
+    hand, lowerarm = names.index("hand"), names.index("lowerarm")
+    part = one_part(mesh, truth, hand)
+    p = soft_truth(truth, len(names))
+    p[part] = 0.02
+    p[part, lowerarm], p[part, hand] = 0.6, 0.26
+    n = mesh.n_faces
+    double = from_arrays(mesh.vertices, np.r_[mesh.faces, mesh.faces[:, ::-1]])
+    one_sided, both = Corrector(mesh, p), Corrector(double, np.r_[p, p])
+    np.testing.assert_array_equal(both.plain(3.0), np.r_[one_sided.plain(3.0), one_sided.plain(3.0)])
+    stroke = centre_stroke(mesh, part)
+    wanted = one_sided.refine(stroke, np.full(stroke.size, hand), 3.0)
+    assert np.mean(wanted[part] == hand) > 0.75
+    for painted in (stroke, stroke + n):  # the front or the back
+        np.testing.assert_array_equal(both.refine(painted, np.full(stroke.size, hand), 3.0), np.r_[wanted, wanted])
+    label, gain = both.boost(stroke + n, np.full(stroke.size, hand), 3.0)
+    one_label, one_gain = one_sided.boost(stroke, np.full(stroke.size, hand), 3.0)
+    np.testing.assert_array_equal(label, np.r_[one_label, one_label])
+    np.testing.assert_allclose(gain, np.r_[one_gain, one_gain])
+    # a triangle and its twin painted with two labels: each has its own (every scribbled face does), and the
+    # surface triangle they share takes the last, as one face painted twice would
+    got = both.refine([0, n], [lowerarm, hand], 3.0)
+    assert (got[0], got[n]) == (lowerarm, hand)
+    np.testing.assert_array_equal(got[1:n], one_sided.refine([0], [hand], 3.0)[1:])
 
 
 def test_a_stroke_of_the_label_already_there_changes_little(human):
