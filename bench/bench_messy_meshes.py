@@ -1,6 +1,6 @@
 """Accuracy on PSB shapes made messy the ways models from elsewhere are: refined in parts (T-junction
 cracks and uneven density), made of parts that touch without sharing vertices, decimated, double-sided and
-carrying specks of debris.
+carrying specks of debris, or hollowed.
 
 For every ``--every``-th PSB shape from the second (38 at the default 8), `pipeline.segment` with the
 automatic category, as a user runs it, on the shape as it is and on copies:
@@ -15,7 +15,10 @@ automatic category, as a user runs it, on the shape as it is and on copies:
   back onto each other on the same corners);
 * ``double-sided with specks``: every triangle twice, the second reversed, and 300 lone triangles of 1e-3
   of the diagonal scattered in the bounding box (`repair.surface_of`; a speck is scored against the
-  label of the triangle nearest it).
+  label of the triangle nearest it);
+* ``hollowed``: an inner wall 1% of the diagonal in, as hollowing for printing leaves
+  (`bench_robustness._hidden_inside`: a level set of VTK's signed distance; each wall triangle scored
+  against the label of the triangle nearest it).
 
 Prints each shape's area-weighted accuracy after the cut (``Name!`` where the category chosen was wrong),
 then per copy the number of right categories, the mean with a wrong category counted as 0, and the mean
@@ -37,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from bench_robustness import _subdivide_half  # noqa: E402
+from bench_robustness import _hidden_inside, _subdivide_half  # noqa: E402
 
 from sfcn_core import datasets, metrics  # noqa: E402
 from sfcn_core.evaluate import truth_ids  # noqa: E402
@@ -47,7 +50,7 @@ from sfcn_core.pipeline import load_default_models, segment  # noqa: E402
 from sfcn_core.read_mesh import load_mesh  # noqa: E402
 
 COPIES = ("as is", "half subdivided", "labelled parts apart", "slabs apart", "decimated to 1,500",
-          "double-sided with specks")
+          "double-sided with specks", "hollowed")
 
 
 def _pieces_apart(mesh, piece, gap=1e-3, seed=0):
@@ -61,8 +64,9 @@ def _pieces_apart(mesh, piece, gap=1e-3, seed=0):
     return vertices, mesh.faces + piece[:, None] * mesh.n_vertices
 
 
-def copies(mesh, labels):
-    """(name, vertices, faces, parent (F',): the triangle of ``mesh`` each triangle comes from)."""
+def copies(mesh, labels, wanted=COPIES):
+    """(name, vertices, faces, parent (F',): the triangle of ``mesh`` each triangle comes from); the
+    hollowed copy only when ``wanted`` (its signed distance takes seconds)."""
     every = np.arange(mesh.n_faces)
     yield "as is", mesh.vertices, mesh.faces, every
     yield "half subdivided", *_subdivide_half(mesh)
@@ -82,6 +86,10 @@ def copies(mesh, labels):
     _, under = cKDTree(mesh.face_centroids).query(specks.mean(axis=1))
     yield ("double-sided with specks", np.r_[v, specks.reshape(-1, 3)],
            np.r_[f, f[:, ::-1], len(v) + np.arange(900).reshape(-1, 3)], np.r_[every, every, under])
+    if "hollowed" not in wanted:
+        return
+    _, *hollowed = next(_hidden_inside(mesh, mesh.face_centroids, float(np.linalg.norm(np.ptp(v, axis=0)))))
+    yield "hollowed", *hollowed
 
 
 def main() -> None:
@@ -97,7 +105,7 @@ def main() -> None:
         mesh = load_mesh(shape.mesh_path)
         truth = read_labels(shape.label_path, mesh)
         cells = []
-        for name, vertices, faces, parent in copies(mesh, truth.labels):
+        for name, vertices, faces, parent in copies(mesh, truth.labels, args.copies):
             if name not in scores:
                 continue
             changed = from_arrays(vertices, faces)

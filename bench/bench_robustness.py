@@ -8,12 +8,15 @@ by 0.1% of the diagonal, as parts modelled apart that touch) or into a triangle 
 1000 or 1/1000, moved 5,000 units away, turned, given vertex noise (0.1 to 0.6% of the diagonal), holes,
 half their triangles subdivided (T-junction cracks along the border) or decimated to 1,500 triangles, or
 carrying triangles that are no surface (`repair.surface_of`: double-sided, written twice, a repeated corner,
-specks of debris; a speck is scored against the label of the triangle nearest it).
+specks of debris; a speck is scored against the label of the triangle nearest it), or hiding parts inside
+(hollowed for printing: an inner wall 1% of the diagonal in, the marching-cubes level set of VTK's signed
+distance; six closed balls modelled within the shape), each hidden triangle scored likewise.
 Prints the area-weighted accuracy after the graph cut against the shape's ground truth (carried to the
 changed triangles), or the wrong category chosen. The bundled model trained on these shapes, so compare
 each row with the "as is" row, not with cross-validated figures.
 
-    .venv/bin/python bench/bench_robustness.py [--model M] [--shapes Human/6 Chair/115 ...] [--noise-check]
+    .venv/bin/python bench/bench_robustness.py [--model M] [--shapes Human/6 Chair/115 ...] [--rows WORD ...]
+                                               [--noise-check]
 
 ``--noise-check`` first counts the dataset's meshes that `prepare.denoise` would smooth (it should be
 none: the bundled models were trained and scored on them as they are).
@@ -118,6 +121,36 @@ def variants(mesh):
     low_mesh = from_arrays(points, low)
     _, nearest = cKDTree(c).query(low_mesh.face_centroids)
     yield "decimated to 1,500 triangles", points, low, nearest
+    yield from _hidden_inside(mesh, c, diag)
+
+
+def _hidden_inside(mesh, centroids, diag):
+    """The rows that hide parts inside the shape, from one grid of VTK's signed distance to it (negative
+    inside, the windings outward first)."""
+    import pyvista as pv
+
+    oriented = orient_faces(merge_coincident_vertices(mesh))
+    v, f = oriented.vertices, oriented.faces
+    n = 64
+    low, high = v.min(axis=0) - 0.03 * diag, v.max(axis=0) + 0.03 * diag
+    grid = pv.ImageData(dimensions=(n, n, n), spacing=(high - low) / (n - 1), origin=low)
+    grid = grid.compute_implicit_distance(pv.PolyData(v, np.c_[np.full(len(f), 3), f].reshape(-1)))
+    tree = cKDTree(centroids)
+
+    def with_hidden(points, faces):
+        _, nearest = tree.query(points[faces].mean(axis=1))
+        return np.r_[v, points], np.r_[f, faces + len(v)], np.r_[np.arange(len(f)), nearest]
+
+    wall = grid.contour([-0.01 * diag], scalars="implicit_distance").triangulate().clean()
+    yield "hollowed (an inner wall 1% of the diagonal in)", *with_hidden(
+        np.asarray(wall.points), wall.faces.reshape(-1, 4)[:, 1:])
+    ball = pv.Icosphere(radius=0.01 * diag, nsub=2)
+    deep = np.asarray(grid.points)[np.asarray(grid["implicit_distance"]) < -0.02 * diag]
+    centres = deep[np.random.default_rng(6).choice(len(deep), 6, replace=False)]
+    ball_faces = ball.faces.reshape(-1, 4)[:, 1:]
+    yield "six closed balls modelled within", *with_hidden(
+        (np.asarray(ball.points)[None] + centres[:, None]).reshape(-1, 3),
+        (ball_faces[None] + ball.n_points * np.arange(6)[:, None, None]).reshape(-1, 3))
 
 
 def main() -> None:
@@ -125,6 +158,7 @@ def main() -> None:
     parser.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "psb"))
     parser.add_argument("--model", nargs="+", help="model files (default: the bundled models)")
     parser.add_argument("--shapes", nargs="+", default=list(SHAPES), help="Category/id of PSB shapes")
+    parser.add_argument("--rows", nargs="+", help="only the rows whose name holds one of these words")
     parser.add_argument("--noise-check", action="store_true",
                         help="also count the dataset's meshes that the preparation would smooth as noisy")
     args = parser.parse_args()
@@ -144,6 +178,8 @@ def main() -> None:
         mesh = load_mesh(path)
         truth = read_labels(path.with_name(path.stem + "_labels.txt"), mesh)
         for variant, vertices, faces, parent in variants(mesh):
+            if args.rows and not any(word in variant for word in args.rows):
+                continue
             changed = from_arrays(vertices, faces)
             t0 = time.perf_counter()
             seg = segment(changed, models)

@@ -53,6 +53,7 @@ from .pyramid import Pyramid, mesh_pyramid
 from .repair import (
     DEBRIS,
     DEBRIS_SHARE,
+    ENCLOSED,
     REPEAT,
     REPEATED_CORNER,
     WELD_SHARE,
@@ -491,8 +492,10 @@ def repair_mesh(mesh: Mesh, cancel=None) -> tuple[Mesh, tuple[str, ...]]:
     oriented = orient_faces(joined)
     _check_cancel(cancel)
     if oriented is not joined:
-        n_reversed = int(np.any(oriented.faces != joined.faces, axis=1).sum())
-        notes.append(f"reversed {n_reversed:,} of {mesh.n_faces:,} triangles to one outward winding")
+        # a repeat wound as its twin is the other side of a double-sided file, said below, not a winding fixed
+        reversed_ = np.any(oriented.faces != joined.faces, axis=1) & ~surface_of(joined).left_out
+        if reversed_.any():
+            notes.append(f"reversed {int(reversed_.sum()):,} of {mesh.n_faces:,} triangles to one outward winding")
     left_out = _left_out_note(surface_of(oriented).why_left_out)
     if left_out is not None:
         notes.append(left_out)
@@ -512,11 +515,13 @@ def repair_mesh(mesh: Mesh, cancel=None) -> tuple[Mesh, tuple[str, ...]]:
 
 def _left_out_note(why: np.ndarray) -> str | None:
     """What `repair.surface_of` left out, from its (F,) `Surface.why_left_out`, in a few words (None: nothing)."""
-    counts = np.bincount(why, minlength=4)
+    counts = np.bincount(why, minlength=5)
     parts = [f"{counts[kind]:,} {what}" for kind, what in (
         (REPEAT, "repeated triangles (a double-sided export, or faces written twice)"),
         (REPEATED_CORNER, "triangles with a repeated corner"),
-        (DEBRIS, f"triangles of specks apart from the surface (parts under {DEBRIS_SHARE:.1%} of the area)"))
+        (DEBRIS, f"triangles of specks apart from the surface (parts under {DEBRIS_SHARE:.1%} of the area)"),
+        (ENCLOSED, "triangles of parts hidden inside a closed part (a hollowed model's inner wall, parts "
+                   "modelled inside another)"))
         if counts[kind]]
     if not parts:
         return None
@@ -554,8 +559,10 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     seconds["simplify"] = time.perf_counter() - t0
     if problem is not None:
         notes.append(f"using all {mesh.n_faces} triangles unsimplified: {problem}")
-    if mesh.n_faces < FEW_TRIANGLES:
-        notes.append(f"only {mesh.n_faces:,} triangle{'s' if mesh.n_faces != 1 else ''}, fewer than the "
+    n_on_surface = mesh.n_faces - int(surface_of(mesh).left_out.sum())  # a double-sided file is its one side
+    if n_on_surface < FEW_TRIANGLES:
+        in_file = f" on its surface ({mesh.n_faces:,} in the file)" if n_on_surface < mesh.n_faces else ""
+        notes.append(f"only {n_on_surface:,} triangle{'s' if n_on_surface != 1 else ''}{in_file}, fewer than the "
                      f"{FEW_TRIANGLES:,} below which the labels lose accuracy fast: they say little about "
                      "such a mesh")
     warning = f"{where}: {'; '.join(notes)}" if notes else None

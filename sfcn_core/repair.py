@@ -7,9 +7,10 @@ stay), keeping triangle order and `source_face`, so per-triangle values and labe
 `orient_faces` (deciding the windings on the mesh's surface), `normalise_placement`, then
 `is_noisy` / `taubin_smooth`.
 `surface_of` is the exception: its surface has other triangles (T-junction cracks closed by
-`zip_t_junctions`, which splits triangles; repeated triangles, triangles with a repeated corner and
-debris left out), so it maps each surface triangle to the input triangle it lies in and each input
-triangle to the surface triangle it stands for; the input's triangles stay as they are.
+`zip_t_junctions`, which splits triangles; repeated triangles, triangles with a repeated corner, debris
+and parts hidden inside closed parts left out), so it maps each surface triangle to the input triangle it
+lies in and each input triangle to the surface triangle it stands for; the input's triangles stay as they
+are.
 """
 from __future__ import annotations
 
@@ -41,6 +42,8 @@ T_JUNCTION_MAX_BORDER = 0.25
 DEBRIS_SHARE = 1e-3
 # ... while such parts add up to at most this share
 DEBRIS_MAX_SHARE = 0.05
+# ... and a part is enclosed (hidden inside a closed part) when this many points spread over it all are
+ENCLOSED_SAMPLES = 8
 
 
 def normalise_placement(mesh: Mesh) -> Mesh:
@@ -355,7 +358,7 @@ class Surface:
     mesh: the surface (F_s triangles); parent: (F_s,) int64 the input triangle each surface triangle lies in;
     stands_for: (F,) int64 the surface triangle each input triangle takes its winding, work triangle and
     label from; why_left_out: (F,) int8 0 for the input triangles on the surface, else why they are not
-    (`REPEAT`, `REPEATED_CORNER`, `DEBRIS`)."""
+    (`REPEAT`, `REPEATED_CORNER`, `DEBRIS`, `ENCLOSED`)."""
 
     mesh: Mesh
     parent: np.ndarray
@@ -368,7 +371,7 @@ class Surface:
         return self.why_left_out > 0
 
 
-REPEAT, REPEATED_CORNER, DEBRIS = 1, 2, 3  # `Surface.why_left_out`
+REPEAT, REPEATED_CORNER, DEBRIS, ENCLOSED = 1, 2, 3, 4  # `Surface.why_left_out`
 
 
 # Mesh objects do not change, so each one's surface is kept while it lives (weakly): the preparation and the
@@ -385,8 +388,11 @@ def surface_of(mesh: Mesh) -> Surface:
     - a triangle with a repeated corner (no area, an edge written as a triangle);
     - debris: a vertex-connected part under DEBRIS_SHARE of the total area that touches no other part
       (`Mesh.vertex_contacts`), where all parts under DEBRIS_SHARE add up to at most DEBRIS_MAX_SHARE
-      (beyond that the small parts are the shape).
-    The last two stand for the surface triangle with the nearest centroid. ``Surface.mesh`` is ``mesh``
+      (beyond that the small parts are the shape);
+    - an enclosed part: a vertex-connected part inside a closed part (one with no border edge), so hidden
+      by it (a hollowed model's inner wall, eyes or teeth modelled inside a head): ENCLOSED_SAMPLES corners
+      spread over it all lie inside (`_enclosed_parts`).
+    The last three stand for the surface triangle with the nearest centroid. ``Surface.mesh`` is ``mesh``
     itself, with the identity maps, when it has none of these (every mesh of the development data).
     Kept per Mesh object while it lives."""
     known = _surfaces.get(mesh)
@@ -450,6 +456,8 @@ def _left_out(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
         if small.any() and area[small].sum() <= DEBRIS_MAX_SHARE * mesh.total_area:
             small[vertex_part[mesh.vertex_contacts[0].reshape(-1)]] = False  # parts that touch are parts
             why[small[part]] = DEBRIS
+        enclosed = _enclosed_parts(mesh, vertex_part, why == 0)
+        why[enclosed[part] & (why == 0)] = ENCLOSED
     return why, repeated
 
 
@@ -549,3 +557,156 @@ def _windings_to_flip(mesh: Mesh) -> np.ndarray:
     inside_out = orientable & (volume < -1e-9 * patch_area ** 1.5)
     flip ^= inside_out[component]
     return flip
+
+
+# `_crossings_odd`: rays in no axis's or diagonal's direction, so that a modelled shape's straight rows of
+# edges and vertices are not met edge-on
+_RAY_DIRECTIONS = np.array([[0.2673, 0.5345, 0.8018], [-0.7071, 0.1414, 0.6928], [0.4851, -0.8489, 0.2102]])
+_RAY_DIRECTIONS /= np.linalg.norm(_RAY_DIRECTIONS, axis=1, keepdims=True)
+# `_ray_candidates`: up to this many points are tried against every triangle, more are binned on a grid ...
+_FEW_POINTS = 64
+# ... where a triangle whose box spans more cells is tried against every point instead
+_WIDE_CELLS = 64
+_PAIRS_PER_CHUNK = 2_000_000
+
+
+def _enclosed_parts(mesh: Mesh, vertex_part: np.ndarray, kept: np.ndarray) -> np.ndarray:
+    """(P,) bool the parts (vertex_part  # (V,) `Mesh.vertex_parts` ids) whose ``kept`` (F,) bool triangles
+    lie inside the kept triangles of another, closed part: ENCLOSED_SAMPLES of their triangles' corners,
+    spread over the part (every corner of a part of one triangle), all inside by ray parity (`_inside`),
+    which needs no windings (the windings are decided after this, on the surface). Only closed parts of at
+    least DEBRIS_SHARE of the area enclose, and only parts inside their bounding box are tried."""
+    n_parts = int(vertex_part.max()) + 1
+    enclosed = np.zeros(n_parts, dtype=bool)
+    part = vertex_part[mesh.faces[:, 0]]
+    faces_kept = np.flatnonzero(kept)
+    part_kept = part[faces_kept]
+    present = np.bincount(part_kept, minlength=n_parts) > 0
+    if present.sum() < 2:
+        return enclosed
+    border = np.bincount(mesh.face_edges[faces_kept].reshape(-1), minlength=mesh.edges.shape[0]) == 1
+    open_part = np.zeros(n_parts, dtype=bool)
+    open_part[vertex_part[mesh.edges[border, 0]]] = True
+    area = np.bincount(part_kept, mesh.face_areas[faces_kept], minlength=n_parts)
+    enclosers = np.flatnonzero(present & ~open_part & (area >= DEBRIS_SHARE * area.sum()))
+    if enclosers.size == 0:
+        return enclosed
+    order = np.argsort(part_kept, kind="stable")
+    by_part = faces_kept[order]  # the kept triangles, part after part
+    start = np.searchsorted(part_kept[order], np.arange(n_parts + 1))
+    corners = mesh.vertices[mesh.faces[by_part]]  # (K, 3, 3)
+    has = np.flatnonzero(present)
+    low = np.full((n_parts, 3), np.inf)
+    high = np.full((n_parts, 3), -np.inf)
+    low[has] = np.minimum.reduceat(corners.min(axis=1), start[has], axis=0)
+    high[has] = np.maximum.reduceat(corners.max(axis=1), start[has], axis=0)
+    points = corners.reshape(-1, 3)  # the corners of the kept triangles, part after part
+    for q in enclosers[np.argsort(-area[enclosers])]:
+        tried = np.flatnonzero(present & ~enclosed & np.all(low > low[q], axis=1) & np.all(high < high[q], axis=1))
+        tried = tried[tried != q]
+        if tried.size == 0:
+            continue
+        triangles = corners[start[q]:start[q + 1]]
+        count = 3 * (start[tried + 1] - start[tried])
+        step = np.linspace(0.0, 1.0, ENCLOSED_SAMPLES, endpoint=False)
+        at = 3 * start[tried][:, None] + (step[None, :] * count[:, None]).astype(np.int64)  # (T, S)
+        inside = _inside(points[at.reshape(-1)], triangles).reshape(at.shape)
+        enclosed[tried[inside.all(axis=1)]] = True
+    return enclosed
+
+
+def _inside(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """points  # (N, 3), triangles  # (T, 3, 3) of a closed surface  ->  (N,) bool inside it: a ray from the
+    point crosses the surface an odd number of times, for most of the three `_RAY_DIRECTIONS` (a ray that
+    grazes an edge may count a crossing twice or not at all)."""
+    votes = np.zeros(points.shape[0], dtype=np.int64)
+    for direction in _RAY_DIRECTIONS:
+        votes += _crossings_odd(points, triangles, direction)
+    return votes >= 2
+
+
+def _crossings_odd(points: np.ndarray, triangles: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """(N,) bool: the ray from each of points  # (N, 3) along direction  # (3,) crosses an odd number of
+    triangles  # (T, 3, 3)."""
+    across = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
+    across /= np.linalg.norm(across)
+    frame = np.stack([across, np.cross(direction, across), direction], axis=1)  # (3, 3) u, w, depth
+    tri = triangles @ frame  # (T, 3 corners, 3 coordinates)
+    point = points @ frame
+    low, high = tri.min(axis=1), tri.max(axis=1)
+    odd = np.zeros(points.shape[0], dtype=bool)
+    for begin, end, which, t in _ray_candidates(point, low, high):
+        q = point[which]
+        near = ((low[t, 0] <= q[:, 0]) & (high[t, 0] >= q[:, 0]) & (low[t, 1] <= q[:, 1]) & (high[t, 1] >= q[:, 1])
+                & (high[t, 2] > q[:, 2]))
+        which, t, q = which[near], t[near], q[near]
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+
+        opposite_c, opposite_a, opposite_b = _signed(a, b, q), _signed(b, c, q), _signed(c, a, q)
+        twice_area = opposite_a + opposite_b + opposite_c
+        within = (((opposite_a >= 0) & (opposite_b >= 0) & (opposite_c >= 0))
+                  | ((opposite_a <= 0) & (opposite_b <= 0) & (opposite_c <= 0))) & (twice_area != 0)
+        depth = (opposite_a * a[:, 2] + opposite_b * b[:, 2] + opposite_c * c[:, 2]) / np.where(
+            twice_area != 0, twice_area, 1.0)
+        hit = within & (depth > q[:, 2])
+        odd[begin:end] = np.bincount(which[hit] - begin, minlength=end - begin) % 2 == 1
+    return odd
+
+
+def _signed(start: np.ndarray, end: np.ndarray, point: np.ndarray) -> np.ndarray:
+    """(M,) twice the signed area of each (start, end, point) in the plane of their first two coordinates."""
+    return ((end[:, 0] - start[:, 0]) * (point[:, 1] - start[:, 1])
+            - (end[:, 1] - start[:, 1]) * (point[:, 0] - start[:, 0]))
+
+
+def _ray_candidates(point: np.ndarray, low: np.ndarray, high: np.ndarray):
+    """Chunks (begin, end, which, t) of the (point, triangle) pairs that a ray along the third axis from each
+    of point  # (N, 3) can meet: a superset of those whose box (low, high  # (T, 3)) holds the point in the
+    first two coordinates, a few million pairs at a time, for the points begin:end.
+
+    Few points are tried against every triangle's box; many are each paired with the triangles binned into their
+    cell of a grid of about T cells over the boxes (and with the few triangles that span too many cells to
+    bin), which costs a sort of the triangles but not N x T."""
+    n, n_triangles = point.shape[0], low.shape[0]
+    if n <= _FEW_POINTS:
+        step = max(1, _PAIRS_PER_CHUNK // max(n_triangles, 1))
+        for begin in range(0, n, step):
+            end = min(n, begin + step)
+            p = point[begin:end, None]
+            which, t = np.nonzero((low[None, :, 0] <= p[..., 0]) & (high[None, :, 0] >= p[..., 0])
+                                  & (low[None, :, 1] <= p[..., 1]) & (high[None, :, 1] >= p[..., 1]))
+            yield begin, end, which + begin, t
+        return
+    side = max(1, int(np.sqrt(n_triangles)))
+    origin = low[:, :2].min(axis=0)
+    cell_size = np.maximum((high[:, :2].max(axis=0) - origin) / side, 1e-300)
+    first = np.clip(((low[:, :2] - origin) // cell_size).astype(np.int64), 0, side - 1)
+    span = np.clip(((high[:, :2] - origin) // cell_size).astype(np.int64), 0, side - 1) - first + 1
+    n_cells = span[:, 0] * span[:, 1]
+    wide = n_cells > _WIDE_CELLS
+    binned = np.flatnonzero(~wide)
+    owner = np.repeat(binned, n_cells[binned])
+    k = np.arange(owner.size) - np.repeat(np.cumsum(n_cells[binned]) - n_cells[binned], n_cells[binned])
+    cell = (first[owner, 0] + k % span[owner, 0]) * side + first[owner, 1] + k // span[owner, 0]
+    order = np.argsort(cell)
+    in_cell = owner[order]
+    cell_start = np.searchsorted(cell[order], np.arange(side * side + 1))
+    wide = np.flatnonzero(wide)
+    at = ((point[:, :2] - origin) // cell_size).astype(np.int64)
+    on_grid = np.all((at >= 0) & (at < side), axis=1)
+    point_cell = np.where(on_grid, at[:, 0] * side + at[:, 1], 0)
+    count = np.where(on_grid, cell_start[point_cell + 1] - cell_start[point_cell], 0)
+    total = np.cumsum(count + wide.size)  # (N,) the pairs of the points up to each
+    begin = 0
+    while begin < n:
+        done = total[begin - 1] if begin else 0
+        end = min(n, max(begin + 1, int(np.searchsorted(total, done + _PAIRS_PER_CHUNK, side="right"))))
+        c = count[begin:end]
+        which = np.repeat(np.arange(begin, end), c)
+        offset = np.repeat(cell_start[point_cell[begin:end]] - np.cumsum(c) + c, c)
+        t = in_cell[offset + np.arange(which.size)]
+        if wide.size:
+            which = np.r_[which, np.repeat(np.arange(begin, end), wide.size)]
+            t = np.r_[t, np.tile(wide, end - begin)]
+        yield begin, end, which, t
+        begin = end

@@ -331,6 +331,16 @@ def test_a_mesh_of_few_triangles_is_prepared_with_a_warning_and_a_coseg_shape_wi
     assert len(faces) < prepare.FEW_TRIANGLES
     with pytest.warns(PreparationWarning, match=f"only {len(faces)} triangles, fewer than the 500"):
         prepare_mesh(from_arrays(points, faces, path="vase_low.obj"), PrepSettings(features=FAST))
+    # a double-sided file counts its one side: the vase's 1,000 twice is no few, the decimated one's is
+    double = from_arrays(vase.vertices, np.r_[vase.faces, vase.faces[:, ::-1]], path="double.obj")
+    with pytest.warns(PreparationWarning) as caught:
+        prepare_mesh(double, PrepSettings(features=FAST))
+    assert [str(w.message) for w in caught] == ["double.obj: left out 1,000 repeated triangles (a double-sided "
+                                                "export, or faces written twice): each takes the label of the "
+                                                "surface where it lies"]
+    with pytest.warns(PreparationWarning, match=f"only {len(faces)} triangles on its surface "
+                                                f"\\({2 * len(faces)} in the file\\), fewer than the 500"):
+        prepare_mesh(from_arrays(points, np.r_[faces, faces[:, ::-1]]), PrepSettings(features=FAST))
 
 
 # -- big meshes: clustered, then decimated -------------------------------------------------------------
