@@ -70,7 +70,7 @@ def normalise_placement(mesh: Mesh) -> Mesh:
     scale = np.sqrt(PLACEMENT_AREA / total)
     if abs(scale - 1.0) < 1e-12 and np.abs(centre).max() < 1e-12 * np.sqrt(PLACEMENT_AREA):
         return mesh
-    return mesh.with_vertices((mesh.vertices - centre) * scale)
+    return _same_triangles(mesh.with_vertices((mesh.vertices - centre) * scale), mesh)
 
 
 def _umbrella(mesh: Mesh) -> scipy.sparse.csr_matrix:
@@ -377,6 +377,18 @@ REPEAT, REPEATED_CORNER, DEBRIS, ENCLOSED = 1, 2, 3, 4  # `Surface.why_left_out`
 # Mesh objects do not change, so each one's surface is kept while it lives (weakly): the preparation and the
 # graph cut of one mesh ask for it in turn
 _surfaces: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+# ... and what `_left_out` found, which a mesh shares with the one it was wound or placed from
+# (`_same_triangles`): the search for hidden parts is then made once per preparation, not three times
+_left_outs: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _same_triangles(result: Mesh, source: Mesh) -> Mesh:
+    """``result``, noted to leave out what ``source`` leaves out: it has the same triangles (corner sets) on
+    vertices moved by a similarity, or only other windings (ray parity, areas and contacts are the same)."""
+    found = _left_outs.get(source)
+    if found is not None and result is not source:
+        _left_outs[result] = found
+    return result
 
 
 def surface_of(mesh: Mesh) -> Surface:
@@ -398,7 +410,10 @@ def surface_of(mesh: Mesh) -> Surface:
     known = _surfaces.get(mesh)
     if known is not None:
         return known
-    why, repeated = _left_out(mesh)
+    found = _left_outs.get(mesh)
+    if found is None:
+        found = _left_outs[mesh] = _left_out(mesh)
+    why, repeated = found[0].copy(), found[1]
     if why.all():  # nothing would be left: the triangles are all the surface there is
         why[:], repeated = 0, repeated[:0]
     left_out = why > 0
@@ -498,8 +513,8 @@ def orient_faces(mesh: Mesh) -> Mesh:
         return mesh
     new_faces = mesh.faces.copy()
     new_faces[flip] = mesh.faces[flip][:, ::-1]
-    return Mesh(vertices=mesh.vertices, faces=new_faces, source_face=mesh.source_face,
-                n_source_faces=mesh.n_source_faces, path=mesh.path)
+    return _same_triangles(Mesh(vertices=mesh.vertices, faces=new_faces, source_face=mesh.source_face,
+                                n_source_faces=mesh.n_source_faces, path=mesh.path), mesh)
 
 
 def _windings_to_flip(mesh: Mesh) -> np.ndarray:
