@@ -1,6 +1,6 @@
 """Accuracy on PSB shapes made messy the ways models from elsewhere are: refined in parts (T-junction
 cracks and uneven density), made of parts that touch without sharing vertices, decimated, double-sided and
-carrying specks of debris, or hollowed.
+carrying specks of debris, hollowed, or beside a copy of themselves.
 
 For every ``--every``-th PSB shape from the second (38 at the default 8), `pipeline.segment` with the
 automatic category, as a user runs it, on the shape as it is and on copies:
@@ -18,7 +18,8 @@ automatic category, as a user runs it, on the shape as it is and on copies:
   label of the triangle nearest it);
 * ``hollowed``: an inner wall 1% of the diagonal in, as hollowing for printing leaves
   (`bench_robustness._hidden_inside`: a level set of VTK's signed distance; each wall triangle scored
-  against the label of the triangle nearest it).
+  against the label of the triangle nearest it);
+* ``two side by side``: the shape and a copy of it 1.3 of its x extent along x (two objects in one file).
 
 Prints each shape's area-weighted accuracy after the cut (``Name!`` where the category chosen was wrong),
 then per copy the number of right categories, the mean with a wrong category counted as 0, and the mean
@@ -50,7 +51,7 @@ from sfcn_core.pipeline import load_default_models, segment  # noqa: E402
 from sfcn_core.read_mesh import load_mesh  # noqa: E402
 
 COPIES = ("as is", "half subdivided", "labelled parts apart", "slabs apart", "decimated to 1,500",
-          "double-sided with specks", "hollowed")
+          "double-sided with specks", "hollowed", "two side by side")
 
 
 def _pieces_apart(mesh, piece, gap=1e-3, seed=0):
@@ -86,10 +87,11 @@ def copies(mesh, labels, wanted=COPIES):
     _, under = cKDTree(mesh.face_centroids).query(specks.mean(axis=1))
     yield ("double-sided with specks", np.r_[v, specks.reshape(-1, 3)],
            np.r_[f, f[:, ::-1], len(v) + np.arange(900).reshape(-1, 3)], np.r_[every, every, under])
-    if "hollowed" not in wanted:
-        return
-    _, *hollowed = next(_hidden_inside(mesh, mesh.face_centroids, float(np.linalg.norm(np.ptp(v, axis=0)))))
-    yield "hollowed", *hollowed
+    if "hollowed" in wanted:
+        _, *hollowed = next(_hidden_inside(mesh, mesh.face_centroids, float(np.linalg.norm(np.ptp(v, axis=0)))))
+        yield "hollowed", *hollowed
+    beside = np.array([1.3 * np.ptp(v[:, 0]), 0.0, 0.0])
+    yield "two side by side", np.r_[v, v + beside], np.r_[f, f + len(v)], np.r_[every, every]
 
 
 def main() -> None:

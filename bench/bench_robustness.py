@@ -10,7 +10,8 @@ half their triangles subdivided (T-junction cracks along the border) or decimate
 carrying triangles that are no surface (`repair.surface_of`: double-sided, written twice, a repeated corner,
 specks of debris; a speck is scored against the label of the triangle nearest it), or hiding parts inside
 (hollowed for printing: an inner wall 1% of the diagonal in, the marching-cubes level set of VTK's signed
-distance; six closed balls modelled within the shape), each hidden triangle scored likewise.
+distance; six closed balls modelled within the shape), each hidden triangle scored likewise, or beside a
+copy of itself (two objects in one file).
 Prints the area-weighted accuracy after the graph cut against the shape's ground truth (carried to the
 changed triangles), or the wrong category chosen. The bundled model trained on these shapes, so compare
 each row with the "as is" row, not with cross-validated figures.
@@ -122,6 +123,8 @@ def variants(mesh):
     _, nearest = cKDTree(c).query(low_mesh.face_centroids)
     yield "decimated to 1,500 triangles", points, low, nearest
     yield from _hidden_inside(mesh, c, diag)
+    beside = np.array([1.3 * np.ptp(v[:, 0]), 0.0, 0.0])
+    yield "two copies side by side", np.r_[v, v + beside], np.r_[f, f + len(v)], np.r_[every, every]
 
 
 def _hidden_inside(mesh, centroids, diag):

@@ -43,6 +43,8 @@ import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 from scipy.spatial import cKDTree
 
 from . import cache
@@ -100,6 +102,10 @@ NODES_PER_FACE_LIMIT = 8
 # further fall apart on some shapes (BENCHMARKS.md, "Meshes of few triangles"), while COSEG's 1,000-triangle
 # shapes, which the COSEG model trained on, are labelled as well as any.
 FEW_TRIANGLES = 500
+# A mesh in pieces apart (touching nothing), more than one of them over this share of the area, gets the work
+# faces of one shape per such piece, and a warning: it is read as one shape, and two PSB shapes side by side
+# sharing one shape's work faces lost accuracy or their category (BENCHMARKS.md, "Several objects in one file")
+PIECE_SHARE = 0.1
 # `denoise`: Taubin steps in blocks of SMOOTHING_BLOCK until neighbouring offsets agree as on a clean mesh
 SMOOTHING_BLOCK = 5
 SMOOTHING_MAX_STEPS = 40
@@ -395,10 +401,10 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
 
 def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) -> tuple[Mesh, np.ndarray, str | None]:
     """`simplify` of ``mesh``'s surface (`repair.surface_of`: T-junction cracks closed, repeated triangles,
-    triangles with a repeated corner and debris left out), through the disk cache (kind "work_mesh", keyed
-    by the content hash and work_faces); each input triangle maps where the surface triangle it stands for
-    does. A failed simplification is not cached (it is fast to find again and warns each time), and gives
-    the surface unsimplified."""
+    triangles with a repeated corner, debris and hidden parts left out), through the disk cache (kind
+    "work_mesh", keyed by the content hash and work_faces); each input triangle maps where the surface
+    triangle it stands for does. A failed simplification is not cached (it is fast to find again and warns
+    each time), and gives the surface unsimplified."""
     surface = surface_of(mesh)
     if surface.mesh is not mesh:
         work_mesh, to_work, problem = _simplified(surface.mesh, work_faces, use_cache)
@@ -528,6 +534,20 @@ def _left_out_note(why: np.ndarray) -> str | None:
     return f"left out {', '.join(parts)}: each takes the label of the surface where it lies"
 
 
+def _big_pieces_apart(mesh: Mesh) -> int:
+    """How many pieces of ``mesh`` (vertex-connected parts, those that touch as one: `Mesh.vertex_contacts`)
+    hold more than PIECE_SHARE of its area each."""
+    n_parts, vertex_part = mesh.vertex_parts
+    if n_parts < 2:
+        return n_parts
+    pairs = vertex_part[mesh.vertex_contacts[0]]  # (C, 2) the parts that touch
+    n = int(vertex_part.max()) + 1
+    _, piece = scipy.sparse.csgraph.connected_components(
+        scipy.sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)), directed=False)
+    area = np.bincount(piece[vertex_part[mesh.faces[:, 0]]], mesh.face_areas)
+    return int(np.sum(area > PIECE_SHARE * mesh.total_area))
+
+
 def _check_cancel(cancel) -> None:
     if cancel is not None and cancel():
         raise Cancelled("cancelled")
@@ -555,7 +575,12 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     where = mesh.path or "<array mesh>"
     mesh, notes = repair_mesh(mesh, cancel)
     notes = list(notes)
-    work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
+    # several objects in one file would share one shape's work faces, and lost their labels or category for it
+    n_pieces = _big_pieces_apart(surface_of(mesh).mesh)
+    work_faces = settings.work_faces
+    if work_faces is not None and n_pieces > 1:
+        work_faces *= n_pieces
+    work_mesh, to_work, problem = work_mesh_for(mesh, work_faces, use_cache=use_cache)
     seconds["simplify"] = time.perf_counter() - t0
     if problem is not None:
         notes.append(f"using all {mesh.n_faces} triangles unsimplified: {problem}")
@@ -565,6 +590,10 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
         notes.append(f"only {n_on_surface:,} triangle{'s' if n_on_surface != 1 else ''}{in_file}, fewer than the "
                      f"{FEW_TRIANGLES:,} below which the labels lose accuracy fast: they say little about "
                      "such a mesh")
+    if n_pieces > 1:
+        notes.append(f"in {n_pieces} pieces apart from each other, each over {PIECE_SHARE:.0%} of the area: each "
+                     "is given the work triangles of a whole shape, but they are read as one shape, of one "
+                     "category; if they are separate objects, segment each on its own for the best labels")
     warning = f"{where}: {'; '.join(notes)}" if notes else None
     if warning is not None:
         warnings.warn(warning, PreparationWarning, stacklevel=2)

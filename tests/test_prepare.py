@@ -463,3 +463,21 @@ def test_clustering_a_mesh_too_long_for_one_cube_key_clusters_each_part_as_alone
     assert np.all(triangles[~first, :, 0].min(axis=1) > far / 2)  # no triangle spans the gap
     assert 0 < first.sum() < len(faces)
     np.testing.assert_array_equal(triangles[first], alone_points[alone_faces])
+
+
+def test_a_mesh_of_several_objects_apart_is_prepared_with_a_warning():
+    """Two shapes side by side each get a whole shape's work triangles, and are read as one shape: said, not
+    hidden; a small piece beside the shape (under `prepare.PIECE_SHARE` of the area) is no second object."""
+    human = load_mesh(SAMPLES / "human_9.off")
+    v, f = human.vertices, human.faces
+    beside = np.array([1.5 * np.ptp(v[:, 0]), 0.0, 0.0])
+    two = from_arrays(np.r_[v, v + beside], np.r_[f, f + len(v)], path="two.off")
+    with pytest.warns(PreparationWarning, match="two.off: in 2 pieces apart from each other, each over 10% of the"):
+        prepared = prepare_mesh(two, PrepSettings(features=FAST, work_faces=1000))
+    # each gets the work triangles of a whole shape
+    pieces = prepared.work_mesh.vertex_parts[1][prepared.work_mesh.faces[:, 0]]
+    assert prepared.work_mesh.n_faces > 1900 and np.all(np.bincount(pieces) > 900)
+    small = (v - v.mean(axis=0)) * 0.2 + v.mean(axis=0) + beside  # 4% of the human's area
+    with_small = from_arrays(np.r_[v, small], np.r_[f, f + len(v)])
+    assert 0.03 < with_small.face_areas[len(f):].sum() / with_small.total_area < prepare.PIECE_SHARE
+    assert "pieces apart" not in (prepare_mesh(with_small, PrepSettings(features=FAST)).warning or "")
