@@ -102,9 +102,9 @@ NODES_PER_FACE_LIMIT = 8
 # further fall apart on some shapes (BENCHMARKS.md, "Meshes of few triangles"), while COSEG's 1,000-triangle
 # shapes, which the COSEG model trained on, are labelled as well as any.
 FEW_TRIANGLES = 500
-# A mesh in pieces apart (touching nothing), more than one of them over this share of the area, gets the work
-# faces of one shape per such piece, and a warning: it is read as one shape, and two PSB shapes side by side
-# sharing one shape's work faces lost accuracy or their category (BENCHMARKS.md, "Several objects in one file")
+# A mesh in pieces apart (touching nothing), more than one of them over this share of the area, is prepared
+# with a warning: it is read as one shape, at one shape's resolution, and two PSB shapes side by side lose
+# accuracy or their category (BENCHMARKS.md, "Several objects in one file")
 PIECE_SHARE = 0.1
 # `denoise`: Taubin steps in blocks of SMOOTHING_BLOCK until neighbouring offsets agree as on a clean mesh
 SMOOTHING_BLOCK = 5
@@ -536,7 +536,7 @@ def _left_out_note(why: np.ndarray) -> str | None:
 
 def _big_pieces_apart(mesh: Mesh) -> int:
     """How many pieces of ``mesh`` (vertex-connected parts, those that touch as one: `Mesh.vertex_contacts`)
-    hold more than PIECE_SHARE of its area each."""
+    hold more than PIECE_SHARE of its area each; read on the work mesh, where it costs nothing."""
     n_parts, vertex_part = mesh.vertex_parts
     if n_parts < 2:
         return n_parts
@@ -575,12 +575,7 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
     where = mesh.path or "<array mesh>"
     mesh, notes = repair_mesh(mesh, cancel)
     notes = list(notes)
-    # several objects in one file would share one shape's work faces, and lost their labels or category for it
-    n_pieces = _big_pieces_apart(surface_of(mesh).mesh)
-    work_faces = settings.work_faces
-    if work_faces is not None and n_pieces > 1:
-        work_faces *= n_pieces
-    work_mesh, to_work, problem = work_mesh_for(mesh, work_faces, use_cache=use_cache)
+    work_mesh, to_work, problem = work_mesh_for(mesh, settings.work_faces, use_cache=use_cache)
     seconds["simplify"] = time.perf_counter() - t0
     if problem is not None:
         notes.append(f"using all {mesh.n_faces} triangles unsimplified: {problem}")
@@ -590,10 +585,11 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
         notes.append(f"only {n_on_surface:,} triangle{'s' if n_on_surface != 1 else ''}{in_file}, fewer than the "
                      f"{FEW_TRIANGLES:,} below which the labels lose accuracy fast: they say little about "
                      "such a mesh")
+    n_pieces = _big_pieces_apart(work_mesh)
     if n_pieces > 1:
-        notes.append(f"in {n_pieces} pieces apart from each other, each over {PIECE_SHARE:.0%} of the area: each "
-                     "is given the work triangles of a whole shape, but they are read as one shape, of one "
-                     "category; if they are separate objects, segment each on its own for the best labels")
+        notes.append(f"in {n_pieces} pieces apart from each other, each over {PIECE_SHARE:.0%} of the area: they "
+                     "are segmented as one shape, of one category, at the resolution of one; if they are separate "
+                     "objects, segment each on its own for the best labels")
     warning = f"{where}: {'; '.join(notes)}" if notes else None
     if warning is not None:
         warnings.warn(warning, PreparationWarning, stacklevel=2)

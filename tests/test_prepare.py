@@ -141,7 +141,8 @@ def test_multi_component_mesh():
     mesh = from_arrays(np.vstack([a.vertices, vb]), np.vstack([a.faces, b.faces + a.n_vertices]), path="two.off")
     assert mesh.n_components == 2
     part = np.r_[np.zeros(a.n_faces, np.int64), np.ones(b.n_faces, np.int64)]
-    prepared = prepare_mesh(mesh, PrepSettings(work_faces=3000, features=FAST))
+    with pytest.warns(PreparationWarning, match="two.off: in 2 pieces apart from each other"):
+        prepared = prepare_mesh(mesh, PrepSettings(work_faces=3000, features=FAST))
     assert prepared.simplified and prepared.work_mesh.n_components >= 2
     on_work = work_labels(prepared, part)
     # both objects survive and no triangle is mapped onto the other object
@@ -466,17 +467,14 @@ def test_clustering_a_mesh_too_long_for_one_cube_key_clusters_each_part_as_alone
 
 
 def test_a_mesh_of_several_objects_apart_is_prepared_with_a_warning():
-    """Two shapes side by side each get a whole shape's work triangles, and are read as one shape: said, not
-    hidden; a small piece beside the shape (under `prepare.PIECE_SHARE` of the area) is no second object."""
+    """Two shapes side by side are read as one, at one shape's resolution: said, not hidden; a small piece
+    beside the shape (under `prepare.PIECE_SHARE` of the area) is no second object."""
     human = load_mesh(SAMPLES / "human_9.off")
     v, f = human.vertices, human.faces
     beside = np.array([1.5 * np.ptp(v[:, 0]), 0.0, 0.0])
     two = from_arrays(np.r_[v, v + beside], np.r_[f, f + len(v)], path="two.off")
     with pytest.warns(PreparationWarning, match="two.off: in 2 pieces apart from each other, each over 10% of the"):
-        prepared = prepare_mesh(two, PrepSettings(features=FAST, work_faces=1000))
-    # each gets the work triangles of a whole shape
-    pieces = prepared.work_mesh.vertex_parts[1][prepared.work_mesh.faces[:, 0]]
-    assert prepared.work_mesh.n_faces > 1900 and np.all(np.bincount(pieces) > 900)
+        prepare_mesh(two, PrepSettings(features=FAST))
     small = (v - v.mean(axis=0)) * 0.2 + v.mean(axis=0) + beside  # 4% of the human's area
     with_small = from_arrays(np.r_[v, small], np.r_[f, f + len(v)])
     assert 0.03 < with_small.face_areas[len(f):].sum() / with_small.total_area < prepare.PIECE_SHARE
