@@ -34,7 +34,9 @@ Definitions, tied to the thesis and what this implementation chose:
   sqrt(|x - p|^2 - beta^2). The thesis replaces the fixed bin size by 8 uniform bins per axis; the axes
   span their full possible range on the mesh: with R the largest distance of a vertex from the area-weighted
   surface centroid, |x - p| <= 2R, so alpha in [0, 2R] and beta in [-2R, 2R], 8 bins each (nothing is ever
-  clipped, and R is invariant to rotation, translation, scale and subdivision). Row i = 0 is the highest
+  clipped, and R is invariant to rotation, translation, scale and subdivision). Where a file holds several
+  shapes apart (`piece_frames`), each is measured in its own frame (its centroid and R), as it would be
+  alone. Row i = 0 is the highest
   beta, as in the thesis's i = floor((W/2 - beta) / b) with W = 4R, b = R/2 (so an in-plane target, beta
   snapped to 0, is in row 4); column j = floor(alpha / (R/4)), 0 the smallest alpha.
 * Parts that touch (not in the thesis): a mesh in several vertex-connected parts (a chair whose legs are
@@ -68,12 +70,16 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
+from scipy.spatial import cKDTree
 
 from . import cache, shape_features
 from .mesh import Mesh
 
 FEATURE_VERSION = 1  # bump when any definition below changes: it is part of the cache key
 CONTACT_VERSION = 1  # in the key of meshes with `Mesh.vertex_contacts` only (the rest keep their entries)
+PIECES_VERSION = 1  # in the key of meshes with `piece_frames` only (several shapes in one file)
+# `piece_frames`: a piece of more than this share of the area is a shape of its own, measured in its own frame
+PIECE_SHARE = 0.1
 N_SC_DIST, N_SC_ANGLE = 5, 6
 N_SPIN = 8
 N_CHANNELS = 1 + N_SC_DIST * N_SC_ANGLE + N_SPIN * N_SPIN  # 95
@@ -265,15 +271,20 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), 
     lo, hi = face_agd.min(), face_agd.max()
     agd = (face_agd - lo) / (hi - lo) if hi > lo else np.zeros(n_faces)
 
-    # Euclidean frame for the spin image: centred on the surface centroid, in units of its radius R
-    if mesh.total_area > 0:
-        centre = (mesh.face_centroids * mesh.face_areas[:, None]).sum(axis=0) / mesh.total_area
+    # Euclidean frame for the spin image: centred on the surface centroid, in units of its radius R; per
+    # piece (`Mesh.pieces`), so that each of several shapes in one file reads as it would alone
+    vertex_frame = piece_frames(mesh)
+    if vertex_frame is None:
+        if mesh.total_area > 0:
+            centre = (mesh.face_centroids * mesh.face_areas[:, None]).sum(axis=0) / mesh.total_area
+        else:
+            centre = mesh.vertices[used].mean(axis=0)
+        radius = float(np.linalg.norm(mesh.vertices[used] - centre, axis=1).max())
+        radius = radius if radius > 0 else 1.0
+        points = (mesh.vertices - centre) / radius  # (V, 3)
+        centroids = (mesh.face_centroids - centre) / radius  # (F, 3)
     else:
-        centre = mesh.vertices[used].mean(axis=0)
-    radius = float(np.linalg.norm(mesh.vertices[used] - centre, axis=1).max())
-    radius = radius if radius > 0 else 1.0
-    points = (mesh.vertices - centre) / radius  # (V, 3)
-    centroids = (mesh.face_centroids - centre) / radius  # (F, 3)
+        points, centroids = _in_piece_frames(mesh, vertex_frame, used)
     normals = mesh.face_normals  # (F, 3)
 
     # pass 2: histograms. Bins are found by comparing with the bin edges (no arccos or log per pair).
@@ -358,6 +369,55 @@ def compute_features(mesh: Mesh, settings: FeatureSettings = FeatureSettings(), 
     return out
 
 
+def piece_frames(mesh: Mesh) -> np.ndarray | None:
+    """(V,) int64 the piece (`Mesh.pieces`) whose spin-image frame each vertex is measured in, or None for one
+    frame for all: where more than one piece holds over PIECE_SHARE of the area (several shapes in one file),
+    each such piece is its own frame, and every other piece (small parts apart, specks) is measured in the
+    frame of the big piece with the vertex nearest its centre. Unused vertices take the first big piece."""
+    n_pieces, piece = mesh.pieces
+    if n_pieces < 2:
+        return None
+    face_piece = piece[mesh.faces[:, 0]]
+    area = np.bincount(face_piece, mesh.face_areas, minlength=int(piece.max()) + 1)
+    big = np.flatnonzero(area > PIECE_SHARE * mesh.total_area)
+    if big.size < 2:
+        return None
+    used = mesh.used_vertices
+    frame = np.full(area.size, big[0], dtype=np.int64)
+    frame[big] = big
+    small = np.setdiff1d(np.unique(piece[used]), big)
+    if small.size:
+        on_big = used[np.isin(piece[used], big)]
+        count = np.bincount(piece[used], minlength=area.size)
+        centre = np.stack([np.bincount(piece[used], mesh.vertices[used, k], minlength=area.size)
+                           for k in range(3)], axis=1) / np.maximum(count, 1)[:, None]
+        _, nearest = cKDTree(mesh.vertices[on_big]).query(centre[small])
+        frame[small] = piece[on_big[nearest]]
+    return frame[piece]
+
+
+def _in_piece_frames(mesh: Mesh, vertex_frame: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(points  # (V, 3), centroids  # (F, 3)) in the spin-image frame of each vertex's and face's
+    `piece_frames`: less the frame piece's own area-weighted surface centroid, over its radius about it
+    (over its own used  # (V,) bool vertices)."""
+    n = int(vertex_frame.max()) + 1
+    own_piece = mesh.pieces[1]
+    face_frame = vertex_frame[mesh.faces[:, 0]]
+    own = own_piece[mesh.faces[:, 0]] == face_frame  # the frame piece's own faces, not those measured in it
+    area = np.where(own, mesh.face_areas, 0.0)
+    piece_area = np.maximum(np.bincount(face_frame, area, minlength=n), 1e-300)
+    centre = np.stack([np.bincount(face_frame, area * mesh.face_centroids[:, k], minlength=n) for k in range(3)],
+                      axis=1) / piece_area[:, None]
+    used_ids = np.flatnonzero(used)
+    at = used_ids[own_piece[used_ids] == vertex_frame[used_ids]]
+    reach = np.zeros(n)
+    np.maximum.at(reach, vertex_frame[at], np.linalg.norm(mesh.vertices[at] - centre[vertex_frame[at]], axis=1))
+    radius = np.where(reach > 0, reach, 1.0)
+    points = (mesh.vertices - centre[vertex_frame]) / radius[vertex_frame, None]
+    centroids = (mesh.face_centroids - centre[face_frame]) / radius[face_frame, None]
+    return points, centroids
+
+
 def _exact_too_large(mesh: Mesh, used: np.ndarray) -> bool:
     """Whether exact mode's (V, V) float32 distance matrix is too large to keep (then it is computed twice)."""
     n = int(used.sum())
@@ -370,6 +430,8 @@ def _cache_key(mesh: Mesh, settings: FeatureSettings) -> str:
     data = {"n_targets": settings.n_targets, "seed": settings.seed}
     if mesh.vertex_contacts[0].shape[0]:
         data["contact"] = CONTACT_VERSION
+    if piece_frames(mesh) is not None:
+        data["pieces"] = PIECES_VERSION
     return cache.make_key("features", FEATURE_VERSION, mesh.content_hash, data)
 
 

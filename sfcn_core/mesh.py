@@ -377,6 +377,20 @@ class Mesh:
         return pairs, np.maximum(distance[found, first][at], 1e-12)  # a zero length would be no edge at all
 
     @cached_property
+    def pieces(self) -> tuple[int, np.ndarray]:
+        """(number of pieces, piece  # (V,) int64 of each vertex): the `vertex_parts` joined where they touch
+        (`vertex_contacts`), so the components of the features' geodesic graph; a piece is a shape apart
+        from the rest of the file. An unused vertex is a piece of its own, not counted."""
+        n_parts, part = self.vertex_parts
+        if n_parts < 2:
+            return n_parts, part.astype(np.int64)
+        pairs = part[self.vertex_contacts[0]]  # (C, 2) the parts that touch
+        n = int(part.max()) + 1
+        n_all, group = scipy.sparse.csgraph.connected_components(
+            scipy.sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)), directed=False)
+        return n_all - (self.n_vertices - self.used_vertices.size), group[part].astype(np.int64)
+
+    @cached_property
     def face_contacts(self) -> np.ndarray:
         """(C', 2) int64 face pairs (a < b) across `vertex_contacts`: where the mesh has any, each face to the
         nearest face centroid of another part (among its CONTACT_NEIGHBOURS nearest) within its longest

@@ -43,13 +43,11 @@ import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.csgraph
 from scipy.spatial import cKDTree
 
 from . import cache
 from .errors import Cancelled
-from .features import FeatureSettings, channel_names, mesh_features
+from .features import PIECE_SHARE, FeatureSettings, channel_names, mesh_features, piece_frames
 from .mesh import Mesh, MeshError, from_arrays
 from .pyramid import Pyramid, mesh_pyramid
 from .repair import (
@@ -102,10 +100,6 @@ NODES_PER_FACE_LIMIT = 8
 # further fall apart on some shapes (BENCHMARKS.md, "Meshes of few triangles"), while COSEG's 1,000-triangle
 # shapes, which the COSEG model trained on, are labelled as well as any.
 FEW_TRIANGLES = 500
-# A mesh in pieces apart (touching nothing), more than one of them over this share of the area, is prepared
-# with a warning: it is read as one shape, at one shape's resolution, and two PSB shapes side by side lose
-# accuracy or their category (BENCHMARKS.md, "Several objects in one file")
-PIECE_SHARE = 0.1
 # `denoise`: Taubin steps in blocks of SMOOTHING_BLOCK until neighbouring offsets agree as on a clean mesh
 SMOOTHING_BLOCK = 5
 SMOOTHING_MAX_STEPS = 40
@@ -534,20 +528,6 @@ def _left_out_note(why: np.ndarray) -> str | None:
     return f"left out {', '.join(parts)}: each takes the label of the surface where it lies"
 
 
-def _big_pieces_apart(mesh: Mesh) -> int:
-    """How many pieces of ``mesh`` (vertex-connected parts, those that touch as one: `Mesh.vertex_contacts`)
-    hold more than PIECE_SHARE of its area each; read on the work mesh, where it costs nothing."""
-    n_parts, vertex_part = mesh.vertex_parts
-    if n_parts < 2:
-        return n_parts
-    pairs = vertex_part[mesh.vertex_contacts[0]]  # (C, 2) the parts that touch
-    n = int(vertex_part.max()) + 1
-    _, piece = scipy.sparse.csgraph.connected_components(
-        scipy.sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)), directed=False)
-    area = np.bincount(piece[vertex_part[mesh.faces[:, 0]]], mesh.face_areas)
-    return int(np.sum(area > PIECE_SHARE * mesh.total_area))
-
-
 def _check_cancel(cancel) -> None:
     if cancel is not None and cancel():
         raise Cancelled("cancelled")
@@ -585,7 +565,8 @@ def prepare_mesh(mesh: Mesh, settings: PrepSettings = PrepSettings(), progress=N
         notes.append(f"only {n_on_surface:,} triangle{'s' if n_on_surface != 1 else ''}{in_file}, fewer than the "
                      f"{FEW_TRIANGLES:,} below which the labels lose accuracy fast: they say little about "
                      "such a mesh")
-    n_pieces = _big_pieces_apart(work_mesh)
+    frames = piece_frames(work_mesh)  # read on the work mesh, where it costs nothing
+    n_pieces = 1 if frames is None else np.unique(frames).size
     if n_pieces > 1:
         notes.append(f"in {n_pieces} pieces apart from each other, each over {PIECE_SHARE:.0%} of the area: they "
                      "are segmented as one shape, of one category, at the resolution of one; if they are separate "

@@ -172,8 +172,9 @@ def test_sampled_close_to_exact(octopus, octopus_exact):
 
 
 def test_two_components_use_distances_within_each(small_mesh):
-    """Two far-apart copies of a mesh (and an unused vertex): in exact mode each copy's AGD and shape
-    context equal the single mesh's, since geodesics stay inside a component; all output is finite."""
+    """Two far-apart copies of a mesh (and an unused vertex): in exact mode each copy's features equal the
+    single mesh's, since geodesics stay inside a component and the spin image's frame is each piece's own
+    (several shapes in one file); all output is finite."""
     v, f = small_mesh.vertices, small_mesh.faces
     far = v + np.array([1000.0, 0.0, 0.0])
     double = from_arrays(np.vstack([v, far, [[5.0, 5.0, 5.0]]]), np.vstack([f, f + len(v)]))
@@ -181,13 +182,31 @@ def test_two_components_use_distances_within_each(small_mesh):
     both = compute_features(double, EXACT)
     assert np.all(np.isfinite(both))
     n = small_mesh.n_faces
+    assert double.pieces[0] == 2
     for part in (both[:n], both[n:]):
-        np.testing.assert_allclose(part[:, : features.SC_SLICE.stop], single[:, : features.SC_SLICE.stop], atol=1e-5)
+        np.testing.assert_allclose(part, single, atol=1e-5)
         np.testing.assert_allclose(part[:, features.SPIN_SLICE].sum(axis=1), 1.0, atol=1e-5)
     # sampled mode with fewer targets than components still gives every component a target
     tiny = compute_features(double, FeatureSettings(n_targets=1))
     assert np.all(np.isfinite(tiny))
     np.testing.assert_allclose(tiny[:, features.SC_SLICE].sum(axis=1), 1.0, atol=1e-5)
+
+
+def test_each_shape_apart_has_its_own_frame_and_small_pieces_their_nearest_shapes():
+    human = load_mesh(SAMPLES / "human_9.off")
+    v, f = human.vertices, human.faces
+    beside = np.array([1.5 * np.ptp(v[:, 0]), 0.0, 0.0])
+    # a small piece (under PIECE_SHARE of the area) apart from the shapes, above the second human's head
+    small = (v - v.mean(axis=0)) * 0.1 + v.mean(axis=0) + beside + np.array([0.0, 0.75 * np.ptp(v[:, 1]), 0.0])
+    assert features.piece_frames(from_arrays(np.r_[v, small], np.r_[f, f + len(v)])) is None  # one shape
+    mesh = from_arrays(np.r_[v, v + beside, small], np.r_[f, f + len(v), f + 2 * len(v)])
+    assert mesh.pieces[0] == 3
+    frame = features.piece_frames(mesh)
+    piece = mesh.pieces[1]
+    n = len(v)
+    assert len(set(frame[:n])) == len(set(frame[n:2 * n])) == 1 and frame[0] != frame[n]
+    np.testing.assert_array_equal(frame[2 * n:], frame[n])
+    assert frame[0] == piece[0] and frame[n] == piece[n] and piece[2 * n] not in (piece[0], piece[n])
 
 
 def _halves_apart(mesh, gap):
@@ -212,6 +231,7 @@ def test_parts_that_touch_are_measured_as_one_surface():
     settings = FeatureSettings(n_targets=128)
     whole, joined = compute_features(mesh, settings), compute_features(split, settings)
     split.__dict__["vertex_contacts"] = (np.zeros((0, 2), np.int64), np.zeros(0))  # the same mesh measured apart
+    split.__dict__.pop("pieces")  # found from the contacts
     apart = compute_features(split, settings)
     def distance_to_whole(got):  # mean |AGD| difference, mean shape-context L1 distance
         difference = np.abs(got - whole)
