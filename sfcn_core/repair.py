@@ -616,14 +616,14 @@ def _enclosed_parts(mesh: Mesh, vertex_part: np.ndarray, kept: np.ndarray) -> np
     low[has] = np.minimum.reduceat(corners.min(axis=1), start[has], axis=0)
     high[has] = np.maximum.reduceat(corners.max(axis=1), start[has], axis=0)
     points = corners.reshape(-1, 3)  # the corners of the kept triangles, part after part
+    step = np.linspace(0.0, 1.0, ENCLOSED_SAMPLES, endpoint=False)
     for q in enclosers[np.argsort(-area[enclosers])]:
+        # strictly inside q's box, so never q itself
         tried = np.flatnonzero(present & ~enclosed & np.all(low > low[q], axis=1) & np.all(high < high[q], axis=1))
-        tried = tried[tried != q]
         if tried.size == 0:
             continue
         triangles = corners[start[q]:start[q + 1]]
         count = 3 * (start[tried + 1] - start[tried])
-        step = np.linspace(0.0, 1.0, ENCLOSED_SAMPLES, endpoint=False)
         at = 3 * start[tried][:, None] + (step[None, :] * count[:, None]).astype(np.int64)  # (T, S)
         inside = _inside(points[at.reshape(-1)], triangles).reshape(at.shape)
         enclosed[tried[inside.all(axis=1)]] = True
@@ -656,7 +656,6 @@ def _crossings_odd(points: np.ndarray, triangles: np.ndarray, direction: np.ndar
                 & (high[t, 2] > q[:, 2]))
         which, t, q = which[near], t[near], q[near]
         a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
-
         opposite_c, opposite_a, opposite_b = _signed(a, b, q), _signed(b, c, q), _signed(c, a, q)
         twice_area = opposite_a + opposite_b + opposite_c
         within = (((opposite_a >= 0) & (opposite_b >= 0) & (opposite_c >= 0))
