@@ -13,7 +13,8 @@ scripts/index_categories.py builds them, then scored by `category.joint_choice`:
                  under its category;
   mean+spread-curvature, mean+spread-agd-sdf   the spread of some channels only (all but the curvature
                  ones; AGD's and the shape diameter's);
-  mean-curvature(+copies)   the mean of every channel but the four curvature ones (with the copies).
+  mean-curvature(+copies)   the mean of every channel but the four curvature ones (with the copies);
+  mean-gaussian  the mean of every channel but the two Gaussian curvature ones.
 
 The default runs the first four.
 
@@ -51,11 +52,12 @@ from sfcn_core.prepare import prepare_mesh  # noqa: E402
 MODELS = ROOT / "resources" / "models"
 COPY_FACES = 1000
 CANDIDATES = ("mean", "mean+spread", "mean+copies", "mean+spread+copies", "mean+spread-curvature",
-              "mean+spread-agd-sdf", "mean-curvature", "mean-curvature+copies")
+              "mean+spread-agd-sdf", "mean-curvature", "mean-curvature+copies", "mean-gaussian")
 SPREAD_OF = {"mean+spread-curvature": lambda name: "curvature" not in name,  # the spread of these channels only
              "mean+spread-agd-sdf": lambda name: name in ("agd", "sdf_log", "sdf_scaled")}
 MEAN_OF = {"mean-curvature": lambda name: "curvature" not in name,  # the mean of these channels only
-           "mean-curvature+copies": lambda name: "curvature" not in name}
+           "mean-curvature+copies": lambda name: "curvature" not in name,
+           "mean-gaussian": lambda name: "gaussian" not in name}
 
 
 def moments(cases, model, settings, label: str) -> dict[str, np.ndarray]:

@@ -1,6 +1,6 @@
 """Accuracy on PSB shapes made messy the ways models from elsewhere are: refined in parts (T-junction
 cracks and uneven density), made of parts that touch without sharing vertices, decimated, double-sided and
-carrying specks of debris, hollowed, or beside a copy of themselves.
+carrying specks of debris, hollowed, beside a copy of themselves, or with vertex noise.
 
 For every ``--every``-th PSB shape from the second (38 at the default 8), `pipeline.segment` with the
 automatic category, as a user runs it, on the shape as it is and on copies:
@@ -19,7 +19,9 @@ automatic category, as a user runs it, on the shape as it is and on copies:
 * ``hollowed``: an inner wall 1% of the diagonal in, as hollowing for printing leaves
   (`bench_robustness._hidden_inside`: a level set of VTK's signed distance; each wall triangle scored
   against the label of the triangle nearest it);
-* ``two side by side``: the shape and a copy of it 1.3 of its x extent along x (two objects in one file).
+* ``two side by side``: the shape and a copy of it 1.3 of its x extent along x (two objects in one file);
+* ``noise 0.1%``, ``0.3%``, ``0.6%``: every vertex moved by Gaussian noise of that standard deviation per
+  coordinate, as a fraction of the diagonal (a raw scan, a jittered export).
 
 Prints each shape's area-weighted accuracy after the cut (``Name!`` where the category chosen was wrong),
 then per copy the number of right categories, the mean with a wrong category counted as 0, and the mean
@@ -50,8 +52,9 @@ from sfcn_core.mesh import from_arrays  # noqa: E402
 from sfcn_core.pipeline import load_default_models, segment  # noqa: E402
 from sfcn_core.read_mesh import load_mesh  # noqa: E402
 
+NOISE = {"noise 0.1%": 1e-3, "noise 0.3%": 3e-3, "noise 0.6%": 6e-3}
 COPIES = ("as is", "half subdivided", "labelled parts apart", "slabs apart", "decimated to 1,500",
-          "double-sided with specks", "hollowed", "two side by side")
+          "double-sided with specks", "hollowed", "two side by side", *NOISE)
 
 
 def _pieces_apart(mesh, piece, gap=1e-3, seed=0):
@@ -92,6 +95,9 @@ def copies(mesh, labels, wanted=COPIES):
         yield "hollowed", *hollowed
     beside = np.array([1.3 * np.ptp(v[:, 0]), 0.0, 0.0])
     yield "two side by side", np.r_[v, v + beside], np.r_[f, f + len(v)], np.r_[every, every]
+    noise = np.random.default_rng(7)  # its own generator: the copies above draw as before these were added
+    for name, level in NOISE.items():
+        yield name, v + noise.normal(0, level * np.linalg.norm(np.ptp(v, axis=0)), v.shape), f, every
 
 
 def main() -> None:

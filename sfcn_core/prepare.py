@@ -102,8 +102,11 @@ NODES_PER_FACE_LIMIT = 8
 FEW_TRIANGLES = 500
 # `denoise`: Taubin steps in blocks of SMOOTHING_BLOCK until neighbouring offsets agree as on a clean mesh
 SMOOTHING_BLOCK = 5
-SMOOTHING_MAX_STEPS = 40
-SMOOTHED_CORRELATION = 0.85  # below a clean PSB mesh's usual correlation (BENCHMARKS.md, "Meshes from elsewhere")
+SMOOTHING_MAX_STEPS = 160
+# the work mesh is coarser than the input, so noise the input's own correlation no longer shows can still
+# bend the work triangles; 0.85 left the category lost on a quarter of noisy PSB copies (BENCHMARKS.md,
+# "Vertex noise")
+SMOOTHED_CORRELATION = 0.97
 
 
 def variant_work_faces(work_faces: int | None, k: int) -> int | None:

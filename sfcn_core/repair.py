@@ -28,7 +28,11 @@ PLACEMENT_AREA = 2.7  # total area `normalise_placement` scales to: the PSB mesh
 # `is_noisy`: thresholds set from the margins of the PSB meshes, as they are, decimated and with vertex noise
 # (BENCHMARKS.md, "Meshes from elsewhere", where `bench/bench_robustness.py --noise-check` is described)
 NOISE_CORRELATION = 0.1
-NOISE_ANGLE = 15.0  # degrees
+NOISE_ANGLE = 8.0  # degrees
+# noise several times the edge length leaves triangles facing every way, and their offsets agree again by
+# chance; no clean mesh of NOISE_MIN_FACES or more folds that much between neighbours
+NOISE_WILD_ANGLE = 60.0  # degrees
+NOISE_MIN_FACES = 1000
 # `weld_close_vertices`: border vertices closer than this share of their shortest border edge are one point
 WELD_SHARE = 0.01
 # `zip_t_junctions`: a vertex this close to a border edge, as a fraction of the edge's length, lies on it
@@ -73,16 +77,29 @@ def normalise_placement(mesh: Mesh) -> Mesh:
     return _same_triangles(mesh.with_vertices((mesh.vertices - centre) * scale), mesh)
 
 
+# id(edges) -> (a weak reference to the edge array, its umbrella): the last one built, for the meshes that share
+# that array (a smoothing's every block and check); it goes with the array
+_umbrellas: dict[int, tuple] = {}
+
+
 def _umbrella(mesh: Mesh) -> scipy.sparse.csr_matrix:
     """(V, V) the mean over each vertex's neighbours (rows sum to 1; a vertex on no edge has a zero row):
-    `Mesh.vertex_graph`'s pattern, row-normalised."""
-    # built from the edge list in one step (not from vertex_graph's lengths, which it does not need)
+    `Mesh.vertex_graph`'s pattern, row-normalised. The last one is kept for the meshes that share its edge
+    array (`Mesh.with_vertices`: a smoothing's every block and check)."""
     e = mesh.edges
-    e = e[e[:, 0] != e[:, 1]]
-    rows, cols = np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]]
+    known = _umbrellas.get(id(e))
+    if known is not None and known[0]() is e:
+        return known[1]
+    # built from the edge list in one step (not from vertex_graph's lengths, which it does not need)
+    inner = e[e[:, 0] != e[:, 1]]
+    rows, cols = np.r_[inner[:, 0], inner[:, 1]], np.r_[inner[:, 1], inner[:, 0]]
     degree = np.bincount(rows, minlength=mesh.n_vertices).astype(np.float64)
     weights = 1.0 / np.maximum(degree, 1.0)
-    return scipy.sparse.csr_matrix((weights[rows], (rows, cols)), shape=(mesh.n_vertices, mesh.n_vertices))
+    umbrella = scipy.sparse.csr_matrix((weights[rows], (rows, cols)), shape=(mesh.n_vertices, mesh.n_vertices))
+    _umbrellas.clear()
+    _umbrellas[id(e)] = (weakref.ref(e), umbrella)
+    weakref.finalize(e, _umbrellas.pop, id(e), None)
+    return umbrella
 
 
 def offset_correlation(mesh: Mesh) -> float:
@@ -120,12 +137,17 @@ def median_normal_angle(mesh: Mesh) -> float:
 def is_noisy(mesh: Mesh) -> bool:
     """Whether the vertices carry noise (a raw scan, a jittered export): neighbouring offsets disagree
     (`offset_correlation` below `NOISE_CORRELATION`) and the surface is rough (`median_normal_angle` above
-    `NOISE_ANGLE`). The angle alone cannot tell noise from a coarse mesh, whose neighbouring normals
-    differ as much; the angle test keeps nearly flat parts, where few offsets are non-zero and the
-    correlation is least reliable, out of the rule (the PSB mesh of lowest correlation is a CAD part
-    whose median angle is 0). The features read the triangles' normals: vertex noise took PSB shapes to
-    another category (BENCHMARKS.md, "Meshes from elsewhere")."""
-    return offset_correlation(mesh) < NOISE_CORRELATION and median_normal_angle(mesh) > NOISE_ANGLE
+    `NOISE_ANGLE`); or, on a mesh of at least `NOISE_MIN_FACES` triangles, neighbouring triangles fold by
+    more than `NOISE_WILD_ANGLE` (noise several times the edge length, whose offsets no longer disagree).
+    The angle alone cannot tell noise from a coarse mesh, whose neighbouring normals differ as much; the
+    angle test keeps nearly flat parts, where few offsets are non-zero and the correlation is least
+    reliable, out of the rule (the development meshes of lowest correlation are CAD parts and coarse
+    chairs whose median angles are 0 to 5 degrees). The features read the triangles' normals: vertex noise
+    took PSB shapes to another category (BENCHMARKS.md, "Meshes from elsewhere", "Vertex noise")."""
+    angle = median_normal_angle(mesh)
+    if angle > NOISE_WILD_ANGLE and mesh.n_faces >= NOISE_MIN_FACES:
+        return True
+    return angle > NOISE_ANGLE and offset_correlation(mesh) < NOISE_CORRELATION
 
 
 def taubin_smooth(mesh: Mesh, steps: int, shrink: float = 0.5, inflate: float = -0.53) -> Mesh:

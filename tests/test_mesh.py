@@ -659,6 +659,53 @@ def test_vertex_noise_is_found_and_smoothed_away(name):
     assert abs(_volume(smoothed) / _volume(mesh) - 1) < 0.02
 
 
+@pytest.mark.parametrize("name", ["chair_114", "airplane_74", "plier_214"])
+def test_light_vertex_noise_is_found_and_smoothed_until_neighbours_agree(name):
+    """Noise of 0.1% of the diagonal bends these samples' neighbouring triangles by a median 12-14 degrees,
+    under the 15 of the first rule, which let it through (and took shapes to another category)."""
+    from sfcn_core.prepare import SMOOTHED_CORRELATION, SMOOTHING_MAX_STEPS, denoise
+
+    mesh = load_mesh(SAMPLES / f"{name}.off")
+    noisy, noise = _with_noise(mesh, 1e-3)
+    assert 8 < median_normal_angle(noisy) < 15 and is_noisy(noisy)
+    smoothed, note = denoise(noisy)
+    steps = int(note.split(" with ")[1].split()[0])
+    assert offset_correlation(smoothed) >= SMOOTHED_CORRELATION or steps == SMOOTHING_MAX_STEPS
+    assert not is_noisy(smoothed)
+    back = np.linalg.norm(smoothed.vertices - mesh.vertices, axis=1).mean()
+    assert back < 0.8 * np.linalg.norm(noise, axis=1).mean()
+
+
+def test_noise_far_above_the_edge_length_is_found():
+    """A dense mesh (human_9 subdivided twice, 84,384 triangles) with noise of 0.6% of the diagonal, several
+    times its edges: triangles face every way (median fold over 100 degrees) and neighbouring offsets agree
+    again by chance (correlation above 0.1), which the first rule read as clean."""
+    import trimesh.remesh
+
+    from sfcn_core.prepare import denoise
+
+    mesh = load_mesh(SAMPLES / "human_9.off")
+    vertices, faces = trimesh.remesh.subdivide(*trimesh.remesh.subdivide(mesh.vertices, mesh.faces))
+    dense = from_arrays(vertices, faces)
+    assert not is_noisy(dense)
+    noisy, noise = _with_noise(dense, 6e-3)
+    assert offset_correlation(noisy) > 0.1 and median_normal_angle(noisy) > 100
+    assert is_noisy(noisy)
+    smoothed, note = denoise(noisy)
+    assert note is not None and median_normal_angle(smoothed) < 15
+    back = np.linalg.norm(smoothed.vertices - dense.vertices, axis=1).mean()
+    assert back < 0.5 * np.linalg.norm(noise, axis=1).mean()
+
+
+@pytest.mark.parametrize("name", ["Chairs/shapes/0339.obj", "Aliens/shapes/103.obj"])
+def test_the_coseg_meshes_nearest_the_noise_rule_are_not_called_noisy(coseg_root, name):
+    """Of the 1,233 development meshes, the one whose neighbouring offsets agree least (a coarse chair,
+    correlation -0.07 at a median angle of 5 degrees) and the roughest of 1,000 triangles or more (an alien,
+    26 degrees)."""
+    mesh = orient_faces(merge_coincident_vertices(load_mesh(coseg_root / name)))
+    assert not is_noisy(mesh)
+
+
 @pytest.mark.parametrize("name,faces", [("Bust/309", None), ("Bearing/341", None), ("Bust/302", 1500),
                                         ("Human/6", 800)])
 def test_rough_coarse_and_cad_meshes_are_not_called_noisy(psb_root, name, faces):
