@@ -20,7 +20,7 @@ each row with the "as is" row, not with cross-validated figures.
                                                [--noise-check]
 
 ``--noise-check`` first counts the dataset's meshes that `prepare.denoise` would smooth (it should be
-none: the bundled models were trained and scored on them as they are).
+none: the bundled models were trained and scored on them as they are); with `--shapes` and no names, that alone.
 """
 from __future__ import annotations
 
@@ -160,7 +160,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default=str(ROOT.parent / "shared" / "data" / "psb"))
     parser.add_argument("--model", nargs="+", help="model files (default: the bundled models)")
-    parser.add_argument("--shapes", nargs="+", default=list(SHAPES), help="Category/id of PSB shapes")
+    parser.add_argument("--shapes", nargs="*", default=list(SHAPES),
+                        help="Category/id of PSB shapes (none: only --noise-check)")
     parser.add_argument("--rows", nargs="+", help="only the rows whose name holds one of these words")
     parser.add_argument("--noise-check", action="store_true",
                         help="also count the dataset's meshes that the preparation would smooth as noisy")
