@@ -57,6 +57,7 @@ from .repair import (
     REPEAT,
     REPEATED_CORNER,
     WELD_SHARE,
+    implicit_smooth,
     is_noisy,
     median_normal_angle,
     merge_coincident_vertices,
@@ -107,6 +108,10 @@ SMOOTHING_MAX_STEPS = 160
 # bend the work triangles; 0.85 left the category lost on a quarter of noisy PSB copies (BENCHMARKS.md,
 # "Vertex noise")
 SMOOTHED_CORRELATION = 0.97
+# ... then, on a mesh finer than this, one implicit step over sqrt(F / SMOOTHING_SCALE_FACES) edges, half the
+# edge of a 4,000-triangle work mesh: Taubin steps reach one edge further each, and noise several edges wide
+# on a dense mesh outlasts them (BENCHMARKS.md, "Vertex noise")
+SMOOTHING_SCALE_FACES = 16_000
 
 
 def variant_work_faces(work_faces: int | None, k: int) -> int | None:
@@ -443,9 +448,11 @@ def denoise(mesh: Mesh) -> tuple[Mesh, str | None]:
 
     Taubin steps (`repair.taubin_smooth`) in blocks of `SMOOTHING_BLOCK` until the offsets of neighbouring
     vertices agree (`repair.offset_correlation` >= `SMOOTHED_CORRELATION`), at most
-    `SMOOTHING_MAX_STEPS`. On noisy copies of PSB shapes this brings back the category and nearly the clean
-    file's accuracy (BENCHMARKS.md, "Meshes from elsewhere"). No PSB mesh is noisy by the rule, so the
-    development set and the bundled models see no change."""
+    `SMOOTHING_MAX_STEPS`; then, on a mesh of more than `SMOOTHING_SCALE_FACES` triangles, one
+    `repair.implicit_smooth` step of time F / SMOOTHING_SCALE_FACES, which reaches as far as that many
+    Taubin steps would not. On noisy copies of PSB shapes this brings back the category and nearly the clean
+    file's accuracy (BENCHMARKS.md, "Meshes from elsewhere", "Vertex noise"). No development mesh is noisy
+    by the rule, so the development set and the bundled models see no change."""
     if not is_noisy(mesh):
         return mesh, None
     steps, smoothed = 0, mesh
@@ -454,7 +461,12 @@ def denoise(mesh: Mesh) -> tuple[Mesh, str | None]:
         steps += SMOOTHING_BLOCK
         if offset_correlation(smoothed) >= SMOOTHED_CORRELATION:
             break
-    return smoothed, (f"smoothed vertex noise with {steps} Taubin steps (median angle between neighbouring "
+    how = f"{steps} Taubin steps"
+    spread = mesh.n_faces / SMOOTHING_SCALE_FACES
+    if spread > 1:
+        smoothed = implicit_smooth(smoothed, spread)
+        how += f" and an implicit step over {np.sqrt(spread):.0f} edges"
+    return smoothed, (f"smoothed vertex noise with {how} (median angle between neighbouring "
                       f"triangles {median_normal_angle(mesh):.0f} -> {median_normal_angle(smoothed):.0f} degrees)")
 
 

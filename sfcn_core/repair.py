@@ -5,7 +5,7 @@ Each repair takes a `Mesh` and returns a new one (or the same object when nothin
 stay), keeping triangle order and `source_face`, so per-triangle values and label files stay valid.
 `sfcn_core.prepare` applies them in order: `merge_coincident_vertices`, `weld_close_vertices`,
 `orient_faces` (deciding the windings on the mesh's surface), `normalise_placement`, then
-`is_noisy` / `taubin_smooth`.
+`is_noisy` / `taubin_smooth` / `implicit_smooth`.
 `surface_of` is the exception: its surface has other triangles (T-junction cracks closed by
 `zip_t_junctions`, which splits triangles; repeated triangles, triangles with a repeated corner, debris
 and parts hidden inside closed parts left out), so it maps each surface triangle to the input triangle it
@@ -164,6 +164,34 @@ def taubin_smooth(mesh: Mesh, steps: int, shrink: float = 0.5, inflate: float = 
     for _ in range(int(steps)):
         vertices += shrink * (umbrella @ vertices - vertices)
         vertices += inflate * (umbrella @ vertices - vertices)
+    return mesh.with_vertices(vertices)
+
+
+def implicit_smooth(mesh: Mesh, time: float) -> Mesh:
+    """``mesh`` after one backward-Euler step of the umbrella flow for ``time`` (>= 0, in explicit steps of
+    size 1): the vertices x solving (D + time (D - A)) x = D x0, D the vertex degrees and A the vertex
+    adjacency (Desbrun et al. 1999, implicit fairing), by conjugate gradients with the diagonal as the
+    preconditioner. Unlike Taubin steps, whose reach grows by one edge a step, one solve smooths over about
+    sqrt(time) edges, at the price of some shrinking; triangles, ``source_face`` and ``path`` are unchanged.
+    Vertices on no edge stay where they are."""
+    import scipy.sparse.linalg
+
+    if not time >= 0:
+        raise ValueError(f"time must be >= 0, got {time}")
+    if time == 0:
+        return mesh
+    umbrella = _umbrella(mesh)  # rows: (A / degree)
+    degree = np.bincount(umbrella.nonzero()[0], minlength=mesh.n_vertices).astype(np.float64)
+    adjacency = scipy.sparse.diags(degree) @ umbrella
+    system = ((1.0 + time) * scipy.sparse.diags(degree) - time * adjacency).tocsr()
+    on_edge = degree > 0
+    system = system + scipy.sparse.diags(np.where(on_edge, 0.0, 1.0))  # a lone vertex: x = x0
+    weight = np.where(on_edge, degree, 1.0)
+    preconditioner = scipy.sparse.diags(1.0 / np.where(on_edge, (1.0 + time) * degree, 1.0))
+    vertices = np.empty_like(mesh.vertices)
+    for k in range(3):  # the default tolerance (relative residual 1e-5) of every SciPy the project supports
+        vertices[:, k], _ = scipy.sparse.linalg.cg(system, weight * mesh.vertices[:, k], x0=mesh.vertices[:, k],
+                                                   M=preconditioner, maxiter=1000)
     return mesh.with_vertices(vertices)
 
 

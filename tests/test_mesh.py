@@ -16,6 +16,7 @@ from sfcn_core.errors import SFCNError
 from sfcn_core.mesh import MeshError, from_arrays, from_polygons
 from sfcn_core.read_mesh import load_mesh
 from sfcn_core.repair import (
+    implicit_smooth,
     is_noisy,
     median_normal_angle,
     merge_coincident_vertices,
@@ -695,6 +696,30 @@ def test_noise_far_above_the_edge_length_is_found():
     assert note is not None and median_normal_angle(smoothed) < 15
     back = np.linalg.norm(smoothed.vertices - dense.vertices, axis=1).mean()
     assert back < 0.5 * np.linalg.norm(noise, axis=1).mean()
+    # the implicit step after the Taubin steps (a mesh over SMOOTHING_SCALE_FACES) reaches what they do not
+    steps = int(note.split(" with ")[1].split()[0])
+    assert "implicit step" in note
+    taubin_only = taubin_smooth(noisy, steps)
+    assert back < 0.8 * np.linalg.norm(taubin_only.vertices - dense.vertices, axis=1).mean()
+    assert abs(smoothed.total_area / dense.total_area - 1) < abs(taubin_only.total_area / dense.total_area - 1)
+
+
+def test_implicit_smooth_arguments_and_lone_vertices(octopus):
+    assert implicit_smooth(octopus, 0) is octopus
+    with pytest.raises(ValueError, match="time"):
+        implicit_smooth(octopus, -1)
+    lone = from_arrays(np.r_[octopus.vertices, [[5.0, 5.0, 5.0]]], octopus.faces, path="x.off")
+    smoothed = implicit_smooth(lone, 4.0)
+    assert np.array_equal(smoothed.faces, lone.faces) and smoothed.path == "x.off"
+    np.testing.assert_array_equal(smoothed.vertices[-1], [5.0, 5.0, 5.0])  # on no edge: where it was
+    moved = np.linalg.norm(smoothed.vertices[:-1] - octopus.vertices, axis=1)
+    assert moved.max() > 0 and np.isfinite(smoothed.vertices).all()
+    # one step of time t solves (D + t (D - A)) x = D x0: checked against the sparse system directly
+    degree = np.bincount(octopus.edges.reshape(-1), minlength=octopus.n_vertices).astype(float)
+    a = np.zeros((octopus.n_vertices,) * 2)
+    a[octopus.edges[:, 0], octopus.edges[:, 1]] = a[octopus.edges[:, 1], octopus.edges[:, 0]] = 1
+    residual = (np.diag(degree) * 5.0 - 4.0 * a) @ smoothed.vertices[:-1] - degree[:, None] * octopus.vertices
+    assert np.abs(residual).max() < 1e-4 * np.abs(degree[:, None] * octopus.vertices).max()
 
 
 @pytest.mark.parametrize("name", ["Chairs/shapes/0339.obj", "Aliens/shapes/103.obj"])
