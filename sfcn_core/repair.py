@@ -115,13 +115,14 @@ def offset_correlation(mesh: Mesh) -> float:
     if mesh.n_faces < 2:
         return 1.0
     umbrella = _umbrella(mesh)
-    corner_vertex = mesh.faces.reshape(-1)
-    corner_cross = np.repeat(mesh.triangles_cross, 3, axis=0)
-    vertex_normals = np.stack([np.bincount(corner_vertex, corner_cross[:, k], minlength=mesh.n_vertices)
-                               for k in range(3)], axis=1)  # (V, 3) area-weighted
+    cross = mesh.triangles_cross
+    # (V, 3) area-weighted: one sum per corner and axis (a smoothing checks this every few steps, and a
+    # (3F, 3) copy of the normals cost a quarter of it on big meshes)
+    vertex_normals = np.stack([sum(np.bincount(mesh.faces[:, c], cross[:, k], minlength=mesh.n_vertices)
+                                   for c in range(3)) for k in range(3)], axis=1)
     vertex_normals /= np.maximum(np.linalg.norm(vertex_normals, axis=1), 1e-300)[:, None]
     offsets = np.einsum("ij,ij->i", umbrella @ mesh.vertices - mesh.vertices, vertex_normals)
-    used = np.bincount(corner_vertex, minlength=mesh.n_vertices) > 0
+    used = mesh.used_vertices
     a, b = offsets[used], (umbrella @ offsets)[used]
     if a.std() == 0 or b.std() == 0:
         return 1.0
