@@ -30,8 +30,9 @@ PLACEMENT_AREA = 2.7  # total area `normalise_placement` scales to: the PSB mesh
 NOISE_CORRELATION = 0.1
 NOISE_ANGLE = 8.0  # degrees
 # noise several times the edge length leaves triangles facing every way, and their offsets agree again by
-# chance; no clean mesh of NOISE_MIN_FACES or more folds that much between neighbours
-NOISE_WILD_ANGLE = 60.0  # degrees
+# chance; on the development meshes, and PSB's decimated to 600 triangles, a triangle's normal is at most a
+# median 22 degrees from its corners' (`corner_normal_angle`), under 0.6% noise 54 and more
+NOISE_WILD_ANGLE = 40.0  # degrees
 NOISE_MIN_FACES = 1000
 # `weld_close_vertices`: border vertices closer than this share of their shortest border edge are one point
 WELD_SHARE = 0.01
@@ -77,15 +78,16 @@ def normalise_placement(mesh: Mesh) -> Mesh:
     return _same_triangles(mesh.with_vertices((mesh.vertices - centre) * scale), mesh)
 
 
-# id(edges) -> (a weak reference to the edge array, its umbrella): the last one built, for the meshes that share
-# that array (a smoothing's every block and check); it goes with the array
+# id(edges) -> (a weak reference to the edge array, its umbrella): the last smoothing's, for the meshes that
+# share that array (its every block and check); it goes with the array
 _umbrellas: dict[int, tuple] = {}
 
 
-def _umbrella(mesh: Mesh) -> scipy.sparse.csr_matrix:
+def _umbrella(mesh: Mesh, keep: bool = False) -> scipy.sparse.csr_matrix:
     """(V, V) the mean over each vertex's neighbours (rows sum to 1; a vertex on no edge has a zero row):
-    `Mesh.vertex_graph`'s pattern, row-normalised. The last one is kept for the meshes that share its edge
-    array (`Mesh.with_vertices`: a smoothing's every block and check)."""
+    `Mesh.vertex_graph`'s pattern, row-normalised. ``keep``: remember it for the meshes that share its edge
+    array (`Mesh.with_vertices`: a smoothing's every block and check), in place of the last one kept; a
+    clean mesh's noise check keeps none."""
     e = mesh.edges
     known = _umbrellas.get(id(e))
     if known is not None and known[0]() is e:
@@ -96,10 +98,21 @@ def _umbrella(mesh: Mesh) -> scipy.sparse.csr_matrix:
     degree = np.bincount(rows, minlength=mesh.n_vertices).astype(np.float64)
     weights = 1.0 / np.maximum(degree, 1.0)
     umbrella = scipy.sparse.csr_matrix((weights[rows], (rows, cols)), shape=(mesh.n_vertices, mesh.n_vertices))
-    _umbrellas.clear()
-    _umbrellas[id(e)] = (weakref.ref(e), umbrella)
-    weakref.finalize(e, _umbrellas.pop, id(e), None)
+    if keep:
+        _umbrellas.clear()
+        _umbrellas[id(e)] = (weakref.ref(e), umbrella)
+        weakref.finalize(e, _umbrellas.pop, id(e), None)
     return umbrella
+
+
+def _vertex_normals(mesh: Mesh) -> np.ndarray:
+    """(V, 3) unit area-weighted vertex normals (0 on a vertex in no triangle)."""
+    cross = mesh.triangles_cross
+    # one sum per corner and axis: a (3F, 3) copy of the normals cost a quarter of a check on big meshes
+    normals = np.stack([sum(np.bincount(mesh.faces[:, c], cross[:, k], minlength=mesh.n_vertices)
+                            for c in range(3)) for k in range(3)], axis=1)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1), 1e-300)[:, None]
+    return normals
 
 
 def offset_correlation(mesh: Mesh) -> float:
@@ -115,18 +128,27 @@ def offset_correlation(mesh: Mesh) -> float:
     if mesh.n_faces < 2:
         return 1.0
     umbrella = _umbrella(mesh)
-    cross = mesh.triangles_cross
-    # (V, 3) area-weighted: one sum per corner and axis (a smoothing checks this every few steps, and a
-    # (3F, 3) copy of the normals cost a quarter of it on big meshes)
-    vertex_normals = np.stack([sum(np.bincount(mesh.faces[:, c], cross[:, k], minlength=mesh.n_vertices)
-                                   for c in range(3)) for k in range(3)], axis=1)
-    vertex_normals /= np.maximum(np.linalg.norm(vertex_normals, axis=1), 1e-300)[:, None]
-    offsets = np.einsum("ij,ij->i", umbrella @ mesh.vertices - mesh.vertices, vertex_normals)
+    offsets = np.einsum("ij,ij->i", umbrella @ mesh.vertices - mesh.vertices, _vertex_normals(mesh))
     used = mesh.used_vertices
     a, b = offsets[used], (umbrella @ offsets)[used]
     if a.std() == 0 or b.std() == 0:
         return 1.0
     return float(np.corrcoef(a, b)[0, 1])
+
+
+def corner_normal_angle(mesh: Mesh) -> float:
+    """The median angle in degrees between each triangle's normal and the mean of its corners' vertex normals
+    (0 for no triangle): small on any surface, fine or coarse, since a vertex normal averages the triangles
+    around it; large where noise several times the edge length turns triangles every way. Needs no face
+    adjacency (unlike `median_normal_angle`), so the noise check reads it on every mesh."""
+    if mesh.n_faces == 0:
+        return 0.0
+    vertex_normals = _vertex_normals(mesh)
+    corners = vertex_normals[mesh.faces[:, 0]] + vertex_normals[mesh.faces[:, 1]] + vertex_normals[mesh.faces[:, 2]]
+    cross = mesh.triangles_cross
+    cosine = np.einsum("ij,ij->i", cross, corners) / np.maximum(
+        np.linalg.norm(cross, axis=1) * np.linalg.norm(corners, axis=1), 1e-300)
+    return float(np.degrees(np.arccos(np.clip(np.median(cosine), -1.0, 1.0))))
 
 
 def median_normal_angle(mesh: Mesh) -> float:
@@ -138,17 +160,19 @@ def median_normal_angle(mesh: Mesh) -> float:
 def is_noisy(mesh: Mesh) -> bool:
     """Whether the vertices carry noise (a raw scan, a jittered export): neighbouring offsets disagree
     (`offset_correlation` below `NOISE_CORRELATION`) and the surface is rough (`median_normal_angle` above
-    `NOISE_ANGLE`); or, on a mesh of at least `NOISE_MIN_FACES` triangles, neighbouring triangles fold by
-    more than `NOISE_WILD_ANGLE` (noise several times the edge length, whose offsets no longer disagree).
+    `NOISE_ANGLE`); or, on a mesh of at least `NOISE_MIN_FACES` triangles, triangles face away from their
+    corners' normals by more than `NOISE_WILD_ANGLE` (`corner_normal_angle`: noise several times the edge
+    length, whose offsets no longer disagree).
     The angle alone cannot tell noise from a coarse mesh, whose neighbouring normals differ as much; the
     angle test keeps nearly flat parts, where few offsets are non-zero and the correlation is least
     reliable, out of the rule (the development meshes of lowest correlation are CAD parts and coarse
     chairs whose median angles are 0 to 5 degrees). The features read the triangles' normals: vertex noise
     took PSB shapes to another category (BENCHMARKS.md, "Meshes from elsewhere", "Vertex noise")."""
-    angle = median_normal_angle(mesh)
-    if angle > NOISE_WILD_ANGLE and mesh.n_faces >= NOISE_MIN_FACES:
+    if mesh.n_faces >= NOISE_MIN_FACES and corner_normal_angle(mesh) > NOISE_WILD_ANGLE:
         return True
-    return angle > NOISE_ANGLE and offset_correlation(mesh) < NOISE_CORRELATION
+    # the face adjacency's angles only where the offsets disagree: a clean big mesh builds them later, for the
+    # cut, and not across the decimation's peak
+    return offset_correlation(mesh) < NOISE_CORRELATION and median_normal_angle(mesh) > NOISE_ANGLE
 
 
 def taubin_smooth(mesh: Mesh, steps: int, shrink: float = 0.5, inflate: float = -0.53) -> Mesh:
@@ -160,7 +184,7 @@ def taubin_smooth(mesh: Mesh, steps: int, shrink: float = 0.5, inflate: float = 
         raise ValueError(f"steps must be an integer >= 0, got {steps}")
     if not steps:
         return mesh
-    umbrella = _umbrella(mesh)
+    umbrella = _umbrella(mesh, keep=True)
     vertices = mesh.vertices.copy()
     for _ in range(int(steps)):
         vertices += shrink * (umbrella @ vertices - vertices)

@@ -16,6 +16,7 @@ from sfcn_core.errors import SFCNError
 from sfcn_core.mesh import MeshError, from_arrays, from_polygons
 from sfcn_core.read_mesh import load_mesh
 from sfcn_core.repair import (
+    corner_normal_angle,
     implicit_smooth,
     is_noisy,
     median_normal_angle,
@@ -691,6 +692,7 @@ def test_noise_far_above_the_edge_length_is_found():
     assert not is_noisy(dense)
     noisy, noise = _with_noise(dense, 6e-3)
     assert offset_correlation(noisy) > 0.1 and median_normal_angle(noisy) > 100
+    assert corner_normal_angle(noisy) > 50 > 5 > corner_normal_angle(dense)
     assert is_noisy(noisy)
     smoothed, note = denoise(noisy)
     assert note is not None and median_normal_angle(smoothed) < 15
@@ -722,13 +724,14 @@ def test_implicit_smooth_arguments_and_lone_vertices(octopus):
     assert np.abs(residual).max() < 1e-4 * np.abs(degree[:, None] * octopus.vertices).max()
 
 
-@pytest.mark.parametrize("name", ["Chairs/shapes/0339.obj", "Aliens/shapes/103.obj"])
+@pytest.mark.parametrize("name", ["Chairs/shapes/0339.obj", "Aliens/shapes/103.obj", "Chairs/shapes/0396.obj"])
 def test_the_coseg_meshes_nearest_the_noise_rule_are_not_called_noisy(coseg_root, name):
     """Of the 1,233 development meshes, the one whose neighbouring offsets agree least (a coarse chair,
-    correlation -0.07 at a median angle of 5 degrees) and the roughest of 1,000 triangles or more (an alien,
-    26 degrees)."""
+    correlation -0.07 at a median angle of 5 degrees), the roughest of 1,000 triangles or more (an alien,
+    26 degrees) and the one whose triangles face farthest from their corners' normals (a chair, 17 degrees)."""
     mesh = orient_faces(merge_coincident_vertices(load_mesh(coseg_root / name)))
     assert not is_noisy(mesh)
+    assert corner_normal_angle(mesh) < 20
 
 
 @pytest.mark.parametrize("name,faces", [("Bust/309", None), ("Bearing/341", None), ("Bust/302", 1500),
