@@ -205,14 +205,12 @@ def implicit_smooth(mesh: Mesh, time: float) -> Mesh:
         raise ValueError(f"time must be >= 0, got {time}")
     if time == 0:
         return mesh
-    umbrella = _umbrella(mesh)  # rows: (A / degree)
-    degree = np.bincount(umbrella.nonzero()[0], minlength=mesh.n_vertices).astype(np.float64)
-    adjacency = scipy.sparse.diags(degree) @ umbrella
-    system = ((1.0 + time) * scipy.sparse.diags(degree) - time * adjacency).tocsr()
-    on_edge = degree > 0
-    system = system + scipy.sparse.diags(np.where(on_edge, 0.0, 1.0))  # a lone vertex: x = x0
-    weight = np.where(on_edge, degree, 1.0)
-    preconditioner = scipy.sparse.diags(1.0 / np.where(on_edge, (1.0 + time) * degree, 1.0))
+    adjacency = (_umbrella(mesh) != 0).astype(np.float64)  # A: the umbrella's pattern
+    degree = np.asarray(adjacency.sum(axis=1)).ravel()
+    weight = np.where(degree > 0, degree, 1.0)  # a lone vertex's row reads x = x0
+    diagonal = np.where(degree > 0, (1.0 + time) * degree, 1.0)
+    system = (scipy.sparse.diags(diagonal) - time * adjacency).tocsr()
+    preconditioner = scipy.sparse.diags(1.0 / diagonal)
     vertices = np.empty_like(mesh.vertices)
     for k in range(3):  # the default tolerance (relative residual 1e-5) of every SciPy the project supports
         vertices[:, k], _ = scipy.sparse.linalg.cg(system, weight * mesh.vertices[:, k], x0=mesh.vertices[:, k],
