@@ -4,23 +4,22 @@ Why: the pipeline's C extensions (PyMaxflow's cuts, the simplifier) hold the GIL
 on a 50,000-face mesh, so a worker *thread* would freeze the GUI thread that long. In a child process the
 GUI's Python never waits for them; the thread that talks to the child only blocks in OS reads.
 
-Messages are one JSON header plus an .npz of arrays (loaded with allow_pickle=False): nothing is pickled
-but the child's start-up. The child keeps the last few segmentations, so the slider's `refine` re-runs
-only the cut where the probabilities already are, and the edit mode's `correct` the constrained refinement of
-the user's strokes (one `Corrector` kept per segmentation); one the viewer stops showing is released
-(`RemoteRefiner.release`) and forgotten at the next request. If the child dies, the request in flight fails
-with a message and the next request starts a new one. A request ends with the child's answer read or with
-the child stopped: an unread answer never waits in the pipe for the next request (which would take it for
-its own, or block writing its request while the child blocks writing that answer). The cancel flag is a
-byte of shared memory (`CancelFlag`), not a `multiprocessing.Event`, whose lock a child killed inside
-``is_set`` would keep for ever. Errors keep the library's rule (`sfcn_core.errors`): the child sends an
-`SFCNError`'s or OSError's message as it is and anything else with its type (a bug, whose traceback goes to
-the child's stderr); the GUI side raises it as a `ComputeError`, itself an SFCNError, so the job shows the
-text unchanged. A cancelled run comes back as `sfcn_core.errors.Cancelled`.
+Messages are one JSON header plus the arrays' raw bytes (`pack`; their dtypes are plain numbers, never
+objects): nothing is pickled but the child's start-up. The child keeps the last few segmentations, so the
+slider's `refine` re-runs only the cut where the probabilities already are, and the edit mode's `correct` the
+constrained refinement of the user's strokes (one `Corrector` kept per segmentation); one the viewer stops
+showing is released (`RemoteRefiner.release`) and forgotten at the next request. If the child dies, the
+request in flight fails with a message and the next request starts a new one. A request ends with the child's
+answer read or with the child stopped: an unread answer never waits in the pipe for the next request (which
+would take it for its own, or block writing its request while the child blocks writing that answer). The
+cancel flag is a byte of shared memory (`CancelFlag`), not a `multiprocessing.Event`, whose lock a child
+killed inside ``is_set`` would keep for ever. Errors keep the library's rule (`sfcn_core.errors`): the child
+sends an `SFCNError`'s or OSError's message as it is and anything else with its type (a bug, whose traceback
+goes to the child's stderr); the GUI side raises it as a `ComputeError`, itself an SFCNError, so the job shows
+the text unchanged. A cancelled run comes back as `sfcn_core.errors.Cancelled`.
 """
 from __future__ import annotations
 
-import io
 import json
 import multiprocessing as mp
 import sys
@@ -61,23 +60,60 @@ class CancelFlag:
         return self._value.value != 0
 
 
-def pack(meta: dict, arrays: dict | None = None) -> bytes:
-    head = json.dumps(meta).encode()
-    body = b""
-    if arrays:
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
-        body = buffer.getvalue()
-    return len(head).to_bytes(8, "little") + head + body
+ALIGN = 64  # each array's bytes start at a multiple of this in a message's body
 
 
-def unpack(data: bytes) -> tuple[dict, dict]:
-    n = int.from_bytes(data[:8], "little")
-    meta = json.loads(data[8:8 + n])
+def _body_start(header_bytes: int) -> int:
+    """Where a message's arrays begin: after the length and the header, at a multiple of `ALIGN`."""
+    return -(-(8 + header_bytes) // ALIGN) * ALIGN
+
+
+def pack(meta: dict, arrays: dict | None = None) -> bytearray:
+    """One message: an 8-byte header length, a JSON header (``meta`` and each array's name, dtype and shape),
+    then each array's bytes as they lie in memory. The arrays are copied in by numpy, which lets other threads
+    run meanwhile (an .npz of a 2M-face result held the GIL for 50-150 ms in the viewer: BENCHMARKS.md,
+    "Viewer stalls: progress repaints and messages"). Raises ValueError for an array of Python objects."""
+    arrays = {k: np.asarray(v) for k, v in (arrays or {}).items()}
+    specs, offset = [], 0
+    for name, array in arrays.items():
+        if array.dtype.hasobject:
+            raise ValueError(f"array {name!r} holds Python objects: sending it would need pickle")
+        specs.append([name, array.dtype.str, list(array.shape), offset])
+        offset += -(-array.nbytes // ALIGN) * ALIGN
+    head = json.dumps({"meta": meta, "arrays": specs}).encode()
+    body = _body_start(len(head))
+    message = bytearray(body + offset)
+    message[:8] = len(head).to_bytes(8, "little")
+    message[8:8 + len(head)] = head
+    for (_, _, _, at), array in zip(specs, arrays.values()):
+        begin = body + at
+        np.copyto(np.frombuffer(message, dtype=array.dtype, count=array.size, offset=begin).reshape(array.shape),
+                  array)
+    return message
+
+
+def unpack(data) -> tuple[dict, dict]:
+    """(meta, {name: array}) of a `pack` message (bytes-like); each array is its own writable copy. Raises
+    ValueError for a header or array that does not fit the message, or a dtype of Python objects (nothing
+    sent is ever unpickled)."""
+    view = memoryview(data).cast("B")
+    n = int.from_bytes(view[:8], "little")
+    try:
+        head = json.loads(bytes(view[8:8 + n]))
+        meta, specs = head["meta"], head["arrays"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"malformed message header ({exc})") from None
+    start = _body_start(n)
     arrays = {}
-    if len(data) > 8 + n:
-        with np.load(io.BytesIO(data[8 + n:]), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
+    for name, dtype, shape, at in specs:
+        dtype = np.dtype(dtype)
+        if dtype.hasobject or dtype.kind == "V":
+            raise ValueError(f"array {name!r} has dtype {dtype}: reading it would need pickle")
+        count = int(np.prod(shape, dtype=np.int64))
+        begin = start + int(at)
+        if count < 0 or begin < start or begin + count * dtype.itemsize > len(view):
+            raise ValueError(f"array {name!r} of shape {shape} does not fit the message")
+        arrays[name] = np.frombuffer(view, dtype=dtype, count=count, offset=begin).reshape(shape).copy()
     return meta, arrays
 
 

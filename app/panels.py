@@ -127,6 +127,9 @@ class ModelPanel(QtWidgets.QGroupBox):
     """Model picker, category, Segment/Cancel, progress, graph-cut toggle and smoothness slider."""
 
     SLIDER_STEPS = 100
+    # a job's progress repaints the bar at most this often: with software OpenGL every repaint recomposes the
+    # whole window, and a burst of them stalled the GUI (BENCHMARKS.md, "Viewer stalls: progress repaints")
+    PROGRESS_INTERVAL_MS = 100
 
     def __init__(self, parent=None):
         super().__init__("Segment", parent)
@@ -147,6 +150,11 @@ class ModelPanel(QtWidgets.QGroupBox):
         self.progress.setValue(0)
         self.progress.setTextVisible(True)
         self.progress.setFormat("idle")
+        self._pending_progress: tuple[str, float] | None = None
+        self._progress_timer = QtCore.QTimer(self)
+        self._progress_timer.setSingleShot(True)
+        self._progress_timer.setInterval(self.PROGRESS_INTERVAL_MS)
+        self._progress_timer.timeout.connect(self._flush_progress)
         self.graphcut_check = QtWidgets.QCheckBox("Graph cut")
         self.graphcut_check.setChecked(True)
         self.slider = QtWidgets.QSlider(QtCore.Qt.Horizontal)
@@ -192,12 +200,32 @@ class ModelPanel(QtWidgets.QGroupBox):
         self.model_combo.setEnabled(not running)
         self.category_combo.setEnabled(not running)
         if running:
-            self.progress.setValue(0)
-            self.progress.setFormat("starting…")
+            self.show_state("starting…", 0)
 
     def show_progress(self, stage: str, fraction: float) -> None:
+        """A running job's ``stage`` and ``fraction`` of it: shown at once when the bar has not changed for
+        `PROGRESS_INTERVAL_MS`, else the latest value when that interval ends."""
+        self._pending_progress = (stage, fraction)
+        if not self._progress_timer.isActive():
+            self._flush_progress()
+
+    def _flush_progress(self) -> None:
+        if self._pending_progress is None:
+            return
+        stage, fraction = self._pending_progress
+        self._pending_progress = None
         self.progress.setValue(int(round(1000 * min(max(fraction, 0.0), 1.0))))
         self.progress.setFormat(f"{stage} %p%")
+        self._progress_timer.start()
+
+    def show_state(self, text: str, value: int | None = None) -> None:
+        """What the bar says outside a job's progress ("done", "cancelled", ...; ``value`` in 0..1000, None:
+        as it is), at once; progress still waiting to be shown is dropped."""
+        self._pending_progress = None
+        self._progress_timer.stop()
+        if value is not None:
+            self.progress.setValue(value)
+        self.progress.setFormat(text)
 
 
 def fill_quantity_combo(combo: QtWidgets.QComboBox, document: doc.Document, selected: str) -> None:

@@ -76,7 +76,7 @@ class RefineController(QtCore.QObject):
         running = self.runner.cancel("refine")
         if running:
             self._restore_slider = True
-            self.panel.progress.setFormat("cancelling the graph cut…")
+            self.panel.show_state("cancelling the graph cut…")
         elif waiting:
             self._show_shown_smoothness()
         self.stateChanged.emit()
@@ -194,8 +194,7 @@ class RefineController(QtCore.QObject):
         if job is not None:
             self._cutting = smoothness
             self._restore_slider = False
-            self.panel.progress.setValue(0)
-            self.panel.progress.setFormat(f"graph cut at smoothness {smoothness:.3g}…")
+            self.panel.show_state(f"graph cut at smoothness {smoothness:.3g}…", 0)
             job.done.connect(self._after)
             self.stateChanged.emit()
 
@@ -206,8 +205,7 @@ class RefineController(QtCore.QObject):
         if not self.panel.graphcut_check.isChecked():
             return
         if not self.runner.busy("segment"):
-            self.panel.progress.setValue(1000)
-            self.panel.progress.setFormat("done")
+            self.panel.show_state("done", 1000)
         self.document.set_refined(labels, smoothness)
         if self._show_next or not self.document.current:
             self._show_next = False
@@ -218,11 +216,11 @@ class RefineController(QtCore.QObject):
         self.cancelled_cuts += 1
         if self._restore_slider and seg is self.segmentation and not self.runner.busy("segment"):
             self._show_shown_smoothness()
-            self.panel.progress.setFormat("graph cut cancelled")
+            self.panel.show_state("graph cut cancelled")
 
     def _on_failed(self, _seg, message) -> None:
         if not self.runner.busy("segment"):
-            self.panel.progress.setFormat("graph cut failed")
+            self.panel.show_state("graph cut failed")
         self.error.emit("Refine failed", message)
 
     def _after(self) -> None:

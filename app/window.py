@@ -305,7 +305,7 @@ class MainWindow(QtWidgets.QMainWindow):
         running = self.busy("segment")
         self.model_panel.set_running(running)
         if not running and self.model_panel.progress.format() == "starting…":
-            self.model_panel.progress.setFormat("idle")
+            self.model_panel.show_state("idle")
         can_run = has_mesh and not running and self.current_model_path() is not None
         self.segment_action.setEnabled(can_run)
         self.model_panel.segment_button.setEnabled(can_run)
@@ -562,18 +562,17 @@ class MainWindow(QtWidgets.QMainWindow):
         """Cancel: the running Segment, and a graph cut running or waiting."""
         self.refine.cancel()
         if self.runner.cancel("segment"):
-            self.model_panel.progress.setFormat("cancelling…")
+            self.model_panel.show_state("cancelling…")
 
     def _on_segmented(self, made_for, result) -> None:
         """``made_for``: the (mesh, model paths, category) the run was started with; a result that no longer
         matches what the window shows and offers is dropped."""
         mesh, paths, category = made_for
-        self.model_panel.progress.setValue(1000)
-        self.model_panel.progress.setFormat("done")
+        self.model_panel.show_state("done", 1000)
         if mesh is not self.document.mesh:  # another mesh was opened meanwhile
             return
         if (paths, category) != (self.chooser.model_paths(), self.chooser.category()):
-            self.model_panel.progress.setFormat("not shown")
+            self.model_panel.show_state("not shown")
             self.statusBar().showMessage("the model was changed while Segment ran, so its result is not shown: "
                                          "Segment again", 15000)
             self.refine.segment_ended()
@@ -600,14 +599,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self.segmentFinished.emit("succeeded")
 
     def _on_segment_failed(self, _mesh, message) -> None:
-        self.model_panel.progress.setFormat("failed")
+        self.model_panel.show_state("failed")
         self.show_error("Segment failed", message)
         self.refine.segment_ended()
         self.segmentFinished.emit("failed")
 
     def _on_segment_cancelled(self, _mesh) -> None:
-        self.model_panel.progress.setValue(0)
-        self.model_panel.progress.setFormat("cancelled")
+        self.model_panel.show_state("cancelled", 0)
         self.statusBar().showMessage("Segment cancelled", 5000)
         self.refine.segment_ended()
         self.segmentFinished.emit("cancelled")

@@ -13,12 +13,15 @@ largest gap between ticks is the longest time the GUI could not react. Measured 
 
 Default meshes: PSB Armadillo 284 (50,984 faces) and PSB Armadillo 296 subdivided three times (2,026,240
 faces), written under .tmp/ on first use (never committed). The features cache is a fresh temporary folder.
+Mesa's shader cache (software OpenGL compiles each kind of draw's shaders once per machine and keeps them
+on disk) is a new folder, filled first by a separate process that opens and segments the first mesh: what
+every session after a user's first finds. ``--cold-shaders`` leaves it empty: the first session on a machine.
 Memory over open + Segment cycles is bench/bench_viewer_memory.py's (``--memory`` runs it after this).
 ``--loader-steps MESH`` times the loader's steps alone on a thread and says how long each froze the other.
 ``--edit-renders MESH`` times the GUI thread's renders in edit mode (the full mesh drawn here against the proxy).
 
 Run: `xvfb-run -a -s "-screen 0 1600x1000x24" .venv/bin/python bench/bench_viewer_stalls.py [--mesh M ...]
-[--memory]`
+[--memory] [--cold-shaders]`
 """
 from __future__ import annotations
 
@@ -371,6 +374,11 @@ def main(argv=None) -> int:
     p.add_argument("--no-cuts", action="store_true", help="skip the superseded cuts and close during a cut")
     p.add_argument("--edit-renders", type=Path, metavar="MESH",
                    help="only time the GUI thread's renders in edit mode on MESH (full mesh here against the proxy)")
+    p.add_argument("--cold-shaders", action="store_true",
+                   help="Mesa's shader cache starts empty, as in a user's first session on a machine (default: a "
+                        "new cache filled first by a separate process that opens and segments the first mesh, as "
+                        "every later session finds it)")
+    p.add_argument("--fill-shader-cache", action="store_true", help=argparse.SUPPRESS)  # that separate process
     args = p.parse_args(argv)
     if args.loader_steps:
         loader_steps(args.loader_steps)
@@ -382,6 +390,16 @@ def main(argv=None) -> int:
     cache = tempfile.mkdtemp(prefix="sfcn_bench_stalls_cache_")
     os.environ["SFCN_CACHE_DIR"] = cache
     os.environ.setdefault("XDG_CACHE_HOME", cache)
+    if not args.fill_shader_cache:
+        # software OpenGL compiles each kind of draw's shaders once per machine (Mesa keeps them on disk): on
+        # a cold cache the first big mesh's renders are two to three times dearer than ever after
+        shaders = tempfile.mkdtemp(prefix="sfcn_bench_stalls_shaders_")
+        os.environ["MESA_SHADER_CACHE_DIR"] = shaders
+        if not args.cold_shaders:
+            subprocess.run([sys.executable, str(Path(__file__).resolve()), "--fill-shader-cache", "--no-cuts",
+                            "--mesh", str(meshes[0])], check=True, stdout=subprocess.DEVNULL)
+        state = "empty at the start (--cold-shaders)" if args.cold_shaders else "filled by a separate process first"
+        print(f"Mesa's shader cache: {state}", flush=True)
 
     from PySide6 import QtWidgets
 

@@ -2,6 +2,8 @@
 and the compute process's message format."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -91,12 +93,24 @@ def test_features_become_quantities_with_their_names(human):
 
 
 def test_compute_messages_round_trip_without_pickle():
-    arrays = {"a": np.arange(6, dtype=np.int64).reshape(2, 3), "b": np.linspace(0, 1, 5, dtype=np.float32)}
-    meta, out = unpack(pack({"op": "x", "n": [1, 2]}, arrays))
+    arrays = {"a": np.arange(6, dtype=np.int64).reshape(2, 3), "b": np.linspace(0, 1, 5, dtype=np.float32),
+              "mask": np.array([True, False, True]), "empty": np.zeros((0, 4), np.float64),
+              "strided": np.arange(20, dtype=np.uint8)[::3], "scalar": np.array(7, dtype=np.int32)}
+    message = pack({"op": "x", "n": [1, 2]}, arrays)
+    meta, out = unpack(bytes(message))
     assert meta == {"op": "x", "n": [1, 2]}
+    assert set(out) == set(arrays)
     for k in arrays:
         np.testing.assert_array_equal(out[k], arrays[k])
-        assert out[k].dtype == arrays[k].dtype
-    hostile = pack({"op": "x"}, {"o": np.array([{"evil": 1}], dtype=object)})
+        assert out[k].dtype == arrays[k].dtype and out[k].shape == arrays[k].shape
+        assert out[k].flags.writeable  # its own copy, not a view of the message
+    out["a"][0, 0] = 99  # and writing it changes nothing else
+    assert unpack(bytes(message))[1]["a"][0, 0] == 0
     with pytest.raises(ValueError, match="pickle"):
-        unpack(hostile)
+        pack({"op": "x"}, {"o": np.array([{"evil": 1}], dtype=object)})
+    # a message crafted by hand that declares an object array, or an array longer than the message
+    for spec in (["o", "|O", [1], 0], ["big", "<f8", [10 ** 6], 0]):
+        head = json.dumps({"meta": {}, "arrays": [spec]}).encode()
+        hostile = len(head).to_bytes(8, "little") + head + bytes(64)
+        with pytest.raises(ValueError, match="pickle|does not fit"):
+            unpack(hostile)

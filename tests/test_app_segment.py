@@ -278,3 +278,23 @@ def test_a_mesh_without_area_fails_with_the_librarys_message_in_the_message_box(
     assert job.outcome == "failed" and job.error == expected
     assert w.last_error == expected and w.error_box.text() == expected and w.error_box.isVisible()
     assert w.document.predicted is None and w.model_panel.segment_button.isEnabled()
+
+
+def test_progress_bursts_repaint_the_bar_at_most_every_interval(qtbot):
+    """A job reporting progress in bursts (the features' chunks) repaints the bar at once, then only with the
+    latest value when `PROGRESS_INTERVAL_MS` ends; a final state drops whatever was still waiting."""
+    from app.panels import ModelPanel
+
+    panel = ModelPanel()
+    qtbot.addWidget(panel)
+    shown = []
+    panel.progress.valueChanged.connect(shown.append)
+    for k in range(1, 21):  # 20 reports within a millisecond or two
+        panel.show_progress("features", k / 20)
+    assert shown == [50] and panel.progress.format() == "features %p%"  # the first at once, no other yet
+    qtbot.waitUntil(lambda: shown[-1] == 1000, timeout=10 * ModelPanel.PROGRESS_INTERVAL_MS)
+    assert shown == [50, 1000]  # the latest when the interval ended; the 18 between never painted
+    panel.show_progress("graphcut", 0.5)  # waits: the bar changed less than an interval ago
+    panel.show_state("done", 1000)
+    qtbot.wait(3 * ModelPanel.PROGRESS_INTERVAL_MS)
+    assert panel.progress.format() == "done" and panel.progress.value() == 1000 and shown == [50, 1000]
