@@ -449,8 +449,12 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
         layout.addWidget(self.table)
         self.accuracies: dict[str, float] = {}  # shown source (predicted, refined) -> area-weighted accuracy
         self.face_accuracies: dict[str, float] = {}  # -> per-face accuracy (each face counts once)
+        self._table_cells: list[list[str]] = []  # the table's texts as last shown, row by row
 
     def show_comparison(self, document: doc.Document) -> None:
+        """The document's ground truth and comparisons; the table is rebuilt only when its texts change (the
+        edit mode calls this after every brush dab, and a repaint costs a whole window's composition with
+        software OpenGL; a QLabel given its own text again does not repaint)."""
         gt = document.ground_truth
         self.file_label.setText("none loaded" if gt is None else Path(gt.path).name)
         self.file_label.setToolTip("" if gt is None else "\n".join([gt.path, *gt.about]))
@@ -468,15 +472,16 @@ class GroundTruthPanel(QtWidgets.QGroupBox):
             self.accuracy_label.setText("Segment to compare with the ground truth." if gt is not None else "")
         source = doc.REFINED if doc.REFINED in document.comparison else doc.PREDICTED
         comp = document.comparison.get(source)
-        self.table.setRowCount(0)
-        if comp is None:
+        cells = [] if comp is None else [
+            [strip_category(name)] + [("-" if not np.isfinite(v) else f"{100 * v:.1f}%")
+                                      for v in (comp.precision[i], comp.recall[i], comp.truth_area[i])]
+            for i, name in enumerate(document.label_names)]
+        if cells == self._table_cells:
             return
-        names = document.label_names
-        self.table.setRowCount(len(names))
-        for i, name in enumerate(names):
-            cells = [strip_category(name)] + [("-" if not np.isfinite(v) else f"{100 * v:.1f}%")
-                              for v in (comp.precision[i], comp.recall[i], comp.truth_area[i])]
-            for j, text in enumerate(cells):
+        self._table_cells = cells
+        self.table.setRowCount(len(cells))
+        for i, row in enumerate(cells):
+            for j, text in enumerate(row):
                 item = QtWidgets.QTableWidgetItem(text)
                 if j:
                     item.setTextAlignment(QtCore.Qt.AlignRight | QtCore.Qt.AlignVCenter)

@@ -11,12 +11,14 @@ frame of it would freeze the window): the view draws its light proxy (`app.proxy
 the picture is out of date, and a worker (`app.still`) draws the full mesh off the thread once the view has
 rested for STILL_DELAY_MS; its picture is then shown behind the overlays. Picking, the legend and every
 array stay the full mesh's. Exceptions: screenshots (`full_detail`), the edit mode on a mesh of at most
-PAINT_DIRECT_FACES faces (the brush's strokes at full detail as they are painted), and a machine where the
-worker cannot get an off-screen EGL context (its `failed` signal: every mesh is then drawn here).
+PAINT_DIRECT_FACES faces whose frames here take at most PAINT_FRAME_MS (the brush's strokes at full detail as
+they are painted), and a machine where the worker cannot get an off-screen EGL context (its `failed` signal:
+every mesh is then drawn here).
 """
 from __future__ import annotations
 
 import contextlib
+import time
 
 import numpy as np
 import pyvista as pv
@@ -53,9 +55,13 @@ SCALAR_BAR_WIDTH_PX = 90
 STILL_DELAY_MS = 150  # the view rests this long before the full mesh is drawn off the GUI thread
 # in edit mode a mesh up to this size is drawn on the GUI thread: the brush's strokes show at full detail
 # as they are painted (a proxy's cells are coarser than the brush). Each frame then costs the full mesh's
-# render under software GL; at this size that is about the 100 ms a frame may take, and at 300k faces about
-# twice it (bench_viewer_stalls.py --edit-renders, BENCHMARKS.md), so bigger meshes paint on the proxy
+# render under software GL; at 300k faces about 200 ms (bench_viewer_stalls.py --edit-renders, BENCHMARKS.md),
+# so bigger meshes paint on the proxy
 PAINT_DIRECT_FACES = 60_000
+# ... and only while two frames of it in a row take at most this long here: with software GL the window's
+# composition and the dab add 60-65 ms to each, and a painting stroke should never freeze the window for
+# 100 ms (BENCHMARKS.md, "Viewer stalls: progress repaints and messages"); a GPU draws it in a few ms
+PAINT_FRAME_MS = 30.0
 
 
 MESH_SAMPLE_POINTS = 4096  # vertices projected to find where the mesh is on screen
@@ -212,6 +218,9 @@ class Viewport(QtWidgets.QWidget):
         self._legend_chars = 0
         self.capture_scale = 1  # a screenshot's resolution multiplier while it is taken (`app.capture`)
         self.plotter.renderer.AddObserver("StartEvent", self._before_render)
+        # a whole frame's time, as painting waits for it (`_after_render`)
+        self.plotter.render_window.AddObserver("StartEvent", self._frame_started)
+        self.plotter.render_window.AddObserver("EndEvent", self._after_render)
         # drawing big meshes off the GUI thread (`app.still`): the proxy, the worker and its latest picture
         self.proxy: Proxy | None = None
         self._proxy_actor = None
@@ -247,6 +256,9 @@ class Viewport(QtWidgets.QWidget):
         self._isolated_array: str | None = None
         self._press_at = None
         self._painting = False  # the edit mode: the left button paints instead of turning the camera
+        self._paint_direct = True  # False once frames of this mesh drawn here while painting were too slow
+        self._paint_frames_ms: list[float] = []  # the full mesh's render times here in this edit session
+        self._render_started = 0.0
         self._paint_down = False
         # right-drag pans (as in Polyscope and MeshLab); the wheel and shift/ctrl + right-drag zoom
         self.plotter.enable_custom_trackball_style(right="pan", shift_right="dolly", control_right="dolly")
@@ -284,6 +296,7 @@ class Viewport(QtWidgets.QWidget):
         instead of turning the camera (Alt + left button, the middle button and the wheel still move it)."""
         self._painting = bool(on)
         self._paint_down = False
+        self._paint_frames_ms = []  # two frames in a row of this session decide (`_after_render`)
         self.request_render()  # a big mesh is drawn here while painting (PAINT_DIRECT_FACES), else not
 
     def _paint_event(self, event) -> bool:
@@ -368,6 +381,7 @@ class Viewport(QtWidgets.QWidget):
         mapper.SetScalarModeToUseCellFieldData()
         mapper.ScalarVisibilityOff()
         self._locator = None
+        self._paint_direct, self._paint_frames_ms = True, []
         self.isolated = None
         self._isolated_array = None
         self._scalar_bar.VisibilityOff()
@@ -471,13 +485,29 @@ class Viewport(QtWidgets.QWidget):
                 renderer.GetBackground(), renderer.GetBackground2(), renderer.GetGradientBackground())
         return self._geometry_id, colour, look, view
 
+    def _paints_full_mesh(self) -> bool:
+        """Whether a deferred mesh is drawn here while painting: up to `PAINT_DIRECT_FACES` faces, while its
+        frames here stay within `PAINT_FRAME_MS` (`_after_render` measures them)."""
+        return self._painting and self._paint_direct and self.poly.n_cells <= PAINT_DIRECT_FACES
+
+    def _frame_started(self, *args) -> None:
+        self._render_started = time.perf_counter()
+
+    def _after_render(self, *args) -> None:
+        if not (self._deferred and self.drawn == "mesh" and self._painting and not self._full_detail):
+            return
+        self._paint_frames_ms.append(1000.0 * (time.perf_counter() - self._render_started))
+        if len(self._paint_frames_ms) >= 2 and min(self._paint_frames_ms[-2:]) > PAINT_FRAME_MS:
+            self._paint_direct = False  # for this mesh: the proxy stands in while painting from the next frame
+            self.request_render()
+
     def _before_render(self, *args) -> None:
         """At the start of every render of the view: what to draw of a deferred mesh (its picture when it is
         up to date, else the proxy coloured as the mesh is, and a picture asked for once the view rests),
         then the legend's place."""
         if self._deferred and self.actor is not None and self._preview_actor is None:
             renderer = self.plotter.renderer
-            if self._full_detail or (self._painting and self.poly.n_cells <= PAINT_DIRECT_FACES):
+            if self._full_detail or self._paints_full_mesh():
                 self.actor.VisibilityOn()
                 self._proxy_actor.VisibilityOff()
                 renderer.TexturedBackgroundOff()

@@ -75,6 +75,7 @@ def main(argv=None) -> int:
     timer.setInterval(TICK_MS)
     timer.timeout.connect(tick)
     dab_seconds, render_seconds, refine_seconds = [], [], []
+    drawn = []  # what each render drew: "mesh" (the full mesh, here), "proxy", "picture"
     original_move = editor.move
     render_started = [0.0]
 
@@ -88,6 +89,7 @@ def main(argv=None) -> int:
 
     def render_end(*_):
         render_seconds.append(time.perf_counter() - render_started[0])
+        drawn.append(view.drawn)
 
     view.paintMoved.disconnect(editor.move)
     view.paintMoved.connect(timed_move)
@@ -132,6 +134,9 @@ def main(argv=None) -> int:
           f"median {np.median(dab_ms):.1f} ms, p95 {np.percentile(dab_ms, 95):.1f} ms, max {dab_ms.max():.1f} ms")
     print(f"render per frame ({render_ms.size} frames): median {np.median(render_ms):.1f} ms, p95 "
           f"{np.percentile(render_ms, 95):.1f} ms, max {render_ms.max():.1f} ms")
+    kinds = {k: [ms for ms, d in zip(render_ms, drawn) if d == k] for k in dict.fromkeys(drawn)}
+    print("  by what was drawn: " + "; ".join(f"{k} {len(v)} (median {np.median(v):.1f} ms)" for k, v in kinds.items())
+          + f"; the full mesh's first {drawn.index('proxy') if 'proxy' in drawn else len(drawn)} frames here")
     print(f"event-loop gaps while painting and refining (tick {TICK_MS} ms): max {gap_ms.max():.1f} ms, "
           f"p99 {np.percentile(gap_ms, 99):.1f} ms, median {np.median(gap_ms):.1f} ms, over 100 ms: "
           f"{int((gap_ms > 100).sum())} of {gap_ms.size}")

@@ -160,11 +160,13 @@ def _other_label(w, face) -> int:
 
 
 def test_painting_a_big_mesh_draws_it_here_up_to_a_size(qtbot, tmp_path, armadillo, monkeypatch):
-    """Edit mode on a big mesh of at most `viewport.PAINT_DIRECT_FACES` faces: the GUI thread draws the full
-    mesh, so a stroke shows at once at full detail (a proxy's cells are coarser than the brush); leaving the
-    mode, the worker's picture again. Above that size the proxy stands in while painting, with the stroke's
-    colours, and the worker's picture of the stroke follows."""
+    """Edit mode on a big mesh of at most `viewport.PAINT_DIRECT_FACES` faces, on a machine that draws it
+    fast enough: the GUI thread draws the full mesh, so a stroke shows at once at full detail (a proxy's
+    cells are coarser than the brush); leaving the mode, the worker's picture again. Where two frames of it
+    in a row take over `PAINT_FRAME_MS`, and above that size, the proxy stands in while painting, with the
+    stroke's colours, and the worker's picture of the stroke follows."""
     monkeypatch.setattr(QtWidgets.QMessageBox, "question", lambda *a, **k: QtWidgets.QMessageBox.Discard)
+    monkeypatch.setattr(viewport_module, "PAINT_FRAME_MS", 1e9)  # every frame fast enough
     w = open_window(qtbot, settings_file(tmp_path))
     view, d = w.viewport, w.document
     w.open_mesh(armadillo)
@@ -202,6 +204,28 @@ def test_painting_a_big_mesh_draws_it_here_up_to_a_size(qtbot, tmp_path, armadil
     _picture_is_the_full_mesh(qtbot, view)
     assert "proxy" in drawn and "mesh" not in drawn[:drawn.index("picture")]
     assert not view.actor.GetVisibility()
+
+    # frames too slow here (every one over a PAINT_FRAME_MS of 0): two of the full mesh, then the proxy
+    monkeypatch.setattr(viewport_module, "PAINT_FRAME_MS", 0.0)
+    del drawn[:]
+    qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
+    assert w.editor.active()
+    wait_idle(qtbot, w)
+    for _ in range(3):
+        view.render()
+    assert drawn.count("mesh") == 2 and drawn[-1] in ("proxy", "picture") and not view.actor.GetVisibility()
+    label = _other_label(w, face)
+    w.edit_panel.choose_label(label)
+    _stroke(qtbot, w, face, x, y)
+    assert d.edited[face] == label
+    qtbot.waitUntil(lambda: drawn[-1] == "proxy", timeout=5000)
+    assert drawn.count("mesh") == 2  # and never again on this mesh
+    proxy_colours = np.asarray(view.proxy.poly.cell_data[view.actor.GetMapper().GetArrayName()])
+    np.testing.assert_array_equal(proxy_colours, view.shown_colours()[view.proxy.source_face])
+    qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
+    assert not w.editor.active()
+    _picture_is_the_full_mesh(qtbot, view)
+    monkeypatch.setattr(viewport_module, "PAINT_FRAME_MS", 1e9)
 
     # a mesh above the size: the proxy while painting, with the stroke's colours, then the picture
     monkeypatch.setattr(viewport_module, "PAINT_DIRECT_FACES", mesh.n_faces - 1)

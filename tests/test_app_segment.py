@@ -133,6 +133,17 @@ def test_ground_truth_accuracy_equals_sfcn_eval(segmented, tiny_model, sample_me
     w.set_side_by_side(True)
     assert w.compare_viewport.quantity.name == doc.GROUND_TRUTH
     assert w.viewport.quantity.name == doc.REFINED
+    # the table is rebuilt only when its texts change (the edit mode shows the comparison after every dab)
+    kept = table.item(k, 1)
+    w.truth_panel.show_comparison(w.document)
+    assert table.item(k, 1) is kept
+    relabelled = refined.copy()
+    relabelled[refined == k] = (k + 1) % len(model_names)  # label k gone: its precision is undefined now
+    w.document.set_refined(relabelled, w.document.smoothness)
+    assert table.item(k, 1) is not kept and table.item(k, 1).text() == "-"
+    assert table.item(k, 2).text() == "0.0%"
+    w.document.set_refined(refined, w.document.smoothness)
+    assert table.item(k, 1).text() == f"{100 * precision:.1f}%"
 
 
 def test_smoothness_slider_reruns_only_the_cut(qtbot, segmented):
