@@ -296,7 +296,9 @@ class Viewport(QtWidgets.QWidget):
         instead of turning the camera (Alt + left button, the middle button and the wheel still move it)."""
         self._painting = bool(on)
         self._paint_down = False
-        self._paint_frames_ms = []  # two frames in a row of this session decide (`_after_render`)
+        self._paint_frames_ms = []  # two frames in a row of this session decide (`_after_render`) ...
+        if on and self._still is not None and self._still.drawn and 1000 * self._still.seconds > PAINT_FRAME_MS:
+            self._paint_direct = False  # ... unless the worker's last drawing of the mesh already took longer
         self.request_render()  # a big mesh is drawn here while painting (PAINT_DIRECT_FACES), else not
 
     def _paint_event(self, event) -> bool:
@@ -486,8 +488,9 @@ class Viewport(QtWidgets.QWidget):
         return self._geometry_id, colour, look, view
 
     def _paints_full_mesh(self) -> bool:
-        """Whether a deferred mesh is drawn here while painting: up to `PAINT_DIRECT_FACES` faces, while its
-        frames here stay within `PAINT_FRAME_MS` (`_after_render` measures them)."""
+        """Whether a deferred mesh is drawn here while painting: up to `PAINT_DIRECT_FACES` faces, while a
+        frame of it stays within `PAINT_FRAME_MS` (the worker's last drawing when the edit session starts,
+        then `_after_render`'s frames here)."""
         return self._painting and self._paint_direct and self.poly.n_cells <= PAINT_DIRECT_FACES
 
     def _frame_started(self, *args) -> None:

@@ -205,8 +205,10 @@ def test_painting_a_big_mesh_draws_it_here_up_to_a_size(qtbot, tmp_path, armadil
     assert "proxy" in drawn and "mesh" not in drawn[:drawn.index("picture")]
     assert not view.actor.GetVisibility()
 
-    # frames too slow here (every one over a PAINT_FRAME_MS of 0): two of the full mesh, then the proxy
+    # frames too slow here (every one over a PAINT_FRAME_MS of 0) where the worker's last drawing was not:
+    # two frames of the full mesh, then the proxy
     monkeypatch.setattr(viewport_module, "PAINT_FRAME_MS", 0.0)
+    view.still_renderer().seconds = 0.0
     del drawn[:]
     qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
     assert w.editor.active()
@@ -222,6 +224,23 @@ def test_painting_a_big_mesh_draws_it_here_up_to_a_size(qtbot, tmp_path, armadil
     assert drawn.count("mesh") == 2  # and never again on this mesh
     proxy_colours = np.asarray(view.proxy.poly.cell_data[view.actor.GetMapper().GetArrayName()])
     np.testing.assert_array_equal(proxy_colours, view.shown_colours()[view.proxy.source_face])
+    qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
+    assert not w.editor.active()
+    # the mesh opened again: the worker's drawings of it took longer than PAINT_FRAME_MS, so no frame of the
+    # full mesh here at all in edit mode
+    w.open_mesh(armadillo)
+    wait_idle(qtbot, w)
+    _picture_is_the_full_mesh(qtbot, view)
+    assert view.still_renderer().seconds > 0
+    mesh = d.mesh
+    face, x, y = visible_face(view, mesh)  # the camera was reset
+    del drawn[:]
+    qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
+    assert w.editor.active()
+    wait_idle(qtbot, w)
+    _stroke(qtbot, w, face, x, y)
+    qtbot.waitUntil(lambda: "proxy" in drawn, timeout=5000)
+    assert "mesh" not in drawn
     qtbot.mouseClick(w.edit_panel.edit_check, QtCore.Qt.LeftButton)
     assert not w.editor.active()
     _picture_is_the_full_mesh(qtbot, view)
