@@ -163,7 +163,7 @@ class PrepSettings:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"unknown preparation settings: {', '.join(unknown)}")
+            raise ValueError(f"unknown preparation settings: {', '.join(map(repr, unknown))}")
         values = dict(data)
         if "features" in values:
             if not isinstance(values["features"], dict):

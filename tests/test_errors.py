@@ -304,3 +304,16 @@ def test_jobs_report_sfcn_errors_as_they_are_and_bugs_with_their_type(qtbot):
     assert job.outcome == "failed" and job.error == "KeyError: 'missing'"
     job = _job_outcome(qtbot, cancelled)
     assert job.outcome == "cancelled" and job.error is None
+
+
+def test_model_metadata_with_a_control_character_in_a_key_gives_a_one_line_error(tmp_path):
+    """The case the fuzz test above found: an unknown preparation setting whose name holds a newline is
+    named in the message, escaped, so the message stays one line."""
+    tensors, meta = _tiny_file_contents()
+    meta["prep_settings"] = {**meta["prep_settings"], "evil\nkey": 1}
+    file = tmp_path / "evil.safetensors"
+    file.write_bytes(save(tensors, metadata=models.encode_metadata(meta)))
+    with pytest.raises(models.ModelError) as caught:
+        models.load_model(file)
+    message = str(caught.value)
+    assert message.startswith(f"{file}: ") and "\n" not in message and "'evil\\nkey'" in message
