@@ -50,6 +50,17 @@ def stable_order(keys: np.ndarray, bound: int) -> np.ndarray:
     return packed
 
 
+def running_count(mask: np.ndarray) -> np.ndarray:
+    """(N,) int64: np.cumsum(mask) of a boolean ``mask`` (N,), the number of True up to each position.
+
+    numpy sums bools through a slow casting loop that keeps the GIL for the whole call, which freezes a
+    viewer whose loader thread reads a big mesh; cast first and summed as int32 (int64 past 2^31 values),
+    it is several times faster and lets other threads run (BENCHMARKS.md, "Viewer stalls: progress
+    repaints and messages")."""
+    counter = np.int32 if mask.size < 2**31 else np.int64
+    return np.cumsum(np.asarray(mask).astype(counter), dtype=counter).astype(np.int64, copy=False)
+
+
 class MeshError(SFCNError, ValueError):
     """The one error for a mesh that cannot be read or used; the message names the file and the problem."""
 
@@ -208,7 +219,7 @@ class Mesh:
         first[:1] = True
         np.not_equal(sorted_key[1:], sorted_key[:-1], out=first[1:])
         side_edge = np.empty(key.size, dtype=np.int64)
-        side_edge[order] = np.cumsum(first, dtype=np.int64) - 1
+        side_edge[order] = running_count(first) - 1
         edges = np.stack(np.divmod(sorted_key[first], n), axis=1)
         return edges.astype(np.int64), side_edge
 

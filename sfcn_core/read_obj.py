@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import Mesh, MeshError, from_polygons
+from .mesh import Mesh, MeshError, from_polygons, running_count
 from .read_text import Tokens, as_indices, parse_numbers, ranks
 
 
@@ -43,7 +43,7 @@ def read_obj(data: bytes, where: str) -> Mesh:
         starts = np.zeros(chars.size, dtype=np.int64)
         starts[tok.start] = 1
         token_of_char = np.cumsum(starts) - 1
-        slashes = np.cumsum(slash)
+        slashes = running_count(slash)
         before = slashes[tok.start] - slash[tok.start]
         inside = token_of_char >= 0
         keep &= ~(inside & ((slashes - before[np.maximum(token_of_char, 0)]) > 0))

@@ -7,7 +7,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .mesh import Mesh, MeshError, from_arrays, from_polygons
+from .mesh import Mesh, MeshError, from_arrays, from_polygons, running_count
 from .read_text import Tokens, as_indices, ranks
 
 _PLY_TYPES = {
@@ -338,7 +338,7 @@ def _strip_triangles(ids: np.ndarray, sizes: np.ndarray, n_vertices: int, where:
     after_sep = np.ones(ids.size, dtype=bool)
     after_sep[1:] = sep[:-1]
     starts = ~sep & (row_start | after_sep)
-    strip_of = np.cumsum(starts) - 1  # (N,) the strip of each id (a -1 counts with the strip it ends)
+    strip_of = running_count(starts) - 1  # (N,) the strip of each id (a -1 counts with the strip it ends)
     bad = ~sep & ((ids < 0) | (ids >= n_vertices))
     if bad.any():
         at = int(np.flatnonzero(bad)[0])

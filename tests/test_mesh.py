@@ -1209,3 +1209,13 @@ def test_stable_order_is_the_stable_argsort_packed_or_not():
         np.testing.assert_array_equal(stable_order(keys, bound), np.argsort(keys, kind="stable"))
     assert stable_order(np.zeros(0, dtype=np.int64), 1).size == 0
     np.testing.assert_array_equal(stable_order(np.array([3]), 4), [0])
+
+
+def test_running_count_is_the_cumulative_sum_of_a_mask():
+    from sfcn_core.mesh import running_count
+
+    rng = np.random.default_rng(3)
+    for mask in (rng.random(100_003) < 0.3, np.ones(7, bool), np.zeros(5, bool), np.zeros(0, bool)):
+        counted = running_count(mask)
+        assert counted.dtype == np.int64 and counted.shape == mask.shape
+        np.testing.assert_array_equal(counted, np.cumsum(mask))
