@@ -270,7 +270,7 @@ class Mesh:
         k = `MAX_EDGE_FAN`; a larger fan is linked in a chain (k - 1 pairs, in face order). Sides whose two
         corners are one vertex (a collapsed triangle) are no edge between faces."""
         side_edge = self._unique_edges[1]
-        side_face = np.repeat(np.arange(self.n_faces, dtype=np.int64), 3)
+        side_face = np.arange(3 * self.n_faces, dtype=np.int64) // 3  # a ufunc lets other threads run; repeat not
         order = stable_order(side_edge, self._unique_edges[0].shape[0])
         sorted_edge = side_edge[order]
         starts = np.flatnonzero(np.r_[True, sorted_edge[1:] != sorted_edge[:-1]])
