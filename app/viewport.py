@@ -58,9 +58,10 @@ STILL_DELAY_MS = 150  # the view rests this long before the full mesh is drawn o
 # render under software GL; at 300k faces about 200 ms (bench_viewer_stalls.py --edit-renders, BENCHMARKS.md),
 # so bigger meshes paint on the proxy
 PAINT_DIRECT_FACES = 60_000
-# ... and only while two frames of it in a row take at most this long here: with software GL the window's
-# composition and the dab add 60-65 ms to each, and a painting stroke should never freeze the window for
-# 100 ms (BENCHMARKS.md, "Viewer stalls: progress repaints and messages"); a GPU draws it in a few ms
+# ... and only while a frame of it takes at most this long (the worker's last drawing of it when an edit
+# session starts, then two frames here in a row): with software GL the window's composition and the dab add
+# 60-65 ms to each, and a painting stroke should never freeze the window for 100 ms (BENCHMARKS.md, "Viewer
+# stalls: progress repaints and messages"); a GPU draws it in a few ms
 PAINT_FRAME_MS = 30.0
 
 
