@@ -71,7 +71,7 @@ def _body_start(header_bytes: int) -> int:
 def pack(meta: dict, arrays: dict | None = None) -> bytearray:
     """One message: an 8-byte header length, a JSON header (``meta`` and each array's name, dtype and shape),
     then each array's bytes as they lie in memory. The arrays are copied in by numpy, which lets other threads
-    run meanwhile (an .npz of a 2M-face result held the GIL for 50-150 ms in the viewer: BENCHMARKS.md,
+    run meanwhile (an .npz of a big result held the GIL long enough to freeze the viewer: BENCHMARKS.md,
     "Viewer stalls: progress repaints and messages"). Raises ValueError for an array of Python objects."""
     arrays = {k: np.asarray(v) for k, v in (arrays or {}).items()}
     specs, offset = [], 0
