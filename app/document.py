@@ -12,6 +12,10 @@ from pathlib import Path
 import numpy as np
 from PySide6 import QtCore
 
+# at import, not when a result is first shown: an import there was half of that display's GUI-thread time
+from sfcn_core import metrics
+from sfcn_core.evaluate import truth_columns, truth_ids
+
 CATEGORICAL = "categorical"
 SCALAR = "scalar"
 
@@ -80,8 +84,6 @@ def compare(predicted: np.ndarray, truth: np.ndarray, mesh, n_labels: int) -> Co
     label); predicted, truth: (F,) label ids of the `Mesh` ``mesh``'s triangles, predictions in
     0..n_labels-1, truth in 0..n_labels (n_labels: a label the model does not know, `match_label_ids`;
     -1 = unlabelled)."""
-    from sfcn_core import metrics
-
     if predicted.shape != (mesh.n_faces,) or truth.shape != (mesh.n_faces,):
         raise ValueError(f"expected (F,) labels with F = {mesh.n_faces}, got {predicted.shape} and {truth.shape}")
     areas = mesh.face_areas
@@ -105,8 +107,6 @@ def match_label_ids(truth: np.ndarray, truth_names, model_names, category: str |
 
     Ground-truth labels the model does not know become ``len(model_names)`` (never equal to a prediction,
     so they count as wrong, as in `sfcn eval`; -1 stays unlabelled)."""
-    from sfcn_core.evaluate import truth_ids
-
     return truth_ids(truth, list(truth_names), list(model_names), category or "")
 
 
@@ -440,7 +440,6 @@ class Document(QtCore.QObject):
         gt = self.ground_truth
         if gt is None or not self.label_names:
             return None
-        from sfcn_core.evaluate import truth_columns
         from sfcn_core.labels import palette
 
         n_truth, n_labels = len(gt.names), len(self.label_names)
