@@ -63,9 +63,14 @@ class CancelFlag:
 ALIGN = 64  # each array's bytes start at a multiple of this in a message's body
 
 
+def _aligned(n: int) -> int:
+    """``n`` rounded up to a multiple of `ALIGN`."""
+    return -(-n // ALIGN) * ALIGN
+
+
 def _body_start(header_bytes: int) -> int:
-    """Where a message's arrays begin: after the length and the header, at a multiple of `ALIGN`."""
-    return -(-(8 + header_bytes) // ALIGN) * ALIGN
+    """Where a message's arrays begin: after the length and the header, aligned."""
+    return _aligned(8 + header_bytes)
 
 
 def pack(meta: dict, arrays: dict | None = None) -> bytearray:
@@ -79,7 +84,7 @@ def pack(meta: dict, arrays: dict | None = None) -> bytearray:
         if array.dtype.hasobject:
             raise ValueError(f"array {name!r} holds Python objects: sending it would need pickle")
         specs.append([name, array.dtype.str, list(array.shape), offset])
-        offset += -(-array.nbytes // ALIGN) * ALIGN
+        offset += _aligned(array.nbytes)
     head = json.dumps({"meta": meta, "arrays": specs}).encode()
     body = _body_start(len(head))
     message = bytearray(body + offset)

@@ -128,7 +128,8 @@ class ModelPanel(QtWidgets.QGroupBox):
 
     SLIDER_STEPS = 100
     # a job's progress repaints the bar at most this often: with software OpenGL every repaint recomposes the
-    # whole window, and a burst of them stalled the GUI (BENCHMARKS.md, "Viewer stalls: progress repaints")
+    # whole window, and a burst of them stalled the GUI (BENCHMARKS.md, "Viewer stalls: progress repaints
+    # and messages")
     PROGRESS_INTERVAL_MS = 100
 
     def __init__(self, parent=None):
