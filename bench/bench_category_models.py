@@ -7,7 +7,9 @@ index holds psb19's shapes as others (scripts/index_categories.py --others-from)
 
 Per set: top-1 accuracy and the share confident, confident and right, confident and wrong (for the sets
 that fit neither model, the share not confident), with psb19 alone, with the rule before `joint_choice`
-(each model's best score, the highest wins) and with `joint_choice`. Indexed shapes are scored
+(each model's best score, the highest wins), with `joint_choice` over both models, and with `joint_choice`
+over the models that `category.admits` the mesh (what `pipeline.segment` does: the COSEG model, whose own
+shapes were all subdivided, is no candidate for a mesh the preparation did not subdivide). Indexed shapes are scored
 leave-one-out: the shape is taken out of every index that holds it (a PSB shape out of psb19's and out of
 the COSEG model's others; a COSEG shape, and any identical copy of it, out of the COSEG index) and each
 index is calibrated again, so no mesh is read for them. PSB: all 304; COSEG: every ``--every``-th shape
@@ -20,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -29,14 +32,15 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import category_sets as sets  # noqa: E402
-from bench_category import case_descriptor, trained_shapes  # noqa: E402
+from bench_category import trained_shapes  # noqa: E402
 
 from sfcn_core import category  # noqa: E402
 from sfcn_core.models import LoadedModel  # noqa: E402
-from sfcn_core.pipeline import load_models, prep_settings_for  # noqa: E402
+from sfcn_core.pipeline import load_models, network_input, prep_settings_for  # noqa: E402
+from sfcn_core.prepare import prepare_mesh  # noqa: E402
 
 PSB19 = ROOT / "resources" / "models" / "psb19.safetensors"
-RULES = ("psb19 alone", "before", "joint_choice")
+RULES = ("psb19 alone", "before", "joint_choice", "admits+joint")
 
 
 def without_rows(model: LoadedModel, descriptor) -> LoadedModel:
@@ -54,14 +58,27 @@ def without_rows(model: LoadedModel, descriptor) -> LoadedModel:
     return LoadedModel(weights=model.weights, metadata={**model.metadata, "category_index": reduced}, path=model.path)
 
 
-def choose(models: list[LoadedModel], descriptor) -> dict[str, tuple[str, bool]]:
-    """{rule: (category, confident)} for one descriptor (C,) with ``models`` = [psb19, coseg]."""
+def choose(models: list[LoadedModel], descriptor, subdivided: bool) -> dict[str, tuple[str, bool]]:
+    """{rule: (category, confident)} for one descriptor (C,) of a mesh the preparation did or did not
+    subdivide, with ``models`` = [psb19, coseg]."""
     d, ones = np.asarray(descriptor)[None], np.ones(1)
     choices = [category.category_scores(m, d, ones, None, None) for m in models]
     _, joint = category.joint_choice(models, choices)
+    kept = [k for k, m in enumerate(models) if category.admits(m, subdivided)] or list(range(len(models)))
+    _, admitted = category.joint_choice([models[k] for k in kept], [choices[k] for k in kept])
     before = max(choices, key=lambda c: max(c.scores.values()))  # the rule before joint_choice
     return {"psb19 alone": (choices[0].category, choices[0].confident),
-            "before": (before.category, before.confident), "joint_choice": (joint.category, joint.confident)}
+            "before": (before.category, before.confident), "joint_choice": (joint.category, joint.confident),
+            "admits+joint": (admitted.category, admitted.confident)}
+
+
+def prepared_case(case, model, settings) -> tuple[np.ndarray, bool]:
+    """(the category descriptor, whether the preparation subdivided the mesh) of a test case's mesh."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the preparation's repair notes
+        prepared = prepare_mesh(case.load(), settings)
+    return category.shape_descriptor(network_input(prepared, model), prepared.work_mesh.face_areas), \
+        prepared.subdivided
 
 
 def row(name: str, rule: str, expected: list, got: list[tuple[str, bool]]) -> str:
@@ -89,23 +106,28 @@ def main() -> None:
           f"({len(index['categories'])}, others {len(index.get('others', []))}); arbiter: "
           f"{category.arbiter([psb, coseg])}", flush=True)
 
-    cases: dict[str, list] = {"psb_loo": [(d, c, d) for d, c in zip(psb.metadata["category_index"]["descriptors"],
-                                                                     psb.metadata["category_index"]["categories"])]}
+    indexed = trained_shapes(psb)
+    settings = prep_settings_for(psb)
+    # whether the preparation subdivides each indexed PSB shape (the COSEG index says so of all its own)
+    subdivided_of = {c.name: prepared_case(c, psb, settings)[1] for c in sets.psb() if c.name in set(indexed)}
+    if not indexed or len(subdivided_of) != len(set(indexed)):
+        raise SystemExit("the PSB index's shapes are not the development set's")
+    cases: dict[str, list] = {"psb_loo": [
+        (d, c, d, subdivided_of[name]) for d, c, name in zip(
+            psb.metadata["category_index"]["descriptors"], psb.metadata["category_index"]["categories"], indexed)]}
     for which in sorted(coseg_own):
         rows = [d for d, c in zip(index["descriptors"], index["categories"]) if c == which]
-        cases[f"coseg_{which}"] = [(d, which, d) for d in rows[::args.every]]
+        cases[f"coseg_{which}"] = [(d, which, d, bool(index.get("subdivided"))) for d in rows[::args.every]]
     meshes = {"human_other": sets.human(10), "fits_none": sets.none()}
     if args.variants:
         meshes["psb_variants"] = sets.variants(1)
-    indexed = trained_shapes(psb)
-    settings = prep_settings_for(psb)
     for name, group in meshes.items():
         cases[name] = []
         for case in group:
-            d = case_descriptor(case, psb, settings)
+            d, subdivided = prepared_case(case, psb, settings)
             base = case.name.split("~")[0] if "~" in case.name else None
             original = psb.metadata["category_index"]["descriptors"][indexed.index(base)] if base in indexed else None
-            cases[name].append((d, case.expected, original))
+            cases[name].append((d, case.expected, original, subdivided))
 
     header = (f"{'set':14s} {'rule':13s} {'n':>4s}  {'top-1':>6s} {'conf':>6s} {'c&right':>7s} {'c&wrong':>7s} "
               f"{'not conf':>8s}")
@@ -113,13 +135,14 @@ def main() -> None:
     for name, group in cases.items():
         started = time.perf_counter()
         got = {rule: [] for rule in RULES}
-        for descriptor, expected, own in group:
-            result = choose([without_rows(psb, own), without_rows(coseg, own)], descriptor)
+        for descriptor, expected, own, subdivided in group:
+            result = choose([without_rows(psb, own), without_rows(coseg, own)], descriptor, subdivided)
             for rule in RULES:
                 got[rule].append(result[rule])
-            if args.verbose and result["joint_choice"][0] != expected:
-                print(f"  {name}: expected {expected}, joint_choice {result['joint_choice']}", flush=True)
-        expected = [e for _, e, _ in group]
+            if args.verbose and result["admits+joint"][0] != expected:
+                print(f"  {name}: expected {expected}, admits+joint {result['admits+joint']}"
+                      f"{' (subdivided)' if subdivided else ''}", flush=True)
+        expected = [e for _, e, _, _ in group]
         for rule in RULES:
             lines.append(row(name, rule, expected, got[rule]))
             print(lines[-1], flush=True)

@@ -40,12 +40,13 @@ def main() -> None:
     trained = list(dict.fromkeys(rel for t in trainings for rel in t["train_shapes"] + t["val_shapes"]))
     shapes = [(Path(args.dataset) / rel, rel.split("/", 1)[0]) for rel in trained]
     settings = prep_settings_for(model)
-    descriptors, categories = [], []
+    descriptors, categories, subdivided = [], [], []
     for path, category in tqdm(shapes, desc="descriptors"):
         prepared = prepare_mesh(load_mesh(path), settings)
         descriptors.append(shape_descriptor(network_input(prepared, model), prepared.work_mesh.face_areas))
         categories.append(category)
-    index = build_index(descriptors, categories)
+        subdivided.append(prepared.subdivided)
+    index = build_index(descriptors, categories, subdivided=all(subdivided))
     for other in args.others_from:
         _, other_meta = read_header(other)
         for key in ("input_channels", "prep_settings"):
@@ -60,7 +61,7 @@ def main() -> None:
     tensors, _ = read_header(args.model)
     save_model(args.model, model.net, meta, half=any(t["dtype"] == "F16" for t in tensors.values()))
     print(f"{args.model}: category index of {len(categories)} shapes over {len(set(categories))} categories "
-          f"({len(others)} of them other models')")
+          f"({len(others)} of them other models'){'; every own shape subdivided' if index.get('subdivided') else ''}")
 
 
 if __name__ == "__main__":

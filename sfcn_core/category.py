@@ -5,7 +5,8 @@ the index `sfcn train` stores for it (`shape_descriptor`, `build_index`, `calibr
 Given a category and several models, the model trained on that category alone is preferred over a joint
 one (`model_for_category`; names match case-insensitively, `find_category`).
 
-Automatic category (no category given): every model scores the categories it has (`category_scores`, a
+Automatic category (no category given): every model that `admits` the mesh (not a model of meshes of few
+triangles for a bigger one) scores the categories it has (`category_scores`, a
 `CategoryChoice`: probabilities and whether the choice is confident) and `joint_choice` makes one choice
 of them: where one model's index also holds the other models' shapes under their categories (its
 ``others``: the `arbiter`), its probabilities decide between its own categories and the rest, and the
@@ -69,10 +70,13 @@ def shape_descriptor(features, areas) -> np.ndarray:
     return weights @ features
 
 
-def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], others: Sequence[str] = ()) -> dict:
+def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], others: Sequence[str] = (),
+                subdivided: bool = False) -> dict:
     """The JSON-able ``category_index`` from training descriptors (N, C) and their categories (N,);
     ``others``: those of the categories that are other models' (shapes the model was not trained on, there
-    so that a mesh like them scores low on the model's own categories)."""
+    so that a mesh like them scores low on the model's own categories); ``subdivided``: whether the
+    preparation subdivided every one of the model's own shapes (`PreparedMesh.subdivided`), stored only
+    when true (`admits`)."""
     d = np.asarray(descriptors, dtype=np.float64)
     if d.ndim != 2 or d.shape[0] != len(categories) or d.shape[0] == 0:
         raise ValueError(f"expected N descriptors (N, C) for N categories, got {d.shape} and {len(categories)}")
@@ -84,6 +88,7 @@ def build_index(descriptors: Sequence[np.ndarray], categories: Sequence[str], ot
         "descriptors": [[round(float(v), 6) for v in row] for row in d],
         "categories": [str(c) for c in categories],
         **({"others": sorted({str(c) for c in others})} if len(others) else {}),
+        **({"subdivided": True} if subdivided else {}),
     }
 
 
@@ -103,7 +108,7 @@ def with_others(index: dict, other: dict, own: Sequence[str]) -> dict:
                                  f"this one's {train.shape[1]}")
     added = [other_cats[k] for k in theirs]
     return build_index(np.concatenate([train, other_train[theirs]]), cats + added,
-                       sorted(set(index.get("others", ())) | set(added)))
+                       sorted(set(index.get("others", ())) | set(added)), bool(index.get("subdivided")))
 
 
 @dataclass(frozen=True)
@@ -352,6 +357,17 @@ def arbiter(models: Sequence[LoadedModel]) -> int | None:
         if not scores_need_logits(m) and rest <= others:
             found.append(k)
     return found[0] if len(found) == 1 else None
+
+
+def admits(model: LoadedModel, subdivided: bool) -> bool:
+    """Whether the automatic choice may give a mesh one of ``model``'s categories, where the preparation did
+    or did not subdivide the mesh (``subdivided``, `PreparedMesh.subdivided`): not where every shape the
+    model's index was built from was subdivided (its ``subdivided``: a model of meshes of few triangles,
+    COSEG's) and the mesh was not. Such an index has never held a mesh of as many triangles, so the model
+    side of its judgement is read off resolution cues it never saw vary, and it claimed bigger meshes of
+    the other models' categories (BENCHMARKS.md, "Automatic category: meshes of many triangles"). The
+    other way round is left open: the models of bigger meshes are measured on meshes of few triangles."""
+    return subdivided or not (model.metadata.get("category_index") or {}).get("subdivided", False)
 
 
 def joint_choice(models: Sequence[LoadedModel], choices: Sequence[CategoryChoice]) -> tuple[int, CategoryChoice]:

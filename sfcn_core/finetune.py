@@ -361,7 +361,8 @@ def _folder_metadata(meta: dict, plan: FolderPlan, samples: list) -> dict:
         descriptors = list(index["descriptors"]) + [
             shape_descriptor(s.variants[0].features.numpy(), s.variants[0].areas).tolist() for s in added]
         meta["category_index"] = build_index(descriptors, list(index["categories"]) + [s.category for s in added],
-                                             index.get("others", ()))
+                                             index.get("others", ()), bool(index.get("subdivided")) and all(
+                                                 s.variants[0].subdivided for s in added))
     return meta
 
 

@@ -33,7 +33,8 @@ Metadata (version `MODEL_VERSION`):
                     chosen_by}: smoothness in 0..MAX_SMOOTHNESS, unseen_pair_cost in [1, 2]
   inference         optional {variants: N}: preparations `pipeline.segment` averages by default (1..MAX_VARIANTS)
   category_index    optional `category.build_index`: {mean [C], std [C] > 0, descriptors [N][C], categories [N]},
-                    others [str] (categories of other models' shapes in the index, optional)
+                    others [str] (categories of other models' shapes in the index, optional), subdivided
+                    (optional bool: the preparation subdivided every own shape, `category.admits`)
   ensemble          an ensemble's members: [{training, validation, input_mean, input_std}] of each
                     (`combine_models`; the top-level input_mean/std are member 0's)
   label_banks       optional [{category, rows, k}]: categories learnt from a folder of corrected shapes keep
@@ -527,6 +528,8 @@ def _check_category_index(index, c: int, cats: dict, where: str) -> None:
         problem = f"descriptors must be one or more lists of {c} finite numbers"
     elif "others" in index and not _strings(index["others"]):
         problem = "others must be a list of category names"
+    elif "subdivided" in index and not isinstance(index["subdivided"], bool):
+        problem = "subdivided must be true or false"
     elif not (_strings(index.get("categories")) and len(index["categories"]) == len(index["descriptors"])
               and all(cat in cats or cat in index.get("others", ()) for cat in index["categories"])):
         problem = "categories must name a category of the model (or of its others) for each descriptor"

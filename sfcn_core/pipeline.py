@@ -28,9 +28,9 @@ Labels of a `Segmentation` are ids into its own ``label_names``: the chosen cate
 in the model's order, with the model's full names ("Human/head" for a joint model).
 
 Category: given a category, the model of that category alone is preferred over a joint one; with none
-given, every model scores its categories and one choice is made of their scores, reported with all
-scores. Both rules live in `sfcn_core.category` (`model_for_category`; `category_scores` and
-`joint_choice`, which also say whether the choice is confident). When every model scores by its
+given, every model that admits the mesh scores its categories and one choice is made of their scores,
+reported with all of them. Both rules live in `sfcn_core.category` (`model_for_category`; `admits`,
+`category_scores` and `joint_choice`, which also say whether the choice is confident). When every model scores by its
 category index (`category.scores_need_logits` is false for each), only the chosen model's network runs, once.
 """
 from __future__ import annotations
@@ -45,7 +45,7 @@ import numpy as np
 
 from . import graphcut, label_bank
 from .band import BAND_MIN_FACES, band_cut
-from .category import category_scores, joint_choice, model_for_category, scores_need_logits
+from .category import admits, category_scores, joint_choice, model_for_category, scores_need_logits
 from .errors import Cancelled
 from .features import channel_names
 from .forward import mesh_logits
@@ -354,6 +354,8 @@ def segment(
         chosen, prepared, features, logits = results[0]
         scores, confident = {category: 1.0}, True
     else:
+        # a model of meshes of few triangles judges no bigger mesh (unless no other model is left)
+        results = [r for r in results if admits(r[0], r[1].subdivided)] or results
         choices = []
         for candidate, prepared, features, logits in results:
             weight = np.bincount(prepared.to_work, weights=mesh.face_areas, minlength=prepared.work_mesh.n_faces)

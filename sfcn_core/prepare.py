@@ -191,7 +191,8 @@ class PreparedMesh:
     what features and pyramid were computed on (F_work);
     to_work: (F,) int64 work triangle standing for each input triangle; features: (F_work, C) float32
     (`features.channel_names(settings.features)`: the 95, then any extra groups);
-    pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh; warning: what was
+    pyramid: the work mesh's pyramid; simplified: whether work_mesh differs from mesh (`subdivided`: because
+    the mesh had too few triangles); warning: what was
     joined, reversed or smoothed, and why a mesh that needed simplifying was used as it is, in one line (else
     None); seconds: {"simplify", "features", "pyramid"}."""
 
@@ -204,6 +205,12 @@ class PreparedMesh:
     simplified: bool
     warning: str | None = None
     seconds: dict = field(default_factory=dict)
+
+    @property
+    def subdivided(self) -> bool:
+        """Whether the work mesh was made by subdividing the mesh (one under half the work faces), so it has
+        more triangles than the mesh: a mesh of few triangles."""
+        return self.work_mesh.n_faces > self.mesh.n_faces
 
 
 # -- simplification --------------------------------------------------------------------------------

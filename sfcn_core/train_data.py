@@ -123,12 +123,14 @@ def label_space(shapes) -> tuple[list[str], dict[str, list[int]], list[list[int]
 @dataclass
 class Variant:
     """One preparation of a shape: work-mesh features (F_work, C), its pyramid, targets (F_work,) (index into
-    the category's labels, -1 unlabelled) and face areas (F_work,)."""
+    the category's labels, -1 unlabelled), face areas (F_work,) and whether the preparation subdivided the
+    mesh (`PreparedMesh.subdivided`)."""
 
     features: torch.Tensor
     pyramid: object
     targets: np.ndarray
     areas: np.ndarray
+    subdivided: bool = False
 
 
 @dataclass
@@ -198,6 +200,7 @@ def prepare_samples(shapes, config: TrainConfig, categories: dict, label_names: 
                 pyramid=prepared.pyramid,
                 targets=targets,
                 areas=prepared.work_mesh.face_areas.astype(np.float64),
+                subdivided=prepared.subdivided,
             ))
         samples.append(Sample(name=f"{shape.category}/{shape.shape_id}", category=shape.category,
                               variants=variants, label_ids=torch.as_tensor(ids, dtype=torch.long, device=device),
@@ -212,10 +215,11 @@ def category_index(samples: list[Sample], dist: Dist) -> dict:
     descriptors (variant 0, the model's own working resolution), gathered from every rank."""
     from .category import build_index, shape_descriptor
 
-    mine = [(s.category, shape_descriptor(s.variants[0].features.cpu().numpy(), s.variants[0].areas).tolist())
-            for s in samples]
+    mine = [(s.category, shape_descriptor(s.variants[0].features.cpu().numpy(), s.variants[0].areas).tolist(),
+             bool(s.variants[0].subdivided)) for s in samples]
     gathered = dist.all_gather_objects(mine)
-    return build_index([d for _, d in gathered], [c for c, _ in gathered])
+    return build_index([d for _, d, _ in gathered], [c for c, _, _ in gathered],
+                       subdivided=all(sub for _, _, sub in gathered))
 
 
 def label_adjacency(samples: list[Sample], dist: Dist) -> list[list[int]]:

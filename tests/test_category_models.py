@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import fast_simplification
 import numpy as np
 import pytest
 import trimesh
@@ -63,12 +64,42 @@ def test_each_mesh_goes_to_the_model_of_its_category(both):
     assert all(name.startswith("Vases/segment_") for name in vase.label_names) and len(vase.label_names) == 4
     human = segment(load_mesh(SAMPLES / "human_9.off"), both, graphcut=False)
     assert human.category == "Human" and human.model is psb19 and human.category_confident
-    for seg in (vase, human):  # one distribution over every category of both
-        assert set(seg.category_scores) == set(psb19.categories) | set(coseg.categories)
+    # one distribution over every category of the models that admit the mesh: both for the subdivided
+    # COSEG vase, psb19 alone for the sample human (5,274 triangles: not subdivided)
+    for seg, cats in ((vase, set(psb19.categories) | set(coseg.categories)), (human, set(psb19.categories))):
+        assert set(seg.category_scores) == cats
         assert sum(seg.category_scores.values()) == pytest.approx(1.0, abs=1e-9)
         assert seg.category == max(seg.category_scores, key=seg.category_scores.get)
     torus = segment(_torus(), both, graphcut=False)
     assert not torus.category_confident
+
+
+def test_a_model_of_meshes_of_few_triangles_is_no_candidate_for_a_bigger_mesh(both, tmp_path):
+    """The tiny COSEG model was trained on COSEG shapes only, all subdivided by the preparation, and its
+    index says so; psb19's does not. For a PSB vase (not subdivided) the automatic choice is psb19's alone,
+    the very choice psb19 makes by itself; a PSB shape brought to COSEG's resolution is subdivided, and
+    both models compete for it again; with the COSEG model alone it is still a candidate."""
+    coseg, psb19 = both
+    assert coseg.metadata["category_index"]["subdivided"] is True  # recorded by `sfcn train`
+    assert "subdivided" not in psb19.metadata["category_index"]
+    assert not category.admits(coseg, False) and category.admits(coseg, True)
+    assert category.admits(psb19, False) and category.admits(psb19, True)
+    big = load_mesh(ROOT.parent / "shared" / "data" / "psb" / "Vase" / "362.off")
+    seg = segment(big, both, graphcut=False)
+    assert not seg.prepared.subdivided and seg.model is psb19
+    alone = segment(big, psb19, graphcut=False)
+    assert seg.category == alone.category == "Vase"
+    assert seg.category_scores == pytest.approx(alone.category_scores, abs=1e-12)  # no COSEG category in it
+    points, tri = fast_simplification.simplify(big.vertices, big.faces, target_reduction=1 - 1200 / big.n_faces)
+    decimated = from_arrays(np.asarray(points, np.float64), np.asarray(tri, np.int64).reshape(-1, 3))
+    few = segment(decimated, both, graphcut=False)
+    assert few.prepared.subdivided and set(few.category_scores) == set(psb19.categories) | set(coseg.categories)
+    only = segment(big, [coseg], graphcut=False)  # no other model left: the COSEG model still answers
+    assert only.model is coseg and only.category in coseg.categories
+    # the flag is read as a boolean or refused when the model is written
+    bad = {**coseg.metadata, "category_index": {**coseg.metadata["category_index"], "subdivided": "yes"}}
+    with pytest.raises(models.ModelError, match="subdivided must be true or false"):
+        models.save_model(tmp_path / "bad.safetensors", coseg.net, bad)
 
 
 def test_the_joint_choice_is_the_arbiters_then_the_others_share(both):
