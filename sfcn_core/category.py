@@ -367,7 +367,13 @@ def admits(model: LoadedModel, subdivided: bool) -> bool:
     side of its judgement is read off resolution cues it never saw vary, and it claimed bigger meshes of
     the other models' categories (BENCHMARKS.md, "Automatic category: meshes of many triangles"). The
     other way round is left open: the models of bigger meshes are measured on meshes of few triangles."""
-    return subdivided or not (model.metadata.get("category_index") or {}).get("subdivided", False)
+    return subdivided or not for_few_triangles(model.metadata)
+
+
+def for_few_triangles(metadata: dict) -> bool:
+    """Whether a model's ``metadata`` (a file's header is enough) says that the preparation subdivided
+    every own shape of its index: a model `admits` leaves out for meshes that are not subdivided."""
+    return bool((metadata.get("category_index") or {}).get("subdivided", False))
 
 
 def joint_choice(models: Sequence[LoadedModel], choices: Sequence[CategoryChoice]) -> tuple[int, CategoryChoice]:

@@ -203,6 +203,29 @@ def _bundled_model_files() -> list:
     return sorted(Path(folder).glob("*.safetensors"))
 
 
+def _segment_model_files(given, category) -> tuple[list, dict]:
+    """(the model files `sfcn segment` reads: ``given`` or the bundled ones, {file: its work faces} of those
+    it loads only for a mesh the preparation subdivides): with no category given, the models of meshes of
+    few triangles (`category.for_few_triangles`, read from the file's header), which the automatic choice
+    leaves out for any other mesh, unless every model is one."""
+    from .category import for_few_triangles
+    from .models import bundled_model_paths, preparation_metadata, read_header
+    from .prepare import PrepSettings
+
+    paths = list(given) if given else bundled_model_paths()
+    if category is not None:
+        return paths, {}
+    deferred = {}
+    for path in paths:
+        meta = read_header(path)[1]
+        if for_few_triangles(meta):
+            try:
+                deferred[path] = PrepSettings.from_dict(preparation_metadata(meta, str(path))[0]).work_faces
+            except (TypeError, ValueError):  # ModelError is a ValueError too: the load reports it
+                return paths, {}
+    return (paths, {}) if len(deferred) == len(paths) else (paths, deferred)
+
+
 def _bundled_categories_line() -> str:
     """"categories of the bundled models (--category): A, B, ..." from the files' metadata headers only."""
     import json
@@ -320,15 +343,18 @@ def _run_segment(args) -> int:
     from concurrent.futures import ThreadPoolExecutor
 
     from .pipeline import STAGES, load_models
-    from .prepare import repair_mesh
+    from .prepare import repair_mesh, subdivides
 
     # the models load on a thread while the mesh is repaired (kept for the segmentation: prepare.repair_mesh);
     # the repairs are numpy work that mostly leaves the GIL free, and on a big mesh they take as long as the
-    # models
+    # models. A model the automatic choice would leave out for this mesh (`category.admits`) is not loaded.
+    paths, deferred = _segment_model_files(args.model, args.category)
     with ThreadPoolExecutor(max_workers=1) as pool:
-        loading = pool.submit(load_models, args.model)
-        repair_mesh(mesh)
+        loading = pool.submit(load_models, [p for p in paths if p not in deferred] if paths else None)
+        repaired, _ = repair_mesh(mesh)
         models = loading.result()
+    if any(subdivides(repaired, work_faces) for work_faces in deferred.values()):
+        models = load_models(paths)
     load_seconds = time.perf_counter() - started
     progress = _stage_progress(sys.stderr) if _wants_progress(args, sys.stderr) else contextlib.nullcontext()
     with progress as report:

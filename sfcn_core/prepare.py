@@ -365,7 +365,7 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
     if _used_as_is(mesh.n_faces, work_faces):
         return mesh, identity, None
     source = mesh
-    while mesh.n_faces < work_faces // 2:
+    while _under_half(mesh.n_faces, work_faces):
         mesh = subdivide(mesh)
     if mesh.n_faces <= work_faces:
         return mesh, nearest_work_faces(source, mesh), None
@@ -406,6 +406,18 @@ def simplify(mesh: Mesh, work_faces: int) -> tuple[Mesh, np.ndarray, str | None]
             if problem is None:
                 return work_mesh, to_work, None
     return source, identity, problem
+
+
+def _under_half(n_faces: int, work_faces: int | None) -> bool:
+    """Whether a surface of ``n_faces`` triangles is subdivided to reach ``work_faces`` (`simplify`)."""
+    return work_faces is not None and n_faces < work_faces // 2
+
+
+def subdivides(mesh: Mesh, work_faces: int | None) -> bool:
+    """Whether `prepare_mesh` will subdivide ``mesh``, as `repair_mesh` gives it, to reach ``work_faces``
+    (the `PreparedMesh.subdivided` it will make), known before the simplification runs: its surface
+    (`repair.surface_of`, kept for the preparation) has fewer than half of them."""
+    return _under_half(surface_of(mesh).mesh.n_faces, work_faces)
 
 
 def work_mesh_for(mesh: Mesh, work_faces: int | None, use_cache: bool = True) -> tuple[Mesh, np.ndarray, str | None]:

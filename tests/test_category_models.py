@@ -102,6 +102,43 @@ def test_a_model_of_meshes_of_few_triangles_is_no_candidate_for_a_bigger_mesh(bo
         models.save_model(tmp_path / "bad.safetensors", coseg.net, bad)
 
 
+def test_sfcn_segment_loads_the_model_of_few_triangles_only_for_a_mesh_it_may_judge(tmp_path, monkeypatch,
+                                                                                    capsys):
+    """Without --category, `sfcn segment` reads the COSEG model (its header says it is one of meshes of few
+    triangles) only once the repaired mesh turns out to be subdivided: a PSB vase is segmented without it,
+    a COSEG vase with it, and with --category Vases it is loaded whatever the mesh."""
+    import shutil
+
+    from sfcn_core import cli, pipeline
+
+    def models_folder(name: str) -> Path:  # a COSEG file of its own: none of the models this process loaded
+        folder = tmp_path / name
+        folder.mkdir()
+        shutil.copy(tiny_coseg_model_path(), folder / "coseg.safetensors")
+        (folder / "psb19.safetensors").symlink_to(PSB19)
+        monkeypatch.setenv(models.MODELS_DIR_ENV, str(folder))
+        return folder / "coseg.safetensors"
+
+    def loaded() -> bool:
+        return any(key[0] == str(coseg_copy) for key in pipeline._LOADED)
+
+    def run(mesh, *more) -> dict:
+        assert cli.main(["segment", str(mesh), "-o", str(tmp_path / "out.ply"), "--json", *more]) == 0
+        return json.loads(capsys.readouterr().out)
+
+    coseg_copy = models_folder("models")
+    big = ROOT.parent / "shared" / "data" / "psb" / "Vase" / "362.off"
+    report = run(big)
+    assert report["category"] == "Vase" and not loaded()
+    assert "Vases" not in report["category_scores"]
+    report = run(COSEG / "Vases" / "shapes" / "0001.obj")
+    assert report["category"] == "Vases" and loaded()
+    assert {"Vases", "Vase"} <= set(report["category_scores"])
+    coseg_copy = models_folder("models_given")
+    report = run(big, "--category", "Vases")
+    assert report["category"] == "Vases" and report["category_scores"] is None and loaded()
+
+
 def test_the_joint_choice_is_the_arbiters_then_the_others_share(both):
     """`joint_choice` by hand: the arbiter's probabilities for its own categories, the rest of its mass in
     proportion to psb19's scores."""
