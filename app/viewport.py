@@ -258,7 +258,7 @@ class Viewport(QtWidgets.QWidget):
         self._press_at = None
         self._painting = False  # the edit mode: the left button paints instead of turning the camera
         self._paint_direct = True  # False once frames of this mesh drawn here while painting were too slow
-        self._paint_frames_ms: list[float] = []  # the full mesh's render times here in this edit session
+        self._paint_frames_ms: list[float] = []  # the full mesh's last two render times here in this edit session
         self._render_started = 0.0
         self._paint_down = False
         # right-drag pans (as in Polyscope and MeshLab); the wheel and shift/ctrl + right-drag zoom
@@ -500,8 +500,8 @@ class Viewport(QtWidgets.QWidget):
     def _after_render(self, *args) -> None:
         if not (self._deferred and self.drawn == "mesh" and self._painting and not self._full_detail):
             return
-        self._paint_frames_ms.append(1000.0 * (time.perf_counter() - self._render_started))
-        if len(self._paint_frames_ms) >= 2 and min(self._paint_frames_ms[-2:]) > PAINT_FRAME_MS:
+        self._paint_frames_ms = [*self._paint_frames_ms[-1:], 1000.0 * (time.perf_counter() - self._render_started)]
+        if len(self._paint_frames_ms) == 2 and min(self._paint_frames_ms) > PAINT_FRAME_MS:
             self._paint_direct = False  # for this mesh: the proxy stands in while painting from the next frame
             self.request_render()
 

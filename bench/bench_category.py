@@ -62,12 +62,21 @@ def trained_shapes(model) -> list[str]:
     return [p.rsplit(".", 1)[0] for p in paths]
 
 
-def case_descriptor(case, model, settings) -> np.ndarray:
-    """The category descriptor of a test case's mesh, prepared with ``settings`` (repair notes silenced)."""
+def prepare_case(case, settings):
+    """A test case's mesh prepared with ``settings`` (the `PreparedMesh`; repair notes silenced)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the preparation's repair notes
-        prepared = prepare_mesh(case.load(), settings)
+        return prepare_mesh(case.load(), settings)
+
+
+def prepared_descriptor(prepared, model) -> np.ndarray:
+    """The category descriptor of a prepared mesh, as ``model`` reads it."""
     return category.shape_descriptor(network_input(prepared, model), prepared.work_mesh.face_areas)
+
+
+def case_descriptor(case, model, settings) -> np.ndarray:
+    """The category descriptor of a test case's mesh, prepared with ``settings``."""
+    return prepared_descriptor(prepare_case(case, settings), model)
 
 
 def without(index: dict, k: int) -> dict:

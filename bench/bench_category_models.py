@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -32,12 +31,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import category_sets as sets  # noqa: E402
-from bench_category import trained_shapes  # noqa: E402
+from bench_category import prepare_case, prepared_descriptor, trained_shapes  # noqa: E402
 
 from sfcn_core import category  # noqa: E402
 from sfcn_core.models import LoadedModel  # noqa: E402
-from sfcn_core.pipeline import load_models, network_input, prep_settings_for  # noqa: E402
-from sfcn_core.prepare import prepare_mesh  # noqa: E402
+from sfcn_core.pipeline import load_models, prep_settings_for  # noqa: E402
 
 PSB19 = ROOT / "resources" / "models" / "psb19.safetensors"
 RULES = ("psb19 alone", "before", "joint_choice", "admits+joint")
@@ -74,11 +72,8 @@ def choose(models: list[LoadedModel], descriptor, subdivided: bool) -> dict[str,
 
 def prepared_case(case, model, settings) -> tuple[np.ndarray, bool]:
     """(the category descriptor, whether the preparation subdivided the mesh) of a test case's mesh."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the preparation's repair notes
-        prepared = prepare_mesh(case.load(), settings)
-    return category.shape_descriptor(network_input(prepared, model), prepared.work_mesh.face_areas), \
-        prepared.subdivided
+    prepared = prepare_case(case, settings)
+    return prepared_descriptor(prepared, model), prepared.subdivided
 
 
 def row(name: str, rule: str, expected: list, got: list[tuple[str, bool]]) -> str:
