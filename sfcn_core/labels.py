@@ -81,6 +81,45 @@ def adjacent_label_names(mesh: Mesh, labels: Labels) -> set[tuple[str, str]]:
     return {tuple(sorted((labels.names[i], labels.names[j]))) for i, j in met.tolist()}
 
 
+def border_band(mesh: Mesh, labels: Labels, width: float, pair_widths: dict | None = None) -> np.ndarray:
+    """(F,) bool: the triangles within ``width`` (in units of sqrt(total area)) of a boundary between two
+    labels, walked over the face adjacency graph from centroid to centroid; a triangle on a boundary is in
+    at width 0. ``pair_widths`` {(name, name): width} widens the band around the boundaries of those label
+    pairs alone (names as in ``labels.names``, either order). Unlabelled triangles meet no boundary.
+
+    For training on labels from another source whose part boundaries are drawn a little differently
+    (scripts/mask_label_borders.py): the band is what to leave unlabelled, so that only the parts' interiors
+    teach."""
+    import scipy.sparse
+    import scipy.sparse.csgraph
+
+    if width < 0 or any(w < 0 for w in (pair_widths or {}).values()):
+        raise LabelError("border band widths must be >= 0")
+    per_face = np.asarray(labels.labels, dtype=np.int64)
+    pairs = np.asarray(mesh.face_adjacency, dtype=np.int64).reshape(-1, 2)
+    a, b = pairs[:, 0], pairs[:, 1]
+    la, lb = per_face[a], per_face[b]
+    border = (la != lb) & (la >= 0) & (lb >= 0)  # (A,) adjacency pairs across a boundary
+    steps = np.linalg.norm(mesh.face_centroids[a] - mesh.face_centroids[b], axis=1) + 1e-12
+    graph = scipy.sparse.coo_matrix((np.r_[steps, steps], (np.r_[a, b], np.r_[b, a])),
+                                    shape=(mesh.n_faces,) * 2).tocsr()
+    unit = np.sqrt(max(float(mesh.total_area), 1e-300))
+    band = np.zeros(mesh.n_faces, dtype=bool)
+    names = list(labels.names)
+    groups = [(border, float(width))]
+    for (x, y), w in (pair_widths or {}).items():
+        if x not in names or y not in names:
+            continue  # a shape without one of the two labels has no such boundary
+        i, j = names.index(x), names.index(y)
+        groups.append((border & (((la == i) & (lb == j)) | ((la == j) & (lb == i))), float(w)))
+    for crossing, w in groups:
+        start = np.unique(np.r_[a[crossing], b[crossing]])
+        if start.size:
+            distance = scipy.sparse.csgraph.dijkstra(graph, indices=start, min_only=True, limit=w * unit * 1.0001)
+            band |= distance <= w * unit
+    return band
+
+
 def strip_category(name: str, category: str | None = None) -> str:
     """"Human/head" -> "head": a joint model's label names carry their category (only the given category's
     prefix when ``category`` is given)."""

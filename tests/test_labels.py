@@ -3,6 +3,7 @@ VTK (pyvista); mismatches and broken files give LabelError; interrupted exports 
 from __future__ import annotations
 
 import contextlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,7 +16,9 @@ from test_mesh import merge_into_quads, write_off  # the test-file writers of te
 from sfcn_core import labels as labels_module
 from sfcn_core.labels import (
     LabelError,
+    Labels,
     adjacent_label_names,
+    border_band,
     find_labels_beside,
     label_colours,
     palette,
@@ -95,6 +98,82 @@ def test_adjacent_label_names_are_the_pairs_that_share_an_edge(human):
 
 
 # -- labelled PLY ------------------------------------------------------------------------------------
+def _nearest_centroid_distance(mesh, faces, to):
+    """(len(faces),) straight-line distance from each face's centroid to the nearest centroid of ``to``."""
+    from scipy.spatial import cKDTree
+
+    return cKDTree(mesh.face_centroids[to]).query(mesh.face_centroids[faces])[0]
+
+
+def test_border_band_is_the_faces_near_a_boundary(human):
+    mesh, labels = human
+    per_face = labels.labels
+    a, b = mesh.face_adjacency.T
+    across = per_face[a] != per_face[b]
+    on_boundary = np.zeros(mesh.n_faces, bool)
+    on_boundary[a[across]] = on_boundary[b[across]] = True
+    assert np.array_equal(border_band(mesh, labels, 0.0), on_boundary)
+    unit = np.sqrt(mesh.total_area)
+    narrow, wide = border_band(mesh, labels, 0.02), border_band(mesh, labels, 0.05)
+    assert on_boundary.sum() < narrow.sum() < wide.sum() < mesh.n_faces
+    assert not (narrow & ~wide).any()
+    # a walk over the surface is never shorter than the straight line to the nearest boundary face
+    far = _nearest_centroid_distance(mesh, np.flatnonzero(wide), np.flatnonzero(on_boundary))
+    assert far.max() <= 0.05 * unit
+    # and the neighbours of a band face across an edge shorter than what is left of the width are in it
+    gap = np.linalg.norm(mesh.face_centroids[a] - mesh.face_centroids[b], axis=1)
+    assert not (narrow[a] & ~wide[b] & (gap < 0.03 * unit)).any()
+    assert border_band(mesh, labels, 10.0).all()
+
+
+def test_border_band_widens_one_pair_and_ignores_unlabelled_faces(human):
+    mesh, labels = human
+    names = labels.names
+    per_face = labels.labels
+    base = border_band(mesh, labels, 0.01)
+    hip = border_band(mesh, labels, 0.01, {("upperleg", "torso"): 0.06})
+    added = np.flatnonzero(hip & ~base)
+    assert added.size > 0 and not (base & ~hip).any()
+    a, b = mesh.face_adjacency.T
+    t, u = names.index("torso"), names.index("upperleg")
+    pair = ((per_face[a] == t) & (per_face[b] == u)) | ((per_face[a] == u) & (per_face[b] == t))
+    hip_border = np.unique(np.r_[a[pair], b[pair]])
+    assert _nearest_centroid_distance(mesh, added, hip_border).max() <= 0.06 * np.sqrt(mesh.total_area)
+    # a pair the shape does not have widens nothing
+    assert np.array_equal(border_band(mesh, labels, 0.01, {("torso", "wing"): 0.5}), base)
+    # the head made unlabelled: its boundary with the torso is gone, and so is the band there
+    head = names.index("head")
+    no_head = Labels(np.where(per_face == head, -1, per_face), names)
+    neck = np.flatnonzero(border_band(mesh, labels, 0.0) & (per_face == head))
+    assert neck.size and not border_band(mesh, no_head, 0.0)[neck].any()
+    with pytest.raises(LabelError, match=">= 0"):
+        border_band(mesh, labels, -0.1)
+
+
+def test_mask_label_borders_script_writes_plys_with_the_band_unlabelled(human, tmp_path):
+    import runpy
+
+    mesh, labels = human
+    source = tmp_path / "src" / "Human"
+    source.mkdir(parents=True)
+    for suffix in (".off", "_labels.txt"):
+        (source / f"human_9{suffix}").write_bytes((SAMPLES / f"human_9{suffix}").read_bytes())
+    script = runpy.run_path(str(Path(__file__).parents[1] / "scripts" / "mask_label_borders.py"))
+    out = tmp_path / "out"
+    assert script["main"]([str(tmp_path / "src"), str(out), "--width", "0.02",
+                           "--pair", "torso", "upperleg", "0.05"]) == 0
+    written = load_mesh(out / "Human" / "human_9.ply")
+    read = read_labels(out / "Human" / "human_9.ply", written)
+    band = border_band(mesh, labels, 0.02, {("torso", "upperleg"): 0.05})
+    assert read.names == labels.names
+    assert np.array_equal(read.labels, np.where(band, -1, labels.labels))
+    assert np.allclose(written.vertices, mesh.vertices, atol=1e-6)
+    # an existing file is left alone without --overwrite
+    before = (out / "Human" / "human_9.ply").read_bytes()
+    script["main"]([str(tmp_path / "src"), str(out), "--width", "0.0"])
+    assert (out / "Human" / "human_9.ply").read_bytes() == before
+
+
 def test_labelled_ply_reads_back_in_trimesh_and_pyvista(human, tmp_path):
     mesh, lab = human
     path = tmp_path / "human.ply"
