@@ -351,7 +351,8 @@ def test_noisy_scan_is_smoothed_and_segmented_like_the_clean_file(name, monkeypa
     """Vertex noise of 0.3% of the diagonal (a raw scan) with the bundled model and the automatic category:
     the preparation smooths it (`prepare.denoise`) and says so; the category is the clean file's and the
     accuracy within 7 points of it. Unsmoothed, the same file gets another category (Chair, Plier) or loses
-    7 points (Human)."""
+    accuracy (Human: 3.5 points with the Human heads of 2026-12-25, which hold better under noise; 7 with
+    those before them)."""
     from sfcn_core.evaluate import truth_ids
     from sfcn_core.mesh import from_arrays
 
@@ -378,7 +379,7 @@ def test_noisy_scan_is_smoothed_and_segmented_like_the_clean_file(name, monkeypa
     monkeypatch.setattr("sfcn_core.prepare.denoise", lambda mesh: (mesh, None))
     # a new mesh object: the repairs of ``noisy`` are kept (prepare.repair_mesh)
     unsmoothed = segment(from_arrays(noisy.vertices, noisy.faces, path="scan.ply"), bundled)
-    assert unsmoothed.category != reference.category or accuracy(unsmoothed, noisy) < accuracy(seg, noisy) - 0.04
+    assert unsmoothed.category != reference.category or accuracy(unsmoothed, noisy) < accuracy(seg, noisy) - 0.025
 
 
 def test_label_costs_from_the_metadata_reach_the_graph_cut(tmp_path, plier):
