@@ -228,7 +228,7 @@ def fill_neighbourhoods(first: np.ndarray, more: np.ndarray) -> np.ndarray:
     repeat = np.empty_like(repeat_ranked)
     np.put_along_axis(repeat, order, repeat_ranked, axis=1)
     keep = valid & ~repeat
-    slot = np.cumsum(keep, axis=1) - 1
+    slot = np.cumsum(keep.astype(np.int32), axis=1, dtype=np.int32) - 1  # a bool cumsum keeps the GIL, slowly
     take = keep & (slot < n)
     out = np.full((m, n), -1, dtype=np.int64)
     rows = np.broadcast_to(np.arange(m)[:, None], candidates.shape)
