@@ -2,7 +2,7 @@
 
     SFCN_CACHE_DIR=/work/.sfcn_cache .venv/bin/python bench/bench_corrections.py [--per-category 2]
         [--categories Human Chair ...] [--human-other 12] [--coseg 10] [--strokes 5] [--sizes 20000 200000]
-        [--models FOLD_MODEL.safetensors:I ... --folds K]
+        [--models FOLD_MODEL.safetensors:I ... --folds K] [--human-halves runs/human]
 
 The user: segment a shape (the bundled model, the shape's category given); then, stroke after stroke, take
 the largest (by area) connected region of wrongly labelled faces, paint its face farthest from the region's
@@ -23,6 +23,9 @@ of its held-out fold instead of the PSB sample. ``--coseg N``: N COSEG chairs an
 Chair and Vase); COSEG's labels have no names (segment_k), so each is mapped to the model's label that
 agrees most with it on 5 other shapes of its set, one to one (`coseg_name_map`; the mapping is printed; a
 COSEG part whose PSB counterpart the model misses maps wrongly, which makes those figures approximate).
+``--human-halves RUNS``: also the PSB humans held out of the Human heads by halves, as
+scripts/train_human_head.sh RUNS leaves them (RUNS/half_<h>.safetensors corrects RUNS/data/half_<h>_test;
+their trunk saw those humans, so the 0-stroke figure is optimistic).
 """
 from __future__ import annotations
 
@@ -236,6 +239,8 @@ def main(argv=None) -> int:
     parser.add_argument("--models", nargs="*", default=[], metavar="PATH:FOLD",
                         help="fold models and the fold each holds out (of --folds K, --seed S)")
     parser.add_argument("--folds", type=int, default=4)
+    parser.add_argument("--human-halves", metavar="RUNS",
+                        help="the folder scripts/train_human_head.sh wrote: its half models on their other halves")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     if args.hard_only:
@@ -262,6 +267,12 @@ def main(argv=None) -> int:
     if args.human_other:
         rows = [run_shape(s, bundled, args.strokes) for s in human_other_sample(args.human_other)]
         report("SCAPE/FAUST humans (bundled model)", rows, args.strokes, "never seen by the model")
+    if args.human_halves:
+        runs = Path(args.human_halves)
+        rows = [run_shape(s, load_models([runs / f"half_{h}.safetensors"]), args.strokes)
+                for h in (0, 1) for s in datasets.discover(runs / "data" / f"half_{h}_test")]
+        report(f"PSB humans, the other half ({runs})", rows, args.strokes,
+               "Human heads held out by halves; their trunk saw them")
     for name, category in (("Chairs", "Chair"), ("Vases", "Vase")) if args.coseg else ():
         shapes = datasets.discover(COSEG / name)
         rename = coseg_name_map(shapes[:5], bundled, category)
